@@ -1,0 +1,103 @@
+//! Run-time backend choice. The model is device-agnostic; only the binaries name backends.
+
+use std::fmt;
+use std::str::FromStr;
+
+use burn::tensor::{Device, DeviceKind};
+use serde::{Deserialize, Serialize};
+
+/// A compute backend compiled into this build.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// burn's pure-Rust CPU backend (im2col conv3d, SIMD + rayon): the fast CPU choice.
+    #[default]
+    Flex,
+    /// burn's ndarray CPU backend (deprecated upstream, slow conv3d backward; kept as the user asked).
+    Ndarray,
+    /// wgpu (Vulkan/Metal/DX12; without a GPU it runs on a software Vulkan adapter such as lavapipe).
+    Wgpu,
+    /// CUDA through CubeCL; needs the `cuda` cargo feature.
+    Cuda,
+}
+
+impl Backend {
+    pub const ALL: [Backend; 4] = [Backend::Flex, Backend::Ndarray, Backend::Wgpu, Backend::Cuda];
+
+    /// Whether this build can create the backend's device.
+    pub fn is_compiled(self) -> bool {
+        match self {
+            Backend::Flex | Backend::Ndarray | Backend::Wgpu => true,
+            Backend::Cuda => cfg!(feature = "cuda"),
+        }
+    }
+
+    /// The device of `index` (GPU ordinal; ignored on CPU backends), without autodiff.
+    pub fn device(self, index: usize) -> Result<Device, String> {
+        match self {
+            Backend::Flex => Ok(Device::flex()),
+            Backend::Ndarray => Ok(Device::ndarray()),
+            Backend::Wgpu => Ok(Device::wgpu(if index == 0 {
+                DeviceKind::DefaultDevice
+            } else {
+                DeviceKind::DiscreteGpu(index)
+            })),
+            Backend::Cuda => cuda_device(index),
+        }
+    }
+}
+
+#[cfg(feature = "cuda")]
+fn cuda_device(index: usize) -> Result<Device, String> {
+    Ok(Device::cuda(index))
+}
+
+#[cfg(not(feature = "cuda"))]
+fn cuda_device(_index: usize) -> Result<Device, String> {
+    Err("this build has no CUDA backend: rebuild with `--features cuda`".into())
+}
+
+impl fmt::Display for Backend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let name = match self {
+            Backend::Flex => "flex",
+            Backend::Ndarray => "ndarray",
+            Backend::Wgpu => "wgpu",
+            Backend::Cuda => "cuda",
+        };
+        f.write_str(name)
+    }
+}
+
+impl FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "flex" => Ok(Backend::Flex),
+            "ndarray" => Ok(Backend::Ndarray),
+            "wgpu" => Ok(Backend::Wgpu),
+            "cuda" => Ok(Backend::Cuda),
+            other => Err(format!("unknown backend `{other}` (expected flex, ndarray, wgpu or cuda)")),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip() {
+        for b in Backend::ALL {
+            assert_eq!(b.to_string().parse::<Backend>().unwrap(), b);
+        }
+        assert!("tch".parse::<Backend>().is_err());
+    }
+
+    #[test]
+    fn cpu_backends_are_always_compiled() {
+        assert!(Backend::Flex.is_compiled() && Backend::Ndarray.is_compiled() && Backend::Wgpu.is_compiled());
+        assert!(Backend::Flex.device(0).is_ok());
+        assert_eq!(Backend::Cuda.device(0).is_ok(), cfg!(feature = "cuda"));
+    }
+}

@@ -1,0 +1,109 @@
+//! Bilinear resizing as two matrix products, `A_h · X · A_wᵀ`.
+//!
+//! burn's `interpolate` has no bilinear backward on ndarray and CubeCL (burn issue #3863), and the trainable
+//! graph resizes in the FPN decoder, the side-view attention and MDR. Fixed interpolation matrices give the same
+//! values as PyTorch's `F.interpolate(mode="bilinear")` and differentiate on every backend.
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// The 1-D interpolation matrix `[out, in]` of PyTorch's linear resize along one axis.
+///
+/// `align_corners = true`: output i samples input i·(in−1)/(out−1). `false`: (i + 0.5)·in/out − 0.5, clamped
+/// at 0 (PyTorch's `area_pixel_compute_source_index` for linear modes), with `scale = in/out` unless given.
+pub fn linear_weights(input: usize, output: usize, align_corners: bool, scale: Option<f64>) -> Vec<f32> {
+    let mut w = vec![0f32; output * input];
+    for i in 0..output {
+        let src = if align_corners {
+            if output > 1 { i as f64 * (input as f64 - 1.0) / (output as f64 - 1.0) } else { 0.0 }
+        } else {
+            let s = scale.map(|s| 1.0 / s).unwrap_or(input as f64 / output as f64);
+            ((i as f64 + 0.5) * s - 0.5).max(0.0)
+        };
+        let i0 = (src.floor() as usize).min(input - 1);
+        let i1 = (i0 + 1).min(input - 1);
+        let frac = (src - i0 as f64) as f32;
+        w[i * input + i0] += 1.0 - frac;
+        w[i * input + i1] += frac;
+    }
+    w
+}
+
+fn weight_matrix(input: usize, output: usize, align_corners: bool, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(linear_weights(input, output, align_corners, None), [output, input]),
+        device,
+    )
+}
+
+/// Bilinear resize of `[B, C, H, W]` to `[B, C, out_h, out_w]`, equal to PyTorch's
+/// `F.interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
+pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    if (h, w) == (out_h, out_w) {
+        return x;
+    }
+    let device = x.device();
+    // [1, 1, W, W'] and [1, 1, H', H]: broadcast over batch and channels.
+    let a_w_t = weight_matrix(w, out_w, align_corners, &device).transpose().unsqueeze::<4>();
+    let a_h = weight_matrix(h, out_h, align_corners, &device).unsqueeze::<4>();
+    a_h.matmul(x.matmul(a_w_t))
+}
+
+/// ×2 bilinear upsampling with `align_corners = true` (the FPN decoder, MDR's D_mono hand-over).
+pub fn upsample2x(x: Tensor<4>) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    bilinear_resize(x, 2 * h, 2 * w, true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn devices() -> Vec<Device> {
+        vec![Device::ndarray(), Device::flex()]
+    }
+
+    #[test]
+    fn align_corners_weights_match_hand_computed() {
+        // in 3 → out 5 with aligned corners: sources 0, 0.5, 1, 1.5, 2.
+        let w = linear_weights(3, 5, true, None);
+        let expect = [1.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.5, 0.5, 0.0, 0.0, 1.0];
+        assert_eq!(w, expect);
+    }
+
+    #[test]
+    fn half_pixel_weights_match_pytorch() {
+        // PyTorch: F.interpolate(torch.arange(4.).view(1,1,1,4), size=(1,2), mode="bilinear") = [0.5, 2.5].
+        let w = linear_weights(4, 2, false, None);
+        let x = [0.0f32, 1.0, 2.0, 3.0];
+        let y: Vec<f32> = (0..2).map(|i| (0..4).map(|j| w[i * 4 + j] * x[j]).sum()).collect();
+        assert_eq!(y, vec![0.5, 2.5]);
+        // Upsampling 2 → 4: sources −0.25 (clamped to 0), 0.25, 0.75, 1.25 (clamped by the edge) → [0, .25, .75, 1].
+        let w = linear_weights(2, 4, false, None);
+        let y: Vec<f32> = (0..4).map(|i| w[i * 2 + 1]).collect();
+        assert_eq!(y, vec![0.0, 0.25, 0.75, 1.0]);
+    }
+
+    #[test]
+    fn resize_of_a_ramp_is_a_ramp_and_gradients_flow() {
+        for device in devices() {
+            let device = device.autodiff();
+            // x[h, w] = 10h + w on a 2×3 grid → 3×5 with aligned corners gives 5h' + w'/2·… exactly linear.
+            let vals: Vec<f32> = (0..2).flat_map(|h| (0..3).map(move |w| (10 * h + w) as f32)).collect();
+            let x = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 2, 3]), &device).require_grad();
+            let y = bilinear_resize(x.clone(), 3, 5, true);
+            let got: Vec<f32> = y.to_data().to_vec().unwrap();
+            for h in 0..3 {
+                for w in 0..5 {
+                    let expect = 10.0 * (h as f32 * 0.5) + w as f32 * 0.5;
+                    assert!((got[h * 5 + w] - expect).abs() < 1e-5, "{h},{w}: {} vs {expect}", got[h * 5 + w]);
+                }
+            }
+            let grads = y.sum().backward();
+            let g: Vec<f32> = x.grad(&grads).unwrap().to_data().to_vec().unwrap();
+            // Each output distributes weight 1 over the inputs: total gradient mass = 15 outputs.
+            assert!((g.iter().sum::<f32>() - 15.0).abs() < 1e-4);
+            assert!(g.iter().all(|v| *v > 0.0));
+        }
+    }
+}
