@@ -1,1 +1,3 @@
+//! Inference, fusion and evaluation, and the `m2depth` command.
 
+pub mod backend;
