@@ -3,12 +3,10 @@
 //! depth is the camera-frame z, resizing by s scales the first two rows of K, cropping shifts (cx, cy).
 
 use nalgebra::{Matrix3, Matrix4, Point3, Vector2, Vector3, Vector4};
-use serde::{Deserialize, Serialize};
-
 use crate::GeometryError;
 
 /// A calibrated view: intrinsics K (3×3) and world→camera extrinsics E (4×4, last row 0 0 0 1).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Camera {
     /// K, in pixels of the image this camera belongs to.
     pub intrinsics: Matrix3<f64>,
@@ -131,6 +129,24 @@ impl Camera {
     }
 }
 
+/// World → camera extrinsics of a camera at `eye` looking at `target`, in the OpenCV axes of the MVSNet cams
+/// (x right, y down, z forward), with the world direction `up` appearing upward in the image. `None` when `up`
+/// is parallel to the viewing direction or `eye == target`.
+pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up: &Vector3<f64>) -> Option<Matrix4<f64>> {
+    let z = (target - eye).try_normalize(1e-12)?;
+    let x = z.cross(up).try_normalize(1e-12)?;
+    let y = z.cross(&x);
+    let mut e = Matrix4::identity();
+    for c in 0..3 {
+        e[(0, c)] = x[c];
+        e[(1, c)] = y[c];
+        e[(2, c)] = z[c];
+    }
+    let r = e.fixed_view::<3, 3>(0, 0).into_owned();
+    e.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-(r * eye.coords)));
+    Some(e)
+}
+
 /// Reprojects reference pixel (u, v) at depth `depth` into `src`: source pixel and source-frame depth.
 pub fn reproject(
     reference: &Camera,
@@ -207,6 +223,25 @@ mod tests {
         assert_relative_eq!(h.x / h.z, uv.x, epsilon = 1e-9);
         assert_relative_eq!(h.y / h.z, uv.y, epsilon = 1e-9);
         assert_relative_eq!(h.z, z, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn look_at_puts_the_target_on_the_optical_axis_with_up_upward() {
+        let eye = Point3::new(100.0, -600.0, 400.0);
+        let target = Point3::new(5.0, 10.0, 20.0);
+        let e = look_at(&eye, &target, &Vector3::z()).unwrap();
+        let k = Matrix3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
+        let cam = Camera::new(k, e).unwrap();
+        assert_relative_eq!(cam.center().coords, eye.coords, epsilon = 1e-9);
+        let (uv, z) = cam.project(&target).unwrap();
+        assert_relative_eq!(uv.x, 320.0, epsilon = 1e-9);
+        assert_relative_eq!(uv.y, 240.0, epsilon = 1e-9);
+        assert_relative_eq!(z, (target - eye).norm(), epsilon = 1e-9);
+        // A point above the target appears above the image centre (smaller v).
+        let (above, _) = cam.project(&(target + Vector3::new(0.0, 0.0, 10.0))).unwrap();
+        assert!(above.y < 240.0);
+        assert!(look_at(&eye, &eye, &Vector3::z()).is_none());
+        assert!(look_at(&Point3::origin(), &Point3::new(0.0, 0.0, 1.0), &Vector3::z()).is_none());
     }
 
     #[test]

@@ -4,7 +4,7 @@
 pub mod camera;
 pub mod view_selection;
 
-pub use camera::{Camera, reproject};
+pub use camera::{Camera, look_at, reproject};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error, PartialEq)]
