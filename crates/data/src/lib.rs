@@ -1,1 +1,25 @@
+//! Data for M2Depth: the MVS file formats, the DTU / scene-layout / BlendedMVS loaders, spec §8 augmentation,
+//! synthetic scenes with exact ground truth, and burn batching. Knows nothing of the model.
+//!
+//! - [`formats`]: PFM, `cam.txt`, `pair.txt`, scan lists, images — each with reader and writer.
+//! - [`datasets::MvsDataset`]: a burn `Dataset` of [`sample::MvsSample`] on any layout.
+//! - [`batch::MvsBatcher`]: samples → [`batch::MvsBatch`] tensors.
+//! - [`synth`]: the generator behind `trainer synth`.
 
+pub mod augment;
+pub mod batch;
+pub mod datasets;
+pub mod error;
+pub mod formats;
+pub mod raster;
+pub mod sample;
+pub mod synth;
+
+#[cfg(test)]
+pub(crate) mod test_support;
+
+pub use batch::{MvsBatch, MvsBatcher};
+pub use datasets::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset, SampleDescription, SourceChoice};
+pub use error::DataError;
+pub use raster::{DepthMap, ImageF32, MaskMap};
+pub use sample::{MvsSample, SampleMeta};

@@ -1,0 +1,109 @@
+//! A sample described from its files, without loading pixels: what `trainer inspect --json` prints. Every file
+//! the sample names is checked (cams parsed, image and PFM headers read, sizes compared), so a bad file fails here
+//! with its name rather than later in training.
+
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::{Entry, MvsDataset, mono_prior_path};
+use crate::error::{DataError, Result};
+use crate::formats::{cam, image, pfm};
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SampleDescription {
+    pub scan: String,
+    pub ref_view: usize,
+    /// The V − 1 best-scored sources (the evaluation choice).
+    pub src_views: Vec<usize>,
+    pub light: Option<usize>,
+    /// The reference's K as written in its cam file (DTU training: at 1/4 of the images).
+    pub intrinsics: [[f64; 3]; 3],
+    /// The reference's world → camera E as written.
+    pub extrinsics: [[f64; 4]; 4],
+    /// The depth range resolved from the reference's depth line (file units).
+    pub depth_min: f64,
+    pub depth_max: f64,
+    pub num_hypotheses: Option<usize>,
+    /// Per-scan depth factor the loader applies (BlendedMVS 100 / depth_min; 1 elsewhere).
+    pub depth_scale: f64,
+    /// [W, H] of the reference image.
+    pub image_size: [usize; 2],
+    /// Reference first, then the sources.
+    pub image_paths: Vec<PathBuf>,
+    pub cam_paths: Vec<PathBuf>,
+    /// The reference's ground-truth depth file, when it exists.
+    pub depth_path: Option<PathBuf>,
+    /// The reference's precomputed prior, when it exists.
+    pub mono_prior_path: Option<PathBuf>,
+}
+
+pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescription> {
+    let cfg = &ds.config;
+    let layout = ds.layout.as_ref();
+    let scan = &ds.scans[entry.scan];
+    let src_views: Vec<usize> = entry.sources.iter().copied().take(cfg.views - 1).collect();
+    let mut image_paths = Vec::new();
+    let mut cam_paths = Vec::new();
+    let mut reference = None;
+    for view in std::iter::once(entry.ref_view).chain(src_views.iter().copied()) {
+        let img = layout.image_path(&scan.name, view, entry.light)?;
+        let size = image::dimensions(&img)?;
+        let cam_path = layout.cam_path(&scan.name, view);
+        let cam_file = cam::read(&cam_path)?;
+        cam_file.camera(&cam_path)?;
+        let range = cam_file.depth_range(&cfg.depth_range, &cam_path)?;
+        if reference.is_none() {
+            reference = Some((cam_file, range, size));
+        }
+        image_paths.push(img);
+        cam_paths.push(cam_path);
+    }
+    let (cam_file, range, (w, h)) = reference.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
+    let depth_path = layout.depth_path(&scan.name, entry.ref_view).filter(|p| p.is_file());
+    if let Some(p) = &depth_path {
+        let head = pfm::read_header(p)?;
+        let fits = if cfg.kind == super::DatasetKind::Dtu {
+            head.width / 2 >= w && head.height / 2 >= h
+        } else {
+            (head.width, head.height) == (w, h)
+        };
+        if head.channels != 1 || !fits {
+            return Err(DataError::WrongSize {
+                path: p.clone(),
+                found_w: head.width,
+                found_h: head.height,
+                expected: format!("a one-channel map fitting the {w}×{h} image"),
+            });
+        }
+    } else if cfg.require_depth || cfg.kind == super::DatasetKind::Dtu {
+        let path = layout.depth_path(&scan.name, entry.ref_view).unwrap_or_else(|| image_paths[0].clone());
+        return Err(DataError::Missing { path, why: "the reference view's ground-truth depth".into() });
+    }
+    let prior = mono_prior_path(&cfg.root, &scan.name, entry.ref_view);
+    let mono_prior_path = if prior.is_file() {
+        pfm::read_header(&prior)?;
+        Some(prior)
+    } else {
+        None
+    };
+    let e = cam_file.extrinsics;
+    let k = cam_file.intrinsics;
+    Ok(SampleDescription {
+        scan: scan.name.clone(),
+        ref_view: entry.ref_view,
+        src_views,
+        light: entry.light,
+        intrinsics: std::array::from_fn(|r| std::array::from_fn(|c| k[(r, c)])),
+        extrinsics: std::array::from_fn(|r| std::array::from_fn(|c| e[(r, c)])),
+        depth_min: range.min,
+        depth_max: range.max,
+        num_hypotheses: range.num,
+        depth_scale: scan.depth_scale,
+        image_size: [w, h],
+        image_paths,
+        cam_paths,
+        depth_path,
+        mono_prior_path,
+    })
+}

@@ -1,0 +1,401 @@
+//! The datasets: DTU training (MVSNet-preprocessed), the scene layout (DTU test, Tanks and Temples, user scenes)
+//! and BlendedMVS low-res. One loader ([`MvsDataset`]) runs the same code path on all of them; a [`Layout`] only
+//! says where the files are and how ground truth is read. Synthetic scenes are written in these same layouts.
+
+mod blendedmvs;
+mod describe;
+mod dtu_train;
+mod load;
+mod scene;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+pub use describe::SampleDescription;
+
+use crate::augment::AugmentConfig;
+use crate::error::{DataError, Result};
+use crate::formats::cam::{DepthRange, DepthRangeRule};
+use crate::formats::{lists, pair};
+use crate::raster::{DepthMap, MaskMap};
+use crate::sample::MvsSample;
+
+/// Which layout a root folder has. `dtu-test`, `tnt` and `scene` are the same layout under three names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DatasetKind {
+    /// DTU training set as preprocessed by MVSNet, plus `Depths_raw`.
+    #[serde(rename = "dtu")]
+    Dtu,
+    /// DTU test set: `scan{N}/images`, `scan{N}/cams`, `scan{N}/pair.txt`.
+    #[serde(rename = "dtu-test")]
+    DtuTest,
+    /// MVSNet-preprocessed Tanks and Temples: the DTU test layout.
+    #[serde(rename = "tnt")]
+    Tnt,
+    /// Any scene in the DTU test layout.
+    #[serde(rename = "scene")]
+    Scene,
+    /// BlendedMVS low-res: `{PID}/blended_images`, `{PID}/cams`, `{PID}/rendered_depth_maps`.
+    #[serde(rename = "blendedmvs")]
+    BlendedMvs,
+}
+
+impl DatasetKind {
+    pub const NAMES: [&'static str; 5] = ["dtu", "dtu-test", "tnt", "scene", "blendedmvs"];
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "dtu" => Self::Dtu,
+            "dtu-test" => Self::DtuTest,
+            "tnt" => Self::Tnt,
+            "scene" => Self::Scene,
+            "blendedmvs" => Self::BlendedMvs,
+            _ => return None,
+        })
+    }
+}
+
+/// How the V − 1 sources are picked among a reference's paired views.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SourceChoice {
+    /// The V − 1 best-scored (evaluation).
+    #[default]
+    Best,
+    /// V − 1 drawn at random among all paired sources (training, spec §8).
+    Random,
+}
+
+/// Where the monocular prior comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MonoPriorSource {
+    /// No prior in the sample (the network runs its DFM).
+    #[default]
+    None,
+    /// Per-view PFM files at [`mono_prior_path`], for every layout.
+    Precomputed,
+}
+
+/// The precomputed-prior convention, one rule for every layout: `{root}/mono_priors/{scan}/{view:08}.pfm`, a
+/// one-channel depth map (dataset units) over the whole stored image (any resolution of the same aspect ratio;
+/// DTU training: the 640×512 `Rectified` frame). The loader applies the reference view's resize and crop to it
+/// and samples it at H/8 × W/8.
+pub fn mono_prior_path(root: &Path, scan: &str, view: usize) -> PathBuf {
+    root.join("mono_priors").join(scan).join(format!("{view:08}.pfm"))
+}
+
+fn default_views() -> usize {
+    5
+}
+fn all_lights() -> Vec<usize> {
+    (0..7).collect()
+}
+
+/// Everything that defines a dataset; embeddable in the trainer's TOML.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DatasetConfig {
+    pub kind: DatasetKind,
+    pub root: PathBuf,
+    /// Scan / scene list; `None`: every scan found under `root`.
+    #[serde(default)]
+    pub list: Option<PathBuf>,
+    /// V, counting the reference (2 … 11).
+    #[serde(default = "default_views")]
+    pub views: usize,
+    /// Output [H, W] (multiples of 8); `None`: the reference's stored size.
+    #[serde(default)]
+    pub size: Option<[usize; 2]>,
+    /// Reading of the cam files' depth lines (the per-dataset override of the two-value rule).
+    #[serde(default)]
+    pub depth_range: DepthRangeRule,
+    /// DTU lighting indices to use (each makes its own samples).
+    #[serde(default = "all_lights")]
+    pub lights: Vec<usize>,
+    #[serde(default)]
+    pub sources: SourceChoice,
+    /// `None`: no augmentation (evaluation).
+    #[serde(default)]
+    pub augment: Option<AugmentConfig>,
+    #[serde(default)]
+    pub mono_prior: MonoPriorSource,
+    /// Fail at open when the layout has no ground-truth depth (training).
+    #[serde(default)]
+    pub require_depth: bool,
+    /// Seed of every random draw (source choice, augmentation).
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl DatasetConfig {
+    /// Evaluation defaults: V = 5, stored size, best sources, no augmentation, no prior.
+    pub fn new(kind: DatasetKind, root: impl Into<PathBuf>) -> Self {
+        Self {
+            kind,
+            root: root.into(),
+            list: None,
+            views: default_views(),
+            size: None,
+            depth_range: DepthRangeRule::default(),
+            lights: all_lights(),
+            sources: SourceChoice::Best,
+            augment: None,
+            mono_prior: MonoPriorSource::None,
+            require_depth: false,
+            seed: 0,
+        }
+    }
+
+    /// Training defaults on top of `new`: random sources, spec §8 augmentation, ground truth required.
+    pub fn training(kind: DatasetKind, root: impl Into<PathBuf>) -> Self {
+        Self {
+            sources: SourceChoice::Random,
+            augment: Some(AugmentConfig::default()),
+            require_depth: true,
+            ..Self::new(kind, root)
+        }
+    }
+}
+
+/// Where a layout keeps its files and how it reads ground truth.
+pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
+    /// Scans under the root, in a stable order, when no list is given.
+    fn discover_scans(&self) -> Result<Vec<String>>;
+    fn pair_path(&self, scan: &str) -> PathBuf;
+    fn cam_path(&self, scan: &str, view: usize) -> PathBuf;
+    /// Factor from the cam file's K to the stored image (DTU training cams are at 1/4: ×4).
+    fn cam_scale(&self) -> f64 {
+        1.0
+    }
+    /// The image of a view; an error names the file(s) looked for when it does not exist.
+    fn image_path(&self, scan: &str, view: usize, light: Option<usize>) -> Result<PathBuf>;
+    /// `[None]` except for DTU's lights.
+    fn lights(&self) -> Vec<Option<usize>> {
+        vec![None]
+    }
+    /// Where the layout keeps a view's ground-truth depth (the file may be absent in the scene layout).
+    fn depth_path(&self, scan: &str, view: usize) -> Option<PathBuf>;
+    /// Ground truth in the stored image's frame (`w`×`h`), in file units, with its mask.
+    fn load_depth(&self, scan: &str, view: usize, w: usize, h: usize, range: &DepthRange)
+    -> Result<Option<(DepthMap, MaskMap)>>;
+    /// Checks at open that ground truth exists (for training).
+    fn check_ground_truth(&self) -> Result<()>;
+}
+
+/// A scan and what is fixed per scan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScanInfo {
+    pub name: String,
+    /// BlendedMVS: 100 / depth_min of the scan's first reference view (spec §7); 1 elsewhere.
+    pub depth_scale: f64,
+}
+
+/// One sample of the index: a reference, its candidate sources (self excluded, file order) and a light.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    pub scan: usize,
+    pub ref_view: usize,
+    pub sources: Vec<usize>,
+    pub light: Option<usize>,
+}
+
+/// A multi-view-stereo dataset on disk, as a burn [`Dataset`](burn::data::dataset::Dataset) of [`MvsSample`].
+#[derive(Debug)]
+pub struct MvsDataset {
+    config: DatasetConfig,
+    layout: Box<dyn Layout>,
+    scans: Vec<ScanInfo>,
+    entries: Vec<Entry>,
+    /// References skipped for having fewer than V − 1 sources.
+    skipped: usize,
+    epoch: Arc<AtomicU64>,
+}
+
+impl MvsDataset {
+    /// Indexes the dataset: reads the list and the pair files and checks that every listed view has its cam and
+    /// image files. Fails with the file's name on anything missing or malformed.
+    pub fn open(config: DatasetConfig) -> Result<Self> {
+        if !(2..=11).contains(&config.views) {
+            return Err(DataError::Options(format!("views = {} (counting the reference) must be 2 … 11", config.views)));
+        }
+        if let Some([h, w]) = config.size
+            && (h == 0 || w == 0 || h % 8 != 0 || w % 8 != 0)
+        {
+            return Err(DataError::Options(format!("size {h}×{w} must be positive multiples of 8 (stage 1 is H/8 × W/8)")));
+        }
+        if !config.root.is_dir() {
+            return Err(DataError::Missing { path: config.root.clone(), why: "the dataset root folder".into() });
+        }
+        let layout: Box<dyn Layout> = match config.kind {
+            DatasetKind::Dtu => {
+                if config.lights.is_empty() || config.lights.iter().any(|&l| l > 6) {
+                    return Err(DataError::Options(format!("DTU lights {:?} must be a non-empty subset of 0 … 6", config.lights)));
+                }
+                Box::new(dtu_train::DtuTrain::new(&config.root, &config.lights))
+            }
+            DatasetKind::DtuTest | DatasetKind::Tnt | DatasetKind::Scene => Box::new(scene::SceneLayout::new(&config.root)),
+            DatasetKind::BlendedMvs => Box::new(blendedmvs::BlendedMvs::new(&config.root)),
+        };
+        if config.require_depth || config.kind == DatasetKind::Dtu {
+            layout.check_ground_truth()?;
+        }
+        let names = match &config.list {
+            Some(list) => lists::read(list)?,
+            None => {
+                let found = layout.discover_scans()?;
+                if found.is_empty() {
+                    return Err(DataError::Missing {
+                        path: config.root.clone(),
+                        why: format!("no scan in the {:?} layout under this folder (see datasets/README.md)", config.kind),
+                    });
+                }
+                found
+            }
+        };
+        let mut scans = Vec::with_capacity(names.len());
+        let mut entries = Vec::new();
+        let mut skipped = 0;
+        for name in names {
+            let pair_path = layout.pair_path(&name);
+            let pair = pair::read(&pair_path)?;
+            for view in pair.views() {
+                let cam = layout.cam_path(&name, view);
+                if !cam.is_file() {
+                    return Err(DataError::MissingView { pair: pair_path, view, missing: cam });
+                }
+                for light in layout.lights() {
+                    layout.image_path(&name, view, light).map_err(|e| match e {
+                        DataError::Missing { path, .. } => DataError::MissingView { pair: pair_path.clone(), view, missing: path },
+                        other => other,
+                    })?;
+                }
+            }
+            let depth_scale = match config.kind {
+                DatasetKind::BlendedMvs => {
+                    let first = pair.entries.first().ok_or_else(|| DataError::malformed(&pair_path, "no reference view"))?;
+                    blendedmvs::depth_scale(&layout.cam_path(&name, first.ref_view), &config.depth_range)?
+                }
+                _ => 1.0,
+            };
+            let scan = scans.len();
+            scans.push(ScanInfo { name, depth_scale });
+            for e in &pair.entries {
+                let sources = e.sources_without_self();
+                if sources.len() + 1 < config.views {
+                    skipped += layout.lights().len();
+                    continue;
+                }
+                for light in layout.lights() {
+                    entries.push(Entry { scan, ref_view: e.ref_view, sources: sources.clone(), light });
+                }
+            }
+        }
+        if entries.is_empty() {
+            return Err(DataError::Options(format!(
+                "{}: no reference view has the {} sources that views = {} needs",
+                config.root.display(),
+                config.views - 1,
+                config.views
+            )));
+        }
+        Ok(Self { config, layout, scans, entries, skipped, epoch: Arc::new(AtomicU64::new(0)) })
+    }
+
+    pub fn config(&self) -> &DatasetConfig {
+        &self.config
+    }
+
+    pub fn scans(&self) -> &[ScanInfo] {
+        &self.scans
+    }
+
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
+    }
+
+    /// References left out for having fewer than V − 1 sources.
+    pub fn skipped(&self) -> usize {
+        self.skipped
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// Sets the epoch that (with the seed and the index) seeds each sample's random draws, so that every epoch
+    /// sees new augmentations and the run stays reproducible. Shared by clones of the handle.
+    pub fn set_epoch(&self, epoch: u64) {
+        self.epoch.store(epoch, Ordering::Relaxed);
+    }
+
+    pub fn epoch(&self) -> u64 {
+        self.epoch.load(Ordering::Relaxed)
+    }
+
+    /// Loads sample `index` (see `load.rs`).
+    pub fn load(&self, index: usize) -> Result<MvsSample> {
+        let entry = self
+            .entries
+            .get(index)
+            .ok_or_else(|| DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len())))?;
+        load::load(self, entry, index)
+    }
+
+    /// Describes sample `index` from its files (for `trainer inspect`), checking every file it names.
+    pub fn describe(&self, index: usize) -> Result<SampleDescription> {
+        let entry = self
+            .entries
+            .get(index)
+            .ok_or_else(|| DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len())))?;
+        describe::describe(self, entry)
+    }
+}
+
+impl burn::data::dataset::Dataset<MvsSample> for MvsDataset {
+    fn get(&self, index: usize) -> std::result::Result<MvsSample, burn::data::dataset::DatasetError> {
+        self.load(index).map_err(burn::data::dataset::DatasetError::new)
+    }
+
+    fn len(&self) -> usize {
+        self.entries.len()
+    }
+}
+
+/// Sorts names like `scan2 < scan10` (by the trailing number when the prefixes agree).
+pub(crate) fn natural_sort(names: &mut [String]) {
+    fn key(s: &str) -> (String, u64, String) {
+        let digits = s.trim_start_matches(|c: char| !c.is_ascii_digit());
+        let prefix = &s[..s.len() - digits.len()];
+        let n: String = digits.chars().take_while(|c| c.is_ascii_digit()).collect();
+        (prefix.to_string(), n.parse().unwrap_or(0), s.to_string())
+    }
+    names.sort_by_cached_key(|s| key(s));
+}
+
+/// Sub-folders of `dir` for which `keep` holds, by natural order.
+pub(crate) fn subfolders(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<String>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
+    let mut out = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| DataError::io(dir, e))?;
+        let path = entry.path();
+        if path.is_dir() && keep(&path)
+            && let Some(name) = path.file_name().and_then(|n| n.to_str())
+        {
+            out.push(name.to_string());
+        }
+    }
+    natural_sort(&mut out);
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests;

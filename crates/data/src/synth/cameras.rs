@@ -1,0 +1,74 @@
+//! A DTU-like camera rig: views on rows of a spherical cap around the table, looking at its centre, ordered as a
+//! serpentine (row by row, alternating direction) so that neighbouring ids are neighbouring positions, as in DTU.
+//! Neighbours are about 8° apart, near MVSNet's preferred baseline angle θ₀ = 5°.
+
+use geometry::{Camera, look_at};
+use nalgebra::{Matrix3, Point3, Vector3};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+/// Azimuth and elevation step between neighbouring views, degrees.
+pub const STEP_DEG: f64 = 8.0;
+
+/// Unit direction from the scene centre at azimuth `az` (0 = the −y side) and elevation `el` (degrees).
+pub fn direction(az_deg: f64, el_deg: f64) -> Vector3<f64> {
+    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
+    Vector3::new(el.cos() * az.sin(), -el.cos() * az.cos(), el.sin())
+}
+
+/// (rows, views per row) for `views` cameras: about 2.5 times as wide as tall, like DTU's 49.
+pub fn grid(views: usize) -> (usize, usize) {
+    let rows = ((views as f64 / 2.5).sqrt().round() as usize).max(1);
+    (rows, views.div_ceil(rows))
+}
+
+/// `views` cameras at about `radius` from `target`, with intrinsics `k`; small jitter of position and aim.
+pub fn dtu_arc(views: usize, radius: f64, target: Point3<f64>, k: Matrix3<f64>, rng: &mut ChaCha8Rng) -> Vec<Camera> {
+    let (rows, per_row) = grid(views);
+    let az_span = STEP_DEG * (per_row - 1) as f64;
+    let el_span = STEP_DEG * (rows - 1) as f64;
+    let mut cams = Vec::with_capacity(views);
+    'rows: for r in 0..rows {
+        let el = 50.0 - el_span / 2.0 + STEP_DEG * r as f64;
+        for c in 0..per_row {
+            if cams.len() == views {
+                break 'rows;
+            }
+            let c = if r % 2 == 0 { c } else { per_row - 1 - c };
+            let az = -az_span / 2.0 + STEP_DEG * c as f64;
+            let jitter = |rng: &mut ChaCha8Rng, s: f64| rng.random_range(-s..s);
+            let dist = radius * (1.0 + jitter(rng, 0.03));
+            let eye = target + direction(az + jitter(rng, 0.5), el + jitter(rng, 0.5)) * dist;
+            let aim = target + Vector3::new(jitter(rng, 0.01), jitter(rng, 0.01), jitter(rng, 0.01)) * radius;
+            let e = look_at(&eye, &aim, &Vector3::z()).expect("elevations are below 90°: up is never the viewing direction");
+            cams.push(Camera::new(k, e).expect("look_at gives a rotation and K is non-singular"));
+        }
+    }
+    cams
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn rig_looks_at_the_target_and_neighbours_are_close() {
+        let k = Matrix3::new(300.0, 0.0, 79.5, 0.0, 300.0, 63.5, 0.0, 0.0, 1.0);
+        let target = Point3::new(0.0, 0.0, 30.0);
+        let cams = dtu_arc(49, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1));
+        assert_eq!(cams.len(), 49);
+        assert_eq!(grid(49), (4, 13));
+        for cam in &cams {
+            let (uv, z) = cam.project(&target).unwrap();
+            assert!((uv.x - 79.5).abs() < 8.0 && (uv.y - 63.5).abs() < 8.0, "{uv:?}");
+            assert!((600.0..700.0).contains(&z));
+        }
+        for w in cams.windows(2) {
+            let (a, b) = (w[0].center() - target, w[1].center() - target);
+            let angle = a.angle(&b).to_degrees();
+            assert!(angle < 12.0, "neighbouring ids are neighbouring positions: {angle}");
+        }
+        assert_eq!(dtu_arc(5, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1)).len(), 5);
+    }
+}

@@ -1,0 +1,93 @@
+//! Synthetic scenes: the project's offline ground truth. Analytic table-top scenes are ray-cast from a DTU-like
+//! rig into the *real* layouts (DTU training, the DTU-test scene layout, BlendedMVS), with exact z-depth, cams,
+//! a `pair.txt` by MVSNet's view-selection score and monocular priors with controlled errors, so that the loaders
+//! run the same code on synthetic and real data.
+
+pub mod cameras;
+pub mod pairs;
+pub mod priors;
+pub mod render;
+pub mod scene;
+pub mod texture;
+mod writer;
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+pub use priors::PriorErrors;
+pub use writer::generate;
+
+/// Which real layout to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SynthLayout {
+    /// DTU training: `Cameras/`, `Rectified/` (×0.5 and cropped), `Depths/`, `Depths_raw/` (original size).
+    #[serde(rename = "dtu")]
+    Dtu,
+    /// The DTU test / scene layout, with ground truth in `{scan}/depths/`.
+    #[serde(rename = "dtu-test")]
+    DtuTest,
+    /// BlendedMVS low-res, in arbitrary scene units.
+    #[serde(rename = "blendedmvs")]
+    BlendedMvs,
+}
+
+impl SynthLayout {
+    pub fn from_name(name: &str) -> Option<Self> {
+        Some(match name {
+            "dtu" => Self::Dtu,
+            "dtu-test" => Self::DtuTest,
+            "blendedmvs" => Self::BlendedMvs,
+            _ => return None,
+        })
+    }
+
+    /// The real data's stored image size [H, W]: DTU training crops 512×640, DTU test 1200×1600, BlendedMVS
+    /// low-res 576×768.
+    pub fn default_size(self) -> [usize; 2] {
+        match self {
+            Self::Dtu => [512, 640],
+            Self::DtuTest => [1200, 1600],
+            Self::BlendedMvs => [576, 768],
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthConfig {
+    pub layout: SynthLayout,
+    /// Number of scenes (scans).
+    pub scenes: usize,
+    /// Cameras per scene (DTU: 49).
+    pub views: usize,
+    /// Stored image size [H, W] (DTU training: the cropped `Rectified` size; multiples of 8).
+    pub size: [usize; 2],
+    pub seed: u64,
+    /// DTU training: lighting conditions rendered per view (real data: 7). Other layouts render one.
+    pub lights: usize,
+    /// Samples per pixel along each axis (anti-aliasing).
+    pub supersampling: usize,
+    pub prior_errors: PriorErrors,
+}
+
+impl SynthConfig {
+    pub fn new(layout: SynthLayout, scenes: usize, views: usize, size: [usize; 2], seed: u64) -> Self {
+        Self { layout, scenes, views, size, seed, lights: 7, supersampling: 2, prior_errors: PriorErrors::default() }
+    }
+}
+
+/// What `generate` wrote.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SynthSummary {
+    pub root: PathBuf,
+    pub scans: Vec<String>,
+    /// `{root}/scans.txt`, the list of every scan written.
+    pub list: PathBuf,
+    /// The depth range the cams carry, over all views (scene units).
+    pub depth_min: f64,
+    pub depth_max: f64,
+}
+
+/// File written next to the scenes with the configuration that produced them.
+pub const SYNTH_MANIFEST: &str = "synth.json";

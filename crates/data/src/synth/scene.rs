@@ -1,0 +1,296 @@
+//! Analytic scenes: a textured ground rectangle with boxes, spheres and slanted rectangles on it, in a DTU-like
+//! world (z up, millimetres times `unit`), lit by directional lights with Lambertian shading and hard shadows.
+
+use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+
+use super::texture::{Pattern, Texture};
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Shape {
+    /// A finite rectangle: centre, unit normal, unit in-plane axes and half extents along them.
+    Rect { centre: Point3<f64>, normal: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64>, half: [f64; 2] },
+    Sphere { centre: Point3<f64>, radius: f64 },
+    /// An oriented box: `rot`'s columns are its axes in the world, `half` its half sizes along them.
+    Cuboid { centre: Point3<f64>, rot: Matrix3<f64>, half: Vector3<f64> },
+}
+
+/// Smallest ray parameter accepted (world units), so a shadow ray does not hit its own surface.
+const T_MIN: f64 = 1e-6;
+
+impl Shape {
+    /// Nearest hit of the ray o + t·d with t > `t_min` (d need not be unit): t and the outward normal.
+    pub fn intersect(&self, o: &Point3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<(f64, Vector3<f64>)> {
+        match self {
+            Shape::Rect { centre, normal, u, v, half } => {
+                let denom = d.dot(normal);
+                if denom.abs() < 1e-12 {
+                    return None;
+                }
+                let t = (centre - o).dot(normal) / denom;
+                if t <= t_min {
+                    return None;
+                }
+                let q = o + d * t - centre;
+                (q.dot(u).abs() <= half[0] && q.dot(v).abs() <= half[1]).then_some((t, *normal))
+            }
+            Shape::Sphere { centre, radius } => {
+                let oc = o - centre;
+                let a = d.dot(d);
+                let b = oc.dot(d);
+                let c = oc.dot(&oc) - radius * radius;
+                let disc = b * b - a * c;
+                if disc < 0.0 {
+                    return None;
+                }
+                let s = disc.sqrt();
+                let t = [(-b - s) / a, (-b + s) / a].into_iter().find(|&t| t > t_min)?;
+                Some((t, (o + d * t - centre) / *radius))
+            }
+            Shape::Cuboid { centre, rot, half } => {
+                // Slabs in the box frame.
+                let ol = rot.transpose() * (o - centre);
+                let dl = rot.transpose() * d;
+                let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+                let (mut axis0, mut axis1) = (0usize, 0usize);
+                for a in 0..3 {
+                    if dl[a].abs() < 1e-15 {
+                        if ol[a].abs() > half[a] {
+                            return None;
+                        }
+                        continue;
+                    }
+                    let (mut ta, mut tb) = ((-half[a] - ol[a]) / dl[a], (half[a] - ol[a]) / dl[a]);
+                    if ta > tb {
+                        std::mem::swap(&mut ta, &mut tb);
+                    }
+                    if ta > t0 {
+                        t0 = ta;
+                        axis0 = a;
+                    }
+                    if tb < t1 {
+                        t1 = tb;
+                        axis1 = a;
+                    }
+                }
+                if t0 > t1 {
+                    return None;
+                }
+                let (t, axis) = if t0 > t_min { (t0, axis0) } else if t1 > t_min { (t1, axis1) } else { return None };
+                let p = ol + dl * t;
+                let mut n = Vector3::zeros();
+                n[axis] = p[axis].signum();
+                Some((t, rot * n))
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Object {
+    pub shape: Shape,
+    pub texture: Texture,
+}
+
+/// A ray's nearest hit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub t: f64,
+    /// Unit normal facing the ray's origin.
+    pub normal: Vector3<f64>,
+    pub object: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scene {
+    pub objects: Vec<Object>,
+    /// Length of one millimetre in scene units (BlendedMVS-like scenes use arbitrary units).
+    pub unit: f64,
+    /// Ambient fraction of the light.
+    pub ambient: f32,
+    /// Colour where no ray hits.
+    pub background: [f32; 3],
+}
+
+impl Scene {
+    pub fn trace(&self, o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
+        let mut best: Option<Hit> = None;
+        for (i, obj) in self.objects.iter().enumerate() {
+            if let Some((t, n)) = obj.shape.intersect(o, d, T_MIN * self.unit)
+                && best.is_none_or(|b| t < b.t)
+            {
+                let normal = if n.dot(d) > 0.0 { -n } else { n };
+                best = Some(Hit { t, normal, object: i });
+            }
+        }
+        best
+    }
+
+    /// True when something lies between `p` and the light in direction `to_light`.
+    pub fn shadowed(&self, p: &Point3<f64>, to_light: &Vector3<f64>) -> bool {
+        self.objects.iter().any(|obj| obj.shape.intersect(p, to_light, T_MIN * self.unit).is_some())
+    }
+
+    /// Lambertian colour at a hit for one light (unit direction towards the light).
+    pub fn shade(&self, p: &Point3<f64>, hit: &Hit, to_light: &Vector3<f64>) -> [f32; 3] {
+        let albedo = self.objects[hit.object].texture.albedo(p);
+        let lambert = hit.normal.dot(to_light).max(0.0) as f32;
+        let lit = if lambert > 0.0 && !self.shadowed(&(p + hit.normal * (1e-3 * self.unit)), to_light) { lambert } else { 0.0 };
+        let k = self.ambient + (1.0 - self.ambient) * lit;
+        albedo.map(|a| a * k)
+    }
+
+    /// A random DTU-like table-top scene around the origin. `fine` is the texture's finest detail in scene units
+    /// (about 1.5 pixels at the typical depth).
+    pub fn random(rng: &mut ChaCha8Rng, unit: f64, fine: f64) -> Self {
+        let mm = |v: f64| v * unit;
+        let mut objects = Vec::new();
+        let texture = |rng: &mut ChaCha8Rng, coarse_mm: f64| {
+            let pattern = [Pattern::Noise, Pattern::Checker, Pattern::Stripes][rng.random_range(0..3)];
+            let colour = |rng: &mut ChaCha8Rng| std::array::from_fn(|_| rng.random_range(0.15f32..0.85));
+            Texture { pattern, colour_a: colour(rng), colour_b: colour(rng), fine, coarse: mm(coarse_mm).max(4.0 * fine), seed: rng.random() }
+        };
+        let yaw = |rng: &mut ChaCha8Rng| Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU));
+
+        let ground_rot = yaw(rng);
+        objects.push(Object {
+            shape: Shape::Rect {
+                centre: Point3::origin(),
+                normal: Vector3::z(),
+                u: ground_rot * Vector3::x(),
+                v: ground_rot * Vector3::y(),
+                half: [mm(rng.random_range(260.0..320.0)), mm(rng.random_range(260.0..320.0))],
+            },
+            texture: texture(rng, 45.0),
+        });
+        // Footprints (x, y, radius) of what stands on the table, to keep objects apart.
+        let mut footprints: Vec<(f64, f64, f64)> = Vec::new();
+        let mut place = |rng: &mut ChaCha8Rng, radius: f64| -> Option<(f64, f64)> {
+            for _ in 0..50 {
+                let (r, phi) = (rng.random_range(0.0..110.0), rng.random_range(0.0..std::f64::consts::TAU));
+                let (x, y) = (r * phi.cos(), r * phi.sin());
+                if footprints.iter().all(|&(fx, fy, fr)| ((fx - x).powi(2) + (fy - y).powi(2)).sqrt() > 0.8 * (fr + radius)) {
+                    footprints.push((x, y, radius));
+                    return Some((x, y));
+                }
+            }
+            None
+        };
+        for _ in 0..rng.random_range(2..=4) {
+            let half: Vector3<f64> = Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0));
+            if let Some((x, y)) = place(rng, half.x.max(half.y) * 1.2) {
+                objects.push(Object {
+                    shape: Shape::Cuboid {
+                        centre: Point3::new(mm(x), mm(y), mm(half.z)),
+                        rot: *yaw(rng).matrix(),
+                        half: half * unit,
+                    },
+                    texture: texture(rng, 25.0),
+                });
+            }
+        }
+        for _ in 0..rng.random_range(1..=3) {
+            let radius = rng.random_range(18.0..45.0);
+            if let Some((x, y)) = place(rng, radius) {
+                let lift = if rng.random_bool(0.3) { rng.random_range(5.0..40.0) } else { 0.0 };
+                objects.push(Object {
+                    shape: Shape::Sphere { centre: Point3::new(mm(x), mm(y), mm(radius + lift)), radius: mm(radius) },
+                    texture: texture(rng, 20.0),
+                });
+            }
+        }
+        for _ in 0..rng.random_range(1..=2) {
+            let half: [f64; 2] = [rng.random_range(30.0..60.0), rng.random_range(20.0..45.0)];
+            if let Some((x, y)) = place(rng, half[0]) {
+                let rot = yaw(rng) * Rotation3::from_axis_angle(&Vector3::x_axis(), rng.random_range(25f64..65.0).to_radians());
+                let z = rng.random_range(30.0f64..80.0).max(half[1] + 5.0);
+                objects.push(Object {
+                    shape: Shape::Rect {
+                        centre: Point3::new(mm(x), mm(y), mm(z)),
+                        normal: rot * Vector3::z(),
+                        u: rot * Vector3::x(),
+                        v: rot * Vector3::y(),
+                        half: [mm(half[0]), mm(half[1])],
+                    },
+                    texture: texture(rng, 30.0),
+                });
+            }
+        }
+        Self { objects, unit, ambient: 0.35, background: [0.04, 0.04, 0.05] }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use rand::SeedableRng;
+
+    fn tex() -> Texture {
+        Texture { pattern: Pattern::Noise, colour_a: [0.5; 3], colour_b: [0.5; 3], fine: 1.0, coarse: 10.0, seed: 0 }
+    }
+
+    #[test]
+    fn shapes_intersect_where_expected() {
+        let o = Point3::new(0.0, 0.0, 10.0);
+        let d = Vector3::new(0.0, 0.0, -2.0); // not unit: t is in units of d
+        let sphere = Shape::Sphere { centre: Point3::origin(), radius: 2.0 };
+        let (t, n) = sphere.intersect(&o, &d, 0.0).unwrap();
+        assert_relative_eq!(t, 4.0, epsilon = 1e-12);
+        assert_relative_eq!(n, Vector3::z(), epsilon = 1e-12);
+        let rot = *Rotation3::from_axis_angle(&Vector3::z_axis(), 0.3).matrix();
+        let cuboid = Shape::Cuboid { centre: Point3::new(0.0, 0.0, 1.0), rot, half: Vector3::new(1.0, 1.0, 1.0) };
+        let (t, n) = cuboid.intersect(&o, &d, 0.0).unwrap();
+        assert_relative_eq!(t, 4.0, epsilon = 1e-12);
+        assert_relative_eq!(n, Vector3::z(), epsilon = 1e-12);
+        let rect = Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [1.0, 1.0] };
+        assert_relative_eq!(rect.intersect(&o, &d, 0.0).unwrap().0, 5.0, epsilon = 1e-12);
+        // Outside the rectangle's extent: no hit.
+        assert!(rect.intersect(&Point3::new(1.5, 0.0, 10.0), &d, 0.0).is_none());
+        // From inside a box the exit face is found.
+        // From inside a box the exit face is found: 1/cos(0.3) along x for a box turned by 0.3 rad.
+        let (t, _) = cuboid.intersect(&Point3::new(0.0, 0.0, 1.0), &Vector3::x(), 0.0).unwrap();
+        assert_relative_eq!(t, 1.0 / 0.3f64.cos(), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn nearest_object_wins_and_normals_face_the_ray() {
+        let scene = Scene {
+            objects: vec![
+                Object { shape: Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [9.0, 9.0] }, texture: tex() },
+                Object { shape: Shape::Sphere { centre: Point3::new(0.0, 0.0, 1.0), radius: 1.0 }, texture: tex() },
+            ],
+            unit: 1.0,
+            ambient: 0.2,
+            background: [0.0; 3],
+        };
+        let hit = scene.trace(&Point3::new(0.0, 0.0, 10.0), &-Vector3::z()).unwrap();
+        assert_eq!(hit.object, 1);
+        assert_relative_eq!(hit.t, 8.0, epsilon = 1e-12);
+        // The ground seen from below still gets a normal facing the viewer.
+        let below = scene.trace(&Point3::new(5.0, 5.0, -3.0), &Vector3::z()).unwrap();
+        assert_relative_eq!(below.normal, -Vector3::z());
+        // Under the sphere the ground is in shadow for a light straight above.
+        let ground = Hit { t: 0.0, normal: Vector3::z(), object: 0 };
+        let p = Point3::new(0.0, 0.0, 0.0);
+        let albedo = scene.objects[0].texture.albedo(&p)[0];
+        assert_relative_eq!(scene.shade(&p, &ground, &Vector3::z())[0], albedo * 0.2, epsilon = 1e-6);
+        let q = Point3::new(5.0, 5.0, 0.0);
+        let albedo = scene.objects[0].texture.albedo(&q)[0];
+        assert_relative_eq!(scene.shade(&q, &ground, &Vector3::z())[0], albedo, epsilon = 1e-6);
+        // A light at 60° from the normal gives ambient + (1 − ambient)·cos 60°.
+        let oblique = Vector3::new(3f64.sqrt() / 2.0, 0.0, 0.5);
+        assert_relative_eq!(scene.shade(&q, &ground, &oblique)[0], albedo * (0.2 + 0.8 * 0.5), epsilon = 1e-6);
+    }
+
+    #[test]
+    fn random_scenes_are_reproducible_and_populated() {
+        let a = Scene::random(&mut ChaCha8Rng::seed_from_u64(5), 1.0, 0.6);
+        let b = Scene::random(&mut ChaCha8Rng::seed_from_u64(5), 1.0, 0.6);
+        assert_eq!(a, b);
+        assert!(a.objects.len() >= 3, "ground plus objects");
+        let c = Scene::random(&mut ChaCha8Rng::seed_from_u64(6), 1.0, 0.6);
+        assert_ne!(a, c);
+    }
+}

@@ -1,0 +1,286 @@
+//! Writes synthetic scenes in the real layouts (see `datasets/`), with the real geometric relations:
+//!
+//! - `dtu`: the rig is rendered at an "original" resolution 2·(W + 2·mw) × 2·(H + 2·mh) (1600×1200 for a
+//!   640×512 crop: mw = W/8, mh = 44·H/512) into `Depths_raw`; images are rendered at ×0.5 and cropped by
+//!   (mw, mh) into `Rectified` (7 lights); `Cameras/train` holds K at 1/4 of the crop, `Cameras/` at the
+//!   original size; `Depths/` the 1/4 ground truth. All scans share the rig and `Cameras/pair.txt`, as in DTU.
+//!   Depth lines are (min, interval) with interval = range / (192 · 1.06), the loader's defaults.
+//! - `dtu-test`: `scan{N}/{images,cams,depths}` and `scan{N}/pair.txt` at the full image size.
+//! - `blendedmvs`: `{PID}/{blended_images,cams,rendered_depth_maps}`, a random scene unit per scan and
+//!   four-value depth lines (min, interval, 128, max) per view.
+//!
+//! Every layout also gets priors at `mono_priors/{scan}/{id:08}.pfm` over the stored image, `scans.txt` and
+//! `synth.json` (the configuration). Same seed, same files.
+
+use std::path::Path;
+
+use geometry::Camera;
+use nalgebra::{Matrix3, Point3, Vector3};
+use rand::RngExt;
+use rayon::prelude::*;
+
+use super::{SYNTH_MANIFEST, SynthConfig, SynthLayout, SynthSummary, cameras, pairs, priors, render, scene::Scene};
+use crate::augment::sample_rng;
+use crate::datasets::mono_prior_path;
+use crate::error::{DataError, Result, write_bytes};
+use crate::formats::cam::{self, CamFile};
+use crate::formats::{image, lists, pair, pfm};
+use crate::raster::{DepthMap, PixelMap};
+
+/// Hypotheses and interval scale that the (min, interval) lines are written for (the loader's defaults).
+const DTU_NDEPTHS: f64 = 192.0;
+const DTU_INTERVAL_SCALE: f64 = 1.06;
+const BMVS_NDEPTHS: f64 = 128.0;
+/// Focal length over image width: DTU's 2892 px at 1600; wider for the BlendedMVS-like scenes.
+const DTU_F_OVER_W: f64 = 1.81;
+const BMVS_F_OVER_W: f64 = 1.2;
+/// Half-width (mm) of the table area that fills the image at the rig distance.
+const FRAMED_HALF_MM: f64 = 180.0;
+/// The rig aims this high above the table (mm).
+const TARGET_Z_MM: f64 = 30.0;
+/// Sources per reference in the pair files.
+const MAX_SOURCES: usize = 10;
+/// Depth samples per view for the view-selection score.
+const SCORE_POINTS: usize = 400;
+
+fn intrinsics(f: f64, w: usize, h: usize) -> Matrix3<f64> {
+    Matrix3::new(f, 0.0, (w as f64 - 1.0) / 2.0, 0.0, f, (h as f64 - 1.0) / 2.0, 0.0, 0.0, 1.0)
+}
+
+/// Directions towards the lights: one (for single-light layouts) or `n` spread over 120° of azimuth like DTU's
+/// LED positions.
+fn light_dirs(n: usize) -> Vec<Vector3<f64>> {
+    if n <= 1 {
+        return vec![cameras::direction(25.0, 60.0)];
+    }
+    (0..n).map(|k| cameras::direction(-60.0 + 120.0 * k as f64 / (n - 1) as f64, 55.0)).collect()
+}
+
+fn cam_file(cam: &Camera, depth_line: Vec<f64>) -> CamFile {
+    CamFile { extrinsics: cam.extrinsics, intrinsics: cam.intrinsics, depth_line }
+}
+
+/// Valid depth range of a map, `None` when it has no valid pixel.
+fn range_of(depth: &DepthMap) -> Option<(f64, f64)> {
+    let valid = depth.data.iter().copied().filter(|d| *d > 0.0);
+    let (lo, hi) = valid.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(d), hi.max(d)));
+    (hi > 0.0).then_some((lo as f64, hi as f64))
+}
+
+fn merge(a: Option<(f64, f64)>, b: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    match (a, b) {
+        (Some(a), Some(b)) => Some((a.0.min(b.0), a.1.max(b.1))),
+        (a, None) => a,
+        (None, b) => b,
+    }
+}
+
+/// Range with a 5% margin on each side.
+fn padded((lo, hi): (f64, f64)) -> (f64, f64) {
+    (lo * 0.95, hi * 1.05)
+}
+
+/// Generates the scenes of `cfg` under `out`.
+pub fn generate(cfg: &SynthConfig, out: &Path) -> Result<SynthSummary> {
+    let [h, w] = cfg.size;
+    if cfg.scenes == 0 || cfg.views < 2 {
+        return Err(DataError::Options(format!("synth needs at least 1 scene and 2 views (got {} and {})", cfg.scenes, cfg.views)));
+    }
+    if h < 16 || w < 16 || h % 8 != 0 || w % 8 != 0 {
+        return Err(DataError::Options(format!("synth size {h}×{w} must be multiples of 8, at least 16")));
+    }
+    if !(1..=4).contains(&cfg.supersampling) || !(1..=7).contains(&cfg.lights) {
+        return Err(DataError::Options("supersampling must be 1 … 4 and lights 1 … 7".into()));
+    }
+    std::fs::create_dir_all(out).map_err(|e| DataError::io(out, e))?;
+    let (scans, range) = match cfg.layout {
+        SynthLayout::Dtu => write_dtu(cfg, out)?,
+        SynthLayout::DtuTest => write_scene_layout(cfg, out)?,
+        SynthLayout::BlendedMvs => write_blendedmvs(cfg, out)?,
+    };
+    let list = out.join("scans.txt");
+    lists::write(&list, &scans)?;
+    let manifest = serde_json::to_string_pretty(cfg).map_err(|e| DataError::malformed(&out.join(SYNTH_MANIFEST), e.to_string()))?;
+    write_bytes(&out.join(SYNTH_MANIFEST), manifest.as_bytes())?;
+    Ok(SynthSummary { root: out.to_path_buf(), scans, list, depth_min: range.0, depth_max: range.1 })
+}
+
+fn no_depth(what: &str) -> DataError {
+    DataError::Options(format!("synthetic {what}: no view sees the scene (the rig misses the table)"))
+}
+
+fn write_dtu(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+    let [h, w] = cfg.size;
+    let (mw, mh) = ((w as f64 / 8.0).round() as usize, (h as f64 * 44.0 / 512.0).round() as usize);
+    let (half_w, half_h) = (w + 2 * mw, h + 2 * mh);
+    let (raw_w, raw_h) = (2 * half_w, 2 * half_h);
+    let f_half = DTU_F_OVER_W * half_w as f64;
+    let radius = 2.0 * FRAMED_HALF_MM * DTU_F_OVER_W;
+    let raw_cams = cameras::dtu_arc(
+        cfg.views,
+        radius,
+        Point3::new(0.0, 0.0, TARGET_Z_MM),
+        intrinsics(2.0 * f_half, raw_w, raw_h),
+        &mut sample_rng(cfg.seed, 0, 0),
+    );
+    let to_crop = PixelMap::resize(0.5, 0.5).then(PixelMap::crop(mw as f64, mh as f64));
+    let crop_cams: Vec<Camera> = raw_cams.iter().map(|c| to_crop.camera(c)).collect();
+    let train_cams: Vec<Camera> = crop_cams.iter().map(|c| c.scaled(0.25, 0.25)).collect();
+    let lights = light_dirs(cfg.lights);
+    let fine = 1.5 * radius / f_half;
+    let n = cfg.views;
+    let mut scores = vec![vec![0.0; n]; n];
+    let mut range = None;
+    let mut scans = Vec::new();
+    for s in 0..cfg.scenes {
+        let name = format!("scan{}", s + 1);
+        let scene = Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, fine);
+        let views: Vec<(DepthMap, Option<(f64, f64)>)> = (0..n)
+            .into_par_iter()
+            .map(|v| -> Result<_> {
+                let raw = render::render_depth(&scene, &raw_cams[v], raw_w, raw_h);
+                let raw_dir = out.join("Depths_raw").join(&name);
+                pfm::write_depth(&raw_dir.join(format!("depth_map_{v:04}.pfm")), &raw)?;
+                image::write_mask(&raw_dir.join(format!("depth_visual_{v:04}.png")), &raw.valid_mask())?;
+                // Exactly what the loader derives: ×0.5 nearest, then the images' crop.
+                let gt = raw.downsample_nearest(2).crop(mw, mh, w, h);
+                let low = gt.downsample_nearest(4);
+                pfm::write_depth(&out.join("Depths").join(format!("{name}_train")).join(format!("depth_map_{v:04}.pfm")), &low)?;
+                let images = render::render_images(&scene, &crop_cams[v], w, h, &lights, cfg.supersampling);
+                for (l, img) in images.iter().enumerate() {
+                    let p = out.join("Rectified").join(format!("{name}_train")).join(format!("rect_{:03}_{l}_r5000.png", v + 1));
+                    image::write_rgb(&p, img)?;
+                }
+                let prior = priors::make_prior(&gt, &cfg.prior_errors, &mut sample_rng(cfg.seed, 2 + s as u64, v));
+                pfm::write_depth(&mono_prior_path(out, &name, v), &prior)?;
+                Ok((low, range_of(&gt)))
+            })
+            .collect::<Result<_>>()?;
+        let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
+        range = ranges.into_iter().fold(range, merge);
+        let sc = pairs::pair_scores(&train_cams, &lows, SCORE_POINTS);
+        for i in 0..n {
+            for j in 0..n {
+                scores[i][j] += sc[i][j];
+            }
+        }
+        scans.push(name);
+    }
+    let (lo, hi) = padded(range.ok_or_else(|| no_depth("DTU"))?);
+    let interval = (hi - lo) / (DTU_NDEPTHS * DTU_INTERVAL_SCALE);
+    for v in 0..n {
+        cam::write(&out.join("Cameras/train").join(format!("{v:08}_cam.txt")), &cam_file(&train_cams[v], vec![lo, interval]))?;
+        cam::write(&out.join("Cameras").join(format!("{v:08}_cam.txt")), &cam_file(&raw_cams[v], vec![lo, interval]))?;
+    }
+    pair::write(&out.join("Cameras/pair.txt"), &pairs::pair_file(&scores, MAX_SOURCES))?;
+    Ok((scans, (lo, hi)))
+}
+
+/// Renders one scene in the scene layout's per-view files; returns low-resolution depths for the pair scores
+/// (nearest ×1/q with the cameras scaled by 1/q) and each view's range.
+#[allow(clippy::too_many_arguments)]
+fn render_views(
+    cfg: &SynthConfig,
+    scene: &Scene,
+    cams: &[Camera],
+    image_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
+    depth_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
+    prior_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
+    prior_stream: u64,
+    q: usize,
+) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
+    let [h, w] = cfg.size;
+    let lights = light_dirs(1);
+    (0..cams.len())
+        .into_par_iter()
+        .map(|v| -> Result<_> {
+            let depth = render::render_depth(scene, &cams[v], w, h);
+            pfm::write_depth(&depth_path(v), &depth)?;
+            let img = render::render_images(scene, &cams[v], w, h, &lights, cfg.supersampling).remove(0);
+            image::write_rgb(&image_path(v), &img)?;
+            let prior = priors::make_prior(&depth, &cfg.prior_errors, &mut sample_rng(cfg.seed, prior_stream, v));
+            pfm::write_depth(&prior_path(v), &prior)?;
+            Ok((depth.downsample_nearest(q), range_of(&depth)))
+        })
+        .collect()
+}
+
+fn score_factor(w: usize) -> usize {
+    (w / 160).max(1)
+}
+
+fn write_scene_layout(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+    let [h, w] = cfg.size;
+    let f = DTU_F_OVER_W * w as f64;
+    let radius = 2.0 * FRAMED_HALF_MM * DTU_F_OVER_W;
+    let cams = cameras::dtu_arc(cfg.views, radius, Point3::new(0.0, 0.0, TARGET_Z_MM), intrinsics(f, w, h), &mut sample_rng(cfg.seed, 0, 0));
+    let q = score_factor(w);
+    let low_cams: Vec<Camera> = cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
+    let mut all = None;
+    let mut scans = Vec::new();
+    for s in 0..cfg.scenes {
+        let name = format!("scan{}", s + 1);
+        let dir = out.join(&name);
+        let scene = Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, 1.5 * radius / f);
+        let views = render_views(
+            cfg,
+            &scene,
+            &cams,
+            &|v| dir.join("images").join(format!("{v:08}.jpg")),
+            &|v| dir.join("depths").join(format!("{v:08}.pfm")),
+            &|v| mono_prior_path(out, &name, v),
+            2 + s as u64,
+            q,
+        )?;
+        let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
+        let (lo, hi) = padded(ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?);
+        all = merge(all, Some((lo, hi)));
+        let interval = (hi - lo) / (DTU_NDEPTHS * DTU_INTERVAL_SCALE);
+        for (v, c) in cams.iter().enumerate() {
+            cam::write(&dir.join("cams").join(format!("{v:08}_cam.txt")), &cam_file(c, vec![lo, interval]))?;
+        }
+        pair::write(&dir.join("pair.txt"), &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES))?;
+        scans.push(name);
+    }
+    Ok((scans, all.ok_or_else(|| no_depth("dtu-test"))?))
+}
+
+fn write_blendedmvs(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+    let [h, w] = cfg.size;
+    let f = BMVS_F_OVER_W * w as f64;
+    let q = score_factor(w);
+    let mut all = None;
+    let mut scans = Vec::new();
+    for s in 0..cfg.scenes {
+        let mut rng = sample_rng(cfg.seed, 1, s);
+        // BlendedMVS scenes come in arbitrary units: 1 mm is `unit` scene units, log-uniform in [0.001, 1].
+        let unit = 10f64.powf(rng.random_range(-3.0..0.0));
+        let pid: String = (0..24).map(|_| char::from_digit(rng.random_range(0..16), 16).unwrap_or('0')).collect();
+        let radius = 2.0 * FRAMED_HALF_MM * BMVS_F_OVER_W * unit * rng.random_range(0.9..1.1);
+        let cams = cameras::dtu_arc(cfg.views, radius, Point3::new(0.0, 0.0, TARGET_Z_MM * unit), intrinsics(f, w, h), &mut rng);
+        let scene = Scene::random(&mut rng, unit, 1.5 * radius / f);
+        let dir = out.join(&pid);
+        let views = render_views(
+            cfg,
+            &scene,
+            &cams,
+            &|v| dir.join("blended_images").join(format!("{v:08}.jpg")),
+            &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
+            &|v| mono_prior_path(out, &pid, v),
+            2 + s as u64,
+            q,
+        )?;
+        let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
+        let scene_range = ranges.iter().copied().fold(None, merge).ok_or_else(|| no_depth(&pid))?;
+        for (v, c) in cams.iter().enumerate() {
+            let (lo, hi) = padded(ranges[v].unwrap_or(scene_range));
+            let line = vec![lo, (hi - lo) / BMVS_NDEPTHS, BMVS_NDEPTHS, hi];
+            cam::write(&dir.join("cams").join(format!("{v:08}_cam.txt")), &cam_file(c, line))?;
+            all = merge(all, Some((lo, hi)));
+        }
+        let low_cams: Vec<Camera> = cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
+        pair::write(&dir.join("cams/pair.txt"), &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES))?;
+        scans.push(pid);
+    }
+    Ok((scans, all.ok_or_else(|| no_depth("blendedmvs"))?))
+}
