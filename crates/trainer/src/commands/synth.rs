@@ -1,0 +1,88 @@
+//! `trainer synth`: writes synthetic scenes with exact ground truth in a real dataset layout (`data::synth`).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate};
+
+#[derive(Args, Debug)]
+pub struct SynthArgs {
+    /// Layout to write: `dtu` (training layout with Depths_raw), `dtu-test` (scene layout), `blendedmvs`.
+    #[arg(long, value_parser = parse_layout)]
+    pub layout: SynthLayout,
+    /// Output folder (created; existing files are overwritten).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of scenes.
+    #[arg(long, default_value_t = 1)]
+    pub scenes: usize,
+    /// Cameras per scene (DTU has 49).
+    #[arg(long, default_value_t = 49)]
+    pub views: usize,
+    /// Stored image size HxW, multiples of 8 (default: the real data's, dtu 512x640, dtu-test 1200x1600,
+    /// blendedmvs 576x768; for `dtu` this is the cropped `Rectified` size).
+    #[arg(long, value_parser = parse_size)]
+    pub size: Option<[usize; 2]>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Lighting conditions per view in the `dtu` layout (1 … 7).
+    #[arg(long, default_value_t = 7)]
+    pub lights: usize,
+    /// Samples per pixel along each axis (anti-aliasing, 1 … 4).
+    #[arg(long, default_value_t = 2)]
+    pub supersampling: usize,
+    /// Write error-free monocular priors (the priors equal the ground truth).
+    #[arg(long)]
+    pub exact_priors: bool,
+}
+
+fn parse_layout(s: &str) -> Result<SynthLayout, String> {
+    SynthLayout::from_name(s).ok_or_else(|| format!("unknown layout {s:?}: use dtu, dtu-test or blendedmvs"))
+}
+
+/// `HxW` (also `H×W`) → [H, W].
+pub fn parse_size(s: &str) -> Result<[usize; 2], String> {
+    let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| format!("size {s:?} is not HxW (e.g. 128x160)"))?;
+    let num = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("size {s:?}: {v:?} is not a whole number"));
+    Ok([num(h)?, num(w)?])
+}
+
+pub fn run(args: SynthArgs) -> Result<()> {
+    let size = args.size.unwrap_or(args.layout.default_size());
+    let mut cfg = SynthConfig::new(args.layout, args.scenes, args.views, size, args.seed);
+    cfg.lights = args.lights;
+    cfg.supersampling = args.supersampling;
+    if args.exact_priors {
+        cfg.prior_errors = PriorErrors::exact();
+    }
+    let start = Instant::now();
+    let summary = generate(&cfg, &args.out).with_context(|| format!("synth: writing into {}", args.out.display()))?;
+    println!(
+        "wrote {} scene(s) × {} views at {}x{} in {:.1} s to {} (list {}, depth range {:.4} … {:.4})",
+        summary.scans.len(),
+        cfg.views,
+        size[0],
+        size[1],
+        start.elapsed().as_secs_f64(),
+        summary.root.display(),
+        summary.list.display(),
+        summary.depth_min,
+        summary.depth_max
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sizes_parse_and_bad_sizes_explain() {
+        assert_eq!(parse_size("128x160"), Ok([128, 160]));
+        assert_eq!(parse_size("64×80"), Ok([64, 80]));
+        assert!(parse_size("128").unwrap_err().contains("HxW"));
+        assert!(parse_size("ax8").unwrap_err().contains("\"a\""));
+    }
+}
