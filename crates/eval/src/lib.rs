@@ -1,3 +1,13 @@
 //! Inference, fusion and evaluation, and the `m2depth` command.
 
 pub mod backend;
+pub mod error;
+pub mod fusion;
+pub mod kdtree;
+pub mod mat;
+pub mod metrics;
+pub mod ply;
+pub mod predictions;
+pub mod report;
+
+pub use error::EvalError;

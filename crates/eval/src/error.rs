@@ -1,0 +1,50 @@
+//! The one error type of the `eval` library. Messages name the file and the field at fault.
+
+use std::path::PathBuf;
+
+/// Errors of inference, fusion, metrics and the file formats this crate reads (PLY, MATLAB v5).
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+
+    #[error("{path}: PLY header: {reason}")]
+    PlyHeader { path: PathBuf, reason: String },
+
+    #[error("{path}: PLY data: {reason}")]
+    PlyData { path: PathBuf, reason: String },
+
+    #[error("{path}: MATLAB file header: {reason}")]
+    MatHeader { path: PathBuf, reason: String },
+
+    #[error("{path}: MATLAB variable `{name}`: {reason}")]
+    MatVariable { path: PathBuf, name: String, reason: String },
+
+    #[error("{path}: {reason}")]
+    Json { path: PathBuf, reason: String },
+
+    /// A dataset file (PFM, cam, pair, image, list) could not be read.
+    #[error(transparent)]
+    Data(#[from] data::DataError),
+
+    /// A tensor could not be read back to the host.
+    #[error("reading {what} back from the device: {reason}")]
+    Readback { what: String, reason: String },
+
+    /// Inputs that disagree with each other (sizes, counts, missing views).
+    #[error("{what}: {reason}")]
+    Invalid { what: String, reason: String },
+
+}
+
+impl EvalError {
+    /// Wraps an I/O error with the path it happened on.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        EvalError::Io { path: path.into(), source }
+    }
+
+    /// An inconsistency between inputs, described by what is wrong and why.
+    pub fn invalid(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        EvalError::Invalid { what: what.into(), reason: reason.into() }
+    }
+}
