@@ -1,0 +1,230 @@
+//! Cost-Crafter: prior depth-guided cost volume refinement at stage 1 (paper §III-A, Fig. 4; spec §5).
+//!
+//! CV_multi (the stage-1 trunk's CV_reg) and CV_mono (the prior as a soft one-hot over the hypotheses) are
+//! projected by separate 3D convolutions and fused; the fused volume attends to M depth-bin tokens and back;
+//! a 1×1×1 conv → 3D LayerNorm → 1×1×1 conv head gives the logits of the refined probability volume.
+//!
+//! The ablation rows of the paper's Table V: `mono_volume` (MV) and `bin_attention` (BM) switch the two halves.
+//! Row A (neither) is the cascade without a Cost-Crafter at all; B = MV only, C = BM only, D = both.
+
+pub mod bin_attention;
+pub mod mono_volume;
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::{Conv3d, Conv3dConfig};
+use burn::nn::{LayerNorm, LayerNormConfig, PaddingConfig3d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
+pub use mono_volume::{bin_mask, mono_cost_volume};
+
+/// Configuration of [`CostCrafter`].
+#[derive(Config, Debug)]
+pub struct CostCrafterConfig {
+    /// C: channels of CV_multi = CV_reg, and of every Cost-Crafter feature volume.
+    #[config(default = 8)]
+    pub channels: usize,
+    /// M: number of depth bins of the mask M_bin, uniform in depth over D_mono's range in the image.
+    #[config(default = 10)]
+    pub num_bins: usize,
+    /// MV: fuse CV_mono with CV_multi (ablation rows B, D). Off: F is the projected CV_multi alone.
+    #[config(default = true)]
+    pub mono_volume: bool,
+    /// BM: depth-bin tokenisation and the pixel ↔ bin attention (ablation rows C, D). Off: F_fused → head.
+    #[config(default = true)]
+    pub bin_attention: bool,
+    /// σ of CV_mono's Gaussian as a multiple of the mean adjacent hypothesis interval (spec: half).
+    #[config(default = 0.5)]
+    pub sigma_scale: f64,
+    /// Form of the ordinal bias (spec §5 [choice]).
+    #[config(default = "OrdinalBias::Quadratic")]
+    pub ordinal_bias: OrdinalBias,
+    /// Form of the bin → pixel broadcast (spec §5 [choice]).
+    #[config(default = "Broadcast::Renormalised")]
+    pub broadcast: Broadcast,
+    /// Initial ordinal-bias strength μ = softplus(ρ).
+    #[config(default = 0.1)]
+    pub mu_init: f64,
+    /// One LP_Q/LP_K/LP_V set for both attention passes (the paper's "shared cross-attention").
+    #[config(default = true)]
+    pub shared_projections: bool,
+    /// Kernel of the projection and fusion 3D convolutions (odd; same padding).
+    #[config(default = 3)]
+    pub kernel_size: usize,
+}
+
+/// The Cost-Crafter module (spec §5).
+#[derive(Module, Debug)]
+pub struct CostCrafter {
+    /// CV_multi → F_multi (then ReLU), weight `[C, C, k, k, k]`.
+    pub multi_projection: Conv3d,
+    /// CV_mono → F_mono (then ReLU), weight `[C, 1, k, k, k]`; MV only.
+    pub mono_projection: Option<Conv3d>,
+    /// [F_multi, F_mono] → F_fused, weight `[C, 2C, k, k, k]`; MV only.
+    pub fusion: Option<Conv3d>,
+    /// Depth-bin tokenisation and the two attention passes; BM only.
+    pub bin_attention: Option<BinAttention>,
+    /// Head 1×1×1 conv, weight `[C, C, 1, 1, 1]`.
+    pub head_in: Conv3d,
+    /// Head 3D LayerNorm over the C channels.
+    pub head_norm: LayerNorm,
+    /// Head 1×1×1 conv to the logits, weight `[1, C, 1, 1, 1]`.
+    pub head_out: Conv3d,
+    #[module(skip)]
+    num_bins: usize,
+    #[module(skip)]
+    sigma_scale: f64,
+}
+
+impl CostCrafterConfig {
+    /// A [`CostCrafter`] with the enabled halves.
+    pub fn init(&self, device: &Device) -> CostCrafter {
+        let c = self.channels;
+        let k = self.kernel_size;
+        let conv = |c_in: usize, c_out: usize, k: usize| {
+            Conv3dConfig::new([c_in, c_out], [k, k, k])
+                .with_padding(PaddingConfig3d::Explicit(k / 2, k / 2, k / 2))
+                .init(device)
+        };
+        CostCrafter {
+            multi_projection: conv(c, c, k),
+            mono_projection: self.mono_volume.then(|| conv(1, c, k)),
+            fusion: self.mono_volume.then(|| conv(2 * c, c, k)),
+            bin_attention: self.bin_attention.then(|| {
+                BinAttentionConfig::new(c)
+                    .with_ordinal_bias(self.ordinal_bias)
+                    .with_broadcast(self.broadcast)
+                    .with_mu_init(self.mu_init)
+                    .with_shared_projections(self.shared_projections)
+                    .init(device)
+            }),
+            head_in: conv(c, c, 1),
+            head_norm: LayerNormConfig::new(c).init(device),
+            head_out: conv(c, 1, 1),
+            num_bins: self.num_bins,
+            sigma_scale: self.sigma_scale,
+        }
+    }
+}
+
+impl CostCrafter {
+    /// Refined stage-1 logits (softmax over D gives PV).
+    ///
+    /// `cv_reg [B, C, D, H1, W1]` (CV_multi), `hypotheses [B, D, H1, W1]`, `d_mono [B, H1, W1]` (depth units)
+    /// -> `[B, D, H1, W1]`.
+    pub fn forward(&self, cv_reg: Tensor<5>, hypotheses: Tensor<4>, d_mono: Tensor<3>) -> Tensor<4> {
+        let [b, c, d, h, w] = cv_reg.dims();
+        let f_multi = relu(self.multi_projection.forward(cv_reg));
+        let fused = match (&self.mono_projection, &self.fusion) {
+            (Some(mono_projection), Some(fusion)) => {
+                let cv_mono = mono_cost_volume(hypotheses, d_mono.clone(), self.sigma_scale);
+                let f_mono = relu(mono_projection.forward(cv_mono));
+                fusion.forward(Tensor::cat(vec![f_multi, f_mono], 1))
+            }
+            _ => f_multi,
+        };
+        let refined = match &self.bin_attention {
+            Some(attention) => {
+                // F_flatten [B, S, C] with S = D·H1·W1 (D outermost); M_flatten = the bin mask replicated along D.
+                let flat = fused.permute([0, 2, 3, 4, 1]).reshape([b, d * h * w, c]);
+                let bins =
+                    bin_mask(d_mono, self.num_bins).unsqueeze_dim::<4>(1).repeat_dim(1, d).reshape([b, d * h * w]);
+                attention.forward(flat, bins, self.num_bins).reshape([b, d, h, w, c]).permute([0, 4, 1, 2, 3])
+            }
+            None => fused,
+        };
+        // Head: 1×1×1 conv → LayerNorm over channels (channels last) → 1×1×1 conv to one channel.
+        let x = self.head_in.forward(refined).permute([0, 2, 3, 4, 1]);
+        let x = self.head_norm.forward(x).permute([0, 4, 1, 2, 3]);
+        self.head_out.forward(x).reshape([b, d, h, w])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_support::{Rng, assert_all_parameters_learn, devices, to_vec};
+    use burn::tensor::TensorData;
+
+    /// A tiny stage-1 input: B = 2, C = 4, D = 6, 4 × 5, hypotheses uniform in inverse depth on [400, 900],
+    /// a prior spread over the range.
+    fn inputs(device: &Device) -> (Tensor<5>, Tensor<4>, Tensor<3>) {
+        let (b, c, d, h, w) = (2, 4, 6, 4, 5);
+        let mut rng = Rng::new(5);
+        let cv = rng.tensor([b, c, d, h, w], -1.0, 1.0, device);
+        let inv: Vec<f32> =
+            (0..d).map(|i| 1.0 / 900.0 + (1.0 / 400.0 - 1.0 / 900.0) * i as f32 / (d - 1) as f32).collect();
+        let hyp: Vec<f32> =
+            (0..b).flat_map(|_| inv.iter().rev().flat_map(|x| vec![1.0 / x; h * w]).collect::<Vec<_>>()).collect();
+        let hyp = Tensor::from_data(TensorData::new(hyp, [b, d, h, w]), device);
+        let mono = rng.tensor([b, h, w], 420.0, 880.0, device);
+        (cv, hyp, mono)
+    }
+
+    fn rows() -> Vec<(&'static str, bool, bool)> {
+        vec![("B (MV only)", true, false), ("C (BM only)", false, true), ("D (MV + BM)", true, true)]
+    }
+
+    #[test]
+    fn logits_have_the_volume_shape_under_every_row() {
+        for device in devices() {
+            let (cv, hyp, mono) = inputs(&device);
+            for (row, mv, bm) in rows() {
+                let cc =
+                    CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
+                let logits = cc.forward(cv.clone(), hyp.clone(), mono.clone());
+                assert_eq!(logits.dims(), [2, 6, 4, 5], "row {row}");
+                assert!(to_vec(&logits).iter().all(|v| v.is_finite()), "row {row}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_prior_changes_the_logits_only_through_the_enabled_halves() {
+        let device = Device::flex();
+        let (cv, hyp, mono) = inputs(&device);
+        let other_mono = mono.clone().flip([2]);
+        for (row, mv, bm) in rows() {
+            let cc =
+                CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
+            let a = to_vec(&cc.forward(cv.clone(), hyp.clone(), mono.clone()));
+            let b = to_vec(&cc.forward(cv.clone(), hyp.clone(), other_mono.clone()));
+            let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+            assert!(diff > 1e-4, "row {row}: the prior has no effect ({diff})");
+        }
+    }
+
+    #[test]
+    fn every_parameter_gets_a_gradient_under_every_row_and_form() {
+        for device in devices() {
+            let device = device.autodiff();
+            let (cv, hyp, mono) = inputs(&device);
+            let target = Rng::new(9).tensor([2, 6, 4, 5], 0.0, 1.0, &device);
+            for (row, mv, bm) in rows() {
+                for (bias, broadcast, shared) in [
+                    (OrdinalBias::Quadratic, Broadcast::Renormalised, true),
+                    (OrdinalBias::Product, Broadcast::Literal, false),
+                ] {
+                    let cc = CostCrafterConfig::new()
+                        .with_channels(4)
+                        .with_mono_volume(mv)
+                        .with_bin_attention(bm)
+                        .with_ordinal_bias(bias)
+                        .with_broadcast(broadcast)
+                        .with_shared_projections(shared)
+                        .init(&device);
+                    let logits = cc.forward(cv.clone(), hyp.clone(), mono.clone());
+                    let loss = (burn::tensor::activation::softmax(logits, 1) - target.clone()).abs().mean();
+                    let grads = loss.backward();
+                    assert_all_parameters_learn(
+                        &cc,
+                        &grads,
+                        &format!("row {row}, {bias:?}/{broadcast:?}/shared {shared}"),
+                    );
+                }
+            }
+        }
+    }
+}

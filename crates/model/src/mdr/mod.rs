@@ -1,0 +1,228 @@
+//! Mutual Depth Refinement (paper §III-B, Fig. 5; spec §6), run at every cascade stage.
+//!
+//! Two ConvGRU branches update each other's depth K times: MVS-GA moves D^mono toward the multi-view geometry,
+//! Mono-GR moves D^mvs toward the aligned monocular structure; a persistent EMA confidence gates the discrepancy
+//! and anchors confident MVS pixels. Inside, depths are normalised by the sample's global range.
+
+pub mod conv_gru;
+pub mod encoders;
+pub mod mono_guided_refinement;
+pub mod mvs_guided_alignment;
+pub mod scale_shift;
+
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::activation::{sigmoid, tanh};
+use burn::tensor::{Device, Tensor};
+
+use crate::outputs::MdrTrace;
+use encoders::{TwoLayerCnn, head};
+use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
+use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
+use scale_shift::align_inverse_scale_shift;
+
+/// How D_0^mono is made from the incoming prior (spec §6 init [choice]).
+#[derive(Config, Debug, PartialEq, Copy)]
+pub enum MonoInit {
+    /// A global least-squares scale–shift in inverse depth fitted to D_0^mvs on the most confident pixels.
+    ScaleShift,
+    /// The incoming prior as it is.
+    Identity,
+}
+
+/// Configuration of one stage's [`Mdr`].
+#[derive(Config, Debug)]
+pub struct MdrConfig {
+    /// G_l: correlation groups of CV_raw.
+    pub groups: usize,
+    /// D_l: hypotheses of the stage.
+    pub hypotheses: usize,
+    /// C_l: channels of the stage's reference FPN feature F_FPN^l.
+    pub feature_channels: usize,
+    /// Width of both hidden states and of every encoder (spec [choice]: 64, 48, 32, 16 for stages 1–4).
+    pub hidden: usize,
+    /// D_0^mono from the incoming prior.
+    #[config(default = "MonoInit::ScaleShift")]
+    pub mono_init: MonoInit,
+    /// Fraction of the most confident pixels the scale–shift fit uses.
+    #[config(default = 0.8)]
+    pub fit_fraction: f64,
+    /// Initial EMA rate α = sigmoid(a) of the confidence update.
+    #[config(default = 0.2)]
+    pub alpha_init: f64,
+    /// τ_conf: pixels with C_k ≥ τ are anchors (spec [choice]).
+    #[config(default = 0.5)]
+    pub anchor_threshold: f64,
+    /// β_anchor: factor on ΔD^mvs at anchors (spec [choice]).
+    #[config(default = 0.1)]
+    pub anchor_factor: f64,
+    /// Mono-GR sees D_{k+1}^mono, the depth MVS-GA just updated (spec [choice]); off: D_k^mono.
+    #[config(default = true)]
+    pub refine_with_updated_mono: bool,
+    /// Work in u = (d − dmin)/(dmax − dmin) (spec [choice]); off: in dataset units.
+    #[config(default = true)]
+    pub normalise_depth: bool,
+    /// Detach D^mvs and D^mono between iterations, so each update learns from its own residual (RAFT/MonSter
+    /// practice; the paper does not say). The hidden states and the confidence stay attached.
+    #[config(default = true)]
+    pub detach_iterates: bool,
+}
+
+/// MDR at one stage.
+#[derive(Module, Debug)]
+pub struct Mdr {
+    /// The MVS-GA branch (updates D^mono).
+    pub alignment: MvsGuidedAlignment,
+    /// The Mono-GR branch (updates D^mvs).
+    pub refinement: MonoGuidedRefinement,
+    /// Context conv on F_FPN^l giving both initial hidden states through tanh, weight `[2·hidden, C_l, 3, 3]`.
+    pub context: Conv2d,
+    /// g_ψ: [h_mvs, h_mono] → Ĉ logit (3×3, ReLU, 3×3; sigmoid after).
+    pub confidence_head: TwoLayerCnn,
+    /// a, `[1]`: α = sigmoid(a).
+    pub alpha_logit: Param<Tensor<1>>,
+    #[module(skip)]
+    hidden: usize,
+    #[module(skip)]
+    mono_init: MonoInit,
+    #[module(skip)]
+    fit_fraction: f64,
+    #[module(skip)]
+    anchor_threshold: f64,
+    #[module(skip)]
+    anchor_factor: f64,
+    #[module(skip)]
+    refine_with_updated_mono: bool,
+    #[module(skip)]
+    normalise_depth: bool,
+    #[module(skip)]
+    detach_iterates: bool,
+}
+
+/// The inputs of MDR at one stage (DESIGN.md "Model"). Depths are in dataset units.
+#[derive(Clone, Debug)]
+pub struct MdrInput {
+    /// `[B, G, D, H, W]`, CV_raw.
+    pub cost_volume_raw: Tensor<5>,
+    /// `[B, D, H, W]`, PV.
+    pub probability_volume: Tensor<4>,
+    /// `[B, H, W]`, D_0^mvs (the read-out).
+    pub depth: Tensor<3>,
+    /// `[B, H, W]`, C_0 = max_D PV.
+    pub confidence: Tensor<3>,
+    /// `[B, H, W]`, the incoming monocular depth (stage 1: the prior; later: the previous D_K^mono upsampled).
+    pub mono: Tensor<3>,
+    /// `[B, C_l, H, W]`, the reference view's F_FPN^l.
+    pub features: Tensor<4>,
+    /// `[B]`, the sample's dmin.
+    pub depth_min: Tensor<1>,
+    /// `[B]`, the sample's dmax.
+    pub depth_max: Tensor<1>,
+    /// K: refinement iterations (the test-time K may differ from the trained one).
+    pub iterations: usize,
+}
+
+impl MdrConfig {
+    /// Builds one stage's MDR on `device`.
+    pub fn init(&self, device: &Device) -> Mdr {
+        let h = self.hidden;
+        let alpha = self.alpha_init.clamp(1e-6, 1.0 - 1e-6);
+        Mdr {
+            alignment: MvsGuidedAlignmentConfig::new(self.groups, self.hypotheses, h).init(device),
+            refinement: MonoGuidedRefinementConfig::new(self.feature_channels, h).init(device),
+            context: Conv2dConfig::new([self.feature_channels, 2 * h], [3, 3])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device),
+            confidence_head: head(2 * h, h, 1, device),
+            alpha_logit: Param::from_tensor(Tensor::from_floats([(alpha / (1.0 - alpha)).ln() as f32], device)),
+            hidden: h,
+            mono_init: self.mono_init,
+            fit_fraction: self.fit_fraction,
+            anchor_threshold: self.anchor_threshold,
+            anchor_factor: self.anchor_factor,
+            refine_with_updated_mono: self.refine_with_updated_mono,
+            normalise_depth: self.normalise_depth,
+            detach_iterates: self.detach_iterates,
+        }
+    }
+}
+
+impl Mdr {
+    /// α = sigmoid(a), `[1]`.
+    pub fn alpha(&self) -> Tensor<1> {
+        sigmoid(self.alpha_logit.val())
+    }
+
+    /// K refinement iterations; every iterate in dataset units (spec §6).
+    pub fn forward(&self, input: MdrInput) -> MdrTrace {
+        let [b, h, w] = input.depth.dims();
+        let mono_initial = match self.mono_init {
+            MonoInit::ScaleShift => align_inverse_scale_shift(
+                input.mono,
+                input.depth.clone(),
+                input.confidence.clone(),
+                input.depth_min.clone(),
+                input.depth_max.clone(),
+                self.fit_fraction,
+            ),
+            MonoInit::Identity => input.mono,
+        };
+        // u = (d − dmin)/(dmax − dmin) and back, per sample.
+        let (offset, range) = if self.normalise_depth {
+            let lo = input.depth_min.reshape([b, 1, 1, 1]);
+            let hi = input.depth_max.reshape([b, 1, 1, 1]);
+            (lo.clone(), hi - lo)
+        } else {
+            let device = input.depth.device();
+            (Tensor::zeros([b, 1, 1, 1], &device), Tensor::ones([b, 1, 1, 1], &device))
+        };
+        let encode = |d: Tensor<3>| (d.reshape([b, 1, h, w]) - offset.clone()).div(range.clone());
+        let decode = |u: Tensor<4>| (u * range.clone() + offset.clone()).reshape([b, h, w]);
+
+        let geometry = self.alignment.encode_geometry(geometry_volume(input.cost_volume_raw, input.probability_volume));
+        let context = tanh(self.context.forward(input.features.clone()));
+        let mut h_mono = context.clone().narrow(1, 0, self.hidden);
+        let mut h_mvs = context.narrow(1, self.hidden, self.hidden);
+        let mut mvs = encode(input.depth);
+        let mut mono = encode(mono_initial.clone());
+        let mut confidence = input.confidence.reshape([b, 1, h, w]);
+        let alpha = self.alpha().reshape([1, 1, 1, 1]);
+
+        let mut trace = MdrTrace { mvs: Vec::new(), mono: Vec::new(), confidence: Vec::new(), mono_initial };
+        for _ in 0..input.iterations {
+            if self.detach_iterates {
+                mvs = mvs.detach();
+                mono = mono.detach();
+            }
+            // MVS-GA: D_{k+1}^mono = D_k^mono + f_θ(h_mono).
+            let (hidden, delta_mono) =
+                self.alignment.step(h_mono, geometry.clone(), mvs.clone(), confidence.clone(), mono.clone());
+            h_mono = hidden;
+            let mono_next = mono.clone() + delta_mono;
+            // Mono-GR: D_{k+1}^mvs = D_k^mvs + anchoring ⊙ f_φ(h_mvs).
+            let guide = if self.refine_with_updated_mono { mono_next.clone() } else { mono.clone() };
+            let (hidden, delta_mvs) =
+                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), input.features.clone());
+            h_mvs = hidden;
+            // Anchors (C_k ≥ τ) take only β of the update.
+            let anchors = confidence.clone().greater_equal_elem(self.anchor_threshold).float();
+            let gate = anchors.mul_scalar(self.anchor_factor - 1.0).add_scalar(1.0);
+            let mvs_next = mvs + delta_mvs * gate;
+            // C_{k+1} = (1 − α)C_k + α·sigmoid(g_ψ([h_mvs, h_mono])).
+            let estimate = sigmoid(self.confidence_head.forward(Tensor::cat(vec![h_mvs.clone(), h_mono.clone()], 1)));
+            confidence = confidence.clone() + (estimate - confidence) * alpha.clone();
+
+            trace.mvs.push(decode(mvs_next.clone()));
+            trace.mono.push(decode(mono_next.clone()));
+            trace.confidence.push(confidence.clone().reshape([b, h, w]));
+            mvs = mvs_next;
+            mono = mono_next;
+        }
+        trace
+    }
+}
+
+#[cfg(test)]
+mod tests;

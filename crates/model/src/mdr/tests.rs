@@ -1,0 +1,270 @@
+//! MDR tests: iterate bookkeeping, the EMA and the anchoring, gradients, and a short training run on synthetic
+//! scenes that shows both refinements work.
+
+use super::*;
+use crate::test_support::{Rng, assert_all_parameters_learn, devices, to_vec};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::TensorData;
+use burn::tensor::activation::softmax;
+
+const DMIN: f32 = 400.0;
+const DMAX: f32 = 800.0;
+
+/// A batch of synthetic stage inputs with ground truth (host-made, so every device sees the same data).
+struct Scene {
+    input: MdrInput,
+    /// `[B, H, W]`.
+    gt: Tensor<3>,
+}
+
+/// A smooth random field on an h × w grid: a sum of three random plane waves, values in about [−1, 1].
+fn smooth_field(rng: &mut Rng, h: usize, w: usize) -> Vec<f32> {
+    let waves: Vec<[f32; 4]> = (0..3)
+        .map(|_| [rng.uniform(0.5, 2.5), rng.uniform(0.5, 2.5), rng.uniform(0.0, 6.3), rng.uniform(0.3, 1.0)])
+        .collect();
+    let norm: f32 = waves.iter().map(|v| v[3]).sum();
+    (0..h * w)
+        .map(|i| {
+            let (y, x) = ((i / w) as f32 / h as f32, (i % w) as f32 / w as f32);
+            waves
+                .iter()
+                .map(|[fx, fy, ph, a]| a * (std::f32::consts::TAU * (fx * x + fy * y) / 2.0 + ph).sin())
+                .sum::<f32>()
+                / norm
+        })
+        .collect()
+}
+
+/// Smooth GT depth; D = 8 hypotheses uniform in inverse depth; where the scene is "textured" (about 60%) a PV
+/// peaked at the GT with a sub-bin jitter, elsewhere a flat PV with a random peak; CV_raw = noisy log PV per group;
+/// a prior = GT × a smooth spatially varying scale error (±15%) × a global scale; features = the texture map and
+/// noise. Read-out = argmax PV, confidence = max PV (spec §4).
+fn scene(rng: &mut Rng, b: usize, h: usize, w: usize, device: &Device) -> Scene {
+    let (d, g, c) = (8usize, 4usize, 4usize);
+    let n = h * w;
+    let hyps: Vec<f32> =
+        (0..d).map(|i| 1.0 / (1.0 / DMAX + (1.0 / DMIN - 1.0 / DMAX) * (d - 1 - i) as f32 / (d - 1) as f32)).collect();
+    let (mut gt, mut pv, mut cv, mut mono, mut feats) =
+        (vec![], vec![0f32; b * d * n], vec![0f32; b * g * d * n], vec![], vec![]);
+    for bi in 0..b {
+        let shape = smooth_field(rng, h, w);
+        let texture = smooth_field(rng, h, w);
+        let scale_error = smooth_field(rng, h, w);
+        let global = rng.uniform(0.7, 1.3);
+        for p in 0..n {
+            let depth = DMIN + (DMAX - DMIN) * (0.5 + 0.4 * shape[p]);
+            gt.push(depth);
+            mono.push(depth * (1.0 + 0.15 * scale_error[p]) * global);
+            let textured = texture[p] > -0.25;
+            let logits: Vec<f32> = if textured {
+                let jitter = rng.normal() * 5.0;
+                let sigma = 0.35 * (hyps[d - 1] - hyps[0]) / (d - 1) as f32;
+                hyps.iter().map(|hd| -(depth + jitter - hd).powi(2) / (2.0 * sigma * sigma)).collect()
+            } else {
+                let peak = (rng.next_u64() % d as u64) as usize;
+                (0..d).map(|i| rng.uniform(0.0, 0.4) + if i == peak { 0.5 } else { 0.0 }).collect()
+            };
+            let max = logits.iter().cloned().fold(f32::MIN, f32::max);
+            let z: f32 = logits.iter().map(|l| (l - max).exp()).sum();
+            for i in 0..d {
+                let prob = (logits[i] - max).exp() / z;
+                pv[(bi * d + i) * n + p] = prob;
+                for gi in 0..g {
+                    cv[((bi * g + gi) * d + i) * n + p] = (prob + 1e-3).ln() * 0.2 + 0.1 * rng.normal();
+                }
+            }
+            feats.push(if textured { 1.0 } else { 0.0 });
+        }
+        for _ in 1..c {
+            feats.extend((0..n).map(|_| rng.normal() * 0.5));
+        }
+    }
+    let pv = Tensor::<4>::from_data(TensorData::new(pv, [b, d, h, w]), device);
+    let idx = pv.clone().argmax(1).squeeze_dim::<3>(1);
+    let hyp_t = Tensor::<1>::from_data(TensorData::new(hyps, [d]), device);
+    let depth = hyp_t.select(0, idx.reshape([b * n])).reshape([b, h, w]);
+    let confidence = pv.clone().max_dim(1).squeeze_dim::<3>(1);
+    let input = MdrInput {
+        cost_volume_raw: Tensor::from_data(TensorData::new(cv, [b, g, d, h, w]), device),
+        probability_volume: pv,
+        depth,
+        confidence,
+        mono: Tensor::from_data(TensorData::new(mono, [b, h, w]), device),
+        features: Tensor::from_data(TensorData::new(feats, [b, c, h, w]), device),
+        depth_min: Tensor::from_data(TensorData::new(vec![DMIN; b], [b]), device),
+        depth_max: Tensor::from_data(TensorData::new(vec![DMAX; b], [b]), device),
+        iterations: 4,
+    };
+    Scene { input, gt: Tensor::from_data(TensorData::new(gt, [b, h, w]), device) }
+}
+
+fn small(hidden: usize) -> MdrConfig {
+    MdrConfig::new(4, 8, 4, hidden)
+}
+
+fn mae(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
+    to_vec(&(a.clone() - b.clone()).abs().mean())[0]
+}
+
+#[test]
+fn returns_k_iterates_in_depth_units_and_the_aligned_prior() {
+    for device in devices() {
+        let s = scene(&mut Rng::new(1), 2, 8, 10, &device);
+        let mdr = small(6).init(&device);
+        for k in [0, 1, 3] {
+            let trace = mdr.forward(MdrInput { iterations: k, ..s.input.clone() });
+            assert_eq!((trace.mvs.len(), trace.mono.len(), trace.confidence.len()), (k, k, k));
+            for t in trace.mvs.iter().chain(&trace.mono).chain(&trace.confidence) {
+                assert_eq!(t.dims(), [2, 8, 10]);
+                assert!(to_vec(t).iter().all(|v| v.is_finite()));
+            }
+            // Untrained updates are small next to the range: the iterates stay near the inputs, in depth units.
+            if let Some(last) = trace.mvs.last() {
+                assert!(mae(last, &s.input.depth) < 0.5 * (DMAX - DMIN));
+            }
+            let c = to_vec(&trace.confidence.last().cloned().unwrap_or(s.input.confidence.clone()));
+            assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+        // D_0^mono: the global fit removes the global scale, so it is closer to D_mvs's scale than the raw prior.
+        let trace = mdr.forward(s.input.clone());
+        assert!(mae(&trace.mono_initial, &s.gt) < mae(&s.input.mono, &s.gt));
+    }
+}
+
+#[test]
+fn alpha_starts_at_0_2_and_the_confidence_is_an_ema() {
+    let device = Device::flex();
+    let s = scene(&mut Rng::new(2), 1, 6, 6, &device);
+    let mdr = small(4).init(&device);
+    assert!((to_vec(&mdr.alpha())[0] - 0.2).abs() < 1e-6);
+    // With α → 0 (a = −30) the confidence never moves from C_0.
+    let mut frozen = mdr.clone();
+    frozen.alpha_logit = frozen.alpha_logit.map(|a| a.full_like(-30.0));
+    let trace = frozen.forward(s.input.clone());
+    let c0 = to_vec(&s.input.confidence);
+    for c in &trace.confidence {
+        assert!(to_vec(c).iter().zip(&c0).all(|(a, b)| (a - b).abs() < 1e-6));
+    }
+    // With α = 0.2, C_1 − C_0 = 0.2·(Ĉ − C_0) lies within 0.2·[−C_0, 1 − C_0].
+    let c1 = to_vec(&mdr.forward(MdrInput { iterations: 1, ..s.input }).confidence[0]);
+    for (a, b) in c1.iter().zip(&c0) {
+        assert!(*a >= 0.8 * b - 1e-6 && *a <= 0.8 * b + 0.2 + 1e-6, "{a} from {b}");
+    }
+}
+
+#[test]
+fn anchors_take_beta_of_the_mvs_update() {
+    let device = Device::flex();
+    let s = scene(&mut Rng::new(3), 1, 6, 7, &device);
+    let mdr = small(4).init(&device);
+    let mut no_anchors = mdr.clone();
+    no_anchors.anchor_threshold = 2.0;
+    let input = MdrInput { iterations: 1, ..s.input.clone() };
+    let anchored = to_vec(&(mdr.forward(input.clone()).mvs[0].clone() - s.input.depth.clone()));
+    let free = to_vec(&(no_anchors.forward(input).mvs[0].clone() - s.input.depth.clone()));
+    let conf = to_vec(&s.input.confidence);
+    let mut seen = [0, 0];
+    for ((a, f), c) in anchored.iter().zip(&free).zip(&conf) {
+        let expect = if *c >= 0.5 { 0.1 * f } else { *f };
+        seen[(*c >= 0.5) as usize] += 1;
+        assert!((a - expect).abs() < 1e-3 + 1e-4 * f.abs(), "conf {c}: {a} vs {expect}");
+    }
+    assert!(seen[0] > 0 && seen[1] > 0, "the scene must have anchors and free pixels: {seen:?}");
+}
+
+#[test]
+fn every_parameter_gets_a_gradient_with_and_without_the_mutual_loss() {
+    for device in devices() {
+        let device = device.autodiff();
+        let s = scene(&mut Rng::new(4), 2, 6, 8, &device);
+        for (what, all_iterates, mono_loss) in [
+            ("Mut: decayed L1 on every iterate", true, false),
+            ("Mut off: L1 on the final iterate", false, false),
+            ("Mut + auxiliary D_mono loss", true, true),
+        ] {
+            let mdr = small(4).init(&device);
+            let trace = mdr.forward(MdrInput { iterations: 3, ..s.input.clone() });
+            let l1 = |d: &Tensor<3>| (d.clone() - s.gt.clone()).abs().mean();
+            let mut loss = l1(trace.mvs.last().unwrap());
+            if all_iterates {
+                loss = trace.mvs.iter().map(l1).reduce(|a, b| a + b).unwrap();
+            }
+            if mono_loss {
+                loss = loss + trace.mono.iter().map(l1).reduce(|a, b| a + b).unwrap();
+            }
+            let grads = loss.backward();
+            assert_all_parameters_learn(&mdr, &grads, what);
+        }
+    }
+}
+
+/// Trains MDR for a few hundred steps on fresh synthetic scenes; returns (read-out, final D_mvs, initial D_mono,
+/// refined D_mono) mean absolute errors in depth units on held-out scenes.
+fn train_and_evaluate(mono_weight: f32) -> [f32; 4] {
+    let device = Device::flex().autodiff();
+    device.seed(0);
+    let (steps, batch, size) = (200, 4, 8);
+    let mut mdr = small(8).init(&device);
+    let mut optim = AdamConfig::new().init();
+    let mut rng = Rng::new(100);
+    let norm = DMAX - DMIN;
+    for _ in 0..steps {
+        let s = scene(&mut rng, batch, size, size, &device);
+        let trace = mdr.forward(s.input);
+        let k = trace.mvs.len();
+        // L_mut-like decayed L1 (spec §7), in normalised depth, plus the optional auxiliary D_mono term.
+        let mut loss = Tensor::<1>::zeros([1], &device);
+        for (i, (mvs, mono)) in trace.mvs.iter().zip(&trace.mono).enumerate() {
+            let decay = 0.9f32.powi((k - 1 - i) as i32) / k as f32;
+            loss = loss + (mvs.clone() - s.gt.clone()).abs().mean().mul_scalar(decay / norm);
+            if mono_weight > 0.0 {
+                loss = loss + (mono.clone() - s.gt.clone()).abs().mean().mul_scalar(mono_weight * decay / norm);
+            }
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &mdr);
+        mdr = optim.step(3e-3, mdr, grads);
+    }
+    let eval = scene(&mut Rng::new(999), 8, size, size, &device.clone().without_autodiff());
+    let mdr = mdr.valid();
+    let trace = mdr.forward(eval.input.clone());
+    [
+        mae(&eval.input.depth, &eval.gt),
+        mae(trace.mvs.last().unwrap(), &eval.gt),
+        mae(&trace.mono_initial, &eval.gt),
+        mae(trace.mono.last().unwrap(), &eval.gt),
+    ]
+}
+
+fn report(setting: &str, e: [f32; 4]) {
+    println!(
+        "MDR on synthetic scenes, {setting}: D_mvs MAE read-out {:.2} -> final {:.2}; D_mono MAE initial {:.2} -> refined {:.2}",
+        e[0], e[1], e[2], e[3]
+    );
+}
+
+#[test]
+fn mdr_learns_to_refine_mvs_depth_with_the_mutual_loss_only() {
+    let e = train_and_evaluate(0.0);
+    report("L_mut only", e);
+    assert!(e[1] < 0.8 * e[0], "final D_mvs {} not clearly below the read-out {}", e[1], e[0]);
+}
+
+#[test]
+fn mdr_aligns_the_monocular_depth_with_the_auxiliary_loss() {
+    let e = train_and_evaluate(1.0);
+    report("L_mut + auxiliary D_mono L1", e);
+    assert!(e[1] < 0.8 * e[0], "final D_mvs {} not clearly below the read-out {}", e[1], e[0]);
+    assert!(e[3] < 0.8 * e[2], "refined D_mono {} not clearly below the initial {}", e[3], e[2]);
+}
+
+#[test]
+fn the_geometry_volume_reaches_the_update() {
+    // A sanity check that MVS-GA reads CV_raw and PV: changing them changes D_1^mono.
+    let device = Device::flex();
+    let s = scene(&mut Rng::new(5), 1, 6, 6, &device);
+    let mdr = small(4).init(&device);
+    let a = mdr.forward(MdrInput { iterations: 1, ..s.input.clone() });
+    let pv = softmax(s.input.probability_volume.clone().flip([1]), 1);
+    let b = mdr.forward(MdrInput { iterations: 1, probability_volume: pv, ..s.input.clone() });
+    assert!(mae(&a.mono[0], &b.mono[0]) > 1e-4);
+}
