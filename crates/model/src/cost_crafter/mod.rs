@@ -17,6 +17,8 @@ use burn::nn::{LayerNorm, LayerNormConfig, PaddingConfig3d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::error::ModelError;
+
 pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
 pub use mono_volume::{bin_mask, mono_cost_volume};
 
@@ -79,6 +81,32 @@ pub struct CostCrafter {
 }
 
 impl CostCrafterConfig {
+    /// Whether any half is on; with neither (ablation row A) the cascade has no Cost-Crafter.
+    pub fn enabled(&self) -> bool {
+        self.mono_volume || self.bin_attention
+    }
+
+    /// Checks the values `init` and the forward pass rely on.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field, reason: String| Err(ModelError::Config { field, reason });
+        if self.channels == 0 {
+            return bad("cost_crafter.channels", "must be positive".into());
+        }
+        if self.num_bins == 0 {
+            return bad("cost_crafter.num_bins", "must be positive".into());
+        }
+        if !(self.sigma_scale.is_finite() && self.sigma_scale > 0.0) {
+            return bad("cost_crafter.sigma_scale", format!("{} must be positive", self.sigma_scale));
+        }
+        if !(self.mu_init.is_finite() && self.mu_init > 0.0) {
+            return bad("cost_crafter.mu_init", format!("{} must be positive (μ = softplus(ρ) > 0)", self.mu_init));
+        }
+        if self.kernel_size % 2 == 0 {
+            return bad("cost_crafter.kernel_size", format!("{} must be odd", self.kernel_size));
+        }
+        Ok(())
+    }
+
     /// A [`CostCrafter`] with the enabled halves.
     pub fn init(&self, device: &Device) -> CostCrafter {
         let c = self.channels;
@@ -165,6 +193,17 @@ mod tests {
 
     fn rows() -> Vec<(&'static str, bool, bool)> {
         vec![("B (MV only)", true, false), ("C (BM only)", false, true), ("D (MV + BM)", true, true)]
+    }
+
+    #[test]
+    fn defaults_are_the_spec_values_and_bad_values_are_refused() {
+        let config = CostCrafterConfig::new();
+        config.validate().unwrap();
+        assert_eq!((config.channels, config.num_bins, config.sigma_scale, config.mu_init), (8, 10, 0.5, 0.1));
+        assert_eq!((config.ordinal_bias, config.broadcast), (OrdinalBias::Quadratic, Broadcast::Renormalised));
+        assert!(config.enabled() && !config.clone().with_mono_volume(false).with_bin_attention(false).enabled());
+        let err = config.with_num_bins(0).validate().unwrap_err();
+        assert!(err.to_string().starts_with("M2DepthConfig.cost_crafter.num_bins"), "{err}");
     }
 
     #[test]

@@ -17,6 +17,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::{sigmoid, tanh};
 use burn::tensor::{Device, Tensor};
 
+use crate::error::ModelError;
 use crate::outputs::MdrTrace;
 use encoders::{TwoLayerCnn, head};
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
@@ -32,18 +33,20 @@ pub enum MonoInit {
     Identity,
 }
 
-/// Configuration of one stage's [`Mdr`].
+/// Configuration of MDR at every stage (spec §6). Each **[choice]** of the spec is a field.
 #[derive(Config, Debug)]
 pub struct MdrConfig {
-    /// G_l: correlation groups of CV_raw.
-    pub groups: usize,
-    /// D_l: hypotheses of the stage.
-    pub hypotheses: usize,
-    /// C_l: channels of the stage's reference FPN feature F_FPN^l.
-    pub feature_channels: usize,
-    /// Width of both hidden states and of every encoder (spec [choice]: 64, 48, 32, 16 for stages 1–4).
-    pub hidden: usize,
-    /// D_0^mono from the incoming prior.
+    /// K_l: refinement iterations per stage in training (the paper: 12, 8, 5, 3).
+    #[config(default = "[12, 8, 5, 3]")]
+    pub iterations: [usize; 4],
+    /// K_l at test time, i.e. in forward passes without autodiff (the paper's Table VII varies it); `None`: as
+    /// in training.
+    #[config(default = "None")]
+    pub test_iterations: Option<[usize; 4]>,
+    /// Width of both hidden states and of every encoder, per stage (spec [choice]).
+    #[config(default = "[64, 48, 32, 16]")]
+    pub hidden: [usize; 4],
+    /// D_0^mono from the incoming prior (spec [choice]: the least-squares scale–shift).
     #[config(default = "MonoInit::ScaleShift")]
     pub mono_init: MonoInit,
     /// Fraction of the most confident pixels the scale–shift fit uses.
@@ -70,6 +73,17 @@ pub struct MdrConfig {
     pub detach_iterates: bool,
 }
 
+/// The sizes of one stage that MDR's layers depend on (from the cascade's configuration).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MdrStageShape {
+    /// G_l: correlation groups of CV_raw.
+    pub groups: usize,
+    /// D_l: hypotheses of the stage.
+    pub hypotheses: usize,
+    /// C_l: channels of the stage's reference FPN feature F_FPN^l.
+    pub feature_channels: usize,
+}
+
 /// MDR at one stage.
 #[derive(Module, Debug)]
 pub struct Mdr {
@@ -83,6 +97,12 @@ pub struct Mdr {
     pub confidence_head: TwoLayerCnn,
     /// a, `[1]`: α = sigmoid(a).
     pub alpha_logit: Param<Tensor<1>>,
+    /// K in training.
+    #[module(skip)]
+    pub train_iterations: usize,
+    /// K at test time (no autodiff).
+    #[module(skip)]
+    pub test_iterations: usize,
     #[module(skip)]
     hidden: usize,
     #[module(skip)]
@@ -125,18 +145,41 @@ pub struct MdrInput {
 }
 
 impl MdrConfig {
-    /// Builds one stage's MDR on `device`.
-    pub fn init(&self, device: &Device) -> Mdr {
-        let h = self.hidden;
+    /// Checks the values `init` and the forward pass rely on.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field, reason: String| Err(ModelError::Config { field, reason });
+        if self.hidden.contains(&0) {
+            return bad("mdr.hidden", format!("{:?}: each stage needs a positive width", self.hidden));
+        }
+        if !(self.fit_fraction > 0.0 && self.fit_fraction <= 1.0) {
+            return bad("mdr.fit_fraction", format!("{} must be in (0, 1]", self.fit_fraction));
+        }
+        if !(self.alpha_init > 0.0 && self.alpha_init < 1.0) {
+            return bad("mdr.alpha_init", format!("{} must be in (0, 1)", self.alpha_init));
+        }
+        if !(self.anchor_factor.is_finite() && self.anchor_factor >= 0.0) {
+            return bad("mdr.anchor_factor", format!("{} must be finite and ≥ 0", self.anchor_factor));
+        }
+        if !self.anchor_threshold.is_finite() {
+            return bad("mdr.anchor_threshold", format!("{} must be finite", self.anchor_threshold));
+        }
+        Ok(())
+    }
+
+    /// Builds the MDR of stage `stage` (0-based) with the stage's sizes on `device`.
+    pub fn init(&self, stage: usize, shape: MdrStageShape, device: &Device) -> Mdr {
+        let h = self.hidden[stage];
         let alpha = self.alpha_init.clamp(1e-6, 1.0 - 1e-6);
         Mdr {
-            alignment: MvsGuidedAlignmentConfig::new(self.groups, self.hypotheses, h).init(device),
-            refinement: MonoGuidedRefinementConfig::new(self.feature_channels, h).init(device),
-            context: Conv2dConfig::new([self.feature_channels, 2 * h], [3, 3])
+            alignment: MvsGuidedAlignmentConfig::new(shape.groups, shape.hypotheses, h).init(device),
+            refinement: MonoGuidedRefinementConfig::new(shape.feature_channels, h).init(device),
+            context: Conv2dConfig::new([shape.feature_channels, 2 * h], [3, 3])
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                 .init(device),
             confidence_head: head(2 * h, h, 1, device),
             alpha_logit: Param::from_tensor(Tensor::from_floats([(alpha / (1.0 - alpha)).ln() as f32], device)),
+            train_iterations: self.iterations[stage],
+            test_iterations: self.test_iterations.map_or(self.iterations[stage], |k| k[stage]),
             hidden: h,
             mono_init: self.mono_init,
             fit_fraction: self.fit_fraction,
@@ -150,6 +193,11 @@ impl MdrConfig {
 }
 
 impl Mdr {
+    /// K for a forward pass: the training K with autodiff, the test K without.
+    pub fn iterations(&self, autodiff: bool) -> usize {
+        if autodiff { self.train_iterations } else { self.test_iterations }
+    }
+
     /// α = sigmoid(a), `[1]`.
     pub fn alpha(&self) -> Tensor<1> {
         sigmoid(self.alpha_logit.val())

@@ -98,8 +98,10 @@ fn scene(rng: &mut Rng, b: usize, h: usize, w: usize, device: &Device) -> Scene 
     Scene { input, gt: Tensor::from_data(TensorData::new(gt, [b, h, w]), device) }
 }
 
-fn small(hidden: usize) -> MdrConfig {
-    MdrConfig::new(4, 8, 4, hidden)
+/// MDR for the synthetic scenes (G = 4, D = 8, C_l = 4) with the given hidden width.
+fn small(hidden: usize, device: &Device) -> Mdr {
+    let shape = MdrStageShape { groups: 4, hypotheses: 8, feature_channels: 4 };
+    MdrConfig::new().with_hidden([hidden; 4]).init(0, shape, device)
 }
 
 fn mae(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
@@ -110,7 +112,7 @@ fn mae(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
 fn returns_k_iterates_in_depth_units_and_the_aligned_prior() {
     for device in devices() {
         let s = scene(&mut Rng::new(1), 2, 8, 10, &device);
-        let mdr = small(6).init(&device);
+        let mdr = small(6, &device);
         for k in [0, 1, 3] {
             let trace = mdr.forward(MdrInput { iterations: k, ..s.input.clone() });
             assert_eq!((trace.mvs.len(), trace.mono.len(), trace.confidence.len()), (k, k, k));
@@ -135,7 +137,7 @@ fn returns_k_iterates_in_depth_units_and_the_aligned_prior() {
 fn alpha_starts_at_0_2_and_the_confidence_is_an_ema() {
     let device = Device::flex();
     let s = scene(&mut Rng::new(2), 1, 6, 6, &device);
-    let mdr = small(4).init(&device);
+    let mdr = small(4, &device);
     assert!((to_vec(&mdr.alpha())[0] - 0.2).abs() < 1e-6);
     // With α → 0 (a = −30) the confidence never moves from C_0.
     let mut frozen = mdr.clone();
@@ -156,7 +158,7 @@ fn alpha_starts_at_0_2_and_the_confidence_is_an_ema() {
 fn anchors_take_beta_of_the_mvs_update() {
     let device = Device::flex();
     let s = scene(&mut Rng::new(3), 1, 6, 7, &device);
-    let mdr = small(4).init(&device);
+    let mdr = small(4, &device);
     let mut no_anchors = mdr.clone();
     no_anchors.anchor_threshold = 2.0;
     let input = MdrInput { iterations: 1, ..s.input.clone() };
@@ -182,7 +184,7 @@ fn every_parameter_gets_a_gradient_with_and_without_the_mutual_loss() {
             ("Mut off: L1 on the final iterate", false, false),
             ("Mut + auxiliary D_mono loss", true, true),
         ] {
-            let mdr = small(4).init(&device);
+            let mdr = small(4, &device);
             let trace = mdr.forward(MdrInput { iterations: 3, ..s.input.clone() });
             let l1 = |d: &Tensor<3>| (d.clone() - s.gt.clone()).abs().mean();
             let mut loss = l1(trace.mvs.last().unwrap());
@@ -204,7 +206,7 @@ fn train_and_evaluate(mono_weight: f32) -> [f32; 4] {
     let device = Device::flex().autodiff();
     device.seed(0);
     let (steps, batch, size) = (200, 4, 8);
-    let mut mdr = small(8).init(&device);
+    let mut mdr = small(8, &device);
     let mut optim = AdamConfig::new().init();
     let mut rng = Rng::new(100);
     let norm = DMAX - DMIN;
@@ -262,9 +264,31 @@ fn the_geometry_volume_reaches_the_update() {
     // A sanity check that MVS-GA reads CV_raw and PV: changing them changes D_1^mono.
     let device = Device::flex();
     let s = scene(&mut Rng::new(5), 1, 6, 6, &device);
-    let mdr = small(4).init(&device);
+    let mdr = small(4, &device);
     let a = mdr.forward(MdrInput { iterations: 1, ..s.input.clone() });
     let pv = softmax(s.input.probability_volume.clone().flip([1]), 1);
     let b = mdr.forward(MdrInput { iterations: 1, probability_volume: pv, ..s.input.clone() });
     assert!(mae(&a.mono[0], &b.mono[0]) > 1e-4);
+}
+
+#[test]
+fn defaults_are_the_spec_values_and_the_test_k_may_differ() {
+    let config = MdrConfig::new();
+    config.validate().unwrap();
+    assert_eq!((config.iterations, config.hidden), ([12, 8, 5, 3], [64, 48, 32, 16]));
+    assert_eq!(
+        (config.fit_fraction, config.alpha_init, config.anchor_threshold, config.anchor_factor),
+        (0.8, 0.2, 0.5, 0.1)
+    );
+    assert_eq!(config.mono_init, MonoInit::ScaleShift);
+    let device = Device::flex();
+    let shape = MdrStageShape { groups: 4, hypotheses: 4, feature_channels: 8 };
+    let mdr = config.clone().with_hidden([4; 4]).init(3, shape, &device);
+    assert_eq!((mdr.iterations(true), mdr.iterations(false)), (3, 3));
+    let mdr = config.with_hidden([4; 4]).with_test_iterations(Some([3, 3, 3, 2])).init(3, shape, &device);
+    assert_eq!((mdr.iterations(true), mdr.iterations(false)), (3, 2));
+    let err = MdrConfig::new().with_alpha_init(1.0).validate().unwrap_err();
+    assert!(err.to_string().starts_with("M2DepthConfig.mdr.alpha_init"), "{err}");
+    let err = MdrConfig::new().with_hidden([64, 0, 32, 16]).validate().unwrap_err();
+    assert!(err.to_string().starts_with("M2DepthConfig.mdr.hidden"), "{err}");
 }
