@@ -1,12 +1,22 @@
 //! The M2Depth network (paper §III; spec `ARCHITECTURE.md`), as burn modules.
 //! Device-agnostic: every tensor carries its runtime `Device`; nothing here names a backend.
 
+pub mod cameras;
+pub mod cascade;
+pub mod config;
 pub mod cost_crafter;
+pub mod cost_volume;
 pub mod dfm;
+pub mod error;
+pub mod features;
+pub mod layers;
 pub mod mdr;
 pub mod ops;
 pub mod outputs;
 #[cfg(test)]
 pub(crate) mod test_support;
 
+pub use cascade::M2Depth;
+pub use config::M2DepthConfig;
+pub use error::ModelError;
 pub use outputs::{CascadeInput, CascadeOutput, MdrTrace, StageOutput};

@@ -1,0 +1,317 @@
+//! The four cascade stages and the top-level network, M2Depth (spec §0).
+//!
+//! Per forward pass: FPN on all views; FPE and side-view attention on the 1/8 map; then for l = 1..4:
+//! hypotheses → warping → group-wise correlation → visibility-weighted aggregation (CV_raw) → regulariser trunk
+//! (CV_reg) → probability head (logits) → PV → read-out and confidence; D_mono is carried from stage to stage
+//! (×2 bilinear). Cost-Crafter replaces the stage-1 probability head and MDR refines each stage's read-out; both
+//! enter in [`M2Depth::stage_logits`] and [`M2Depth::refine_stage`].
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+
+use crate::cameras::BatchCameras;
+use crate::config::{CascadeConfig, FinalConfidence, M2DepthConfig};
+use crate::cost_volume::{
+    Regularizer, RegularizerConfig, cost_volume, initial_hypotheses, read_out, refined_hypotheses,
+};
+use crate::dfm::DinoTokens;
+use crate::error::ModelError;
+use crate::features::{FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
+use crate::layers::trainable_parameter_count;
+use crate::ops::resize::upsample2x;
+use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
+
+/// Resolution of stage l (0-based) relative to the input: 1/8, 1/4, 1/2, 1.
+pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
+
+/// One cascade stage's learnt parts.
+#[derive(Module, Debug)]
+pub struct Stage {
+    /// Trunk (CV_raw → CV_reg) and probability head (CV_reg → logits).
+    pub regularizer: Regularizer,
+}
+
+/// The M2Depth network (paper Fig. 2).
+#[derive(Module, Debug)]
+pub struct M2Depth {
+    /// The feature pyramid, shared by all views.
+    pub fpn: Fpn,
+    /// Frustoconical positional encoding (on the 1/8 features or on the stage-1 volume).
+    pub fpe: Option<FrustoconicalEncoding>,
+    /// Side-view attention fusing the reference DINOv2 tokens into every view's 1/8 map.
+    pub side_view_attention: Option<SideViewAttention>,
+    /// The four stages, coarse to fine.
+    pub stages: Vec<Stage>,
+    /// Hypotheses, groups, read-out and confidence settings.
+    #[module(skip)]
+    pub cascade: CascadeConfig,
+}
+
+impl M2DepthConfig {
+    /// Builds the network on `device`, after [`M2DepthConfig::validate`].
+    pub fn init(&self, device: &Device) -> Result<M2Depth, ModelError> {
+        self.validate()?;
+        let channels = self.fpn.stage_channels();
+        let fpe = self.fpe.as_ref().map(|f| {
+            let out = match f.placement {
+                FpePlacement::Features => channels[0],
+                FpePlacement::CostVolume => self.cascade.groups[0],
+            };
+            f.init(out, device)
+        });
+        let stages = (0..4)
+            .map(|l| Stage {
+                regularizer: RegularizerConfig::new(self.cascade.groups[l])
+                    .with_base_channels(self.cascade.regularizer_channels)
+                    .init(device),
+            })
+            .collect();
+        Ok(M2Depth {
+            fpn: self.fpn.init(device),
+            fpe,
+            side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(device)),
+            stages,
+            cascade: self.cascade.clone(),
+        })
+    }
+}
+
+/// Checks a batch against the network's input contract (DESIGN.md "Model"): shapes, V ≥ 2, H and W multiples
+/// of 64, 0 < dmin < dmax. Cameras are checked when they are read ([`BatchCameras::from_tensors`]).
+pub fn validate_input(input: &CascadeInput) -> Result<(), ModelError> {
+    let [b, v, c, h, w] = input.images.dims();
+    if c != 3 {
+        return Err(ModelError::Shape {
+            field: "CascadeInput.images",
+            got: input.images.dims().to_vec(),
+            expected: "[B, V, 3, H, W]".into(),
+        });
+    }
+    if v < 2 {
+        return Err(ModelError::TooFewViews(v));
+    }
+    if h == 0 || w == 0 || h % 64 != 0 || w % 64 != 0 {
+        return Err(ModelError::InputSize { height: h, width: w });
+    }
+    let shape = |field, got: &[usize], expected: &[usize]| {
+        if got == expected {
+            Ok(())
+        } else {
+            Err(ModelError::Shape { field, got: got.to_vec(), expected: format!("{expected:?}") })
+        }
+    };
+    shape("CascadeInput.intrinsics", &input.intrinsics.dims(), &[b, v, 3, 3])?;
+    shape("CascadeInput.extrinsics", &input.extrinsics.dims(), &[b, v, 4, 4])?;
+    shape("CascadeInput.depth_min", &input.depth_min.dims(), &[b])?;
+    shape("CascadeInput.depth_max", &input.depth_max.dims(), &[b])?;
+    if let Some(prior) = &input.mono_prior {
+        shape("CascadeInput.mono_prior", &prior.dims(), &[b, 1, h / 8, w / 8])?;
+    }
+    let lo: Vec<f32> = input.depth_min.to_data().convert::<f32>().try_to_vec().expect("float data");
+    let hi: Vec<f32> = input.depth_max.to_data().convert::<f32>().try_to_vec().expect("float data");
+    for (i, (min, max)) in lo.into_iter().zip(hi).enumerate() {
+        if !(min.is_finite() && max.is_finite() && min > 0.0 && min < max) {
+            return Err(ModelError::DepthRange { batch: i, min, max });
+        }
+    }
+    Ok(())
+}
+
+/// Nearest upsampling of `[B, h, w]` by an integer factor → `[B, f·h, f·w]`.
+fn nearest_upsample(x: Tensor<3>, factor: usize) -> Tensor<3> {
+    if factor == 1 {
+        return x;
+    }
+    let [b, h, w] = x.dims();
+    x.reshape([b, h, 1, w, 1]).expand([b, h, factor, w, factor]).reshape([b, h * factor, w * factor])
+}
+
+/// Per-view FPN features of one stage split into the reference and the sources.
+fn split_views(features: Tensor<4>, views: usize) -> (Tensor<4>, Vec<Tensor<4>>) {
+    let [n, c, h, w] = features.dims();
+    let per_item = features.reshape([n / views, views, c, h, w]);
+    let view = |v: usize| per_item.clone().narrow(1, v, 1).reshape([n / views, c, h, w]);
+    (view(0), (1..views).map(view).collect())
+}
+
+impl M2Depth {
+    /// The whole cascade for a batch whose monocular prior arrives in `input.mono_prior` and whose reference
+    /// DINOv2 tokens are `tokens` (needed when side-view attention is on).
+    pub fn forward_with_tokens(
+        &self,
+        input: CascadeInput,
+        tokens: Option<&DinoTokens>,
+    ) -> Result<CascadeOutput, ModelError> {
+        validate_input(&input)?;
+        let cameras = BatchCameras::from_tensors(&input.intrinsics, &input.extrinsics)?;
+        let [b, v, _, h, w] = input.images.dims();
+        let device = input.images.device();
+        if let (Some(sva), Some(tokens)) = (&self.side_view_attention, tokens) {
+            sva.check_tokens(tokens, b)?;
+        }
+        let mono_prior = input.mono_prior.clone().map(|p| p.reshape([b, h / 8, w / 8]));
+
+        let features = self.features(&input, &cameras, mono_prior.clone(), tokens)?;
+        let mut stages: Vec<StageOutput> = Vec::with_capacity(4);
+        let mut mono = mono_prior.clone();
+        for (l, feature) in features.into_iter().enumerate() {
+            let output = self.forward_stage(l, feature, v, &cameras, &input, stages.last(), mono.clone(), &device);
+            mono = output.mono.clone().map(|m| {
+                let [b, hl, wl] = m.dims();
+                upsample2x(m.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl])
+            });
+            stages.push(output);
+        }
+
+        let confidence = self.final_confidence(&stages);
+        let depth = stages.last().expect("four stages").depth.clone();
+        Ok(CascadeOutput { stages, depth, confidence, mono_prior })
+    }
+
+    /// F_FPN^l for l = 1..4, `[B·V, C_l, H_l, W_l]` (item-major views), with FPE and side-view attention at 1/8.
+    fn features(
+        &self,
+        input: &CascadeInput,
+        cameras: &BatchCameras,
+        mono_prior: Option<Tensor<3>>,
+        tokens: Option<&DinoTokens>,
+    ) -> Result<Vec<Tensor<4>>, ModelError> {
+        let [b, v, c, h, w] = input.images.dims();
+        let device = input.images.device();
+        let levels = self.fpn.encode(input.images.clone().reshape([b * v, c, h, w]));
+        let mut top = levels.eighth.clone();
+        if let Some(fpe) = self.fpe.as_ref().filter(|f| f.placement == FpePlacement::Features) {
+            // z of the reference = (D_mono − dmin)/(dmax − dmin) (spec §3).
+            let reference_z = mono_prior.map(|m| {
+                let lo = input.depth_min.clone().reshape([b, 1, 1]);
+                let range = input.depth_max.clone().reshape([b, 1, 1]) - lo.clone();
+                (m - lo).div(range)
+            });
+            let inverse_k = cameras.inverse_intrinsics(STAGE_SCALES[0], &device);
+            top = top + fpe.encode_views(inverse_k, reference_z, v, h / 8, w / 8);
+        }
+        if let Some(sva) = &self.side_view_attention {
+            let tokens = tokens.ok_or(ModelError::Missing {
+                field: "DinoTokens",
+                reason: "side-view attention is on but no reference tokens were given",
+            })?;
+            top = top.clone() + sva.forward(top, tokens, v);
+        }
+        Ok(self.fpn.decode(&levels, top))
+    }
+
+    /// One stage from its features `[B·V, C_l, H_l, W_l]`, the previous stage's output and the incoming D_mono.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_stage(
+        &self,
+        l: usize,
+        features: Tensor<4>,
+        views: usize,
+        cameras: &BatchCameras,
+        input: &CascadeInput,
+        previous: Option<&StageOutput>,
+        mono: Option<Tensor<3>>,
+        device: &Device,
+    ) -> StageOutput {
+        let [_, _, hl, wl] = features.dims();
+        let cfg = &self.cascade;
+        let hypotheses = match previous {
+            None => initial_hypotheses(input.depth_min.clone(), input.depth_max.clone(), cfg.hypotheses[0], hl, wl),
+            Some(prev) => refined_hypotheses(
+                prev.depth.clone(),
+                prev.hypotheses.clone(),
+                input.depth_min.clone(),
+                input.depth_max.clone(),
+                cfg.hypotheses[l],
+                cfg.interval_ratio[l - 1],
+                cfg.range_schedule,
+            ),
+        };
+        let (reference, sources) = split_views(features, views);
+        let matrices = cameras.warp_matrices(STAGE_SCALES[l], device);
+        let mut cost_volume_raw = cost_volume(
+            reference.clone(),
+            &sources,
+            &matrices,
+            hypotheses.clone(),
+            cfg.groups[l],
+            cfg.aggregation_temperature,
+        );
+        if let Some(fpe) = self.fpe.as_ref().filter(|f| l == 0 && f.placement == FpePlacement::CostVolume) {
+            let inverse_k = cameras.inverse_intrinsics(STAGE_SCALES[0], device);
+            let [n, _, _] = inverse_k.dims();
+            let reference_k = inverse_k.reshape([n / views, views, 3, 3]).narrow(1, 0, 1).reshape([n / views, 3, 3]);
+            cost_volume_raw = cost_volume_raw
+                + fpe.encode_volume(reference_k, hypotheses.clone(), input.depth_min.clone(), input.depth_max.clone());
+        }
+        let regularizer = &self.stages[l].regularizer;
+        let cost_volume_reg = regularizer.trunk.forward(cost_volume_raw.clone());
+        let logits = self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref());
+        let readout = read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l]);
+        let stage = StageOutput {
+            hypotheses,
+            cost_volume_raw,
+            cost_volume_reg,
+            logits,
+            probability_volume: readout.probability_volume,
+            depth_readout: readout.depth.clone(),
+            confidence_readout: readout.confidence.clone(),
+            mdr: None,
+            depth: readout.depth,
+            confidence: readout.confidence,
+            mono,
+        };
+        self.refine_stage(l, stage, reference)
+    }
+
+    /// The logits of stage `l` from CV_reg `[B, C, D, H_l, W_l]`: the stage's probability head. Cost-Crafter
+    /// (spec §5) takes this place at stage 1, given the hypotheses and D_mono.
+    fn stage_logits(
+        &self,
+        l: usize,
+        cost_volume_reg: Tensor<5>,
+        _hypotheses: &Tensor<4>,
+        _mono: Option<&Tensor<3>>,
+    ) -> Tensor<4> {
+        self.stages[l].regularizer.head.forward(cost_volume_reg)
+    }
+
+    /// MDR's place (spec §6): given the stage's read-out and the reference features `[B, C_l, H_l, W_l]`,
+    /// returns the stage with its final depth, confidence and D_mono. Without MDR the read-out is final.
+    fn refine_stage(&self, _l: usize, stage: StageOutput, _reference: Tensor<4>) -> StageOutput {
+        stage
+    }
+
+    /// The returned confidence `[B, H, W]` (spec §4 **[choice]**).
+    fn final_confidence(&self, stages: &[StageOutput]) -> Tensor<3> {
+        let n = stages.len();
+        let upsampled = stages.iter().enumerate().map(|(l, s)| {
+            let map = match self.cascade.final_confidence {
+                FinalConfidence::StageMean => s.confidence.clone(),
+                FinalConfidence::ProbabilityMaxMean => s.confidence_readout.clone(),
+            };
+            nearest_upsample(map, 1 << (n - 1 - l))
+        });
+        upsampled.reduce(|a, b| a + b).expect("four stages").div_scalar(n as f64)
+    }
+
+    /// Trainable parameter count of each part, for reports.
+    pub fn parameter_counts(&self) -> Vec<(String, usize)> {
+        let mut counts = vec![("fpn".to_string(), trainable_parameter_count(&self.fpn))];
+        if let Some(fpe) = &self.fpe {
+            counts.push(("fpe".into(), trainable_parameter_count(fpe)));
+        }
+        if let Some(sva) = &self.side_view_attention {
+            counts.push(("side_view_attention".into(), trainable_parameter_count(sva)));
+        }
+        for (l, stage) in self.stages.iter().enumerate() {
+            counts.push((format!("stage{}.regularizer", l + 1), trainable_parameter_count(&stage.regularizer)));
+        }
+        counts
+    }
+}
+
+#[cfg(test)]
+#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
+#[path = "cascade_tests.rs"]
+mod tests;

@@ -1,0 +1,317 @@
+//! Tests of the whole cascade on a rendered scene: a textured slanted plane seen by V cameras.
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Gradients, Tensor, TensorData};
+use geometry::Camera;
+use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, Vector3};
+
+use super::*;
+use crate::config::{CascadeConfig, M2DepthConfig};
+use crate::features::{FpeConfig, FpePlacement, SideViewAttentionConfig};
+
+/// A rendered scene at one resolution, as the batcher would deliver it.
+pub(crate) struct Scene {
+    pub input: CascadeInput,
+    /// Ground-truth depth of the reference at each stage, `[1, H_l, W_l]`.
+    pub depth: Vec<Tensor<3>>,
+}
+
+/// The plane z = 4 + 0.3·x − 0.2·y (world = reference camera frame), textured by sines of (x, y).
+fn plane_hit(centre: &Point3<f64>, dir: &Vector3<f64>) -> Point3<f64> {
+    let (a, b, z0) = (0.3, -0.2, 4.0);
+    let t = (z0 - (centre.z - a * centre.x - b * centre.y)) / (dir.z - a * dir.x - b * dir.y);
+    centre + dir * t
+}
+
+fn texture(channel: usize, p: &Point3<f64>) -> f64 {
+    let f = [7.0, 11.0, 5.0][channel];
+    (f * p.x + 0.7 * channel as f64).sin() * (0.8 * f * p.y).cos() + 0.5 * (3.0 * (p.x - p.y)).sin()
+}
+
+fn cameras(views: usize, h: usize, w: usize) -> Vec<Camera> {
+    let f = 0.9 * w as f64;
+    let k = Matrix3::new(f, 0.0, (w as f64 - 1.0) / 2.0, 0.0, f, (h as f64 - 1.0) / 2.0, 0.0, 0.0, 1.0);
+    (0..views)
+        .map(|v| {
+            if v == 0 {
+                return Camera::new(k, Matrix4::identity()).unwrap();
+            }
+            // Sources on a small circle around the reference, turned to look at the plane's centre.
+            let angle = v as f64 * 2.4;
+            let centre = Vector3::new(0.5 * angle.cos(), 0.4 * angle.sin(), 0.1 * (v % 2) as f64);
+            let yaw = -(centre.x / 4.0).atan();
+            let pitch = (centre.y / 4.0).atan();
+            let r = Rotation3::from_euler_angles(pitch, yaw, 0.0);
+            let mut e = Matrix4::identity();
+            e.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+            e.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-(r * centre)));
+            Camera::new(k, e).unwrap()
+        })
+        .collect()
+}
+
+/// Renders the scene: `views` images `[1, V, 3, h, w]`, cameras, depth range, a prior 5 % too far, GT depths.
+pub(crate) fn scene(views: usize, h: usize, w: usize, device: &Device) -> Scene {
+    let cams = cameras(views, h, w);
+    let mut images = Vec::with_capacity(views * 3 * h * w);
+    for cam in &cams {
+        let centre = cam.center();
+        for ch in 0..3 {
+            for v in 0..h {
+                for u in 0..w {
+                    let p = plane_hit(&centre, &(cam.unproject(u as f64, v as f64, 1.0) - centre));
+                    images.push(texture(ch, &p) as f32);
+                }
+            }
+        }
+    }
+    let depth_at = |s: f64| -> Vec<f32> {
+        let cam = cams[0].scaled(s, s);
+        let (hs, ws) = ((h as f64 * s) as usize, (w as f64 * s) as usize);
+        let centre = cam.center();
+        (0..hs * ws)
+            .map(|i| plane_hit(&centre, &(cam.unproject((i % ws) as f64, (i / ws) as f64, 1.0) - centre)).z as f32)
+            .collect()
+    };
+    let depth: Vec<Tensor<3>> = STAGE_SCALES
+        .iter()
+        .map(|&s| {
+            let (hs, ws) = ((h as f64 * s) as usize, (w as f64 * s) as usize);
+            Tensor::from_data(TensorData::new(depth_at(s), [1, hs, ws]), device)
+        })
+        .collect();
+    let prior = depth[0].clone().mul_scalar(1.05).reshape([1, 1, h / 8, w / 8]);
+    let flat = |m: Vec<f64>, shape: [usize; 4]| {
+        Tensor::<4>::from_data(TensorData::new(m.into_iter().map(|x| x as f32).collect::<Vec<_>>(), shape), device)
+    };
+    let k: Vec<f64> = cams.iter().flat_map(|c| c.intrinsics.transpose().iter().copied().collect::<Vec<_>>()).collect();
+    let e: Vec<f64> = cams.iter().flat_map(|c| c.extrinsics.transpose().iter().copied().collect::<Vec<_>>()).collect();
+    let input = CascadeInput {
+        images: Tensor::from_data(TensorData::new(images, [1, views, 3, h, w]), device),
+        intrinsics: flat(k, [1, views, 3, 3]),
+        extrinsics: flat(e, [1, views, 4, 4]),
+        depth_min: Tensor::from_floats([2.5], device),
+        depth_max: Tensor::from_floats([6.5], device),
+        mono_prior: Some(prior),
+    };
+    Scene { input, depth }
+}
+
+/// Reference tokens on the ⌊h/14⌋ × ⌊w/14⌋ grid, pseudo-random but the same on every device.
+pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTokens {
+    let grid = (h / 14, w / 14);
+    let n = grid.0 * grid.1 * dim;
+    let layers = (0..4u32)
+        .map(|l| {
+            let values: Vec<f32> = (0..n as u32).map(|i| ((i * 7919 + l * 104_729) % 1000) as f32 / 500.0 - 1.0).collect();
+            Tensor::from_data(TensorData::new(values, [1, grid.0 * grid.1, dim]), device)
+        })
+        .collect();
+    DinoTokens { layers, grid }
+}
+
+/// A network with a narrow side-view attention, so the tests stay fast.
+fn small_config() -> M2DepthConfig {
+    M2DepthConfig::new().with_side_view_attention(Some(
+        SideViewAttentionConfig::new().with_token_dim(48).with_heads(4),
+    ))
+}
+
+/// Cross-entropy of each stage's PV against the hypothesis nearest the ground truth (a test loss only).
+fn cross_entropy(output: &CascadeOutput, depth: &[Tensor<3>]) -> Tensor<1> {
+    output
+        .stages
+        .iter()
+        .zip(depth)
+        .map(|(stage, gt)| {
+            let target = (stage.hypotheses.clone() - gt.clone().unsqueeze_dim::<4>(1)).abs().argmin(1);
+            -log_softmax(stage.logits.clone(), 1).gather(1, target).mean()
+        })
+        .reduce(|a, b| a + b)
+        .unwrap()
+}
+
+fn mean_abs_error(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
+    (a.clone() - b.clone()).abs().mean().into_scalar::<f32>()
+}
+
+#[test]
+fn shapes_of_every_stage_output_for_any_view_count() {
+    for (device, views) in [(Device::ndarray(), vec![2, 5]), (Device::flex(), vec![2, 3, 5, 7, 10, 11])] {
+        let model = small_config().init(&device).unwrap();
+        for v in views {
+            let (h, w) = (64, 128);
+            let s = scene(v, h, w, &device);
+            let out = model.forward_with_tokens(s.input, Some(&tokens(h, w, 48, &device))).unwrap();
+            assert_eq!(out.stages.len(), 4);
+            for (l, stage) in out.stages.iter().enumerate() {
+                let (hl, wl) = (h >> (3 - l), w >> (3 - l));
+                let d = [8, 8, 4, 4][l];
+                let g = [8, 8, 4, 4][l];
+                assert_eq!(stage.hypotheses.dims(), [1, d, hl, wl]);
+                assert_eq!(stage.cost_volume_raw.dims(), [1, g, d, hl, wl]);
+                assert_eq!(stage.cost_volume_reg.dims(), [1, 8, d, hl, wl]);
+                assert_eq!(stage.logits.dims(), [1, d, hl, wl]);
+                assert_eq!(stage.probability_volume.dims(), [1, d, hl, wl]);
+                assert_eq!(stage.depth.dims(), [1, hl, wl]);
+                assert_eq!(stage.confidence.dims(), [1, hl, wl]);
+                assert_eq!(stage.mono.as_ref().unwrap().dims(), [1, hl, wl], "D_mono carried to stage {l}");
+            }
+            assert_eq!(out.depth.dims(), [1, h, w]);
+            assert_eq!(out.confidence.dims(), [1, h, w]);
+            let c: Vec<f32> = out.confidence.to_data().try_to_vec().unwrap();
+            assert!(c.iter().all(|x| (0.0..=1.0).contains(x)), "confidence is a mean of probabilities");
+        }
+    }
+}
+
+#[test]
+fn sizes_that_are_not_multiples_of_64_are_refused() {
+    let device = Device::flex();
+    let model = small_config().init(&device).unwrap();
+    let mut s = scene(2, 64, 64, &device);
+    s.input.images = Tensor::zeros([1, 2, 3, 64, 96], &device);
+    s.input.mono_prior = None;
+    let err = model.forward_with_tokens(s.input, Some(&tokens(64, 96, 48, &device))).unwrap_err();
+    assert_eq!(err, ModelError::InputSize { height: 64, width: 96 });
+    assert!(err.to_string().contains("multiples of 64"));
+
+    let mut s = scene(2, 64, 64, &device);
+    s.input.depth_min = Tensor::from_floats([7.0], &device);
+    let err = model.forward_with_tokens(s.input, Some(&tokens(64, 64, 48, &device))).unwrap_err();
+    assert!(matches!(err, ModelError::DepthRange { batch: 0, .. }), "{err}");
+
+    let s = scene(2, 64, 64, &device);
+    let err = model.forward_with_tokens(s.input, None).unwrap_err();
+    assert!(matches!(err, ModelError::Missing { field: "DinoTokens", .. }), "{err}");
+}
+
+#[test]
+fn later_stages_bracket_the_previous_depth() {
+    let device = Device::flex();
+    let model = small_config().init(&device).unwrap();
+    let s = scene(3, 64, 64, &device);
+    let out = model.forward_with_tokens(s.input, Some(&tokens(64, 64, 48, &device))).unwrap();
+    for l in 1..4 {
+        let prev = &out.stages[l - 1].depth;
+        let [b, h, w] = prev.dims();
+        // The previous depth at the coarse pixel positions (the ×2 map's even pixels align with them only at
+        // the corners; compare there).
+        let hyp = &out.stages[l].hypotheses;
+        let dims = hyp.dims();
+        let near = hyp.clone().narrow(1, 0, 1).reshape([b, dims[2], dims[3]]);
+        let far = hyp.clone().narrow(1, dims[1] - 1, 1).reshape([b, dims[2], dims[3]]);
+        let corner = |t: &Tensor<3>, y: usize, x: usize| t.clone().slice([0..1, y..y + 1, x..x + 1]).into_scalar::<f32>();
+        for (y, x) in [(0, 0), (h - 1, w - 1), (0, w - 1), (h - 1, 0)] {
+            let d = corner(prev, y, x);
+            let (fy, fx) = (2 * y + (y > 0) as usize, 2 * x + (x > 0) as usize);
+            assert!(corner(&near, fy, fx) <= d * 1.0001 && d <= corner(&far, fy, fx) * 1.0001, "stage {l}");
+        }
+    }
+}
+
+/// Every float parameter's path and whether it received a non-zero, finite gradient.
+fn gradient_report<M: Module>(module: &M, grads: &Gradients) -> Vec<(String, bool)> {
+    struct Report<'a> {
+        grads: &'a Gradients,
+        path: Vec<String>,
+        out: Vec<(String, bool)>,
+    }
+    impl ModuleVisitor for Report<'_> {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if self.path.last().is_some_and(|f| f.starts_with("running_")) {
+                return; // batch-norm statistics, not trained by gradients
+            }
+            let ok = param.val().grad(self.grads).is_some_and(|g| {
+                let m = g.abs().max().into_scalar::<f32>();
+                m > 0.0 && m.is_finite()
+            });
+            self.out.push((self.path.join("."), ok));
+        }
+    }
+    let mut report = Report { grads, path: Vec::new(), out: Vec::new() };
+    module.visit(&mut report);
+    report.out
+}
+
+#[test]
+fn gradients_reach_every_trainable_parameter() {
+    let placements = [FpePlacement::Features, FpePlacement::CostVolume];
+    for (device, placement) in [(Device::ndarray(), placements[0]), (Device::flex(), placements[1])] {
+        let device = device.autodiff();
+        let config = small_config().with_fpe(Some(FpeConfig::new().with_placement(placement)));
+        let model = config.init(&device).unwrap();
+        let s = scene(3, 64, 64, &device);
+        let out = model.forward_with_tokens(s.input, Some(&tokens(64, 64, 48, &device))).unwrap();
+        let grads = cross_entropy(&out, &s.depth).backward();
+        let report = gradient_report(&model, &grads);
+        assert!(report.len() > 100, "{} parameters", report.len());
+        let dead: Vec<&String> = report.iter().filter(|(_, ok)| !ok).map(|(p, _)| p).collect();
+        assert!(dead.is_empty(), "{placement:?}: no gradient for {dead:?}");
+    }
+}
+
+#[test]
+fn expectation_readout_and_stage_mean_confidence_options() {
+    let device = Device::flex();
+    let cascade = CascadeConfig::new()
+        .with_readout(crate::cost_volume::DepthReadout::Expectation)
+        .with_final_confidence(FinalConfidence::ProbabilityMaxMean);
+    let model = small_config().with_cascade(cascade).with_side_view_attention(None).init(&device).unwrap();
+    let s = scene(2, 64, 64, &device);
+    let out = model.forward_with_tokens(s.input, None).unwrap();
+    for stage in &out.stages {
+        // An expectation lies between the nearest and farthest hypothesis.
+        let lo = stage.hypotheses.clone().min_dim(1).squeeze_dim::<3>(1);
+        let hi = stage.hypotheses.clone().max_dim(1).squeeze_dim::<3>(1);
+        assert!(stage.depth.clone().greater_equal(lo.sub_scalar(1e-3)).all().into_scalar::<bool>());
+        assert!(stage.depth.clone().lower_equal(hi.add_scalar(1e-3)).all().into_scalar::<bool>());
+    }
+    // The mean of the stages' max-PV, nearest-upsampled: check one full-resolution pixel by hand.
+    let expect: f32 = out
+        .stages
+        .iter()
+        .enumerate()
+        .map(|(l, st)| {
+            let f = 1 << (3 - l);
+            st.confidence_readout.clone().slice([0..1, 37 / f..37 / f + 1, 21 / f..21 / f + 1]).into_scalar::<f32>()
+        })
+        .sum::<f32>()
+        / 4.0;
+    let got = out.confidence.slice([0..1, 37..38, 21..22]).into_scalar::<f32>();
+    assert!((got - expect).abs() < 1e-6);
+}
+
+/// Overfitting one scene: a few hundred Adam steps must bring the stage-4 depth error well below its start.
+#[test]
+fn training_on_one_scene_reduces_the_stage_four_error() {
+    let plain = Device::flex();
+    let device = plain.clone().autodiff();
+    let (h, w) = (64, 64);
+    let (train, eval) = (scene(3, h, w, &device), scene(3, h, w, &plain));
+    let (train_tokens, eval_tokens) = (tokens(h, w, 48, &device), tokens(h, w, 48, &plain));
+    let mut model = small_config().init(&device).unwrap();
+    let mut optim = AdamConfig::new().init();
+    let error = |model: &M2Depth| {
+        let out = model.valid().forward_with_tokens(eval.input.clone(), Some(&eval_tokens)).unwrap();
+        mean_abs_error(&out.depth, &eval.depth[3])
+    };
+    let start = error(&model);
+    for _ in 0..200 {
+        let out = model.forward_with_tokens(train.input.clone(), Some(&train_tokens)).unwrap();
+        let loss = cross_entropy(&out, &train.depth);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(1e-3, model, grads);
+    }
+    let end = error(&model);
+    eprintln!("stage-4 depth MAE before {start:.4}, after {end:.4}");
+    assert!(end < 0.3 * start, "stage-4 MAE {start} → {end}");
+}

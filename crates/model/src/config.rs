@@ -1,0 +1,144 @@
+//! The network's knobs (spec §3–§4; each **[choice]** of the spec is a field here, defaulting to the spec).
+
+use burn::config::Config;
+
+use crate::cost_volume::{DepthReadout, RangeSchedule};
+use crate::error::ModelError;
+use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
+
+/// Which confidence map the cascade returns (the one fusion thresholds; spec §4 **[choice]**).
+#[derive(Config, Debug, Copy, PartialEq)]
+pub enum FinalConfidence {
+    /// Mean over the four stages of each stage's final confidence (C_K with MDR, C_0 without),
+    /// nearest-upsampled to H × W.
+    StageMean,
+    /// Mean over the stages of max_D PV (MVSFormer++), nearest-upsampled.
+    ProbabilityMaxMean,
+}
+
+/// The four cost-volume stages (spec §4).
+#[derive(Config, Debug)]
+pub struct CascadeConfig {
+    /// D_l: hypotheses per stage.
+    #[config(default = "[8, 8, 4, 4]")]
+    pub hypotheses: [usize; 4],
+    /// G_l: correlation groups per stage (each must divide the stage's feature channels 64/32/16/8).
+    #[config(default = "[8, 8, 4, 4]")]
+    pub groups: [usize; 4],
+    /// r of stages 2, 3, 4: the window from the previous stage's inverse-depth spacing (spec **[choice]** 0.5).
+    #[config(default = "[0.5, 0.5, 0.5]")]
+    pub interval_ratio: [f64; 3],
+    /// How r sizes the window (MonoMVSNet's half-width, or the spec's literal spacing).
+    #[config(default = "RangeSchedule::HalfWidth")]
+    pub range_schedule: RangeSchedule,
+    /// Temperature T of the visibility weights softmax_D(Σ_G corr / T).
+    #[config(default = 2.0)]
+    pub aggregation_temperature: f64,
+    /// Base width of each stage's regulariser = the channels C of CV_reg.
+    #[config(default = 8)]
+    pub regularizer_channels: usize,
+    /// D_0^mvs read-out.
+    #[config(default = "DepthReadout::Argmax")]
+    pub readout: DepthReadout,
+    /// Temperatures t_l of the `Expectation` read-out.
+    #[config(default = "[5.0, 5.0, 5.0, 1.0]")]
+    pub readout_temperature: [f64; 4],
+    /// The returned confidence.
+    #[config(default = "FinalConfidence::StageMean")]
+    pub final_confidence: FinalConfidence,
+}
+
+/// Configuration of the whole network, [`crate::cascade::M2Depth`].
+#[derive(Config, Debug)]
+pub struct M2DepthConfig {
+    /// The feature pyramid.
+    #[config(default = "FpnConfig::new()")]
+    pub fpn: FpnConfig,
+    /// The frustoconical positional encoding; `None` switches it off.
+    #[config(default = "Some(FpeConfig::new())")]
+    pub fpe: Option<FpeConfig>,
+    /// Side-view attention on the reference DINOv2 tokens; `None` switches it off.
+    #[config(default = "Some(SideViewAttentionConfig::new())")]
+    pub side_view_attention: Option<SideViewAttentionConfig>,
+    /// The cost-volume stages.
+    #[config(default = "CascadeConfig::new()")]
+    pub cascade: CascadeConfig,
+}
+
+impl M2DepthConfig {
+    /// Checks the values `init` relies on.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field, reason: String| Err(ModelError::Config { field, reason });
+        let channels = self.fpn.stage_channels();
+        let c = &self.cascade;
+        for l in 0..4 {
+            if c.hypotheses[l] < 2 {
+                return bad("cascade.hypotheses", format!("stage {} has {} planes; at least 2", l + 1, c.hypotheses[l]));
+            }
+            if c.groups[l] == 0 || channels[l] % c.groups[l] != 0 {
+                return bad(
+                    "cascade.groups",
+                    format!("stage {}: {} groups do not divide {} channels", l + 1, c.groups[l], channels[l]),
+                );
+            }
+        }
+        if c.interval_ratio.iter().any(|r| !(r.is_finite() && *r > 0.0)) {
+            return bad("cascade.interval_ratio", format!("{:?}: each must be positive", c.interval_ratio));
+        }
+        if !(c.aggregation_temperature.is_finite() && c.aggregation_temperature > 0.0) {
+            return bad("cascade.aggregation_temperature", format!("{} must be positive", c.aggregation_temperature));
+        }
+        if c.regularizer_channels == 0 {
+            return bad("cascade.regularizer_channels", "must be positive".into());
+        }
+        if let Some(sva) = &self.side_view_attention {
+            if sva.token_dim % sva.heads != 0 {
+                return bad(
+                    "side_view_attention.heads",
+                    format!("{} heads do not divide the token width {}", sva.heads, sva.token_dim),
+                );
+            }
+            if sva.feature_channels != channels[0] {
+                return bad(
+                    "side_view_attention.feature_channels",
+                    format!("{} differs from the FPN's 1/8 channels {}", sva.feature_channels, channels[0]),
+                );
+            }
+        }
+        if self.fpe.as_ref().is_some_and(|f| f.frequencies == 0) {
+            return bad("fpe.frequencies", "must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_spec_values_and_pass_validation() {
+        let config = M2DepthConfig::new();
+        config.validate().unwrap();
+        assert_eq!(config.cascade.hypotheses, [8, 8, 4, 4]);
+        assert_eq!(config.cascade.groups, [8, 8, 4, 4]);
+        assert_eq!(config.fpn.stage_channels(), [64, 32, 16, 8]);
+    }
+
+    #[test]
+    fn inconsistent_groups_are_refused_naming_the_field() {
+        let config = M2DepthConfig::new().with_cascade(CascadeConfig::new().with_groups([8, 8, 4, 3]));
+        let err = config.validate().unwrap_err();
+        assert!(err.to_string().starts_with("M2DepthConfig.cascade.groups: stage 4"), "{err}");
+    }
+
+    #[test]
+    fn config_round_trips_through_json() {
+        let config = M2DepthConfig::new().with_fpe(None);
+        let json = burn::config::config_to_json(&config);
+        let back = M2DepthConfig::load_binary(json.as_bytes()).unwrap();
+        assert!(back.fpe.is_none());
+        assert_eq!(back.cascade.readout, DepthReadout::Argmax);
+    }
+}

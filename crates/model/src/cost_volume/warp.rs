@@ -1,0 +1,213 @@
+//! Differentiable warping of source features onto the reference hypotheses (spec §4).
+//!
+//! For reference pixel (u, v) and hypothesis d the source pixel is π(M·[d·(u, v, 1); 1]) with M = P_src·P_ref⁻¹
+//! (see [`crate::cameras::BatchCameras::warp_matrices`]). Per-pixel hypotheses make this a per-pixel, per-plane
+//! map, sampled bilinearly with zeros padding and align_corners = true; the D planes are batched into one grid
+//! `[B, D·H, W, 2]` (burn has no 3-D sampler).
+
+use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
+use burn::tensor::{Bool, Tensor};
+
+use crate::features::fpe::pixel_coordinates;
+
+/// Depth below which a projected point counts as behind the source camera.
+const MIN_DEPTH: f64 = 1e-6;
+
+/// Sampling grid of a source view for the reference hypotheses.
+#[derive(Clone, Debug)]
+pub struct WarpGrid {
+    /// `[B, D·H, W, 2]`: normalised (x, y) in the source image, align_corners = true.
+    pub grid: Tensor<4>,
+    /// `[B, D, H, W]`: the point is in front of the source camera and inside its image.
+    pub in_bounds: Tensor<4, Bool>,
+}
+
+/// The grid for source images of size `src_h × src_w`: `matrix [B, 3, 4]` (M = P_src·P_ref⁻¹ at this stage),
+/// `hypotheses [B, D, H, W]` (reference depths) → [`WarpGrid`]. Built from detached inputs: no gradient flows
+/// into cameras or hypotheses (spec §7: next-stage hypotheses are detached).
+pub fn warp_grid(matrix: Tensor<3>, hypotheses: Tensor<4>, src_h: usize, src_w: usize) -> WarpGrid {
+    let [b, d, h, w] = hypotheses.dims();
+    let device = hypotheses.device();
+    let (matrix, hypotheses) = (matrix.detach(), hypotheses.detach());
+    let rotation = matrix.clone().slice([0..b, 0..3, 0..3]); // [B, 3, 3]
+    let translation = matrix.slice([0..b, 0..3, 3..4]).reshape([b, 3, 1, 1]);
+    let pixels = pixel_coordinates(h, w, &device).unsqueeze::<3>().repeat_dim(0, b); // [B, 3, HW]
+    let rays = rotation.matmul(pixels).unsqueeze_dim::<4>(2); // [B, 3, 1, HW]
+    let points = rays.mul(hypotheses.reshape([b, 1, d, h * w])) + translation; // [B, 3, D, HW]
+
+    let z = points.clone().slice([0..b, 2..3]);
+    let in_front = z.clone().greater_elem(MIN_DEPTH);
+    let z = z.clamp_min(MIN_DEPTH);
+    let x = points.clone().slice([0..b, 0..1]).div(z.clone());
+    let y = points.slice([0..b, 1..2]).div(z);
+    let x = x.div_scalar((src_w as f64 - 1.0) / 2.0).sub_scalar(1.0);
+    let y = y.div_scalar((src_h as f64 - 1.0) / 2.0).sub_scalar(1.0);
+    let inside = |t: &Tensor<4>| t.clone().greater_equal_elem(-1.0).bool_and(t.clone().lower_equal_elem(1.0));
+    let in_bounds = in_front.clone().bool_and(inside(&x)).bool_and(inside(&y));
+    // Points behind the camera sample nothing; far-off coordinates are clamped (still outside [−1, 1] by more
+    // than a pixel, so they read zeros) to keep the sampler's integer conversion in range.
+    let outside = in_front.bool_not();
+    let x = x.mask_fill(outside.clone(), -2.0).clamp(-2.0, 2.0);
+    let y = y.mask_fill(outside, -2.0).clamp(-2.0, 2.0);
+    let grid = Tensor::cat(vec![x.reshape([b, d * h, w, 1]), y.reshape([b, d * h, w, 1])], 3);
+    WarpGrid { grid, in_bounds: in_bounds.reshape([b, d, h, w]) }
+}
+
+/// Samples `source [B, C, H_s, W_s]` on a [`WarpGrid`] → `[B, C, D, H, W]`.
+pub fn sample_volume(source: Tensor<4>, grid: &WarpGrid) -> Tensor<5> {
+    let [b, c, _, _] = source.dims();
+    let [_, d, h, w] = grid.in_bounds.dims();
+    let options = GridSampleOptions::new(InterpolateMode::Bilinear)
+        .with_padding_mode(GridSamplePaddingMode::Zeros)
+        .with_align_corners(true);
+    source.grid_sample_2d(grid.grid.clone(), options).reshape([b, c, d, h, w])
+}
+
+/// Warps `source [B, C, H, W]` onto the reference hypotheses: `[B, C, D, H, W]` and the in-bounds mask.
+pub fn warp_features(source: Tensor<4>, matrix: Tensor<3>, hypotheses: Tensor<4>) -> (Tensor<5>, Tensor<4, Bool>) {
+    let [_, _, sh, sw] = source.dims();
+    let grid = warp_grid(matrix, hypotheses, sh, sw);
+    (sample_volume(source, &grid), grid.in_bounds)
+}
+
+#[cfg(test)]
+#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
+mod tests {
+    use super::*;
+    use crate::cameras::BatchCameras;
+    use crate::cost_volume::hypotheses::initial_hypotheses;
+    use burn::tensor::{Device, Distribution, TensorData};
+    use geometry::{Camera, reproject};
+    use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
+
+    fn devices() -> Vec<Device> {
+        vec![Device::ndarray(), Device::flex()]
+    }
+
+    /// splitmix64 → uniform [0, 1): deterministic test randomness without a dev-dependency.
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * self.next()
+        }
+    }
+
+    fn camera_tensors(cams: &[Camera], device: &Device) -> (Tensor<4>, Tensor<4>) {
+        let v = cams.len();
+        let k: Vec<f32> = cams.iter().flat_map(|c| c.intrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
+        let e: Vec<f32> = cams.iter().flat_map(|c| c.extrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
+        (
+            Tensor::from_data(TensorData::new(k, [1, v, 3, 3]), device),
+            Tensor::from_data(TensorData::new(e, [1, v, 4, 4]), device),
+        )
+    }
+
+    #[test]
+    fn identical_cameras_return_the_input_on_every_plane() {
+        for device in devices() {
+            let k = Matrix3::new(60.0, 0.0, 15.5, 0.0, 58.0, 11.0, 0.0, 0.0, 1.0);
+            let mut e = Matrix4::identity();
+            e.fixed_view_mut::<3, 3>(0, 0).copy_from(Rotation3::from_euler_angles(0.1, -0.2, 0.3).matrix());
+            e[(2, 3)] = 4.0;
+            let cam = Camera::new(k, e).unwrap();
+            let (ki, ei) = camera_tensors(&[cam.clone(), cam], &device);
+            let cams = BatchCameras::from_tensors(&ki, &ei).unwrap();
+            let m = cams.warp_matrices(1.0, &device).remove(0);
+            let src = Tensor::<4>::random([1, 3, 12, 16], Distribution::Default, &device);
+            let hyp = initial_hypotheses(
+                Tensor::from_floats([2.0], &device),
+                Tensor::from_floats([9.0], &device),
+                4,
+                12,
+                16,
+            );
+            let (warped, mask) = warp_features(src.clone(), m, hyp);
+            let expect = src.unsqueeze_dim::<5>(2).repeat_dim(2, 4);
+            warped.to_data().assert_approx_eq::<f32>(&expect.to_data(), burn::tensor::Tolerance::absolute(1e-4));
+            assert!(mask.all().into_scalar::<bool>());
+        }
+    }
+
+    #[test]
+    fn warp_matches_a_float64_reprojection_for_random_cameras() {
+        let mut rng = Rng(7);
+        for device in devices() {
+            for trial in 0..3 {
+                let (h, w) = (10usize, 14usize);
+                let mut cams = Vec::new();
+                for _ in 0..2 {
+                    let k = Matrix3::new(
+                        rng.range(12.0, 20.0), rng.range(-0.5, 0.5), rng.range(5.0, 8.0),
+                        0.0, rng.range(12.0, 20.0), rng.range(4.0, 6.0),
+                        0.0, 0.0, 1.0,
+                    );
+                    let r = Rotation3::from_euler_angles(rng.range(-0.08, 0.08), rng.range(-0.08, 0.08), rng.range(-0.08, 0.08));
+                    let t = Vector3::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), rng.range(-0.2, 0.2));
+                    let mut e = Matrix4::identity();
+                    e.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+                    e.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+                    cams.push(Camera::new(k, e).unwrap());
+                }
+                // A source whose value is an affine function of the pixel, so bilinear sampling is exact.
+                let src: Vec<f32> = (0..h).flat_map(|y| (0..w).map(move |x| 1.0 + 0.5 * x as f32 + 2.0 * y as f32)).collect();
+                let src = Tensor::<4>::from_data(TensorData::new(src, [1, 1, h, w]), &device);
+                // Random per-pixel hypotheses.
+                let d = 3;
+                let depths: Vec<f32> = (0..d * h * w).map(|_| rng.range(3.0, 8.0) as f32).collect();
+                let hyp = Tensor::<4>::from_data(TensorData::new(depths.clone(), [1, d, h, w]), &device);
+                let (ki, ei) = camera_tensors(&cams, &device);
+                let batch = BatchCameras::from_tensors(&ki, &ei).unwrap();
+                let m = batch.warp_matrices(1.0, &device).remove(0);
+                let (warped, mask) = warp_features(src, m, hyp);
+                let got: Vec<f32> = warped.to_data().try_to_vec().unwrap();
+                let inside: Vec<bool> = mask.to_data().try_to_vec().unwrap();
+                let mut checked = 0;
+                for k in 0..d {
+                    for y in 0..h {
+                        for x in 0..w {
+                            let i = (k * h + y) * w + x;
+                            let (p, z) = reproject(&cams[0], &cams[1], x as f64, y as f64, depths[i] as f64).unwrap();
+                            let ok = z > 0.0 && (0.0..=(w - 1) as f64).contains(&p.x) && (0.0..=(h - 1) as f64).contains(&p.y);
+                            // f32 rounding may flip the mask within a hair of the image border.
+                            let margin = p.x.abs().min((p.x - (w - 1) as f64).abs()).min(p.y.abs()).min((p.y - (h - 1) as f64).abs());
+                            if margin > 1e-3 {
+                                assert_eq!(inside[i], ok, "trial {trial}: mask at plane {k}, ({x}, {y}) → {p:?}");
+                            }
+                            if ok {
+                                let expect = 1.0 + 0.5 * p.x + 2.0 * p.y;
+                                assert!((got[i] as f64 - expect).abs() < 2e-3, "{} vs {expect}", got[i]);
+                                checked += 1;
+                            }
+                        }
+                    }
+                }
+                assert!(checked > d * h * w / 3, "too few in-bounds samples ({checked}) to test anything");
+            }
+        }
+    }
+
+    #[test]
+    fn points_behind_the_source_read_zeros() {
+        let device = Device::flex();
+        // Source camera looking the opposite way: every reference point is behind it.
+        let k = Matrix3::new(10.0, 0.0, 3.5, 0.0, 10.0, 3.5, 0.0, 0.0, 1.0);
+        let flip = Rotation3::from_euler_angles(0.0, std::f64::consts::PI, 0.0);
+        let mut e = Matrix4::identity();
+        e.fixed_view_mut::<3, 3>(0, 0).copy_from(flip.matrix());
+        let cams = [Camera::new(k, Matrix4::identity()).unwrap(), Camera::new(k, e).unwrap()];
+        let (ki, ei) = camera_tensors(&cams, &device);
+        let m = BatchCameras::from_tensors(&ki, &ei).unwrap().warp_matrices(1.0, &device).remove(0);
+        let src = Tensor::<4>::ones([1, 2, 8, 8], &device);
+        let hyp = initial_hypotheses(Tensor::from_floats([1.0], &device), Tensor::from_floats([5.0], &device), 2, 8, 8);
+        let (warped, mask) = warp_features(src, m, hyp);
+        assert_eq!(warped.abs().sum().into_scalar::<f32>(), 0.0);
+        assert!(!mask.any().into_scalar::<bool>());
+    }
+}
