@@ -198,6 +198,12 @@ impl Mdr {
         if autodiff { self.train_iterations } else { self.test_iterations }
     }
 
+    /// K for this module's mode: the training K while its parameters are on an autodiff device, the test K
+    /// once it is in inference mode (`Module::valid`, or built on a plain device).
+    pub fn mode_iterations(&self) -> usize {
+        self.iterations(self.alpha_logit.val().is_autodiff())
+    }
+
     /// α = sigmoid(a), `[1]`.
     pub fn alpha(&self) -> Tensor<1> {
         sigmoid(self.alpha_logit.val())

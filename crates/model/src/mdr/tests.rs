@@ -285,8 +285,13 @@ fn defaults_are_the_spec_values_and_the_test_k_may_differ() {
     let shape = MdrStageShape { groups: 4, hypotheses: 4, feature_channels: 8 };
     let mdr = config.clone().with_hidden([4; 4]).init(3, shape, &device);
     assert_eq!((mdr.iterations(true), mdr.iterations(false)), (3, 3));
-    let mdr = config.with_hidden([4; 4]).with_test_iterations(Some([3, 3, 3, 2])).init(3, shape, &device);
+    let mdr = config.clone().with_hidden([4; 4]).with_test_iterations(Some([3, 3, 3, 2])).init(3, shape, &device);
     assert_eq!((mdr.iterations(true), mdr.iterations(false)), (3, 2));
+    assert_eq!(mdr.mode_iterations(), 2, "a module on a plain device is in inference mode");
+    let trained = config.clone().with_hidden([4; 4]).with_test_iterations(Some([3, 3, 3, 2]));
+    let trained = trained.init(3, shape, &device.clone().autodiff());
+    assert_eq!(trained.mode_iterations(), 3, "training mode");
+    assert_eq!(trained.valid().mode_iterations(), 2, "inference mode after valid()");
     let err = MdrConfig::new().with_alpha_init(1.0).validate().unwrap_err();
     assert!(err.to_string().starts_with("M2DepthConfig.mdr.alpha_init"), "{err}");
     let err = MdrConfig::new().with_hidden([64, 0, 32, 16]).validate().unwrap_err();
