@@ -100,7 +100,7 @@ mod tests {
     fn closer_baselines_near_theta0_score_higher() {
         let texture = Texture { pattern: Pattern::Noise, colour_a: [0.5; 3], colour_b: [0.5; 3], fine: 1.0, coarse: 8.0, seed: 0 };
         let scene = Scene {
-            objects: vec![Object { shape: Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [400.0, 400.0] }, texture }],
+            objects: vec![Object::new(Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [400.0, 400.0] }, texture)],
             unit: 1.0,
             ambient: 0.3,
             background: [0.0; 3],

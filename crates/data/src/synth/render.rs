@@ -59,10 +59,12 @@ pub fn render_images(scene: &Scene, cam: &Camera, w: usize, h: usize, lights: &[
                     match scene.trace(&rays.origin, &d) {
                         Some(hit) => {
                             let p = rays.origin + d * hit.t;
+                            // The texture is the expensive part: once per sample, whatever the number of lights.
+                            let albedo = scene.objects[hit.object].texture.albedo(&p);
                             for (l, light) in lights.iter().enumerate() {
-                                let c = scene.shade(&p, &hit, light);
+                                let f = scene.light_factor(&p, &hit, light);
                                 for k in 0..3 {
-                                    px[l * 3 + k] += c[k];
+                                    px[l * 3 + k] += albedo[k] * f;
                                 }
                             }
                         }
@@ -109,10 +111,10 @@ mod tests {
     fn plane_scene() -> Scene {
         let texture = Texture { pattern: Pattern::Checker, colour_a: [0.2; 3], colour_b: [0.8; 3], fine: 1.0, coarse: 8.0, seed: 1 };
         Scene {
-            objects: vec![Object {
-                shape: Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [100.0, 100.0] },
+            objects: vec![Object::new(
+                Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [100.0, 100.0] },
                 texture,
-            }],
+            )],
             unit: 1.0,
             ambient: 0.3,
             background: [0.0; 3],

@@ -91,6 +91,34 @@ impl Shape {
 pub struct Object {
     pub shape: Shape,
     pub texture: Texture,
+    /// Bounding sphere (centre, radius²): most rays miss most objects, and this test is cheaper than the shape's.
+    bound: (Point3<f64>, f64),
+}
+
+impl Object {
+    pub fn new(shape: Shape, texture: Texture) -> Self {
+        let (c, r) = match &shape {
+            Shape::Rect { centre, half, .. } => (*centre, (half[0] * half[0] + half[1] * half[1]).sqrt()),
+            Shape::Sphere { centre, radius } => (*centre, *radius),
+            Shape::Cuboid { centre, half, .. } => (*centre, half.norm()),
+        };
+        Self { shape, texture, bound: (c, r * r * (1.0 + 1e-9)) }
+    }
+
+    /// False only when the ray o + t·d (t > 0) surely misses the bounding sphere.
+    #[inline]
+    fn may_hit(&self, o: &Point3<f64>, d: &Vector3<f64>, dd: f64) -> bool {
+        let oc = o - self.bound.0;
+        let b = oc.dot(d);
+        let c = oc.norm_squared() - self.bound.1;
+        // Outside the sphere and moving away, or the line passes beside it.
+        !(c > 0.0 && (b > 0.0 || b * b < dd * c))
+    }
+
+    #[inline]
+    fn intersect(&self, o: &Point3<f64>, d: &Vector3<f64>, dd: f64, t_min: f64) -> Option<(f64, Vector3<f64>)> {
+        if self.may_hit(o, d, dd) { self.shape.intersect(o, d, t_min) } else { None }
+    }
 }
 
 /// A ray's nearest hit.
@@ -116,8 +144,9 @@ pub struct Scene {
 impl Scene {
     pub fn trace(&self, o: &Point3<f64>, d: &Vector3<f64>) -> Option<Hit> {
         let mut best: Option<Hit> = None;
+        let dd = d.norm_squared();
         for (i, obj) in self.objects.iter().enumerate() {
-            if let Some((t, n)) = obj.shape.intersect(o, d, T_MIN * self.unit)
+            if let Some((t, n)) = obj.intersect(o, d, dd, T_MIN * self.unit)
                 && best.is_none_or(|b| t < b.t)
             {
                 let normal = if n.dot(d) > 0.0 { -n } else { n };
@@ -129,16 +158,22 @@ impl Scene {
 
     /// True when something lies between `p` and the light in direction `to_light`.
     pub fn shadowed(&self, p: &Point3<f64>, to_light: &Vector3<f64>) -> bool {
-        self.objects.iter().any(|obj| obj.shape.intersect(p, to_light, T_MIN * self.unit).is_some())
+        let dd = to_light.norm_squared();
+        self.objects.iter().any(|obj| obj.intersect(p, to_light, dd, T_MIN * self.unit).is_some())
     }
 
     /// Lambertian colour at a hit for one light (unit direction towards the light).
     pub fn shade(&self, p: &Point3<f64>, hit: &Hit, to_light: &Vector3<f64>) -> [f32; 3] {
         let albedo = self.objects[hit.object].texture.albedo(p);
+        let k = self.light_factor(p, hit, to_light);
+        albedo.map(|a| a * k)
+    }
+
+    /// ambient + (1 − ambient) · max(0, n·l) · visible: the factor a light applies to the albedo at a hit.
+    pub fn light_factor(&self, p: &Point3<f64>, hit: &Hit, to_light: &Vector3<f64>) -> f32 {
         let lambert = hit.normal.dot(to_light).max(0.0) as f32;
         let lit = if lambert > 0.0 && !self.shadowed(&(p + hit.normal * (1e-3 * self.unit)), to_light) { lambert } else { 0.0 };
-        let k = self.ambient + (1.0 - self.ambient) * lit;
-        albedo.map(|a| a * k)
+        self.ambient + (1.0 - self.ambient) * lit
     }
 
     /// A random DTU-like table-top scene around the origin. `fine` is the texture's finest detail in scene units
@@ -154,16 +189,14 @@ impl Scene {
         let yaw = |rng: &mut ChaCha8Rng| Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU));
 
         let ground_rot = yaw(rng);
-        objects.push(Object {
-            shape: Shape::Rect {
-                centre: Point3::origin(),
-                normal: Vector3::z(),
-                u: ground_rot * Vector3::x(),
-                v: ground_rot * Vector3::y(),
-                half: [mm(rng.random_range(260.0..320.0)), mm(rng.random_range(260.0..320.0))],
-            },
-            texture: texture(rng, 45.0),
-        });
+        let ground = Shape::Rect {
+            centre: Point3::origin(),
+            normal: Vector3::z(),
+            u: ground_rot * Vector3::x(),
+            v: ground_rot * Vector3::y(),
+            half: [mm(rng.random_range(260.0..320.0)), mm(rng.random_range(260.0..320.0))],
+        };
+        objects.push(Object::new(ground, texture(rng, 45.0)));
         // Footprints (x, y, radius) of what stands on the table, to keep objects apart.
         let mut footprints: Vec<(f64, f64, f64)> = Vec::new();
         let mut place = |rng: &mut ChaCha8Rng, radius: f64| -> Option<(f64, f64)> {
@@ -180,24 +213,16 @@ impl Scene {
         for _ in 0..rng.random_range(2..=4) {
             let half: Vector3<f64> = Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0));
             if let Some((x, y)) = place(rng, half.x.max(half.y) * 1.2) {
-                objects.push(Object {
-                    shape: Shape::Cuboid {
-                        centre: Point3::new(mm(x), mm(y), mm(half.z)),
-                        rot: *yaw(rng).matrix(),
-                        half: half * unit,
-                    },
-                    texture: texture(rng, 25.0),
-                });
+                let cuboid = Shape::Cuboid { centre: Point3::new(mm(x), mm(y), mm(half.z)), rot: *yaw(rng).matrix(), half: half * unit };
+                objects.push(Object::new(cuboid, texture(rng, 25.0)));
             }
         }
         for _ in 0..rng.random_range(1..=3) {
             let radius = rng.random_range(18.0..45.0);
             if let Some((x, y)) = place(rng, radius) {
                 let lift = if rng.random_bool(0.3) { rng.random_range(5.0..40.0) } else { 0.0 };
-                objects.push(Object {
-                    shape: Shape::Sphere { centre: Point3::new(mm(x), mm(y), mm(radius + lift)), radius: mm(radius) },
-                    texture: texture(rng, 20.0),
-                });
+                let sphere = Shape::Sphere { centre: Point3::new(mm(x), mm(y), mm(radius + lift)), radius: mm(radius) };
+                objects.push(Object::new(sphere, texture(rng, 20.0)));
             }
         }
         for _ in 0..rng.random_range(1..=2) {
@@ -205,16 +230,14 @@ impl Scene {
             if let Some((x, y)) = place(rng, half[0]) {
                 let rot = yaw(rng) * Rotation3::from_axis_angle(&Vector3::x_axis(), rng.random_range(25f64..65.0).to_radians());
                 let z = rng.random_range(30.0f64..80.0).max(half[1] + 5.0);
-                objects.push(Object {
-                    shape: Shape::Rect {
-                        centre: Point3::new(mm(x), mm(y), mm(z)),
-                        normal: rot * Vector3::z(),
-                        u: rot * Vector3::x(),
-                        v: rot * Vector3::y(),
-                        half: [mm(half[0]), mm(half[1])],
-                    },
-                    texture: texture(rng, 30.0),
-                });
+                let slanted = Shape::Rect {
+                    centre: Point3::new(mm(x), mm(y), mm(z)),
+                    normal: rot * Vector3::z(),
+                    u: rot * Vector3::x(),
+                    v: rot * Vector3::y(),
+                    half: [mm(half[0]), mm(half[1])],
+                };
+                objects.push(Object::new(slanted, texture(rng, 30.0)));
             }
         }
         Self { objects, unit, ambient: 0.35, background: [0.04, 0.04, 0.05] }
@@ -255,11 +278,28 @@ mod tests {
     }
 
     #[test]
+    fn the_bounding_sphere_never_loses_a_hit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let scene = Scene::random(&mut rng, 1.0, 0.6);
+        let mut hits = 0;
+        for _ in 0..20_000 {
+            let o = Point3::new(rng.random_range(-400.0..400.0), rng.random_range(-400.0..400.0), rng.random_range(-50.0..400.0));
+            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 3.0;
+            for obj in &scene.objects {
+                let direct = obj.shape.intersect(&o, &d, 0.0);
+                assert_eq!(obj.intersect(&o, &d, d.norm_squared(), 0.0), direct);
+                hits += direct.is_some() as usize;
+            }
+        }
+        assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
     fn nearest_object_wins_and_normals_face_the_ray() {
         let scene = Scene {
             objects: vec![
-                Object { shape: Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [9.0, 9.0] }, texture: tex() },
-                Object { shape: Shape::Sphere { centre: Point3::new(0.0, 0.0, 1.0), radius: 1.0 }, texture: tex() },
+                Object::new(Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [9.0, 9.0] }, tex()),
+                Object::new(Shape::Sphere { centre: Point3::new(0.0, 0.0, 1.0), radius: 1.0 }, tex()),
             ],
             unit: 1.0,
             ambient: 0.2,

@@ -41,7 +41,7 @@ const TARGET_Z_MM: f64 = 30.0;
 /// Sources per reference in the pair files.
 const MAX_SOURCES: usize = 10;
 /// Depth samples per view for the view-selection score.
-const SCORE_POINTS: usize = 400;
+const SCORE_POINTS: usize = 150;
 
 fn intrinsics(f: f64, w: usize, h: usize) -> Matrix3<f64> {
     Matrix3::new(f, 0.0, (w as f64 - 1.0) / 2.0, 0.0, f, (h as f64 - 1.0) / 2.0, 0.0, 0.0, 1.0)
