@@ -1,13 +1,19 @@
-//! `trainer`: trains M2Depth (the default mode), and `trainer synth`, `trainer inspect`.
+//! `trainer`: trains M2Depth (the default mode), and `trainer export`, `trainer synth`, `trainer inspect`.
 
 mod commands;
 
 use anyhow::Result;
-use clap::{CommandFactory, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 
 #[derive(Parser, Debug)]
-#[command(name = "trainer", version, about = "Train M2Depth; synthesise and inspect datasets")]
+#[command(
+    name = "trainer",
+    version,
+    about = "Train M2Depth (default: the embedded quickstart recipe on synthetic scenes); export, synthesise and inspect"
+)]
 struct Cli {
+    #[command(flatten)]
+    train: commands::train::TrainArgs,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -18,15 +24,16 @@ enum Command {
     Synth(commands::synth::SynthArgs),
     /// List a dataset's samples from its files (`--json`: one object per line), checking every file.
     Inspect(commands::inspect::InspectArgs),
+    /// Write a checkpoint's network as SafeTensors (+ its configuration as JSON beside it) for inference.
+    Export(commands::export::ExportArgs),
 }
 
 fn main() -> Result<()> {
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    match cli.command {
+        None => commands::train::run(cli.train),
         Some(Command::Synth(args)) => commands::synth::run(args),
         Some(Command::Inspect(args)) => commands::inspect::run(args),
-        None => {
-            Cli::command().print_help()?;
-            Ok(())
-        }
+        Some(Command::Export(args)) => commands::export::run(args),
     }
 }

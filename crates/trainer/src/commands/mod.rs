@@ -1,4 +1,6 @@
 //! The `trainer` subcommands (training itself is the default mode, in `main.rs`).
 
+pub mod export;
 pub mod inspect;
 pub mod synth;
+pub mod train;

@@ -1,0 +1,83 @@
+//! The default mode: `trainer [--config FILE] [--backend B] [--resume RUN_DIR]`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use eval::backend::Backend;
+use trainer::config::{TrainConfig, resolve_config_path};
+use trainer::{RunOptions, train};
+
+/// Training options.
+#[derive(Args, Debug, Default)]
+pub struct TrainArgs {
+    /// Recipe (TOML). A name that is not a file resolves to `configs/NAME` (`dtu.toml`, `dtu`); default: the
+    /// embedded `configs/quickstart.toml`.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Backend: flex, ndarray, wgpu or cuda (overrides `run.backend`).
+    #[arg(long, value_name = "B")]
+    pub backend: Option<Backend>,
+    /// Continue the run in RUN_DIR from its newest checkpoint (same step, same learning rate); uses the run's
+    /// own `config.toml`.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "config")]
+    pub resume: Option<PathBuf>,
+    /// Stop with a checkpoint after this many optimizer steps, as Ctrl-C would (tests of resume).
+    #[arg(long, hide = true)]
+    pub interrupt_after: Option<u64>,
+}
+
+/// Runs training and prints the summary.
+pub fn run(args: TrainArgs) -> Result<()> {
+    let config = match (&args.resume, &args.config) {
+        (Some(_), _) => None,
+        (None, Some(path)) => {
+            let path = resolve_config_path(path)?;
+            Some(TrainConfig::load(&path)?)
+        }
+        (None, None) => Some(TrainConfig::quickstart()),
+    };
+    let interrupt = Arc::new(AtomicBool::new(false));
+    let flag = interrupt.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            // A second Ctrl-C while the checkpoint is written: give up at once.
+            std::process::exit(130);
+        }
+        eprintln!("\nCtrl-C: finishing the current step and saving a checkpoint (press again to abort)");
+    })
+    .context("installing the Ctrl-C handler")?;
+    let options = RunOptions { resume: args.resume.clone(), backend: args.backend, interrupt: Some(interrupt), interrupt_after: args.interrupt_after };
+    let config = match config {
+        Some(c) => c,
+        None => {
+            let dir = args.resume.as_ref().expect("resume is set");
+            TrainConfig::load(&dir.join(trainer::run::RUN_CONFIG)).with_context(|| format!("resuming {}", dir.display()))?
+        }
+    };
+    let summary = train(config, &options)?;
+    let show = |name: &str, v: &Option<trainer::validation::ValMetrics>| match v {
+        Some(m) => println!(
+            "{name}: absrel {:.3}%  inlier_1.03 {:.2}%  mae {:.4}  (stage 4, {} held-out images)",
+            m.final_stage.absrel, m.final_stage.inlier_1_03, m.final_stage.mae, m.samples
+        ),
+        None => println!("{name}: (no validation)"),
+    };
+    show("initial validation", &summary.initial_val);
+    show("final validation", &summary.final_val);
+    println!(
+        "{} steps ({:.3} steps/s, {:.2} samples/s){}; checkpoint {}",
+        summary.steps,
+        summary.steps_per_sec,
+        summary.samples_per_sec,
+        if summary.interrupted { ", interrupted" } else { "" },
+        summary.checkpoint.display()
+    );
+    println!("summary: {}", summary.run_dir.join(trainer::run::SUMMARY).display());
+    if summary.interrupted {
+        std::process::exit(130);
+    }
+    Ok(())
+}

@@ -1,0 +1,517 @@
+//! The training config: one TOML file per recipe (`configs/*.toml`), every key documented here, unknown keys
+//! rejected, every number checked with a message naming the field.
+//!
+//! Relative paths in a config resolve against the working directory (the repository root for the commands in
+//! the README). `--config NAME` that is not a file resolves to `configs/NAME` (and `configs/NAME.toml`).
+
+use std::path::{Path, PathBuf};
+
+use eval::backend::Backend;
+use serde::{Deserialize, Serialize};
+
+use crate::error::TrainerError;
+use crate::losses::LossConfig;
+
+pub use crate::data_config::{DataConfig, DatasetKind};
+pub use crate::model_config::ModelConfig;
+
+/// The embedded default recipe (`configs/quickstart.toml`).
+pub const QUICKSTART_TOML: &str = include_str!("../../../configs/quickstart.toml");
+
+/// A config value that failed validation: the dotted field name and what is wrong with it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldError {
+    /// Dotted path of the field, e.g. `optim.lr`.
+    pub field: String,
+    /// What is wrong, phrased to follow the field name.
+    pub message: String,
+}
+
+impl FieldError {
+    /// A new error for `field`.
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { field: field.into(), message: message.into() }
+    }
+
+    /// Attaches the config file's name.
+    pub fn in_file(self, file: &str) -> TrainerError {
+        TrainerError::InvalidField { file: file.into(), field: self.field, message: self.message }
+    }
+}
+
+/// A whole training recipe.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Run identity, backend and devices.
+    pub run: RunConfig,
+    /// Which dataset, at which size.
+    pub data: DataConfig,
+    /// The network's switches (Cost-Crafter, MDR, K, prior source).
+    #[serde(default)]
+    pub model: ModelConfig,
+    /// Loss weights and forms (spec §7).
+    #[serde(default)]
+    pub loss: LossConfig,
+    /// Optimizer, schedule, epochs, batch size.
+    pub optim: OptimConfig,
+    /// Checkpoint cadence and retention.
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
+    /// Held-out evaluation.
+    #[serde(default)]
+    pub validation: ValidationConfig,
+    /// TensorBoard and console output.
+    #[serde(default)]
+    pub logging: LoggingConfig,
+}
+
+/// `[run]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Run name; the run directory is `<out_dir>/<name>`.
+    pub name: String,
+    /// Folder that holds run directories.
+    #[serde(default = "default_out_dir")]
+    pub out_dir: PathBuf,
+    /// Seed of every random choice (initial weights, shuffling, augmentation, L_ord pairs).
+    #[serde(default)]
+    pub seed: u64,
+    /// Compute backend: `flex`, `ndarray`, `wgpu` or `cuda` (overridden by `--backend`).
+    #[serde(default)]
+    pub backend: Backend,
+    /// Device indices of the backend; more than one trains data-parallel (see `parallel`).
+    #[serde(default = "default_devices")]
+    pub devices: Vec<usize>,
+    /// Multi-device strategy: `multi` (burn's multi-device step: gradients summed on the first device, any
+    /// backend) or `ddp` (burn's collective all-reduce; CUDA only).
+    #[serde(default)]
+    pub parallel: ParallelMode,
+    /// Start from this checkpoint's weights (a run directory, a step directory or a `.bpk`/`.safetensors`
+    /// model file); the optimizer and schedule start fresh. The BlendedMVS recipe fine-tunes from DTU this way.
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
+}
+
+fn default_out_dir() -> PathBuf {
+    PathBuf::from("runs")
+}
+
+fn default_devices() -> Vec<usize> {
+    vec![0]
+}
+
+/// How several devices share a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParallelMode {
+    /// burn-train's `MultiDevicesTrainStep`: one worker thread per device, gradients summed on device 0.
+    #[default]
+    Multi,
+    /// Distributed data parallel with collective all-reduce (burn `ExecutionStrategy::ddp`; CUDA + NCCL only).
+    Ddp,
+}
+
+/// `[optim]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimConfig {
+    /// `adam` or `adamw`.
+    #[serde(default)]
+    pub optimizer: OptimizerKind,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Adam β₁.
+    #[serde(default = "default_beta1")]
+    pub beta1: f32,
+    /// Adam β₂.
+    #[serde(default = "default_beta2")]
+    pub beta2: f32,
+    /// Adam ε.
+    #[serde(default = "default_epsilon")]
+    pub epsilon: f32,
+    /// Weight decay (L2 for Adam, decoupled for AdamW).
+    #[serde(default)]
+    pub weight_decay: f32,
+    /// Epochs over the training set.
+    pub epochs: usize,
+    /// Samples per optimizer step on each device, before accumulation.
+    pub batch_size: usize,
+    /// Batches whose gradients are summed (and averaged) into one optimizer step.
+    #[serde(default = "one")]
+    pub grad_accumulation: usize,
+    /// Clip the global L2 norm of all gradients to this value (PyTorch's `clip_grad_norm_`); absent = off.
+    #[serde(default)]
+    pub grad_clip_norm: Option<f64>,
+    /// Stop after this many optimizer steps even if epochs remain (short runs and tests); absent = no limit.
+    #[serde(default)]
+    pub max_steps: Option<u64>,
+    /// Learning-rate schedule.
+    #[serde(default)]
+    pub schedule: ScheduleConfig,
+}
+
+fn default_beta1() -> f32 {
+    0.9
+}
+fn default_beta2() -> f32 {
+    0.999
+}
+fn default_epsilon() -> f32 {
+    1e-8
+}
+fn one() -> usize {
+    1
+}
+
+/// Which optimizer.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    /// Adam (the paper's recipe, spec §8).
+    #[default]
+    Adam,
+    /// AdamW (decoupled weight decay).
+    Adamw,
+}
+
+/// `[optim.schedule]`: warm-up, then constant, multi-step decay at epoch milestones, or cosine.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleConfig {
+    /// `constant`, `multistep` or `cosine`.
+    #[serde(default)]
+    pub kind: ScheduleKind,
+    /// Linear warm-up steps from `warmup_start_factor·lr` to `lr` (MonoMVSNet: 500); 0 = none.
+    #[serde(default)]
+    pub warmup_steps: u64,
+    /// The warm-up's starting fraction of `lr`.
+    #[serde(default = "default_warmup_start")]
+    pub warmup_start_factor: f64,
+    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (spec §8 DTU: 4, 6, 8).
+    #[serde(default)]
+    pub milestones: Vec<usize>,
+    /// `multistep`: the decay factor (spec §8: 0.5).
+    #[serde(default = "default_gamma")]
+    pub gamma: f64,
+    /// `cosine`: the final learning rate.
+    #[serde(default)]
+    pub min_lr: f64,
+}
+
+fn default_warmup_start() -> f64 {
+    0.001
+}
+fn default_gamma() -> f64 {
+    0.5
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        Self {
+            kind: ScheduleKind::Constant,
+            warmup_steps: 0,
+            warmup_start_factor: default_warmup_start(),
+            milestones: Vec::new(),
+            gamma: default_gamma(),
+            min_lr: 0.0,
+        }
+    }
+}
+
+/// The schedule after warm-up.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScheduleKind {
+    /// Constant `lr`.
+    #[default]
+    Constant,
+    /// `lr·gamma^(milestones passed)`.
+    Multistep,
+    /// Cosine annealing from `lr` to `min_lr` over the remaining steps.
+    Cosine,
+}
+
+/// `[checkpoint]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Save every this many optimizer steps (0 = only at epoch ends and at the end of the run).
+    pub every_steps: u64,
+    /// Step checkpoints kept (the oldest are deleted); the best-by-validation one is kept besides.
+    pub keep_last: usize,
+    /// Consecutive batches with a NaN/inf loss or gradient that are skipped before the run aborts.
+    pub max_nonfinite: usize,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> Self {
+        Self { every_steps: 1000, keep_last: 3, max_nonfinite: 20 }
+    }
+}
+
+/// `[validation]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidationConfig {
+    /// Validate every this many optimizer steps (0 = only at epoch ends).
+    pub every_steps: u64,
+    /// Held-out samples evaluated (0 = the whole validation split).
+    pub samples: usize,
+    /// Evaluate once before the first step (the `initial_val` of `summary.json`).
+    pub at_start: bool,
+    /// Metric that picks the best checkpoint: `absrel` (lower is better), `mae` (lower) or `inlier_1.03` (higher).
+    pub best_metric: BestMetric,
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        Self { every_steps: 0, samples: 0, at_start: true, best_metric: BestMetric::Absrel }
+    }
+}
+
+/// The validation metric that ranks checkpoints.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BestMetric {
+    /// Final-stage abs-rel (lower is better).
+    #[default]
+    #[serde(rename = "absrel")]
+    Absrel,
+    /// Final-stage MAE (lower is better).
+    #[serde(rename = "mae")]
+    Mae,
+    /// Final-stage inlier ratio at 1.03 (higher is better).
+    #[serde(rename = "inlier_1.03")]
+    Inlier,
+}
+
+/// `[logging]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggingConfig {
+    /// Write TensorBoard event files to `<run dir>/tensorboard`.
+    pub tensorboard: bool,
+    /// Log scalars every this many optimizer steps.
+    pub scalar_every: u64,
+    /// Log images (reference, GT, prediction, confidence, D_mono before/after MDR) every this many steps
+    /// (0 = only at validations).
+    pub image_every: u64,
+    /// Console output: `auto` (progress bars on a terminal, log lines otherwise), `bar` or `plain`.
+    pub progress: ProgressMode,
+}
+
+impl Default for LoggingConfig {
+    fn default() -> Self {
+        Self { tensorboard: true, scalar_every: 10, image_every: 500, progress: ProgressMode::Auto }
+    }
+}
+
+/// Console output style.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProgressMode {
+    /// Bars when stdout is a terminal, plain lines otherwise.
+    #[default]
+    Auto,
+    /// Always bars.
+    Bar,
+    /// Always plain lines.
+    Plain,
+}
+
+impl TrainConfig {
+    /// Parses TOML; `file` names the source in messages. An `extends = "base.toml"` key (resolved against
+    /// `base_dir`) merges this text over the base recipe: tables merge key by key, other values replace.
+    pub fn from_toml_in(text: &str, file: &str, base_dir: &Path) -> Result<Self, TrainerError> {
+        let table = load_table(text, file, base_dir, 0)?;
+        let config: Self = toml::Value::Table(table)
+            .try_into()
+            .map_err(|e: toml::de::Error| TrainerError::ConfigSyntax { file: file.into(), message: e.to_string() })?;
+        config.validate().map_err(|e| e.in_file(file))?;
+        Ok(config)
+    }
+
+    /// [`from_toml_in`](Self::from_toml_in) with `extends` resolved against the working directory.
+    pub fn from_toml(text: &str, file: &str) -> Result<Self, TrainerError> {
+        Self::from_toml_in(text, file, Path::new("."))
+    }
+
+    /// Reads and validates a config file (`extends` resolves against the file's folder).
+    pub fn load(path: &Path) -> Result<Self, TrainerError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainerError::io(path, e))?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        Self::from_toml_in(&text, &path.display().to_string(), dir)
+    }
+
+    /// The recipe as TOML (what a run directory's `config.toml` holds).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a TrainConfig always serialises")
+    }
+
+    /// The embedded quickstart recipe.
+    pub fn quickstart() -> Self {
+        Self::from_toml(QUICKSTART_TOML, "configs/quickstart.toml (embedded)").expect("the embedded quickstart config is valid")
+    }
+
+    /// `<out_dir>/<name>`.
+    pub fn run_dir(&self) -> PathBuf {
+        self.run.out_dir.join(&self.run.name)
+    }
+
+    /// Checks every field (and that dataset paths exist); the first problem found is returned.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let r = &self.run;
+        if r.name.trim().is_empty() || r.name.contains(['/', '\\']) {
+            return Err(FieldError::new("run.name", format!("must be a non-empty folder name, got {:?}", r.name)));
+        }
+        if r.devices.is_empty() {
+            return Err(FieldError::new("run.devices", "must list at least one device index"));
+        }
+        if !r.backend.is_compiled() {
+            return Err(FieldError::new("run.backend", format!("`{}` is not compiled into this build (rebuild with `--features cuda`)", r.backend)));
+        }
+        if r.parallel == ParallelMode::Ddp && r.backend != Backend::Cuda {
+            return Err(FieldError::new("run.parallel", "`ddp` needs `run.backend = \"cuda\"` (burn's all-reduce runs on NCCL); use `multi`"));
+        }
+        if let Some(p) = &r.init_from
+            && !p.exists()
+        {
+            return Err(FieldError::new("run.init_from", format!("{} does not exist", p.display())));
+        }
+        self.data.validate()?;
+        self.model.validate()?;
+        self.loss.validate()?;
+        self.optim.validate()?;
+        let c = &self.checkpoint;
+        if c.keep_last == 0 {
+            return Err(FieldError::new("checkpoint.keep_last", "must be ≥ 1 (the latest checkpoint is what --resume continues from)"));
+        }
+        if c.max_nonfinite == 0 {
+            return Err(FieldError::new("checkpoint.max_nonfinite", "must be ≥ 1"));
+        }
+        if self.logging.scalar_every == 0 {
+            return Err(FieldError::new("logging.scalar_every", "must be ≥ 1"));
+        }
+        Ok(())
+    }
+}
+
+impl OptimConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return Err(FieldError::new("optim.lr", format!("must be a finite number > 0, got {}", self.lr)));
+        }
+        for (name, b) in [("beta1", self.beta1), ("beta2", self.beta2)] {
+            if !(0.0..1.0).contains(&b) {
+                return Err(FieldError::new(format!("optim.{name}"), format!("must lie in [0, 1), got {b}")));
+            }
+        }
+        if !(self.epsilon.is_finite() && self.epsilon > 0.0) {
+            return Err(FieldError::new("optim.epsilon", format!("must be > 0, got {}", self.epsilon)));
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return Err(FieldError::new("optim.weight_decay", format!("must be ≥ 0, got {}", self.weight_decay)));
+        }
+        if self.epochs == 0 {
+            return Err(FieldError::new("optim.epochs", "must be ≥ 1"));
+        }
+        if self.batch_size == 0 {
+            return Err(FieldError::new("optim.batch_size", "must be ≥ 1"));
+        }
+        if self.grad_accumulation == 0 {
+            return Err(FieldError::new("optim.grad_accumulation", "must be ≥ 1"));
+        }
+        if let Some(c) = self.grad_clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return Err(FieldError::new("optim.grad_clip_norm", format!("must be > 0 (remove the key to switch clipping off), got {c}")));
+        }
+        if self.max_steps == Some(0) {
+            return Err(FieldError::new("optim.max_steps", "must be ≥ 1 (remove the key for no limit)"));
+        }
+        let s = &self.schedule;
+        if !(s.warmup_start_factor > 0.0 && s.warmup_start_factor <= 1.0) {
+            return Err(FieldError::new("optim.schedule.warmup_start_factor", format!("must lie in (0, 1], got {}", s.warmup_start_factor)));
+        }
+        match s.kind {
+            ScheduleKind::Multistep => {
+                if s.milestones.is_empty() {
+                    return Err(FieldError::new("optim.schedule.milestones", "must list at least one epoch for `multistep`"));
+                }
+                if s.milestones.windows(2).any(|w| w[0] >= w[1]) || s.milestones[0] == 0 {
+                    return Err(FieldError::new("optim.schedule.milestones", format!("must be increasing epochs ≥ 1, got {:?}", s.milestones)));
+                }
+                if !(s.gamma > 0.0 && s.gamma <= 1.0) {
+                    return Err(FieldError::new("optim.schedule.gamma", format!("must lie in (0, 1], got {}", s.gamma)));
+                }
+            }
+            ScheduleKind::Cosine => {
+                if !(s.min_lr >= 0.0 && s.min_lr < self.lr) {
+                    return Err(FieldError::new("optim.schedule.min_lr", format!("must lie in [0, optim.lr), got {}", s.min_lr)));
+                }
+            }
+            ScheduleKind::Constant => {}
+        }
+        Ok(())
+    }
+}
+
+/// Parses `text` into a table, merging it over the recipe its `extends` key names.
+fn load_table(text: &str, file: &str, base_dir: &Path, depth: usize) -> Result<toml::Table, TrainerError> {
+    let syntax = |message: String| TrainerError::ConfigSyntax { file: file.into(), message };
+    let mut table: toml::Table = toml::from_str(text).map_err(|e| syntax(e.to_string()))?;
+    let Some(parent) = table.remove("extends") else {
+        return Ok(table);
+    };
+    let Some(parent) = parent.as_str() else {
+        return Err(TrainerError::InvalidField { file: file.into(), field: "extends".into(), message: "must be a file name".into() });
+    };
+    if depth >= 8 {
+        return Err(TrainerError::InvalidField { file: file.into(), field: "extends".into(), message: "chains more than 8 recipes (a cycle?)".into() });
+    }
+    let path = base_dir.join(parent);
+    let parent_text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
+    let mut base = load_table(&parent_text, &path.display().to_string(), path.parent().unwrap_or(Path::new(".")), depth + 1)?;
+    merge(&mut base, table);
+    Ok(base)
+}
+
+/// Recursive table merge: `over`'s tables merge into `base`'s, everything else replaces.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+/// Resolves `--config` against the working directory: an existing file, else `configs/<name>`, else
+/// `configs/<name>.toml`.
+pub fn resolve_config_path(arg: &Path) -> Result<PathBuf, TrainerError> {
+    resolve_config_in(Path::new("."), arg)
+}
+
+/// [`resolve_config_path`] against `base` instead of the working directory; the result is relative to `base`
+/// when `arg` is.
+pub fn resolve_config_in(base: &Path, arg: &Path) -> Result<PathBuf, TrainerError> {
+    let in_configs = Path::new("configs").join(arg);
+    let with_ext = in_configs.with_extension("toml");
+    for candidate in [arg.to_path_buf(), in_configs.clone(), with_ext.clone()] {
+        if base.join(&candidate).is_file() {
+            return Ok(candidate);
+        }
+    }
+    Err(TrainerError::Invalid(format!(
+        "config {}: no such file (also looked for {} and {})",
+        arg.display(),
+        in_configs.display(),
+        with_ext.display()
+    )))
+}
+
+#[cfg(test)]
+mod tests;

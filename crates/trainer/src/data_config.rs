@@ -1,0 +1,216 @@
+//! `[data]`: which dataset, where, at which size, mapped onto `data::DatasetConfig` for the training and the
+//! validation split. `synthetic` generates its scenes (`data::synth`) on first use.
+
+use std::path::{Path, PathBuf};
+
+use data::augment::AugmentConfig;
+use data::datasets::{DatasetConfig, MonoPriorSource, SourceChoice};
+use data::synth::{PriorErrors, SynthConfig, SynthLayout};
+use serde::{Deserialize, Serialize};
+
+use crate::config::FieldError;
+
+/// The dataset a recipe trains on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DatasetKind {
+    /// DTU training set in the MVSNet layout (`Cameras/`, `Rectified/`, `Depths_raw/`), spec §7–§8.
+    Dtu,
+    /// BlendedMVS low-res (`<scan>/{blended_images,cams,rendered_depth_maps}`), depths rescaled per scan.
+    Blendedmvs,
+    /// Synthetic scenes with exact ground truth and controlled-error priors (`data::synth`), in
+    /// `<root>/train` and `<root>/val`, generated there on first use when `synthetic.generate_if_missing`.
+    Synthetic,
+}
+
+/// `[data]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// `dtu`, `blendedmvs` or `synthetic`.
+    pub kind: DatasetKind,
+    /// The dataset's root folder.
+    pub root: PathBuf,
+    /// Training scan list (e.g. MVSNet's `lists/dtu/train.txt`); absent = every scan under `root`.
+    #[serde(default)]
+    pub train_list: Option<PathBuf>,
+    /// Validation scan list; absent: no validation for `dtu`/`blendedmvs` (`synthetic` validates on `<root>/val`).
+    #[serde(default)]
+    pub val_list: Option<PathBuf>,
+    /// Views per sample including the reference (spec: DTU 5, BlendedMVS fine-tuning 11).
+    pub views: usize,
+    /// Input height (a multiple of 64).
+    pub height: usize,
+    /// Input width (a multiple of 64).
+    pub width: usize,
+    /// Training augmentation of spec §8 (colour jitter, gamma, resize-and-crop, scene scale) and random source
+    /// views; validation never augments.
+    #[serde(default = "yes")]
+    pub augment: bool,
+    /// DTU lighting indices of the training samples (each light is its own sample; spec §8: all 7).
+    #[serde(default = "all_lights")]
+    pub lights: Vec<usize>,
+    /// DTU lighting indices of the validation samples (MVSNet validates on light 3).
+    #[serde(default = "val_lights")]
+    pub val_lights: Vec<usize>,
+    /// Threads loading samples ahead of the training step (0 = load on the training thread).
+    #[serde(default = "default_workers")]
+    pub workers: usize,
+    /// `synthetic` only: what to generate.
+    #[serde(default)]
+    pub synthetic: SyntheticConfig,
+}
+
+/// `[data.synthetic]`: the generated scenes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyntheticConfig {
+    /// Generate `<root>/train` and `<root>/val` when they hold no scenes.
+    pub generate_if_missing: bool,
+    /// Training scenes.
+    pub train_scenes: usize,
+    /// Held-out scenes (generated with another seed: different objects and textures).
+    pub val_scenes: usize,
+    /// Cameras per scene.
+    pub views_per_scene: usize,
+    /// Generator seed (the validation scenes use `seed + 1`).
+    pub seed: u64,
+    /// Anti-aliasing samples per pixel along each axis.
+    pub supersampling: usize,
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        Self { generate_if_missing: true, train_scenes: 4, val_scenes: 1, views_per_scene: 8, seed: 0, supersampling: 2 }
+    }
+}
+
+fn yes() -> bool {
+    true
+}
+fn default_workers() -> usize {
+    1
+}
+fn all_lights() -> Vec<usize> {
+    (0..7).collect()
+}
+fn val_lights() -> Vec<usize> {
+    vec![3]
+}
+
+impl DataConfig {
+    /// Checks sizes and that the dataset exists (synthetic scenes may be generated instead).
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !(2..=11).contains(&self.views) {
+            return Err(FieldError::new("data.views", format!("must be 2 … 11 (the reference and its sources), got {}", self.views)));
+        }
+        for (name, v) in [("height", self.height), ("width", self.width)] {
+            if v == 0 || v % 64 != 0 {
+                return Err(FieldError::new(format!("data.{name}"), format!("must be a positive multiple of 64 (spec: three stride-2 levels at 1/8), got {v}")));
+            }
+        }
+        for (name, lights) in [("lights", &self.lights), ("val_lights", &self.val_lights)] {
+            if lights.is_empty() || lights.iter().any(|&l| l > 6) {
+                return Err(FieldError::new(format!("data.{name}"), format!("must be a non-empty subset of 0 … 6, got {lights:?}")));
+            }
+        }
+        if self.kind == DatasetKind::Synthetic {
+            let s = &self.synthetic;
+            if s.train_scenes == 0 || s.val_scenes == 0 {
+                return Err(FieldError::new("data.synthetic.train_scenes", "and `data.synthetic.val_scenes` must be ≥ 1"));
+            }
+            if s.views_per_scene < self.views {
+                return Err(FieldError::new(
+                    "data.synthetic.views_per_scene",
+                    format!("({}) must be at least data.views ({})", s.views_per_scene, self.views),
+                ));
+            }
+            if !(1..=4).contains(&s.supersampling) {
+                return Err(FieldError::new("data.synthetic.supersampling", format!("must be 1 … 4, got {}", s.supersampling)));
+            }
+            if !s.generate_if_missing && !self.split_root(false).is_dir() {
+                return Err(FieldError::new("data.root", format!("{} holds no generated scenes (run `trainer synth` or set data.synthetic.generate_if_missing)", self.root.display())));
+            }
+        } else if !self.root.is_dir() {
+            return Err(FieldError::new("data.root", format!("{} is not a folder (download the dataset there or point `data.root` at it)", self.root.display())));
+        }
+        for (name, list) in [("train_list", &self.train_list), ("val_list", &self.val_list)] {
+            if let Some(p) = list
+                && !p.is_file()
+            {
+                return Err(FieldError::new(format!("data.{name}"), format!("{} does not exist", p.display())));
+            }
+        }
+        Ok(())
+    }
+
+    /// Where a split's scenes are: `root` itself, or `<root>/train` and `<root>/val` for `synthetic`.
+    pub fn split_root(&self, validation: bool) -> PathBuf {
+        match self.kind {
+            DatasetKind::Synthetic => self.root.join(if validation { "val" } else { "train" }),
+            _ => self.root.clone(),
+        }
+    }
+
+    fn data_kind(&self) -> data::DatasetKind {
+        match self.kind {
+            DatasetKind::Dtu => data::DatasetKind::Dtu,
+            DatasetKind::Blendedmvs => data::DatasetKind::BlendedMvs,
+            DatasetKind::Synthetic => data::DatasetKind::Scene,
+        }
+    }
+
+    /// The loader settings of the training split (`precomputed_prior`: read `mono_priors/`).
+    pub fn train_dataset(&self, seed: u64, precomputed_prior: bool) -> DatasetConfig {
+        DatasetConfig {
+            list: self.train_list.clone(),
+            views: self.views,
+            size: Some([self.height, self.width]),
+            lights: self.lights.clone(),
+            sources: if self.augment { SourceChoice::Random } else { SourceChoice::Best },
+            augment: self.augment.then(AugmentConfig::default),
+            mono_prior: if precomputed_prior { MonoPriorSource::Precomputed } else { MonoPriorSource::None },
+            require_depth: true,
+            seed,
+            ..DatasetConfig::new(self.data_kind(), self.split_root(false))
+        }
+    }
+
+    /// The loader settings of the validation split, when there is one.
+    pub fn val_dataset(&self, seed: u64, precomputed_prior: bool) -> Option<DatasetConfig> {
+        let list = match self.kind {
+            DatasetKind::Synthetic => None,
+            _ => Some(self.val_list.clone()?),
+        };
+        Some(DatasetConfig {
+            list,
+            views: self.views,
+            size: Some([self.height, self.width]),
+            lights: self.val_lights.clone(),
+            sources: SourceChoice::Best,
+            augment: None,
+            mono_prior: if precomputed_prior { MonoPriorSource::Precomputed } else { MonoPriorSource::None },
+            require_depth: true,
+            seed,
+            ..DatasetConfig::new(self.data_kind(), self.split_root(true))
+        })
+    }
+
+    /// The generator settings of a synthetic split, stored at the input size.
+    pub fn synth_config(&self, validation: bool) -> SynthConfig {
+        let s = &self.synthetic;
+        let scenes = if validation { s.val_scenes } else { s.train_scenes };
+        let seed = s.seed + validation as u64;
+        SynthConfig {
+            lights: 1,
+            supersampling: s.supersampling,
+            prior_errors: PriorErrors::default(),
+            ..SynthConfig::new(SynthLayout::DtuTest, scenes, s.views_per_scene, [self.height, self.width], seed)
+        }
+    }
+}
+
+/// Whether a synthetic split folder already holds generated scenes.
+pub fn has_scenes(split_root: &Path) -> bool {
+    split_root.join(data::synth::SYNTH_MANIFEST).is_file()
+}

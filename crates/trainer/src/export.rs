@@ -1,0 +1,80 @@
+//! `trainer export`: a checkpoint's network weights as SafeTensors, with the network configuration beside it
+//! (`<out>.json`, burn's config JSON of `model::M2DepthConfig`), for inference and sharing.
+
+use std::path::{Path, PathBuf};
+
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use model::M2Depth;
+
+use crate::checkpoint;
+use crate::config::TrainConfig;
+use crate::error::TrainerError;
+use crate::model_build::{build_network, network_config};
+use crate::run::RUN_CONFIG;
+
+/// What an export wrote.
+#[derive(Clone, Debug)]
+pub struct Exported {
+    /// The checkpoint folder read.
+    pub checkpoint: PathBuf,
+    /// The SafeTensors file.
+    pub weights: PathBuf,
+    /// The network configuration (JSON).
+    pub config: PathBuf,
+    /// Scalar parameters written.
+    pub parameters: usize,
+}
+
+/// The network configuration file written beside an exported `weights` file.
+pub fn config_path_for(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+/// The run directory a checkpoint folder belongs to (`RUN_DIR/checkpoints/<name>`).
+fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
+    let run = checkpoint.parent()?.parent()?;
+    run.join(RUN_CONFIG).is_file().then(|| run.to_path_buf())
+}
+
+/// Exports the checkpoint `source` (a run directory, `RUN_DIR/<step>`, `RUN_DIR/best` or a checkpoint folder)
+/// to `out`.
+pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
+    let ckpt = checkpoint::resolve(source)?;
+    let run = run_dir_of(&ckpt).ok_or_else(|| TrainerError::checkpoint(&ckpt, format!("is not inside a run directory with a {RUN_CONFIG}")))?;
+    let config = TrainConfig::load(&run.join(RUN_CONFIG)).or_else(|_| {
+        // A run directory moved to another machine may name dataset paths that do not exist there: the network
+        // settings are all an export needs, so parse without the dataset checks.
+        let text = std::fs::read_to_string(run.join(RUN_CONFIG)).map_err(|e| TrainerError::io(&run.join(RUN_CONFIG), e))?;
+        toml::from_str::<TrainConfig>(&text).map_err(|e| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), message: e.to_string() })
+    })?;
+    let device = Device::flex();
+    let net = checkpoint::load_model(&ckpt.join(checkpoint::MODEL_FILE), build_network(&config, &device)?)?;
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| TrainerError::io(dir, e))?;
+    }
+    let mut store = SafetensorsStore::from_file(out)
+        .overwrite(true)
+        .metadata("producer", "m2depth trainer export")
+        .metadata("checkpoint", ckpt.display().to_string());
+    net.save_into(&mut store).map_err(|e| TrainerError::checkpoint(out, e.to_string()))?;
+    let config_path = config_path_for(out);
+    let json = burn::config::config_to_json(&network_config(&config)?);
+    std::fs::write(&config_path, json).map_err(|e| TrainerError::io(&config_path, e))?;
+    let parameters = burn::module::Module::num_params(&net);
+    Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, parameters })
+}
+
+/// Loads network weights from a checkpoint folder, a `.bpk` file or an exported `.safetensors` file.
+pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> {
+    if path.extension().is_some_and(|e| e == "safetensors") {
+        let mut net = net;
+        let mut store = SafetensorsStore::from_file(path);
+        let result = net.load_from(&mut store).map_err(|e| TrainerError::checkpoint(path, e.to_string()))?;
+        if !result.missing.is_empty() {
+            return Err(TrainerError::checkpoint(path, format!("lacks {} tensors of the network, e.g. {}", result.missing.len(), result.missing[0].0)));
+        }
+        return Ok(net);
+    }
+    checkpoint::load_model(path, net)
+}

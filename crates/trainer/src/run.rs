@@ -1,0 +1,277 @@
+//! The state of a training run and what it does between steps: checkpoints, validation, logging, the
+//! optimizer update with its NaN/inf guard.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+use burn::optim::ModuleOptimizer;
+use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
+use burn::tensor::Device;
+use eval::backend::Backend;
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::checkpoint::{BEST, BestRecord, CheckpointDir, RngState, TrainState};
+use crate::config::{BestMetric, TrainConfig};
+use crate::data_pipeline::Splits;
+use crate::error::TrainerError;
+use crate::executor::Executor;
+use crate::optimizer::{clip_global_norm, global_grad_norm};
+use crate::progress::Progress;
+use crate::tensorboard::EventWriter;
+use crate::train_step::TrainingModel;
+use crate::validation::{ValMetrics, ValPictures, validate};
+
+/// The resolved recipe of a run, kept in its directory for `--resume` and `export`.
+pub const RUN_CONFIG: &str = "config.toml";
+/// The run's result file.
+pub const SUMMARY: &str = "summary.json";
+
+/// Command-line choices that are not part of the recipe.
+#[derive(Clone, Debug, Default)]
+pub struct RunOptions {
+    /// Continue the run in this directory (its `config.toml` and newest checkpoint).
+    pub resume: Option<PathBuf>,
+    /// Overrides `run.backend`.
+    pub backend: Option<Backend>,
+    /// Set (by Ctrl-C) to stop after the current step with a checkpoint.
+    pub interrupt: Option<Arc<AtomicBool>>,
+    /// Stop as if interrupted once this many optimizer steps are done (tests of resume).
+    pub interrupt_after: Option<u64>,
+}
+
+/// What `summary.json` holds.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// Validation before the first step.
+    pub initial_val: Option<ValMetrics>,
+    /// Validation after the last step.
+    pub final_val: Option<ValMetrics>,
+    /// The last checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// The best checkpoint folder, when validation ran.
+    pub best_checkpoint: Option<PathBuf>,
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Optimizer steps done.
+    pub steps: u64,
+    /// Whether the run stopped early (Ctrl-C).
+    pub interrupted: bool,
+    /// Batches skipped for a NaN/inf loss or gradient.
+    pub skipped_batches: u64,
+    /// Wall time of this invocation's training steps (validation excluded), seconds.
+    pub train_seconds: f64,
+    /// Optimizer steps per second over this invocation.
+    pub steps_per_sec: f64,
+    /// Training samples per second over this invocation.
+    pub samples_per_sec: f64,
+    /// Wall time of the whole invocation, seconds.
+    pub wall_seconds: f64,
+}
+
+pub(crate) fn unique_run_dir(base: &Path) -> PathBuf {
+    if !base.exists() {
+        return base.to_path_buf();
+    }
+    let name = base.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    (1..).map(|i| base.with_file_name(format!("{name}-{i}"))).find(|p| !p.exists()).expect("an unused name")
+}
+
+fn better(metric: BestMetric, new: &ValMetrics, old: Option<&BestRecord>) -> bool {
+    let value = metric_value(metric, new);
+    match old {
+        None => value.is_finite(),
+        Some(old) => match metric {
+            BestMetric::Inlier => value > old.value,
+            _ => value < old.value,
+        },
+    }
+}
+
+fn metric_value(metric: BestMetric, m: &ValMetrics) -> f64 {
+    match metric {
+        BestMetric::Absrel => m.final_stage.absrel,
+        BestMetric::Mae => m.final_stage.mae,
+        BestMetric::Inlier => m.final_stage.inlier_1_03,
+    }
+}
+
+fn metric_name(metric: BestMetric) -> &'static str {
+    match metric {
+        BestMetric::Absrel => "absrel",
+        BestMetric::Mae => "mae",
+        BestMetric::Inlier => "inlier_1.03",
+    }
+}
+
+/// Everything the loop mutates.
+pub(crate) struct Run {
+    pub(crate) config: TrainConfig,
+    pub(crate) run_dir: PathBuf,
+    pub(crate) ckpt: CheckpointDir,
+    pub(crate) splits: Splits,
+    pub(crate) executor: Executor,
+    pub(crate) model: TrainingModel,
+    pub(crate) optimizer: ModuleOptimizer,
+    pub(crate) scheduler: ModuleLrScheduler,
+    pub(crate) state: TrainState,
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) tb: Option<EventWriter>,
+    pub(crate) progress: Progress,
+    pub(crate) steps_per_epoch: u64,
+    pub(crate) total_steps: u64,
+    pub(crate) last_lr: f64,
+    pub(crate) last_loss: f32,
+}
+
+impl Run {
+    pub(crate) fn log(&self, line: &str) {
+        self.progress.println(line);
+    }
+
+    pub(crate) fn main_device(&self) -> &Device {
+        &self.executor.devices()[0]
+    }
+
+    pub(crate) fn save(&mut self, name: &str) -> Result<PathBuf, TrainerError> {
+        self.state.rng = RngState::capture(&self.rng);
+        let path = self.ckpt.save(name, &self.model, &self.optimizer, &self.scheduler, &self.state)?;
+        if name != BEST {
+            self.ckpt.prune(self.config.checkpoint.keep_last)?;
+        }
+        Ok(path)
+    }
+
+    pub(crate) fn save_step(&mut self) -> Result<PathBuf, TrainerError> {
+        self.save(&CheckpointDir::step_name(self.state.step))
+    }
+
+    pub(crate) fn scalar(&mut self, tag: &str, value: f64) -> Result<(), TrainerError> {
+        let step = self.state.step;
+        match &mut self.tb {
+            Some(tb) => tb.scalar(tag, value as f32, step),
+            None => Ok(()),
+        }
+    }
+
+    fn pictures(&mut self, prefix: &str, pictures: &ValPictures) -> Result<(), TrainerError> {
+        let step = self.state.step;
+        if let Some(tb) = &mut self.tb {
+            for (name, p) in &pictures.pictures {
+                tb.image_rgb(&format!("{prefix}/{name}"), p.width, p.height, &p.rgb, step)?;
+            }
+            tb.flush()?;
+        }
+        Ok(())
+    }
+
+    fn evaluate(&self, limit: usize) -> Result<Option<(ValMetrics, Option<ValPictures>)>, TrainerError> {
+        let Some(val) = self.splits.val.clone() else { return Ok(None) };
+        let batch = self.config.optim.batch_size;
+        validate(&self.model, &val, self.main_device(), batch, limit, self.config.data.workers, &self.config.loss).map(Some)
+    }
+
+    /// Logs the pictures of the first held-out sample under `preview/` (between validations).
+    pub(crate) fn preview(&mut self) -> Result<(), TrainerError> {
+        if let Some((_, Some(pictures))) = self.evaluate(1)? {
+            self.pictures("preview", &pictures)?;
+        }
+        Ok(())
+    }
+
+    /// Validates, logs, and keeps the best checkpoint; `None` without a validation split.
+    pub(crate) fn validate(&mut self) -> Result<Option<ValMetrics>, TrainerError> {
+        let started = Instant::now();
+        let Some((metrics, pictures)) = self.evaluate(self.config.validation.samples)? else { return Ok(None) };
+        self.log(&format!(
+            "validation at step {}: absrel {:.3}%  inlier_1.03 {:.2}%  mae {:.4}  ({} images, {:.1} s)",
+            self.state.step,
+            metrics.final_stage.absrel,
+            metrics.final_stage.inlier_1_03,
+            metrics.final_stage.mae,
+            metrics.samples,
+            started.elapsed().as_secs_f64()
+        ));
+        let m = metrics.clone();
+        for (name, value) in [("absrel", m.final_stage.absrel), ("inlier_1.03", m.final_stage.inlier_1_03), ("mae", m.final_stage.mae), ("e2", m.final_stage.e2), ("e4", m.final_stage.e4), ("loss", m.loss)] {
+            self.scalar(&format!("val/{name}"), value)?;
+        }
+        for (l, s) in m.stages.iter().enumerate() {
+            self.scalar(&format!("val/stage{}/absrel", l + 1), s.absrel)?;
+            self.scalar(&format!("val/stage{}/inlier_1.03", l + 1), s.inlier_1_03)?;
+        }
+        for (name, mono) in [("mono_before_mdr", &m.mono_before_mdr), ("mono_after_mdr", &m.mono_after_mdr)] {
+            if let Some(mono) = mono {
+                self.scalar(&format!("val/{name}/absrel"), mono.absrel)?;
+                self.scalar(&format!("val/{name}/inlier_1.03"), mono.inlier_1_03)?;
+            }
+        }
+        if let Some(p) = &pictures {
+            self.pictures("val", p)?;
+        }
+        self.state.last_val = serde_json::to_value(&metrics).ok();
+        let metric = self.config.validation.best_metric;
+        if self.state.step > 0 && better(metric, &metrics, self.state.best.as_ref()) {
+            self.state.best = Some(BestRecord { metric: metric_name(metric).into(), value: metric_value(metric, &metrics), step: self.state.step });
+            self.save(BEST)?;
+        }
+        Ok(Some(metrics))
+    }
+
+    /// One optimizer step from `batches`; returns whether the parameters changed.
+    pub(crate) fn step(&mut self, batches: Vec<Vec<data::MvsSample>>) -> Result<bool, TrainerError> {
+        let seeds: Vec<u64> = batches.iter().map(|_| self.rng.random::<u64>()).collect();
+        let out = self.executor.run(&self.model, batches, &seeds)?;
+        let samples = out.samples() as u64;
+        self.state.samples_seen += samples;
+        let losses = out.mean_losses();
+        let mut grads = match out.grads {
+            Some(g) => g,
+            None => return self.skip("loss", losses.total as f64),
+        };
+        let norm = global_grad_norm(&self.model, &grads);
+        if !norm.is_finite() {
+            return self.skip("gradient norm", norm);
+        }
+        if let Some(max) = self.config.optim.grad_clip_norm {
+            clip_global_norm(&self.model, &mut grads, max, norm);
+        }
+        let lr = self.scheduler.step();
+        self.last_lr = lr.base();
+        let model = self.model.clone();
+        self.model = self.optimizer.step(lr, model, grads);
+        self.state.step += 1;
+        self.state.consecutive_nonfinite = 0;
+        if self.state.step % self.config.logging.scalar_every == 0 || self.state.step == 1 {
+            self.scalar("train/loss", losses.total as f64)?;
+            for (l, s) in losses.stages.iter().enumerate() {
+                for (k, name) in ["ce", "mutual", "ordinal", "mono"].iter().enumerate() {
+                    self.scalar(&format!("train/stage{}/{name}", l + 1), s[k] as f64)?;
+                }
+            }
+            self.scalar("train/lr", self.last_lr)?;
+            self.scalar("train/grad_norm", norm)?;
+        }
+        self.last_loss = losses.total;
+        Ok(true)
+    }
+
+    fn skip(&mut self, what: &str, value: f64) -> Result<bool, TrainerError> {
+        self.state.consecutive_nonfinite += 1;
+        self.state.skipped_total += 1;
+        let limit = self.config.checkpoint.max_nonfinite;
+        self.log(&format!(
+            "warning: step {}: non-finite {what} ({value}); batch skipped ({} in a row, limit {limit})",
+            self.state.step + 1,
+            self.state.consecutive_nonfinite
+        ));
+        if self.state.consecutive_nonfinite >= limit {
+            return Err(TrainerError::NonFinite { step: self.state.step, count: self.state.consecutive_nonfinite, limit });
+        }
+        Ok(false)
+    }
+}
+

@@ -1,0 +1,252 @@
+//! The training run: run directory, resume, the epoch/step loop, the summary.
+
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::checkpoint::{self, BEST, CheckpointDir, RngState, TrainState};
+use crate::config::TrainConfig;
+use crate::data_pipeline::{Loader, chunks, epoch_order, open_splits};
+use crate::error::TrainerError;
+use crate::executor::Executor;
+use crate::model_build::build_network;
+use crate::optimizer::build_optimizer;
+use crate::progress::{Progress, StepReport};
+use crate::run::{RUN_CONFIG, Run, RunOptions, SUMMARY, Summary, unique_run_dir};
+use crate::schedule::{build_schedule, total_steps};
+use crate::tensorboard::EventWriter;
+use crate::train_step::TrainingModel;
+
+/// Trains `config` (or resumes `options.resume`), returning what `summary.json` holds.
+pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, TrainerError> {
+    let started = Instant::now();
+    let (mut config, run_dir, resuming) = match &options.resume {
+        Some(dir) => {
+            let path = dir.join(RUN_CONFIG);
+            (TrainConfig::load(&path)?, dir.clone(), true)
+        }
+        None => {
+            let dir = unique_run_dir(&config.run_dir());
+            (config, dir, false)
+        }
+    };
+    if let Some(b) = options.backend {
+        if !b.is_compiled() {
+            return Err(TrainerError::Invalid(format!("--backend {b}: not compiled into this build (rebuild with --features cuda)")));
+        }
+        config.run.backend = b;
+    }
+    std::fs::create_dir_all(&run_dir).map_err(|e| TrainerError::io(&run_dir, e))?;
+    if !resuming {
+        let path = run_dir.join(RUN_CONFIG);
+        std::fs::write(&path, config.to_toml()).map_err(|e| TrainerError::io(&path, e))?;
+    }
+    eprintln!("run directory: {}", run_dir.display());
+
+    let devices: Vec<Device> = config
+        .run
+        .devices
+        .iter()
+        .map(|&i| config.run.backend.device(i).map(Device::autodiff))
+        .collect::<Result<_, _>>()
+        .map_err(|e| TrainerError::InvalidField { file: RUN_CONFIG.into(), field: "run.backend".into(), message: e })?;
+    devices[0].seed(config.run.seed);
+
+    let splits = open_splits(&config, &|line| eprintln!("{line}"))?;
+    let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;
+    let steps_per_epoch = (splits.train.len() / per_step) as u64;
+    if steps_per_epoch == 0 {
+        return Err(TrainerError::InvalidField {
+            file: RUN_CONFIG.into(),
+            field: "optim.batch_size".into(),
+            message: format!(
+                "× devices × grad_accumulation = {per_step} samples per step, but the training split has only {}",
+                splits.train.len()
+            ),
+        });
+    }
+    let total = total_steps(&config.optim, steps_per_epoch);
+    let net = build_network(&config, &devices[0])?;
+    let mut model = TrainingModel { net, loss: config.loss.clone() };
+    if let Some(init) = &config.run.init_from
+        && !resuming
+    {
+        let source = if init.is_dir() { checkpoint::resolve(init)? } else { init.clone() };
+        model.net = crate::export::load_weights(&source, model.net)?;
+        eprintln!("initial weights from {}", source.display());
+    }
+    let optimizer = build_optimizer(&config.optim);
+    let scheduler = build_schedule(&config.optim, steps_per_epoch).map_err(|e| e.in_file(RUN_CONFIG))?;
+    let ckpt = CheckpointDir::new(&run_dir);
+    let (model, optimizer, scheduler, state, rng) = match (resuming, ckpt.latest()) {
+        (true, Some(latest)) => {
+            let (model, optimizer, scheduler, state) = checkpoint::load(&latest, model, optimizer, scheduler)?;
+            let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e))?;
+            eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
+            (model, optimizer, scheduler, state, rng)
+        }
+        (true, None) => return Err(TrainerError::checkpoint(&run_dir, "has no checkpoint to resume from")),
+        (false, _) => {
+            let rng = ChaCha8Rng::seed_from_u64(config.run.seed);
+            let state = TrainState {
+                step: 0,
+                epoch: 0,
+                batches_in_epoch: 0,
+                samples_seen: 0,
+                rng: RngState::capture(&rng),
+                consecutive_nonfinite: 0,
+                skipped_total: 0,
+                best: None,
+                initial_val: None,
+                last_val: None,
+            };
+            (model, optimizer, scheduler, state, rng)
+        }
+    };
+    let tb = if config.logging.tensorboard { Some(EventWriter::create(&run_dir.join("tensorboard"))?) } else { None };
+    let progress = Progress::new(config.logging.progress, total, config.optim.epochs, state.step);
+    let mut run = Run {
+        executor: Executor::new(devices),
+        config,
+        run_dir,
+        ckpt,
+        splits,
+        model,
+        optimizer,
+        scheduler,
+        state,
+        rng,
+        tb,
+        progress,
+        steps_per_epoch,
+        total_steps: total,
+        last_lr: 0.0,
+        last_loss: f32::NAN,
+    };
+    run.log(&format!(
+        "{} training samples, {} steps per epoch, {} steps in all, on {} × {}",
+        run.splits.train.len(),
+        steps_per_epoch,
+        total,
+        run.executor.devices().len(),
+        run.config.run.backend
+    ));
+    if run.config.validation.at_start && run.state.step == 0 && run.state.initial_val.is_none() {
+        if let Some(m) = run.validate()? {
+            run.state.initial_val = serde_json::to_value(&m).ok();
+        }
+    }
+    let (interrupted, train_seconds, steps_done, samples_done) = run.train_steps(options)?;
+    let mut final_val = None;
+    if !interrupted && run.splits.val.is_some() {
+        final_val = run.validate()?;
+    }
+    let last = match (interrupted, run.ckpt.latest()) {
+        (true, Some(latest)) => latest,
+        _ => run.save_step()?,
+    };
+    run.progress.finish();
+    if let Some(tb) = &mut run.tb {
+        tb.flush()?;
+    }
+    let best = run.run_dir.join("checkpoints").join(BEST);
+    let summary = Summary {
+        initial_val: run.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
+        final_val,
+        checkpoint: last,
+        best_checkpoint: best.is_dir().then_some(best),
+        run_dir: run.run_dir.clone(),
+        steps: run.state.step,
+        interrupted,
+        skipped_batches: run.state.skipped_total,
+        train_seconds,
+        steps_per_sec: steps_done as f64 / train_seconds.max(1e-9),
+        samples_per_sec: samples_done as f64 / train_seconds.max(1e-9),
+        wall_seconds: started.elapsed().as_secs_f64(),
+    };
+    let path = run.run_dir.join(SUMMARY);
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| TrainerError::Invalid(e.to_string()))?;
+    std::fs::write(&path, json).map_err(|e| TrainerError::io(&path, e))?;
+    Ok(summary)
+}
+
+impl Run {
+    /// The epoch/step loop; returns (interrupted, seconds in steps, steps done, samples done).
+    fn train_steps(&mut self, options: &RunOptions) -> Result<(bool, f64, u64, u64), TrainerError> {
+        let per_step = self.executor.devices().len() * self.config.optim.grad_accumulation;
+        let batch = self.config.optim.batch_size;
+        let (start_step, start_samples) = (self.state.step, self.state.samples_seen);
+        let mut seconds = 0.0;
+        let interrupted = |run: &Run| {
+            options.interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst))
+                || options.interrupt_after.is_some_and(|n| run.state.step >= n)
+        };
+        while self.state.step < self.total_steps && self.state.epoch < self.config.optim.epochs {
+            let train = self.splits.train.clone();
+            train.set_epoch(self.state.epoch as u64);
+            let order = epoch_order(train.len(), self.config.run.seed, self.state.epoch);
+            let used = self.steps_per_epoch as usize * per_step;
+            let all = chunks(&order, batch, false);
+            let todo = all[self.state.batches_in_epoch.min(used)..used].to_vec();
+            let mut loader = Loader::start(train, todo, self.config.data.workers);
+            while self.state.batches_in_epoch < used && self.state.step < self.total_steps {
+                if interrupted(self) {
+                    self.log(&format!("interrupted: saving a checkpoint at step {}", self.state.step));
+                    self.save_step()?;
+                    return Ok((true, seconds, self.state.step - start_step, self.state.samples_seen - start_samples));
+                }
+                let mut batches = Vec::with_capacity(per_step);
+                for _ in 0..per_step {
+                    let next = loader.next().ok_or_else(|| TrainerError::Data("the loader ended early".into()))??;
+                    batches.push(next);
+                }
+                let t = Instant::now();
+                self.state.batches_in_epoch += per_step;
+                let stepped = self.step(batches)?;
+                seconds += t.elapsed().as_secs_f64();
+                if !stepped {
+                    continue;
+                }
+                let done = self.state.step - start_step;
+                self.progress.step(&StepReport {
+                    step: self.state.step,
+                    epoch: self.state.epoch,
+                    batch_in_epoch: self.state.batches_in_epoch,
+                    batches_per_epoch: used,
+                    loss: self.last_loss,
+                    samples_per_sec: (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
+                    lr: self.last_lr,
+                });
+                if self.state.step % self.config.logging.scalar_every == 0 {
+                    self.scalar("train/samples_per_sec", (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9))?;
+                    self.scalar("train/steps_per_sec", done as f64 / seconds.max(1e-9))?;
+                }
+                let every = self.config.validation.every_steps;
+                if every > 0 && self.state.step % every == 0 && self.state.step < self.total_steps {
+                    self.validate()?;
+                }
+                let images = self.config.logging.image_every;
+                if images > 0 && self.state.step % images == 0 && (every == 0 || self.state.step % every != 0) {
+                    self.preview()?;
+                }
+                let ck = self.config.checkpoint.every_steps;
+                if ck > 0 && self.state.step % ck == 0 {
+                    self.save_step()?;
+                }
+            }
+            drop(loader);
+            if self.state.batches_in_epoch >= used {
+                self.state.epoch += 1;
+                self.state.batches_in_epoch = 0;
+                if self.state.step < self.total_steps {
+                    self.validate()?;
+                    self.save_step()?;
+                }
+            }
+        }
+        Ok((false, seconds, self.state.step - start_step, self.state.samples_seen - start_samples))
+    }
+}

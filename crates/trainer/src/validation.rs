@@ -1,0 +1,166 @@
+//! Held-out evaluation during training: RobustMVD depth metrics (spec §9, `eval::metrics::depth`) of every
+//! stage, of D_mono as it enters the cascade and after the last MDR, and the validation loss.
+
+use std::sync::Arc;
+
+use burn::tensor::{Device, Tensor};
+use data::{MvsBatcher, MvsDataset};
+use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
+use model::CascadeOutput;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::data_pipeline::{Loader, chunks};
+use crate::error::TrainerError;
+use crate::losses::{LossConfig, cascade_loss};
+use crate::train_step::{TrainingModel, forward};
+use crate::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
+
+/// The metrics of one validation pass. Serialised flat with the final stage's metrics at the top level
+/// (`absrel`, `inlier_1.03`, `mae`, `e2`, `e4`), as `summary.json` holds them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValMetrics {
+    /// Stage 4 (the network's output).
+    #[serde(flatten)]
+    pub final_stage: DepthMetrics,
+    /// Stages 1..4.
+    pub stages: Vec<DepthMetrics>,
+    /// D_mono as it enters stage 1 (before any MDR), against the stage-1 ground truth.
+    pub mono_before_mdr: Option<DepthMetrics>,
+    /// D_K^mono after the last stage's MDR, against the full-resolution ground truth.
+    pub mono_after_mdr: Option<DepthMetrics>,
+    /// Mean L_total over the validation batches.
+    pub loss: f64,
+    /// Images evaluated.
+    pub samples: usize,
+}
+
+/// The validation pictures of one sample.
+pub struct ValPictures {
+    /// `(tag suffix, picture)`: `reference`, `depth_gt`, `depth_pred`, `confidence`, `mono_before_mdr`,
+    /// `mono_after_mdr`.
+    pub pictures: Vec<(&'static str, Picture)>,
+}
+
+fn host(t: Tensor<3>) -> Vec<f32> {
+    t.to_data().try_to_vec_as::<f32>().unwrap_or_default()
+}
+
+/// Accumulates metrics batch by batch.
+#[derive(Default)]
+struct Accumulator {
+    stages: [DepthMetricsMean; 4],
+    mono_before: DepthMetricsMean,
+    mono_after: DepthMetricsMean,
+    loss_sum: f64,
+    batches: usize,
+}
+
+fn add_images(acc: &mut DepthMetricsMean, pred: &[f32], gt: &[f32], mask: &[f32], b: usize) {
+    let per = gt.len() / b;
+    let opts = DepthEvalOptions::default();
+    for i in 0..b {
+        let r = i * per..(i + 1) * per;
+        let valid: Vec<bool> = mask[r.clone()].iter().map(|m| *m > 0.5).collect();
+        if let Some(m) = depth_metrics(&pred[r.clone()], &gt[r], Some(&valid), &opts) {
+            acc.add(&m);
+        }
+    }
+}
+
+impl Accumulator {
+    fn add(&mut self, out: &CascadeOutput, gt: &[Tensor<3>], mask: &[Tensor<3>]) {
+        let b = out.depth.dims()[0];
+        let gts: Vec<Vec<f32>> = gt.iter().map(|t| host(t.clone())).collect();
+        let masks: Vec<Vec<f32>> = mask.iter().map(|t| host(t.clone())).collect();
+        for (l, stage) in out.stages.iter().enumerate().take(4) {
+            add_images(&mut self.stages[l], &host(stage.depth.clone()), &gts[l], &masks[l], b);
+        }
+        if let Some(prior) = &out.mono_prior {
+            add_images(&mut self.mono_before, &host(prior.clone()), &gts[0], &masks[0], b);
+        }
+        if let Some(mono) = out.stages.last().and_then(|s| s.mono.clone()) {
+            add_images(&mut self.mono_after, &host(mono), &gts[3], &masks[3], b);
+        }
+    }
+
+    fn finish(self) -> Option<ValMetrics> {
+        let stages: Vec<DepthMetrics> = self.stages.iter().map(|s| s.mean()).collect::<Option<_>>()?;
+        Some(ValMetrics {
+            final_stage: stages[3],
+            samples: self.stages[3].count(),
+            stages,
+            mono_before_mdr: self.mono_before.mean(),
+            mono_after_mdr: self.mono_after.mean(),
+            loss: self.loss_sum / self.batches.max(1) as f64,
+        })
+    }
+}
+
+/// Evaluates `model` (in validation mode, on `device` without autodiff) on the first `limit` samples of
+/// `dataset` (0 = all) in batches of `batch`; also returns the pictures of the first sample.
+pub fn validate(
+    model: &TrainingModel,
+    dataset: &Arc<MvsDataset>,
+    device: &Device,
+    batch: usize,
+    limit: usize,
+    workers: usize,
+    loss: &LossConfig,
+) -> Result<(ValMetrics, Option<ValPictures>), TrainerError> {
+    let model = burn::module::Module::valid(model);
+    let device = device.clone().without_autodiff();
+    let n = if limit == 0 { dataset.len() } else { limit.min(dataset.len()) };
+    let order: Vec<usize> = (0..n).collect();
+    let mut acc = Accumulator::default();
+    let mut pictures = None;
+    // Fixed L_ord pairs: the validation loss is comparable between evaluations.
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    for samples in Loader::start(dataset.clone(), chunks(&order, batch, true), workers) {
+        let batch = MvsBatcher.try_batch(samples?, &device).map_err(|e| TrainerError::Data(e.to_string()))?;
+        let out = forward(&model.net, &batch).map_err(TrainerError::Data)?;
+        let (Some(gt), Some(mask)) = (&batch.depth_gt, &batch.mask) else {
+            return Err(TrainerError::Data("validation samples carry no ground-truth depth".into()));
+        };
+        let l = cascade_loss(&out, gt, mask, loss, &mut rng).values().total;
+        acc.loss_sum += l as f64;
+        acc.batches += 1;
+        acc.add(&out, gt, mask);
+        if pictures.is_none() {
+            pictures = Some(sample_pictures(&out, &batch));
+        }
+    }
+    let metrics = acc
+        .finish()
+        .ok_or_else(|| TrainerError::Data(format!("no validation sample among the first {n} has valid ground truth")))?;
+    Ok((metrics, pictures))
+}
+
+/// Pictures of the batch's first sample.
+pub fn sample_pictures(out: &CascadeOutput, batch: &data::MvsBatch) -> ValPictures {
+    let [_, _, h, w] = batch.ref_rgb.dims();
+    let first3 = |t: &Tensor<3>| -> Vec<f32> {
+        let [_, th, tw] = t.dims();
+        host(t.clone().narrow(0, 0, 1)).into_iter().take(th * tw).collect()
+    };
+    let rgb: Vec<f32> = batch.ref_rgb.clone().narrow(0, 0, 1).to_data().try_to_vec_as::<f32>().unwrap_or_default();
+    let mut pictures = vec![("reference", rgb_picture(&rgb, h, w))];
+    let gt = batch.depth_gt.as_ref().map(|g| first3(&g[3]));
+    let pred = first3(&out.depth);
+    let range = gt.as_deref().and_then(valid_range).or_else(|| valid_range(&pred)).unwrap_or((0.0, 1.0));
+    if let Some(gt) = &gt {
+        pictures.push(("depth_gt", depth_picture(gt, h, w, range)));
+    }
+    pictures.push(("depth_pred", depth_picture(&pred, h, w, range)));
+    pictures.push(("confidence", unit_picture(&first3(&out.confidence), h, w)));
+    if let Some(prior) = &out.mono_prior {
+        let [_, ph, pw] = prior.dims();
+        let up = upsample_nearest(&first3(prior), ph, pw, h / ph.max(1));
+        pictures.push(("mono_before_mdr", depth_picture(&up, h, w, range)));
+    }
+    if let Some(mono) = out.stages.last().and_then(|s| s.mono.as_ref()) {
+        pictures.push(("mono_after_mdr", depth_picture(&first3(mono), h, w, range)));
+    }
+    ValPictures { pictures }
+}
