@@ -1,6 +1,24 @@
 //! The depth foundation model: Depth Anything V2-Small (spec §1) and the monocular prior it yields (spec §2).
+//!
+//! `vit` (DINOv2 encoder) and `dpt` (DPT head) make `depth_anything::DepthAnything`; `weights` loads the
+//! official and Hugging Face checkpoints; `preprocess` holds the official `infer_image` path and the M2Depth
+//! resize; `prior` turns the DFM output (or a precomputed depth map) into D_mono at 1/8.
 
 use burn::tensor::Tensor;
+
+pub mod depth_anything;
+pub mod dpt;
+pub mod error;
+pub mod pos_embed;
+pub mod preprocess;
+pub mod prior;
+pub mod vit;
+pub mod weights;
+
+pub use depth_anything::{DepthAnything, DepthAnythingConfig, FrozenDepthAnything};
+pub use error::DfmError;
+pub use prior::MonoPriorConfig;
+pub use weights::{LoadReport, WeightsLayout, load_weights};
 
 /// The DINOv2 tokens the MVS network reuses (F_DINO, spec §3).
 #[derive(Clone, Debug)]
@@ -9,4 +27,11 @@ pub struct DinoTokens {
     pub layers: Vec<Tensor<3>>,
     /// The patch grid (gh, gw) = (h/14, w/14) of the input.
     pub grid: (usize, usize),
+}
+
+/// The CPU devices the DFM's unit tests run on (ndarray is deprecated upstream; the project keeps testing it).
+#[cfg(test)]
+#[allow(deprecated)]
+pub(crate) fn test_devices() -> [burn::tensor::Device; 2] {
+    [burn::tensor::Device::ndarray(), burn::tensor::Device::flex()]
 }

@@ -1,0 +1,224 @@
+//! The monocular prior D_mono at 1/8 of the input (spec §2), from the DFM or precomputed.
+//!
+//! From the DFM: relative inverse depth → bilinear resize to H/8 × W/8 → asymmetric MAD clamp → min–max
+//! normalise → map into the scene range in inverse depth, 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂.
+//! Precomputed (PFM files from any external DFM, in depth units): resized to H/8 × W/8 and validated.
+//! The prior is a fixed input (no gradient flows into it), so the order statistics run on the host.
+
+use burn::config::Config;
+use burn::tensor::{Tensor, TensorData};
+
+use super::error::DfmError;
+use crate::ops::resize::bilinear_resize;
+
+/// How the prior is formed (spec §2).
+#[derive(Config, Debug)]
+pub struct MonoPriorConfig {
+    /// k of the asymmetric MAD clamp [m − k·MAD_lo, m + k·MAD_hi].
+    #[config(default = 3.0)]
+    pub mad_k: f64,
+    /// Input size / prior size (stage 1 is at 1/8).
+    #[config(default = 8)]
+    pub downsample: usize,
+    /// align_corners of the bilinear resize to 1/8 (MonoMVSNet resizes the DAv2 output with true).
+    #[config(default = true)]
+    pub align_corners: bool,
+}
+
+/// The lower median (the ⌈n/2⌉-th smallest value, as `torch.median`); `None` for no values.
+pub fn lower_median(values: &[f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    let k = (v.len() - 1) / 2;
+    let (_, m, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    Some(*m)
+}
+
+/// The asymmetric MAD clamp (spec §2): m = median(x), MAD_lo = median(m − x | x < m),
+/// MAD_hi = median(x − m | x > m); x is clamped to [m − k·MAD_lo, m + k·MAD_hi]. A side without values
+/// (e.g. a constant map) has MAD 0 and clamps to m.
+pub fn asymmetric_mad_clamp(values: &mut [f32], k: f32) {
+    let Some(m) = lower_median(values) else { return };
+    let below: Vec<f32> = values.iter().filter(|&&x| x < m).map(|&x| m - x).collect();
+    let above: Vec<f32> = values.iter().filter(|&&x| x > m).map(|&x| x - m).collect();
+    let lo = m - k * lower_median(&below).unwrap_or(0.0);
+    let hi = m + k * lower_median(&above).unwrap_or(0.0);
+    for x in values.iter_mut() {
+        *x = x.clamp(lo, hi);
+    }
+}
+
+/// Min–max normalisation to [0, 1]; a constant map becomes ½ (no ordering information: the middle of the range).
+pub fn normalise_min_max(values: &mut [f32]) {
+    let (lo, hi) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let range = hi - lo;
+    for x in values.iter_mut() {
+        *x = if range > 0.0 { (*x - lo) / range } else { 0.5 };
+    }
+}
+
+/// m̂ ∈ [0, 1] (1 = nearest) → depth with 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂ (spec §2 choice).
+pub fn inverse_depth_to_range(m_hat: f32, depth_min: f32, depth_max: f32) -> f32 {
+    1.0 / (1.0 / depth_max + (1.0 / depth_min - 1.0 / depth_max) * m_hat)
+}
+
+fn check_range(batch: usize, dmin: f32, dmax: f32) -> Result<(), DfmError> {
+    if dmin.is_finite() && dmax.is_finite() && 0.0 < dmin && dmin < dmax {
+        Ok(())
+    } else {
+        Err(DfmError::Prior {
+            field: "depth_min/depth_max",
+            batch,
+            reason: format!("range ({dmin}, {dmax}) must satisfy 0 < min < max, finite"),
+        })
+    }
+}
+
+fn host(t: Tensor<1>) -> Vec<f32> {
+    t.to_data().convert::<f32>().try_to_vec().expect("f32 data")
+}
+
+impl MonoPriorConfig {
+    /// The prior's size for an H×W input.
+    pub fn prior_size(&self, input_hw: (usize, usize)) -> (usize, usize) {
+        (input_hw.0 / self.downsample, input_hw.1 / self.downsample)
+    }
+
+    /// D_mono from the DFM output (spec §2). `inv_depth [B, 1, h, w]` relative inverse depth,
+    /// `depth_min`, `depth_max` `[B]`, input size H×W `-> [B, 1, H/8, W/8]` in depth units, within [dmin, dmax].
+    pub fn from_dfm(
+        &self,
+        inv_depth: Tensor<4>,
+        input_hw: (usize, usize),
+        depth_min: Tensor<1>,
+        depth_max: Tensor<1>,
+    ) -> Result<Tensor<4>, DfmError> {
+        let (ph, pw) = self.prior_size(input_hw);
+        let [b, _, _, _] = inv_depth.dims();
+        let device = inv_depth.device();
+        let (dmin, dmax) = (host(depth_min), host(depth_max));
+        let resized = bilinear_resize(inv_depth.detach(), ph, pw, self.align_corners);
+        let mut values: Vec<f32> = resized.to_data().convert::<f32>().try_to_vec().expect("f32 data");
+        for (i, image) in values.chunks_exact_mut(ph * pw).enumerate() {
+            check_range(i, dmin[i], dmax[i])?;
+            if let Some(bad) = image.iter().position(|x| !x.is_finite()) {
+                return Err(DfmError::Prior {
+                    field: "DFM inverse depth",
+                    batch: i,
+                    reason: format!("non-finite value at pixel {bad} of the {ph}×{pw} map"),
+                });
+            }
+            asymmetric_mad_clamp(image, self.mad_k as f32);
+            normalise_min_max(image);
+            for x in image.iter_mut() {
+                *x = inverse_depth_to_range(*x, dmin[i], dmax[i]);
+            }
+        }
+        Ok(Tensor::from_data(TensorData::new(values, [b, 1, ph, pw]), &device))
+    }
+
+    /// The `precomputed` source (spec §2): a prior in depth units, `[B, 1, h, w]` at any size `->
+    /// [B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite and positive.
+    pub fn precomputed(&self, depth: Tensor<4>, input_hw: (usize, usize)) -> Result<Tensor<4>, DfmError> {
+        let (ph, pw) = self.prior_size(input_hw);
+        let resized = bilinear_resize(depth.detach(), ph, pw, self.align_corners);
+        let values: Vec<f32> = resized.to_data().convert::<f32>().try_to_vec().expect("f32 data");
+        for (i, image) in values.chunks_exact(ph * pw).enumerate() {
+            if let Some(bad) = image.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
+                return Err(DfmError::Prior {
+                    field: "mono_prior",
+                    batch: i,
+                    reason: format!("value {} at pixel {bad} of the {ph}×{pw} prior is not a positive depth", image[bad]),
+                });
+            }
+        }
+        Ok(resized)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lower_median_is_torch_median() {
+        assert_eq!(lower_median(&[3.0, 1.0, 2.0]), Some(2.0));
+        // Even count: torch.median([1, 2, 3, 4]) = 2 (the lower of the two middle values).
+        assert_eq!(lower_median(&[4.0, 1.0, 3.0, 2.0]), Some(2.0));
+        assert_eq!(lower_median(&[]), None);
+    }
+
+    #[test]
+    fn mad_clamp_is_asymmetric() {
+        // m = 10 (lower median of 9 values). Below: m − x = {1, 2, 3, 10} → lower median 2 → lo = 10 − 3·2 = 4.
+        // Above: x − m = {1, 1, 1, 90} → lower median 1 → hi = 10 + 3·1 = 13.
+        let mut x = vec![0.0, 7.0, 8.0, 9.0, 10.0, 11.0, 11.0, 11.0, 100.0];
+        asymmetric_mad_clamp(&mut x, 3.0);
+        assert_eq!(x, vec![4.0, 7.0, 8.0, 9.0, 10.0, 11.0, 11.0, 11.0, 13.0]);
+        let mut constant = vec![5.0; 4];
+        asymmetric_mad_clamp(&mut constant, 3.0);
+        assert_eq!(constant, vec![5.0; 4]);
+    }
+
+    #[test]
+    fn normalisation_and_inverse_depth_mapping() {
+        let mut x = vec![2.0, 4.0, 3.0];
+        normalise_min_max(&mut x);
+        assert_eq!(x, vec![0.0, 1.0, 0.5]);
+        let mut c = vec![7.0; 3];
+        normalise_min_max(&mut c);
+        assert_eq!(c, vec![0.5; 3]);
+        // m̂ = 1 → dmin, 0 → dmax, ½ → harmonic mean 2/(1/dmin + 1/dmax).
+        assert!((inverse_depth_to_range(1.0, 425.0, 935.0) - 425.0).abs() < 1e-3);
+        assert!((inverse_depth_to_range(0.0, 425.0, 935.0) - 935.0).abs() < 1e-3);
+        let harmonic = 2.0 / (1.0 / 425.0 + 1.0 / 935.0);
+        assert!((inverse_depth_to_range(0.5, 425.0, 935.0) - harmonic).abs() < 1e-3);
+    }
+
+    #[test]
+    fn dfm_prior_is_at_one_eighth_in_range_and_ordered() {
+        for device in crate::dfm::test_devices() {
+            // Inverse depth increasing to the right on a 14×28 DFM output, input 16×32 → prior 2×4.
+            let vals: Vec<f32> = (0..2 * 14 * 28).map(|i| ((i % 28) as f32) + 1.0 + (i / (14 * 28)) as f32).collect();
+            let inv = Tensor::<4>::from_data(TensorData::new(vals, [2, 1, 14, 28]), &device);
+            let dmin = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &device);
+            let dmax = Tensor::<1>::from_data(TensorData::new(vec![10.0f32, 4.0], [2]), &device);
+            let prior = MonoPriorConfig::new().from_dfm(inv, (16, 32), dmin, dmax).unwrap();
+            assert_eq!(prior.dims(), [2, 1, 2, 4]);
+            let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();
+            // A monotone ramp has no outliers: columns map to m̂ = 0, ⅓, ⅔, 1 → depths from dmax to dmin.
+            for (b, (lo, hi)) in [(1.0f32, 10.0f32), (2.0, 4.0)].into_iter().enumerate() {
+                let row = &p[b * 8..b * 8 + 4];
+                assert!((row[0] - hi).abs() < 1e-4 && (row[3] - lo).abs() < 1e-4, "{row:?}");
+                let m1 = inverse_depth_to_range(1.0 / 3.0, lo, hi);
+                assert!((row[1] - m1).abs() < 1e-3, "{} vs {m1}", row[1]);
+            }
+            let bad = Tensor::<1>::from_data(TensorData::new(vec![5.0f32, 2.0], [2]), &device);
+            let inv = Tensor::<4>::ones([2, 1, 14, 28], &device);
+            let dmax = Tensor::<1>::from_data(TensorData::new(vec![4.0f32, 4.0], [2]), &device);
+            assert!(matches!(
+                MonoPriorConfig::new().from_dfm(inv, (16, 32), bad, dmax),
+                Err(DfmError::Prior { batch: 0, .. })
+            ));
+        }
+    }
+
+    #[test]
+    fn precomputed_prior_is_resized_and_validated() {
+        for device in crate::dfm::test_devices() {
+            let depth = Tensor::<4>::full([1, 1, 16, 32], 500.0, &device);
+            let prior = MonoPriorConfig::new().precomputed(depth, (16, 32)).unwrap();
+            assert_eq!(prior.dims(), [1, 1, 2, 4]);
+            assert!(prior.to_data().try_to_vec::<f32>().unwrap().iter().all(|v| (v - 500.0).abs() < 1e-3));
+            let at_eighth = Tensor::<4>::full([1, 1, 2, 4], 7.0, &device);
+            assert_eq!(MonoPriorConfig::new().precomputed(at_eighth, (16, 32)).unwrap().dims(), [1, 1, 2, 4]);
+            let zeros = Tensor::<4>::zeros([1, 1, 2, 4], &device);
+            assert!(matches!(
+                MonoPriorConfig::new().precomputed(zeros, (16, 32)),
+                Err(DfmError::Prior { field: "mono_prior", .. })
+            ));
+        }
+    }
+}
