@@ -67,10 +67,32 @@ mod tests {
         all_sorted.sort();
         assert_eq!(union, all_sorted);
 
+        for name in ["intermediate", "advanced"] {
+            let text = std::fs::read_to_string(fixture(&format!("tanksandtemples/lists/{name}.txt"))).unwrap();
+            assert!(text.contains("\r\n"), "{name}: CRLF");
+        }
         let inter = read(&fixture("tanksandtemples/lists/intermediate.txt")).unwrap();
         let adv = read(&fixture("tanksandtemples/lists/advanced.txt")).unwrap();
         assert_eq!(inter, ["Family", "Horse", "Francis", "M60", "Panther", "Playground", "Train", "Lighthouse"]);
         assert_eq!(adv, ["Palace", "Auditorium", "Ballroom", "Courtroom", "Museum", "Temple"]);
+    }
+
+    #[test]
+    fn the_repository_lists_are_the_official_ones() {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets");
+        for (ours, theirs) in [
+            ("dtu/lists/train.txt", "dtu/lists/train.txt"),
+            ("dtu/lists/val.txt", "dtu/lists/val.txt"),
+            ("dtu/lists/test.txt", "dtu/lists/test.txt"),
+            ("dtu/lists/trainval.txt", "dtu/lists-crlf/trainval.txt"),
+            ("blendedmvs/lists/BlendedMVS.txt", "blendedmvs/lists/BlendedMVS.txt"),
+            ("blendedmvs/lists/BlendedMVS_training.txt", "blendedmvs/lists/BlendedMVS_training.txt"),
+            ("blendedmvs/lists/validation_list.txt", "blendedmvs/lists/validation_list.txt"),
+            ("tanksandtemples/lists/intermediate.txt", "tanksandtemples/lists/intermediate.txt"),
+            ("tanksandtemples/lists/advanced.txt", "tanksandtemples/lists/advanced.txt"),
+        ] {
+            assert_eq!(std::fs::read(repo.join(ours)).unwrap(), std::fs::read(fixture(theirs)).unwrap(), "{ours}");
+        }
     }
 
     #[test]
