@@ -27,6 +27,14 @@ pub enum EvalError {
     #[error(transparent)]
     Data(#[from] data::DataError),
 
+    /// The network refused its input or configuration.
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+
+    /// The depth foundation model's weights or input.
+    #[error(transparent)]
+    Dfm(#[from] model::dfm::DfmError),
+
     /// A tensor could not be read back to the host.
     #[error("reading {what} back from the device: {reason}")]
     Readback { what: String, reason: String },

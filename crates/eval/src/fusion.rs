@@ -217,7 +217,7 @@ fn fuse_reference(views: &[FusionView], r: usize, srcs: &[usize], opts: &FusionO
     let min_level = if n_src == 1 { 1 } else { 2 };
     let mut stats = ViewFusionStats { view: r, ..Default::default() };
     let (mut points, mut colors) = (Vec::new(), Vec::new());
-    let mut counts = vec![0usize; opts.dynamic_max_level + 1];
+    let mut hist = vec![0usize; opts.dynamic_max_level + 1];
     for y in 0..reference.height {
         for x in 0..reference.width {
             let i = y * reference.width + x;
@@ -247,25 +247,31 @@ fn fuse_reference(views: &[FusionView], r: usize, srcs: &[usize], opts: &FusionO
                     passed >= opts.geometric_min_views
                 }
                 FusionMethod::Dynamic => {
-                    counts.iter_mut().for_each(|c| *c = 0);
-                    let loosest = opts.dynamic_max_level as f64;
+                    // hist[l] = sources that first pass at level l (and so at every looser one):
+                    // dist < l·step ⇔ l > dist/step, so the first passing level is ⌊dist/step⌋ + 1.
+                    hist.iter_mut().for_each(|c| *c = 0);
                     for (m, &s) in maps.iter().zip(srcs) {
                         let Some((dist, rel, back)) = check(m, &views[s], x as f64, y as f64, d, &k_ref) else {
                             continue;
                         };
-                        for (level, c) in counts.iter_mut().enumerate().skip(1) {
-                            let l = level as f64;
-                            if dist < l * opts.dynamic_pixel_step && rel < l * opts.dynamic_depth_step {
-                                *c += 1;
-                            }
-                        }
-                        // The mean takes the sources consistent at the loosest level (MVSFormer++'s average).
-                        if dist < loosest * opts.dynamic_pixel_step && rel < loosest * opts.dynamic_depth_step {
+                        let first = (dist / opts.dynamic_pixel_step).floor().max((rel / opts.dynamic_depth_step).floor()) + 1.0;
+                        if first <= opts.dynamic_max_level as f64 {
+                            hist[first as usize] += 1;
+                            // The mean takes the sources consistent at the loosest level (MVSFormer++'s average).
                             sum += back;
                             used += 1;
                         }
                     }
-                    (min_level..=max_level).any(|level| counts[level] >= level)
+                    let mut passing = 0;
+                    let mut keep = false;
+                    for (level, &h) in hist.iter().enumerate().take(max_level + 1) {
+                        passing += h;
+                        if level >= min_level && passing >= level {
+                            keep = true;
+                            break;
+                        }
+                    }
+                    keep
                 }
             };
             if !keep {
