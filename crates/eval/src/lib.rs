@@ -1,6 +1,7 @@
 //! Inference, fusion and evaluation, and the `m2depth` command.
 
 pub mod backend;
+pub mod colormap;
 pub mod error;
 pub mod fusion;
 pub mod kdtree;
