@@ -7,15 +7,24 @@
 use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
 
-use super::warp::warp_features;
+use super::warp::{feature_rows, sample_rows, warp_grid};
 
 /// Group-wise correlation of `reference [B, C, H, W]` with `warped [B, C, D, H, W]` → `[B, G, D, H, W]`.
 pub fn group_correlation(reference: Tensor<4>, warped: Tensor<5>, groups: usize) -> Tensor<5> {
-    let [b, c, d, h, w] = warped.dims();
-    let per = c / groups;
-    let reference = reference.reshape([b, groups, per, 1, h, w]);
-    let warped = warped.reshape([b, groups, per, d, h, w]);
-    reference.mul(warped).mean_dim(2).reshape([b, groups, d, h, w])
+    group_correlation_channels_last(channels_last(reference), warped.permute([0, 2, 3, 4, 1]), groups)
+}
+
+/// `[B, C, H, W]` → `[B, 1, H, W, C]`, the reference as [`group_correlation_channels_last`] takes it.
+pub fn channels_last(reference: Tensor<4>) -> Tensor<5> {
+    reference.permute([0, 2, 3, 1]).unsqueeze_dim(1)
+}
+
+/// Group-wise correlation, channels last: `reference [B, 1, H, W, C]`, `warped [B, D, H, W, C]` →
+/// `[B, G, D, H, W]`.
+pub fn group_correlation_channels_last(reference: Tensor<5>, warped: Tensor<5>, groups: usize) -> Tensor<5> {
+    let [b, d, h, w, c] = warped.dims();
+    let product = reference.mul(warped).reshape([b, d, h, w, groups, c / groups]);
+    product.mean_dim(5).reshape([b, d, h, w, groups]).permute([0, 4, 1, 2, 3])
 }
 
 /// Running visibility-weighted sum of the per-source correlations.
@@ -69,11 +78,13 @@ pub fn cost_volume(
     groups: usize,
     temperature: f64,
 ) -> Tensor<5> {
-    let channels = reference.dims()[1];
+    let [_, channels, h, w] = reference.dims();
+    let reference = channels_last(reference);
     let mut aggregation = VisibilityAggregation::new(channels, temperature);
     for (source, matrix) in sources.iter().zip(matrices) {
-        let (warped, _) = warp_features(source.clone(), matrix.clone(), hypotheses.clone());
-        aggregation.add(group_correlation(reference.clone(), warped, groups));
+        let grid = warp_grid(matrix.clone(), hypotheses.clone(), h, w);
+        let warped = sample_rows(feature_rows(source.clone()), &grid, h, w); // [B, D, H, W, C]
+        aggregation.add(group_correlation_channels_last(reference.clone(), warped, groups));
     }
     aggregation.finish().expect("the cascade validates V ≥ 2 before building cost volumes")
 }

@@ -7,7 +7,7 @@ pub mod readout;
 pub mod regularizer;
 pub mod warp;
 
-pub use correlation::{VisibilityAggregation, cost_volume, group_correlation};
+pub use correlation::{VisibilityAggregation, cost_volume, group_correlation, group_correlation_channels_last};
 pub use hypotheses::{RangeSchedule, initial_hypotheses, refined_hypotheses};
 pub use readout::{DepthReadout, Readout, read_out};
 pub use regularizer::{ProbabilityHead, Regularizer, RegularizerConfig, RegularizerTrunk};

@@ -1,10 +1,12 @@
-//! Bilinear resizing as two matrix products, `A_h · X · A_wᵀ`.
+//! Bilinear resizing that differentiates on every backend.
 //!
 //! burn's `interpolate` has no bilinear backward on ndarray and CubeCL (burn issue #3863), and the trainable
-//! graph resizes in the FPN decoder, the side-view attention and MDR. Fixed interpolation matrices give the same
-//! values as PyTorch's `F.interpolate(mode="bilinear")` and differentiate on every backend.
+//! graph resizes in the FPN decoder, the side-view attention and MDR. Each axis is resized by its two taps:
+//! `y[i] = (1 − f_i)·x[i0] + f_i·x[i1]`, two `select`s (gathers, whose backward is a scatter-add on every
+//! backend) and a weighted sum, so the cost is linear in the output size. The taps are those of
+//! [`linear_weights`], the same values as PyTorch's `F.interpolate(mode="bilinear")`.
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// The 1-D interpolation matrix `[out, in]` of PyTorch's linear resize along one axis.
 ///
@@ -28,25 +30,49 @@ pub fn linear_weights(input: usize, output: usize, align_corners: bool, scale: O
     w
 }
 
-fn weight_matrix(input: usize, output: usize, align_corners: bool, device: &Device) -> Tensor<2> {
-    Tensor::from_data(
-        TensorData::new(linear_weights(input, output, align_corners, None), [output, input]),
-        device,
-    )
+/// The two taps (i0, i1, 1 − f, f) of every output index along one axis, read off [`linear_weights`].
+fn linear_taps(input: usize, output: usize, align_corners: bool) -> (Vec<i64>, Vec<i64>, Vec<f32>, Vec<f32>) {
+    let w = linear_weights(input, output, align_corners, None);
+    let (mut i0, mut i1, mut w0, mut w1) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for row in w.chunks(input) {
+        let taps: Vec<(usize, f32)> = row.iter().copied().enumerate().filter(|(_, v)| *v != 0.0).collect();
+        let (a, wa) = taps.first().copied().unwrap_or((0, 0.0));
+        let (b, wb) = if taps.len() > 1 { taps[1] } else { (a, 0.0) };
+        i0.push(a as i64);
+        i1.push(b as i64);
+        w0.push(wa);
+        w1.push(wb);
+    }
+    (i0, i1, w0, w1)
+}
+
+/// Linear resize of axis `dim` (2 = H or 3 = W) of `[B, C, H, W]` to `output` samples.
+fn resize_axis(x: Tensor<4>, dim: usize, output: usize, align_corners: bool, device: &Device) -> Tensor<4> {
+    let input = x.dims()[dim];
+    if input == output {
+        return x;
+    }
+    let (i0, i1, w0, w1) = linear_taps(input, output, align_corners);
+    let index = |i: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(i, [output]), device);
+    let mut shape = [1usize; 4];
+    shape[dim] = output;
+    let weight = |w: Vec<f32>| Tensor::<4>::from_data(TensorData::new(w, shape), device);
+    x.clone().select(dim, index(i0)).mul(weight(w0)) + x.select(dim, index(i1)).mul(weight(w1))
 }
 
 /// Bilinear resize of `[B, C, H, W]` to `[B, C, out_h, out_w]`, equal to PyTorch's
 /// `F.interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
 pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
-    if (h, w) == (out_h, out_w) {
-        return x;
-    }
     let device = x.device();
-    // [1, 1, W, W'] and [1, 1, H', H]: broadcast over batch and channels.
-    let a_w_t = weight_matrix(w, out_w, align_corners, &device).transpose().unsqueeze::<4>();
-    let a_h = weight_matrix(h, out_h, align_corners, &device).unsqueeze::<4>();
-    a_h.matmul(x.matmul(a_w_t))
+    // The shrinking axis first keeps the intermediate small.
+    let [_, _, h, w] = x.dims();
+    if out_h * w <= h * out_w {
+        let x = resize_axis(x, 2, out_h, align_corners, &device);
+        resize_axis(x, 3, out_w, align_corners, &device)
+    } else {
+        let x = resize_axis(x, 3, out_w, align_corners, &device);
+        resize_axis(x, 2, out_h, align_corners, &device)
+    }
 }
 
 /// ×2 bilinear upsampling with `align_corners = true` (the FPN decoder, MDR's D_mono hand-over).
@@ -104,6 +130,40 @@ mod tests {
             // Each output distributes weight 1 over the inputs: total gradient mass = 15 outputs.
             assert!((g.iter().sum::<f32>() - 15.0).abs() < 1e-4);
             assert!(g.iter().all(|v| *v > 0.0));
+        }
+    }
+    #[test]
+    fn two_tap_resize_equals_the_dense_interpolation_matrices() {
+        // Reference: y = A_h · x · A_wᵀ on the host, for up- and down-sizing, both corner conventions.
+        for device in devices() {
+            for &(h, w, oh, ow, ac) in &[(5, 7, 10, 14, true), (9, 6, 4, 11, false), (8, 8, 3, 3, true), (4, 6, 4, 9, false)] {
+                let x: Vec<f32> = (0..2 * h * w).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+                let got: Vec<f32> = bilinear_resize(
+                    Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 2, h, w]), &device),
+                    oh,
+                    ow,
+                    ac,
+                )
+                .to_data()
+                .convert::<f32>()
+                .try_to_vec()
+                .unwrap();
+                let (ah, aw) = (linear_weights(h, oh, ac, None), linear_weights(w, ow, ac, None));
+                for c in 0..2 {
+                    for i in 0..oh {
+                        for j in 0..ow {
+                            let mut e = 0f32;
+                            for p in 0..h {
+                                for q in 0..w {
+                                    e += ah[i * h + p] * x[(c * h + p) * w + q] * aw[j * w + q];
+                                }
+                            }
+                            let g = got[(c * oh + i) * ow + j];
+                            assert!((g - e).abs() < 1e-4, "{h}x{w}→{oh}x{ow} ({ac}) at {c},{i},{j}: {g} vs {e}");
+                        }
+                    }
+                }
+            }
         }
     }
 }
