@@ -11,6 +11,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::cameras::BatchCameras;
 use crate::config::{CascadeConfig, FinalConfidence, M2DepthConfig};
+use crate::cost_crafter::CostCrafter;
 use crate::cost_volume::{
     Regularizer, RegularizerConfig, cost_volume, initial_hypotheses, read_out, refined_hypotheses,
 };
@@ -18,6 +19,7 @@ use crate::dfm::DinoTokens;
 use crate::error::ModelError;
 use crate::features::{FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
 use crate::layers::trainable_parameter_count;
+use crate::mdr::{Mdr, MdrInput, MdrStageShape};
 use crate::ops::resize::upsample2x;
 use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
 
@@ -29,6 +31,8 @@ pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
 pub struct Stage {
     /// Trunk (CV_raw → CV_reg) and probability head (CV_reg → logits).
     pub regularizer: Regularizer,
+    /// Mutual Depth Refinement of the stage's read-out (spec §6), when on.
+    pub mdr: Option<Mdr>,
 }
 
 /// The M2Depth network (paper Fig. 2).
@@ -42,6 +46,8 @@ pub struct M2Depth {
     pub side_view_attention: Option<SideViewAttention>,
     /// The four stages, coarse to fine.
     pub stages: Vec<Stage>,
+    /// Cost-Crafter, replacing stage 1's probability head (spec §5), when on.
+    pub cost_crafter: Option<CostCrafter>,
     /// Hypotheses, groups, read-out and confidence settings.
     #[module(skip)]
     pub cascade: CascadeConfig,
@@ -59,11 +65,21 @@ impl M2DepthConfig {
             };
             f.init(out, device)
         });
+        let cost_crafter_on = self.cost_crafter.as_ref().is_some_and(|c| c.enabled());
         let stages = (0..4)
             .map(|l| Stage {
                 regularizer: RegularizerConfig::new(self.cascade.groups[l])
                     .with_base_channels(self.cascade.regularizer_channels)
+                    .with_probability_head(l > 0 || !cost_crafter_on)
                     .init(device),
+                mdr: self.mdr.as_ref().map(|m| {
+                    let shape = MdrStageShape {
+                        groups: self.cascade.groups[l],
+                        hypotheses: self.cascade.hypotheses[l],
+                        feature_channels: channels[l],
+                    };
+                    m.init(l, shape, device)
+                }),
             })
             .collect();
         Ok(M2Depth {
@@ -71,6 +87,7 @@ impl M2DepthConfig {
             fpe,
             side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(device)),
             stages,
+            cost_crafter: self.cost_crafter.as_ref().filter(|c| c.enabled()).map(|c| c.init(device)),
             cascade: self.cascade.clone(),
         })
     }
@@ -150,6 +167,12 @@ impl M2Depth {
             sva.check_tokens(tokens, b)?;
         }
         let mono_prior = input.mono_prior.clone().map(|p| p.reshape([b, h / 8, w / 8]));
+        if mono_prior.is_none() && (self.cost_crafter.is_some() || self.stages.iter().any(|s| s.mdr.is_some())) {
+            return Err(ModelError::Missing {
+                field: "CascadeInput.mono_prior",
+                reason: "Cost-Crafter and MDR need the monocular prior D_mono",
+            });
+        }
 
         let features = self.features(&input, &cameras, mono_prior.clone(), tokens)?;
         let mut stages: Vec<StageOutput> = Vec::with_capacity(4);
@@ -261,24 +284,59 @@ impl M2Depth {
             confidence: readout.confidence,
             mono,
         };
-        self.refine_stage(l, stage, reference)
+        self.refine_stage(l, stage, reference, input)
     }
 
-    /// The logits of stage `l` from CV_reg `[B, C, D, H_l, W_l]`: the stage's probability head. Cost-Crafter
-    /// (spec §5) takes this place at stage 1, given the hypotheses and D_mono.
+    /// The logits of stage `l` from CV_reg `[B, C, D, H_l, W_l]`: the stage's probability head, or at stage 1
+    /// Cost-Crafter (spec §5) given the hypotheses and D_mono (the forward pass checked the prior is there).
     fn stage_logits(
         &self,
         l: usize,
         cost_volume_reg: Tensor<5>,
-        _hypotheses: &Tensor<4>,
-        _mono: Option<&Tensor<3>>,
+        hypotheses: &Tensor<4>,
+        mono: Option<&Tensor<3>>,
     ) -> Tensor<4> {
-        self.stages[l].regularizer.head.forward(cost_volume_reg)
+        match (&self.stages[l].regularizer.head, &self.cost_crafter, mono) {
+            (Some(head), _, _) => head.forward(cost_volume_reg),
+            (None, Some(cost_crafter), Some(mono)) => {
+                cost_crafter.forward(cost_volume_reg, hypotheses.clone(), mono.clone())
+            }
+            (None, _, _) => unreachable!("a stage without a probability head has Cost-Crafter and a checked prior"),
+        }
     }
 
     /// MDR's place (spec §6): given the stage's read-out and the reference features `[B, C_l, H_l, W_l]`,
     /// returns the stage with its final depth, confidence and D_mono. Without MDR the read-out is final.
-    fn refine_stage(&self, _l: usize, stage: StageOutput, _reference: Tensor<4>) -> StageOutput {
+    fn refine_stage(
+        &self,
+        l: usize,
+        mut stage: StageOutput,
+        reference: Tensor<4>,
+        input: &CascadeInput,
+    ) -> StageOutput {
+        let (Some(mdr), Some(mono)) = (&self.stages[l].mdr, stage.mono.clone()) else {
+            return stage;
+        };
+        let iterations = mdr.mode_iterations();
+        if iterations == 0 {
+            return stage;
+        }
+        let trace = mdr.forward(MdrInput {
+            cost_volume_raw: stage.cost_volume_raw.clone(),
+            probability_volume: stage.probability_volume.clone(),
+            depth: stage.depth_readout.clone(),
+            confidence: stage.confidence_readout.clone(),
+            mono,
+            features: reference,
+            depth_min: input.depth_min.clone(),
+            depth_max: input.depth_max.clone(),
+            iterations,
+        });
+        // D_K^mvs sets the next hypotheses; D_K^mono is the next stage's prior (upsampled by the caller).
+        stage.depth = trace.mvs.last().expect("K > 0").clone();
+        stage.confidence = trace.confidence.last().expect("K > 0").clone();
+        stage.mono = trace.mono.last().cloned();
+        stage.mdr = Some(trace);
         stage
     }
 
@@ -304,8 +362,14 @@ impl M2Depth {
         if let Some(sva) = &self.side_view_attention {
             counts.push(("side_view_attention".into(), trainable_parameter_count(sva)));
         }
+        if let Some(cc) = &self.cost_crafter {
+            counts.push(("cost_crafter".into(), trainable_parameter_count(cc)));
+        }
         for (l, stage) in self.stages.iter().enumerate() {
             counts.push((format!("stage{}.regularizer", l + 1), trainable_parameter_count(&stage.regularizer)));
+            if let Some(mdr) = &stage.mdr {
+                counts.push((format!("stage{}.mdr", l + 1), trainable_parameter_count(mdr)));
+            }
         }
         counts
     }

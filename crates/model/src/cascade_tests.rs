@@ -112,11 +112,13 @@ pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTok
     DinoTokens { layers, grid }
 }
 
-/// A network with a narrow side-view attention, so the tests stay fast.
-fn small_config() -> M2DepthConfig {
-    M2DepthConfig::new().with_side_view_attention(Some(
-        SideViewAttentionConfig::new().with_token_dim(48).with_heads(4),
-    ))
+/// The MVS baseline (ablation row A: no Cost-Crafter, no MDR) with a narrow side-view attention, so the tests
+/// stay fast.
+pub(crate) fn small_config() -> M2DepthConfig {
+    M2DepthConfig::new()
+        .with_side_view_attention(Some(SideViewAttentionConfig::new().with_token_dim(48).with_heads(4)))
+        .with_cost_crafter(None)
+        .with_mdr(None)
 }
 
 /// Cross-entropy of each stage's PV against the hypothesis nearest the ground truth (a test loss only).

@@ -2,9 +2,11 @@
 
 use burn::config::Config;
 
+use crate::cost_crafter::CostCrafterConfig;
 use crate::cost_volume::{DepthReadout, RangeSchedule};
 use crate::error::ModelError;
 use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
+use crate::mdr::MdrConfig;
 
 /// Which confidence map the cascade returns (the one fusion thresholds; spec §4 **[choice]**).
 #[derive(Config, Debug, Copy, PartialEq)]
@@ -63,6 +65,14 @@ pub struct M2DepthConfig {
     /// The cost-volume stages.
     #[config(default = "CascadeConfig::new()")]
     pub cascade: CascadeConfig,
+    /// Cost-Crafter at stage 1 (spec §5); its `mono_volume` and `bin_attention` are the ablation's MV and BM
+    /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
+    #[config(default = "Some(CostCrafterConfig::new())")]
+    pub cost_crafter: Option<CostCrafterConfig>,
+    /// Mutual Depth Refinement at every stage (spec §6; K per stage and the test-time K inside). `None`: the
+    /// read-out is each stage's final depth (ablation rows A–D).
+    #[config(default = "Some(MdrConfig::new())")]
+    pub mdr: Option<MdrConfig>,
 }
 
 impl M2DepthConfig {
@@ -107,6 +117,18 @@ impl M2DepthConfig {
         }
         if self.fpe.as_ref().is_some_and(|f| f.frequencies == 0) {
             return bad("fpe.frequencies", "must be positive".into());
+        }
+        if let Some(cc) = &self.cost_crafter {
+            cc.validate()?;
+            if cc.channels != c.regularizer_channels {
+                return bad(
+                    "cost_crafter.channels",
+                    format!("{} differs from CV_reg's {} (regularizer_channels)", cc.channels, c.regularizer_channels),
+                );
+            }
+        }
+        if let Some(mdr) = &self.mdr {
+            mdr.validate()?;
         }
         Ok(())
     }

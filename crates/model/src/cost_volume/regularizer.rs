@@ -20,6 +20,9 @@ pub struct RegularizerConfig {
     /// Base width of the U-Net, also the channel count C of CV_reg.
     #[config(default = 8)]
     pub base_channels: usize,
+    /// Whether the stage has its own probability head (off at stage 1 when Cost-Crafter gives the logits).
+    #[config(default = true)]
+    pub probability_head: bool,
 }
 
 /// The U-Net trunk: CV_raw `[B, G, D, H, W]` → CV_reg `[B, C, D, H, W]`.
@@ -47,8 +50,8 @@ pub struct ProbabilityHead {
 pub struct Regularizer {
     /// CV_raw → CV_reg.
     pub trunk: RegularizerTrunk,
-    /// CV_reg → logits.
-    pub head: ProbabilityHead,
+    /// CV_reg → logits; `None` where Cost-Crafter replaces it (stage 1, spec §5).
+    pub head: Option<ProbabilityHead>,
 }
 
 impl RegularizerConfig {
@@ -63,7 +66,9 @@ impl RegularizerConfig {
             mix: (1..4).map(|l| ConvBnAct3dConfig::new([widths[l], widths[l]], [3, 3, 3]).init(device)).collect(),
             up: (1..4).rev().map(|l| DeconvBnAct3dConfig::new([widths[l], widths[l - 1]]).init(device)).collect(),
         };
-        let head = ProbabilityHead { conv: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device) };
+        let head = self
+            .probability_head
+            .then(|| ProbabilityHead { conv: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device) });
         Regularizer { trunk, head }
     }
 }
@@ -93,10 +98,10 @@ impl ProbabilityHead {
 }
 
 impl Regularizer {
-    /// CV_raw → (CV_reg, logits).
-    pub fn forward(&self, cost_volume: Tensor<5>) -> (Tensor<5>, Tensor<4>) {
+    /// CV_raw → (CV_reg, logits); no logits without a head.
+    pub fn forward(&self, cost_volume: Tensor<5>) -> (Tensor<5>, Option<Tensor<4>>) {
         let reg = self.trunk.forward(cost_volume);
-        let logits = self.head.forward(reg.clone());
+        let logits = self.head.as_ref().map(|head| head.forward(reg.clone()));
         (reg, logits)
     }
 }
@@ -114,7 +119,7 @@ mod tests {
             let cv = Tensor::<5>::random([2, 4, 4, 16, 24], Distribution::Default, &device);
             let (cv_reg, logits) = reg.forward(cv);
             assert_eq!(cv_reg.dims(), [2, 8, 4, 16, 24]);
-            assert_eq!(logits.dims(), [2, 4, 16, 24]);
+            assert_eq!(logits.expect("a head").dims(), [2, 4, 16, 24]);
         }
     }
 
