@@ -120,6 +120,27 @@ fn bilinear_clamped(plane: &[f32], w: usize, h: usize, x: f64, y: f64) -> f32 {
     top * (1.0 - fy) + bottom * fy
 }
 
+/// Bilinear taps (i0, i1, fraction) of each output coordinate along one axis of the map u_out = s·u_in − o:
+/// one tap at (u + o)/s, or n = ⌈1/s⌉ taps spread over the footprint when shrinking; clamped to [0, len − 1].
+fn taps(s: f64, o: f64, out_len: usize, in_len: usize) -> Vec<Vec<(usize, usize, f32)>> {
+    let f = 1.0 / s;
+    let n = f.ceil().max(1.0) as usize;
+    let last = (in_len - 1) as f64;
+    (0..out_len)
+        .map(|u| {
+            let centre = (u as f64 + o) / s;
+            (0..n)
+                .map(|i| {
+                    let p = if n == 1 { centre } else { centre + ((i as f64 + 0.5) / n as f64 - 0.5) * f };
+                    let p = p.clamp(0.0, last);
+                    let i0 = p.floor() as usize;
+                    (i0, (i0 + 1).min(in_len - 1), (p - i0 as f64) as f32)
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// A per-axis affine map of pixel coordinates, u_out = sx·u_in − ox (resize by sx, then crop at ox).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PixelMap {
@@ -166,25 +187,28 @@ impl PixelMap {
     }
 
     /// Resamples an image onto the `w`×`h` output grid: bilinear, averaged over the pixel footprint when the map
-    /// shrinks the image (so down-sizing does not alias), border-clamped.
+    /// shrinks the image (so down-sizing does not alias), border-clamped. The map is separable, so the taps are
+    /// tabulated once per column and per row.
     pub fn warp_image(&self, img: &ImageF32, w: usize, h: usize) -> ImageF32 {
-        // Footprint of one output pixel in input pixels, sampled on an n×n grid around the mapped point.
-        let (fx, fy) = (1.0 / self.sx, 1.0 / self.sy);
-        let (nx, ny) = (fx.ceil().max(1.0) as usize, fy.ceil().max(1.0) as usize);
+        let xs = taps(self.sx, self.ox, w, img.width);
+        let ys = taps(self.sy, self.oy, h, img.height);
+        let (iw, n) = (img.width, img.height * img.width);
         let mut out = ImageF32::new(img.channels, h, w, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let (cx, cy) = self.to_input(x as f64, y as f64);
-                for c in 0..img.channels {
+        for c in 0..img.channels {
+            let plane = &img.data[c * n..(c + 1) * n];
+            let out_plane = &mut out.data[c * w * h..(c + 1) * w * h];
+            for (y, ty) in ys.iter().enumerate() {
+                for (x, tx) in xs.iter().enumerate() {
                     let mut acc = 0.0f32;
-                    for j in 0..ny {
-                        let sy = if ny == 1 { cy } else { cy + ((j as f64 + 0.5) / ny as f64 - 0.5) * fy };
-                        for i in 0..nx {
-                            let sx = if nx == 1 { cx } else { cx + ((i as f64 + 0.5) / nx as f64 - 0.5) * fx };
-                            acc += img.bilinear(c, sx, sy);
+                    for &(y0, y1, fy) in ty {
+                        let (r0, r1) = (&plane[y0 * iw..(y0 + 1) * iw], &plane[y1 * iw..(y1 + 1) * iw]);
+                        for &(x0, x1, fx) in tx {
+                            let top = r0[x0] + (r0[x1] - r0[x0]) * fx;
+                            let bottom = r1[x0] + (r1[x1] - r1[x0]) * fx;
+                            acc += top + (bottom - top) * fy;
                         }
                     }
-                    out.set(c, y, x, acc / (nx * ny) as f32);
+                    out_plane[y * w + x] = acc / (tx.len() * ty.len()) as f32;
                 }
             }
         }
