@@ -379,3 +379,7 @@ impl M2Depth {
 #[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 #[path = "cascade_tests.rs"]
 mod tests;
+
+#[cfg(test)]
+#[path = "cascade_contributions_tests.rs"]
+mod contributions_tests;

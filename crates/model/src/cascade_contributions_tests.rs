@@ -1,0 +1,220 @@
+//! The two contributions inside the cascade: row A is exactly the MVS baseline, Cost-Crafter and MDR are wired
+//! as spec §5–§6 say, and every parameter learns under every ablation row of the paper's Table V.
+
+use burn::module::Module;
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Tensor};
+
+use super::tests::{scene, small_config, tokens};
+use super::*;
+use crate::cost_crafter::CostCrafterConfig;
+use crate::mdr::MdrConfig;
+use crate::mdr::scale_shift::align_inverse_scale_shift;
+use crate::test_support::{assert_all_parameters_learn, to_vec};
+
+/// Small MDR (hidden 8 at every stage) with K = 2 everywhere.
+fn small_mdr() -> MdrConfig {
+    MdrConfig::new().with_hidden([8; 4]).with_iterations([2; 4])
+}
+
+/// Row A plus the given Cost-Crafter and MDR.
+fn row(cost_crafter: Option<CostCrafterConfig>, mdr: Option<MdrConfig>) -> M2DepthConfig {
+    small_config().with_cost_crafter(cost_crafter).with_mdr(mdr)
+}
+
+fn max_abs_diff<const D: usize>(a: &Tensor<D>, b: &Tensor<D>) -> f32 {
+    to_vec(a).iter().zip(to_vec(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn row_a_is_exactly_the_mvs_baseline() {
+    for device in crate::test_support::devices() {
+        let (h, w) = (64, 64);
+        let s = scene(3, h, w, &device);
+        let tok = tokens(h, w, 48, &device);
+        let a = small_config().init(&device).unwrap();
+        assert!(a.cost_crafter.is_none() && a.stages.iter().all(|s| s.mdr.is_none() && s.regularizer.head.is_some()));
+        assert!(a.parameter_counts().iter().all(|(n, _)| !n.contains("cost_crafter") && !n.contains("mdr")));
+        let out = a.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+        let mut prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
+        for (l, stage) in out.stages.iter().enumerate() {
+            // Logits = the trunk's own head on CV_reg; the read-out is final; D_mono is handed on untouched.
+            let head = a.stages[l].regularizer.head.as_ref().unwrap();
+            assert_eq!(max_abs_diff(&stage.logits, &head.forward(stage.cost_volume_reg.clone())), 0.0, "stage {l}");
+            assert!(stage.mdr.is_none());
+            assert_eq!(max_abs_diff(&stage.depth, &stage.depth_readout), 0.0);
+            assert_eq!(max_abs_diff(&stage.confidence, &stage.confidence_readout), 0.0);
+            let mono = stage.mono.clone().unwrap();
+            assert!(max_abs_diff(&mono, &prior) < 1e-4, "stage {l}: the prior is only upsampled");
+            let [b, hl, wl] = mono.dims();
+            prior = upsample2x(mono.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl]);
+        }
+
+        // The switches that turn the contributions off give the same network: Cost-Crafter with neither half
+        // and MDR with K = 0, the baseline's parameters, the same outputs bit for bit.
+        let off = row(
+            Some(CostCrafterConfig::new().with_mono_volume(false).with_bin_attention(false)),
+            Some(small_mdr().with_iterations([0; 4])),
+        )
+        .init(&device)
+        .unwrap();
+        assert!(off.cost_crafter.is_none(), "no half on: no Cost-Crafter");
+        let mut same = a.clone();
+        for (stage, other) in same.stages.iter_mut().zip(&off.stages) {
+            stage.mdr = other.mdr.clone();
+        }
+        let out_off = same.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+        assert_eq!(max_abs_diff(&out.depth, &out_off.depth), 0.0);
+        assert_eq!(max_abs_diff(&out.confidence, &out_off.confidence), 0.0);
+        assert!(out_off.stages.iter().all(|s| s.mdr.is_none()));
+    }
+}
+
+#[test]
+fn cost_crafter_and_mdr_are_wired_as_the_spec_says() {
+    let device = Device::flex();
+    let (h, w) = (64, 64);
+    let s = scene(3, h, w, &device);
+    let tok = tokens(h, w, 48, &device);
+    let full = row(Some(CostCrafterConfig::new()), Some(small_mdr().with_test_iterations(Some([3, 1, 1, 2]))))
+        .init(&device)
+        .unwrap();
+    assert!(full.stages[0].regularizer.head.is_none(), "Cost-Crafter replaces stage 1's head");
+    assert!(full.stages[1..].iter().all(|s| s.regularizer.head.is_some()));
+    let out = full.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+
+    // Stage 1's logits are Cost-Crafter's, from CV_reg, the hypotheses and the prior.
+    let stage1 = &out.stages[0];
+    let prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
+    let cc = full.cost_crafter.as_ref().unwrap();
+    let expect = cc.forward(stage1.cost_volume_reg.clone(), stage1.hypotheses.clone(), prior.clone());
+    assert_eq!(max_abs_diff(&stage1.logits, &expect), 0.0);
+
+    // A plain-device model is in inference mode: the test K applies.
+    let mut incoming = prior;
+    for (l, stage) in out.stages.iter().enumerate() {
+        let trace = stage.mdr.as_ref().unwrap();
+        assert_eq!(trace.mvs.len(), [3, 1, 1, 2][l], "stage {l}: test-time K");
+        assert_eq!(max_abs_diff(&stage.depth, trace.mvs.last().unwrap()), 0.0);
+        assert_eq!(max_abs_diff(&stage.confidence, trace.confidence.last().unwrap()), 0.0);
+        assert_eq!(max_abs_diff(stage.mono.as_ref().unwrap(), trace.mono.last().unwrap()), 0.0);
+        // D_0^mono = the LS-aligned incoming prior: stage 1's own, later the previous D_K^mono upsampled ×2.
+        let aligned = align_inverse_scale_shift(
+            incoming.clone(),
+            stage.depth_readout.clone(),
+            stage.confidence_readout.clone(),
+            s.input.depth_min.clone(),
+            s.input.depth_max.clone(),
+            0.8,
+        );
+        assert!(max_abs_diff(&trace.mono_initial, &aligned) < 1e-3, "stage {l}: D_mono hand-over");
+        let [b, hl, wl] = trace.mono.last().unwrap().dims();
+        incoming = upsample2x(trace.mono.last().unwrap().clone().reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl]);
+    }
+    // Later hypotheses bracket the previous stage's final (refined) depth, at the corner pixels.
+    for l in 1..4 {
+        let prev = to_vec(&out.stages[l - 1].depth);
+        let hyp = &out.stages[l].hypotheses;
+        let d = hyp.dims()[1];
+        let (near, far) = (to_vec(&hyp.clone().narrow(1, 0, 1)), to_vec(&hyp.clone().narrow(1, d - 1, 1)));
+        assert!(near[0] <= prev[0] * 1.0001 && prev[0] <= far[0] * 1.0001, "stage {l}");
+    }
+    // The final confidence is the mean of the stages' C_K.
+    assert!(to_vec(&out.confidence).iter().all(|c| (0.0..=1.0).contains(c)));
+
+    // Without a prior, the contributions cannot run: a clear error instead of a silent baseline.
+    let mut no_prior = s.input.clone();
+    no_prior.mono_prior = None;
+    let err = full.forward_with_tokens(no_prior, Some(&tok)).unwrap_err();
+    assert!(matches!(err, ModelError::Missing { field: "CascadeInput.mono_prior", .. }), "{err}");
+}
+
+#[test]
+fn training_mode_uses_the_trained_k() {
+    let device = Device::flex().autodiff();
+    let (h, w) = (64, 64);
+    let s = scene(2, h, w, &device);
+    let full = row(None, Some(small_mdr().with_iterations([2, 1, 1, 1]).with_test_iterations(Some([1; 4]))))
+        .init(&device)
+        .unwrap();
+    let out = full.forward_with_tokens(s.input.clone(), Some(&tokens(h, w, 48, &device))).unwrap();
+    assert_eq!(out.stages.iter().map(|s| s.mdr.as_ref().unwrap().mvs.len()).collect::<Vec<_>>(), vec![2, 1, 1, 1]);
+    let valid = full.valid();
+    let plain = device.clone().without_autodiff();
+    let s = scene(2, h, w, &plain);
+    let out = valid.forward_with_tokens(s.input, Some(&tokens(h, w, 48, &plain))).unwrap();
+    assert!(out.stages.iter().all(|s| s.mdr.as_ref().unwrap().mvs.len() == 1));
+}
+
+/// CE on every stage's PV (target: the hypothesis nearest the GT) plus, with MDR, a decayed L1 on every D_k^mvs
+/// (the shape of L_mut, spec §7) and an L1 on D_K^mono — a test loss only (the real ones are the trainer's).
+fn loss(out: &CascadeOutput, depth: &[Tensor<3>]) -> Tensor<1> {
+    let mut total: Option<Tensor<1>> = None;
+    for (stage, gt) in out.stages.iter().zip(depth) {
+        let target = (stage.hypotheses.clone() - gt.clone().unsqueeze_dim::<4>(1)).abs().argmin(1);
+        let mut l = -log_softmax(stage.logits.clone(), 1).gather(1, target).mean();
+        if let Some(trace) = &stage.mdr {
+            let k = trace.mvs.len();
+            for (i, d) in trace.mvs.iter().enumerate() {
+                l = l + (d.clone() - gt.clone()).abs().mean().mul_scalar(0.9f64.powi((k - 1 - i) as i32) / k as f64);
+            }
+            l = l + (trace.mono.last().unwrap().clone() - gt.clone()).abs().mean();
+        }
+        total = Some(match total {
+            Some(t) => t + l,
+            None => l,
+        });
+    }
+    total.unwrap()
+}
+
+/// Every trainable parameter of the network has a non-zero, finite gradient (the batch-norm running statistics
+/// are no trainable parameters), Cost-Crafter's μ and MDR's α included.
+fn assert_network_learns(model: &M2Depth, grads: &burn::tensor::Gradients, what: &str) {
+    let census = crate::test_support::gradient_census(model, grads);
+    let dead: Vec<_> = census
+        .iter()
+        .filter(|(p, _)| !p.ends_with("running_mean") && !p.ends_with("running_var"))
+        .filter(|(_, g)| !matches!(g, Some(v) if *v > 0.0 && v.is_finite()))
+        .map(|(p, g)| format!("{p} ({g:?})"))
+        .collect();
+    assert!(dead.is_empty(), "{what}: parameters without a usable gradient: {}", dead.join(", "));
+    if let Some(cc) = &model.cost_crafter {
+        assert_all_parameters_learn(cc, grads, &format!("{what}: Cost-Crafter"));
+    }
+}
+
+#[test]
+fn every_parameter_learns_under_every_ablation_row() {
+    let cc = CostCrafterConfig::new;
+    let rows: [(&str, Option<CostCrafterConfig>, bool); 8] = [
+        ("A", None, false),
+        ("B (MV)", Some(cc().with_bin_attention(false)), false),
+        ("C (BM)", Some(cc().with_mono_volume(false)), false),
+        ("D (MV + BM)", Some(cc()), false),
+        ("E (MDR)", None, true),
+        ("F (MV + MDR)", Some(cc().with_bin_attention(false)), true),
+        ("G (BM + MDR)", Some(cc().with_mono_volume(false)), true),
+        ("H (full)", Some(cc()), true),
+    ];
+    let flex = Device::flex().autodiff();
+    let s = scene(2, 64, 64, &flex);
+    let tok = tokens(64, 64, 48, &flex);
+    for (name, cost_crafter, mdr) in rows {
+        let model = row(cost_crafter, mdr.then(small_mdr)).init(&flex).unwrap();
+        let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+        assert_network_learns(&model, &loss(&out, &s.depth).backward(), &format!("row {name}"));
+    }
+}
+
+#[test]
+fn the_full_network_learns_on_the_second_device_too() {
+    let cc = CostCrafterConfig::new;
+    #[allow(deprecated)]
+    let ndarray = Device::ndarray().autodiff();
+    let s = scene(2, 64, 64, &ndarray);
+    // (K ≥ 2 at every stage: with K = 1 the updated confidence C_1, hence α and g_ψ, reaches no output.)
+    let model = row(Some(cc()), Some(small_mdr())).init(&ndarray).unwrap();
+    let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(64, 64, 48, &ndarray))).unwrap();
+    assert_network_learns(&model, &loss(&out, &s.depth).backward(), "row H on ndarray");
+}
