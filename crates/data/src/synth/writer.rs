@@ -12,7 +12,7 @@
 //! Every layout also gets priors at `mono_priors/{scan}/{id:08}.pfm` over the stored image, `scans.txt` and
 //! `synth.json` (the configuration). Same seed, same files.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use geometry::Camera;
 use nalgebra::{Matrix3, Point3, Vector3};
@@ -176,30 +176,27 @@ fn write_dtu(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))>
     Ok((scans, (lo, hi)))
 }
 
-/// Renders one scene in the scene layout's per-view files; returns low-resolution depths for the pair scores
-/// (nearest ×1/q with the cameras scaled by 1/q) and each view's range.
-#[allow(clippy::too_many_arguments)]
-fn render_views(
-    cfg: &SynthConfig,
-    scene: &Scene,
-    cams: &[Camera],
-    image_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
-    depth_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
-    prior_path: &(dyn Fn(usize) -> std::path::PathBuf + Sync),
-    prior_stream: u64,
-    q: usize,
-) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
+/// Where a scene-layout writer puts a view's image, depth and prior.
+struct ViewFiles<'a> {
+    image: &'a (dyn Fn(usize) -> PathBuf + Sync),
+    depth: &'a (dyn Fn(usize) -> PathBuf + Sync),
+    prior: &'a (dyn Fn(usize) -> PathBuf + Sync),
+}
+
+/// Renders one scene into its per-view files; returns low-resolution depths for the pair scores (nearest ×1/q,
+/// matching the cameras scaled by 1/q) and each view's depth range. `prior_stream` seeds the priors' errors.
+fn render_views(cfg: &SynthConfig, scene: &Scene, cams: &[Camera], files: &ViewFiles<'_>, prior_stream: u64, q: usize) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
     let [h, w] = cfg.size;
     let lights = light_dirs(1);
     (0..cams.len())
         .into_par_iter()
         .map(|v| -> Result<_> {
             let depth = render::render_depth(scene, &cams[v], w, h);
-            pfm::write_depth(&depth_path(v), &depth)?;
+            pfm::write_depth(&(files.depth)(v), &depth)?;
             let img = render::render_images(scene, &cams[v], w, h, &lights, cfg.supersampling).remove(0);
-            image::write_rgb(&image_path(v), &img)?;
+            image::write_rgb(&(files.image)(v), &img)?;
             let prior = priors::make_prior(&depth, &cfg.prior_errors, &mut sample_rng(cfg.seed, prior_stream, v));
-            pfm::write_depth(&prior_path(v), &prior)?;
+            pfm::write_depth(&(files.prior)(v), &prior)?;
             Ok((depth.downsample_nearest(q), range_of(&depth)))
         })
         .collect()
@@ -222,16 +219,12 @@ fn write_scene_layout(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f6
         let name = format!("scan{}", s + 1);
         let dir = out.join(&name);
         let scene = Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, 1.5 * radius / f);
-        let views = render_views(
-            cfg,
-            &scene,
-            &cams,
-            &|v| dir.join("images").join(format!("{v:08}.jpg")),
-            &|v| dir.join("depths").join(format!("{v:08}.pfm")),
-            &|v| mono_prior_path(out, &name, v),
-            2 + s as u64,
-            q,
-        )?;
+        let files = ViewFiles {
+            image: &|v| dir.join("images").join(format!("{v:08}.jpg")),
+            depth: &|v| dir.join("depths").join(format!("{v:08}.pfm")),
+            prior: &|v| mono_prior_path(out, &name, v),
+        };
+        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let (lo, hi) = padded(ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?);
         all = merge(all, Some((lo, hi)));
@@ -260,16 +253,12 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64,
         let cams = cameras::dtu_arc(cfg.views, radius, Point3::new(0.0, 0.0, TARGET_Z_MM * unit), intrinsics(f, w, h), &mut rng);
         let scene = Scene::random(&mut rng, unit, 1.5 * radius / f);
         let dir = out.join(&pid);
-        let views = render_views(
-            cfg,
-            &scene,
-            &cams,
-            &|v| dir.join("blended_images").join(format!("{v:08}.jpg")),
-            &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
-            &|v| mono_prior_path(out, &pid, v),
-            2 + s as u64,
-            q,
-        )?;
+        let files = ViewFiles {
+            image: &|v| dir.join("blended_images").join(format!("{v:08}.jpg")),
+            depth: &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
+            prior: &|v| mono_prior_path(out, &pid, v),
+        };
+        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let scene_range = ranges.iter().copied().fold(None, merge).ok_or_else(|| no_depth(&pid))?;
         for (v, c) in cams.iter().enumerate() {
@@ -283,4 +272,57 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64,
         scans.push(pid);
     }
     Ok((scans, all.ok_or_else(|| no_depth("blendedmvs"))?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_support::TempDir;
+
+    fn files(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+        let mut out = Vec::new();
+        let mut stack = vec![root.to_path_buf()];
+        while let Some(dir) = stack.pop() {
+            for e in std::fs::read_dir(&dir).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    out.push((p.strip_prefix(root).unwrap().to_path_buf(), std::fs::read(&p).unwrap()));
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    #[test]
+    fn same_seed_writes_the_same_files() {
+        let dir = TempDir::new("synth-det");
+        for layout in [SynthLayout::Dtu, SynthLayout::DtuTest, SynthLayout::BlendedMvs] {
+            let mut cfg = SynthConfig::new(layout, 1, 3, [32, 40], 4);
+            cfg.lights = 2;
+            let (a, b, c) = (dir.path().join("a"), dir.path().join("b"), dir.path().join("c"));
+            generate(&cfg, &a).unwrap();
+            generate(&cfg, &b).unwrap();
+            generate(&SynthConfig { seed: 5, ..cfg.clone() }, &c).unwrap();
+            let (fa, fb, fc) = (files(&a), files(&b), files(&c));
+            assert!(fa.len() > 10, "{layout:?}");
+            assert_eq!(fa, fb, "{layout:?}");
+            assert_ne!(fa, fc, "{layout:?}");
+            for d in [a, b, c] {
+                std::fs::remove_dir_all(d).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn bad_configurations_are_refused() {
+        let dir = TempDir::new("synth-bad");
+        let bad = |cfg: SynthConfig| generate(&cfg, dir.path()).unwrap_err().to_string();
+        assert!(bad(SynthConfig::new(SynthLayout::Dtu, 0, 3, [32, 40], 0)).contains("at least 1 scene"));
+        assert!(bad(SynthConfig::new(SynthLayout::Dtu, 1, 1, [32, 40], 0)).contains("2 views"));
+        assert!(bad(SynthConfig::new(SynthLayout::Dtu, 1, 3, [30, 40], 0)).contains("multiples of 8"));
+        assert!(bad(SynthConfig { lights: 8, ..SynthConfig::new(SynthLayout::Dtu, 1, 3, [32, 40], 0) }).contains("lights"));
+    }
 }
