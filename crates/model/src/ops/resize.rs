@@ -52,11 +52,14 @@ fn resize_axis(x: Tensor<4>, dim: usize, output: usize, align_corners: bool, dev
     if input == output {
         return x;
     }
+    if dim == 3 {
+        // Gathers along the last axis are an order of magnitude slower on the CPU backends than along an outer
+        // one: resize W as the row axis of the transposed map.
+        return resize_axis(x.swap_dims(2, 3), 2, output, align_corners, device).swap_dims(2, 3);
+    }
     let (i0, i1, w0, w1) = linear_taps(input, output, align_corners);
     let index = |i: Vec<i64>| Tensor::<1, Int>::from_data(TensorData::new(i, [output]), device);
-    let mut shape = [1usize; 4];
-    shape[dim] = output;
-    let weight = |w: Vec<f32>| Tensor::<4>::from_data(TensorData::new(w, shape), device);
+    let weight = |w: Vec<f32>| Tensor::<4>::from_data(TensorData::new(w, [1, 1, output, 1]), device);
     x.clone().select(dim, index(i0)).mul(weight(w0)) + x.select(dim, index(i1)).mul(weight(w1))
 }
 
@@ -64,9 +67,10 @@ fn resize_axis(x: Tensor<4>, dim: usize, output: usize, align_corners: bool, dev
 /// `F.interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
 pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
     let device = x.device();
-    // The shrinking axis first keeps the intermediate small.
-    let [_, _, h, w] = x.dims();
-    if out_h * w <= h * out_w {
+    // A shrinking H first keeps the intermediate small; otherwise W first, so its transposes touch the
+    // smaller map.
+    let [_, _, h, _] = x.dims();
+    if out_h < h {
         let x = resize_axis(x, 2, out_h, align_corners, &device);
         resize_axis(x, 3, out_w, align_corners, &device)
     } else {
