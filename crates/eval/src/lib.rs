@@ -4,6 +4,7 @@ pub mod backend;
 pub mod colormap;
 pub mod error;
 pub mod fusion;
+pub mod infer;
 pub mod kdtree;
 pub mod mat;
 pub mod metrics;

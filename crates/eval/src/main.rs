@@ -4,6 +4,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod commands;
 mod mono;
 
 /// M2Depth inference-side tools.
@@ -18,10 +19,22 @@ struct Cli {
 enum Command {
     /// Relative inverse depth of one image with Depth Anything V2 (the official `infer_image` path).
     Mono(mono::MonoArgs),
+    /// Depth, confidence and D_mono maps of every reference view of a test set, from an exported checkpoint.
+    Infer(commands::infer::InferArgs),
+    /// Fuse one scan's depth maps into a coloured point cloud (dynamic or geometric consistency).
+    Fuse(commands::fuse::FuseArgs),
+    /// Point-cloud metrics: DTU accuracy/completeness/overall or Tanks and Temples precision/recall/F-score.
+    EvalCloud(commands::eval_cloud::EvalCloudArgs),
+    /// Depth metrics (abs-rel, τ < 1.03, MAE, e2/e4) per stage and for D_mono before/after MDR.
+    EvalDepth(commands::eval_depth::EvalDepthArgs),
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Mono(args) => mono::run(&args),
+        Command::Infer(args) => commands::infer::run(&args),
+        Command::Fuse(args) => commands::fuse::run(&args),
+        Command::EvalCloud(args) => commands::eval_cloud::run(&args),
+        Command::EvalDepth(args) => commands::eval_depth::run(&args),
     }
 }

@@ -1,0 +1,155 @@
+//! `m2depth eval-depth`: depth metrics of `infer`'s maps against the dataset's ground truth (spec §9, the
+//! RobustMVD protocol: known poses and depth range, no alignment for MVS outputs), per stage and for D_mono
+//! before/after MDR, as JSON and a Markdown table (Tables III, V, VI).
+//!
+//! The ground truth is the loader's: resized and cropped exactly like the input images (nearest), then
+//! nearest-down-sampled to each stage, so prediction and GT pixels correspond one to one.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::Serialize;
+
+use data::formats::pfm;
+use data::{DatasetConfig, DatasetKind, DepthMap, MvsDataset};
+use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
+use eval::predictions::{MapKind, PredictionDir};
+use eval::report::{Table, write_results};
+
+/// Score predicted depth maps against ground truth.
+#[derive(Args, Debug)]
+pub struct EvalDepthArgs {
+    /// `infer`'s output folder (its scan folders, each with `scan.json`), or one scan folder.
+    #[arg(long)]
+    pub depths: PathBuf,
+    /// The dataset's layout: dtu, dtu-test, tnt, scene or blendedmvs (it must have ground-truth depth).
+    #[arg(long)]
+    pub dataset: String,
+    /// The dataset root.
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Scale each prediction by median(GT) / median(prediction) first (RobustMVD's alignment of DFM baselines).
+    #[arg(long)]
+    pub median_align: bool,
+    /// Ignore ground truth outside MIN,MAX (dataset units).
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    pub gt_range: Vec<f64>,
+    /// Where the JSON goes (the Markdown table goes beside it as `.md`); the table is printed too.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The rows, in table order: the final depth, the four stages, D_mono before and after MDR.
+const ROWS: [&str; 7] = ["final", "stage1", "stage2", "stage3", "stage4", "mono_before", "mono_after"];
+
+#[derive(Serialize)]
+struct Report {
+    median_align: bool,
+    /// Mean over views of each output's metrics (absent rows had no maps on disk).
+    metrics: BTreeMap<String, DepthMetrics>,
+    /// Views scored per output.
+    views: BTreeMap<String, usize>,
+    /// Views whose reference had no ground truth.
+    views_without_gt: usize,
+}
+
+pub fn run(args: &EvalDepthArgs) -> Result<()> {
+    let kind = DatasetKind::from_name(&args.dataset)
+        .with_context(|| format!("unknown --dataset `{}` (expected one of {:?})", args.dataset, DatasetKind::NAMES))?;
+    let scans: Vec<PredictionDir> = if PredictionDir::new(&args.depths).record()?.is_some() {
+        vec![PredictionDir::new(&args.depths)]
+    } else {
+        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&args.depths)
+            .with_context(|| format!("reading {}", args.depths.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join("scan.json").is_file())
+            .collect();
+        dirs.sort();
+        dirs.into_iter().map(PredictionDir::new).collect()
+    };
+    if scans.is_empty() {
+        bail!("{}: no scan folder with a scan.json (run `m2depth infer` first)", args.depths.display());
+    }
+    let opts = DepthEvalOptions {
+        median_align: args.median_align,
+        gt_range: (args.gt_range.len() == 2).then(|| (args.gt_range[0], args.gt_range[1])),
+        ..Default::default()
+    };
+    let mut means: BTreeMap<&str, DepthMetricsMean> = BTreeMap::new();
+    let mut without_gt = 0;
+    for pred in &scans {
+        let record = pred.record()?.context("scan.json vanished")?;
+        // The loader at the inference size gives the GT exactly as the network saw the images.
+        let mut cfg = DatasetConfig::new(kind, &args.root);
+        cfg.views = 2;
+        cfg.size = Some(record.size);
+        cfg.lights = vec![3];
+        let ds = MvsDataset::open(cfg)?;
+        let scan_index = ds
+            .scans()
+            .iter()
+            .position(|s| s.name == record.scan)
+            .with_context(|| format!("scan `{}` is not in {}", record.scan, args.root.display()))?;
+        for view in pred.views()? {
+            let Some(index) = ds.entries().iter().position(|e| e.scan == scan_index && e.ref_view == view) else {
+                bail!("{}: view {view} is no reference of the dataset", record.scan);
+            };
+            let sample = ds.load(index)?;
+            let Some(gt) = sample.depth_gt.as_ref() else {
+                without_gt += 1;
+                continue;
+            };
+            // Predictions are in file units; the loader's GT carries the per-scan factor.
+            let unscale = 1.0 / sample.depth_scale;
+            let gt: Vec<DepthMap> = gt.iter().map(|m| m.map(|d| d * unscale)).collect();
+            for row in ROWS {
+                let (kind, stage, gt_level) = match row {
+                    "final" => (MapKind::Depth, None, 3),
+                    "mono_before" => (MapKind::MonoBefore, None, 0),
+                    "mono_after" => (MapKind::MonoAfter, None, 3),
+                    s => (MapKind::Depth, Some(s[5..].parse::<usize>().expect("stage row")), s[5..].parse::<usize>().expect("stage row") - 1),
+                };
+                let path = pred.map(kind, stage, view);
+                if !path.is_file() {
+                    continue;
+                }
+                let map = pfm::read_depth(&path)?;
+                let g = &gt[gt_level];
+                if (map.width, map.height) != (g.width, g.height) {
+                    bail!("{}: {}×{}, its ground truth is {}×{}", path.display(), map.width, map.height, g.width, g.height);
+                }
+                if let Some(m) = depth_metrics(&map.data, &g.data, None, &opts) {
+                    means.entry(row).or_default().add(&m);
+                }
+            }
+        }
+    }
+    if means.is_empty() {
+        bail!("no predicted view had ground truth to compare with ({without_gt} views without)");
+    }
+    let mut table = Table::new(["output", "abs-rel (%)", "τ<1.03 (%)", "MAE", "e2 (%)", "e4 (%)", "views"]);
+    let mut report = Report { median_align: args.median_align, metrics: BTreeMap::new(), views: BTreeMap::new(), views_without_gt: without_gt };
+    for row in ROWS {
+        let Some(mean) = means.get(row) else { continue };
+        let m = mean.mean().expect("non-empty");
+        table.push([
+            row.to_string(),
+            format!("{:.2}", m.absrel),
+            format!("{:.2}", m.inlier_1_03),
+            format!("{:.3}", m.mae),
+            format!("{:.2}", m.e2),
+            format!("{:.2}", m.e4),
+            mean.count().to_string(),
+        ]);
+        report.metrics.insert(row.to_string(), m);
+        report.views.insert(row.to_string(), mean.count());
+    }
+    print!("{}", table.to_markdown());
+    if let Some(out) = &args.out {
+        let md = write_results(out, &report, &table)?;
+        eprintln!("wrote {} and {}", out.display(), md.display());
+    }
+    Ok(())
+}

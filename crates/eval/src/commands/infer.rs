@@ -1,0 +1,168 @@
+//! `m2depth infer`: an exported checkpoint on every reference view of a test set (spec §9).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+
+use data::{DatasetConfig, DatasetKind, MonoPriorSource};
+use eval::backend::Backend;
+use eval::infer::network::Network;
+use eval::infer::writer::WriteOptions;
+use eval::infer::{InferOptions, InferSummary, run_dataset};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PriorArg {
+    /// Depth Anything V2-Small on the reference image (needs --dfm-weights).
+    Dfm,
+    /// The dataset's `mono_priors/{scan}/{id:08}.pfm`.
+    Precomputed,
+}
+
+/// Depth maps of a test set from an exported checkpoint.
+#[derive(Args, Debug, Serialize)]
+pub struct InferArgs {
+    /// The exported weights (`trainer export --out model.safetensors`); the network configuration is read from
+    /// the `.json` beside it.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Dataset layout: dtu-test, tnt, scene, blendedmvs (or dtu, the training layout).
+    #[arg(long)]
+    pub dataset: String,
+    /// Dataset root.
+    #[arg(long)]
+    pub root: PathBuf,
+    /// Output folder: one prediction folder per scan, and infer.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// V, counting the reference.
+    #[arg(long, default_value_t = 5)]
+    pub views: usize,
+    /// Input size HxW, multiples of 64 (default: dtu-test 832x1152, tnt 1088x1920, blendedmvs 576x768, else the
+    /// stored size). Images are resized to cover it and centre-cropped, K updated alike (spec §9).
+    #[arg(long)]
+    pub size: Option<String>,
+    /// Sparse-view protocol: exactly these views, each the reference in turn with the others as sources
+    /// (V = their number), e.g. 22,25,28.
+    #[arg(long, value_delimiter = ',')]
+    pub view_ids: Vec<usize>,
+    /// Test-time MDR iterations K per stage, e.g. 12,8,5,3 (default: the checkpoint's).
+    #[arg(long, value_delimiter = ',')]
+    pub iters: Vec<usize>,
+    /// Compute backend: flex, ndarray, wgpu or cuda (with --features cuda).
+    #[arg(long, default_value = "flex")]
+    #[serde(serialize_with = "as_display")]
+    pub backend: Backend,
+    /// GPU ordinal for wgpu / cuda.
+    #[arg(long, default_value_t = 0)]
+    pub device: usize,
+    /// Where D_mono comes from.
+    #[arg(long, value_enum, default_value = "dfm")]
+    pub mono_prior: PriorArg,
+    /// Official Depth Anything V2-Small weights (`depth_anything_v2_vits.pth` or the Hugging Face safetensors).
+    #[arg(long)]
+    pub dfm_weights: Option<PathBuf>,
+    /// Only these scans (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    pub scans: Vec<String>,
+    /// A scan list file (e.g. datasets/dtu/lists/test.txt).
+    #[arg(long)]
+    pub list: Option<PathBuf>,
+    /// At most this many reference views per scan (quick runs, timing).
+    #[arg(long)]
+    pub max_views: Option<usize>,
+    /// Also write each stage's depth and confidence (for per-stage `eval-depth`).
+    #[arg(long)]
+    pub save_stages: bool,
+    /// Skip the colourised PNGs.
+    #[arg(long)]
+    pub no_png: bool,
+}
+
+fn as_display<S: serde::Serializer, T: std::fmt::Display>(v: &T, s: S) -> std::result::Result<S::Ok, S::Error> {
+    s.collect_str(v)
+}
+
+#[derive(Serialize)]
+struct RunRecord<'a> {
+    args: &'a InferArgs,
+    size: [usize; 2],
+    device: String,
+    #[serde(flatten)]
+    summary: &'a InferSummary,
+}
+
+fn parse_size(s: &str) -> Result<[usize; 2]> {
+    let (h, w) = s.split_once(['x', 'X']).with_context(|| format!("--size `{s}`: expected HxW, e.g. 832x1152"))?;
+    let (h, w) = (h.trim().parse::<usize>()?, w.trim().parse::<usize>()?);
+    if h == 0 || w == 0 || h % 64 != 0 || w % 64 != 0 {
+        bail!("--size {h}x{w}: H and W must be positive multiples of 64");
+    }
+    Ok([h, w])
+}
+
+pub fn run(args: &InferArgs) -> Result<()> {
+    let kind = DatasetKind::from_name(&args.dataset)
+        .with_context(|| format!("unknown --dataset `{}` (expected one of {:?})", args.dataset, DatasetKind::NAMES))?;
+    let size = match &args.size {
+        Some(s) => Some(parse_size(s)?),
+        None => match kind {
+            DatasetKind::DtuTest => Some([832, 1152]),
+            DatasetKind::Tnt => Some([1088, 1920]),
+            DatasetKind::BlendedMvs => Some([576, 768]),
+            DatasetKind::Dtu | DatasetKind::Scene => None,
+        },
+    };
+    let iters = match args.iters.as_slice() {
+        [] => None,
+        [a, b, c, d] => Some([*a, *b, *c, *d]),
+        other => bail!("--iters needs four values (one K per stage), got {other:?}"),
+    };
+    if !(args.backend.is_compiled()) {
+        bail!("backend {} is not compiled into this build (rebuild with --features cuda)", args.backend);
+    }
+    let device = args.backend.device(args.device).map_err(anyhow::Error::msg)?;
+    if args.mono_prior == PriorArg::Dfm && args.dfm_weights.is_none() {
+        bail!("--mono-prior dfm needs --dfm-weights (the official Depth Anything V2-Small checkpoint)");
+    }
+    let network = Network::load(&args.checkpoint, iters, args.dfm_weights.as_deref(), &device)
+        .with_context(|| format!("loading {}", args.checkpoint.display()))?;
+
+    let mut cfg = DatasetConfig::new(kind, &args.root);
+    cfg.views = args.views;
+    cfg.size = size;
+    cfg.list = args.list.clone();
+    cfg.lights = vec![3];
+    cfg.mono_prior = match args.mono_prior {
+        PriorArg::Dfm => MonoPriorSource::None,
+        PriorArg::Precomputed => MonoPriorSource::Precomputed,
+    };
+    let opts = InferOptions {
+        scans: args.scans.clone(),
+        view_ids: (!args.view_ids.is_empty()).then(|| args.view_ids.clone()),
+        max_views: args.max_views,
+        write: WriteOptions { stages: args.save_stages, pngs: !args.no_png },
+        progress: true,
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let summary = run_dataset(cfg, &opts, &args.out, &device, &mut |input| network.forward(input))?;
+    let first = summary.timings.first().map(|t| t.scan.clone()).unwrap_or_default();
+    let used_size = eval::predictions::PredictionDir::new(args.out.join(&first)).record()?.map_or([0, 0], |r| r.size);
+    let record = RunRecord { args, size: used_size, device: format!("{:?}", device), summary: &summary };
+    let path = args.out.join("infer.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&record)? + "\n").with_context(|| format!("writing {}", path.display()))?;
+    let gib = summary.peak_memory_bytes.map_or_else(|| "n/a".into(), |b| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64));
+    println!(
+        "{} views at {}x{} on {}: {:.2} s/view (first view excluded), {:.1} s total, peak memory (VmHWM) {gib}; wrote {}",
+        summary.views,
+        used_size[0],
+        used_size[1],
+        args.backend,
+        summary.seconds_per_view,
+        summary.seconds_total,
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,113 @@
+//! `m2depth infer` end to end: an exported checkpoint (written here as `trainer export` writes one: the
+//! SafeTensors weights and the `M2DepthConfig` JSON beside them) on a synthetic DTU-test scene, then `fuse` and
+//! `eval-depth` on its output. The CLI's depth maps must equal the library's forward pass on the same sample.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use burn::config::Config;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use data::formats::{cam, pfm};
+use data::synth::{SynthConfig, SynthLayout, generate};
+use data::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset};
+use eval::infer::cascade_input;
+use eval::infer::network::Network;
+use eval::predictions::{MapKind, PredictionDir};
+use model::M2DepthConfig;
+
+const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
+
+struct TempDir(PathBuf);
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn m2depth(args: &[&str]) -> (String, String) {
+    let out = Command::new(BIN).args(args).output().expect("run m2depth");
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
+    assert!(out.status.success(), "m2depth {args:?} failed:\n{stderr}");
+    (stdout, stderr)
+}
+
+/// A network with random weights, exported: side-view attention off so that no DFM is needed with
+/// precomputed priors; Cost-Crafter and MDR on.
+fn export_checkpoint(dir: &Path) -> PathBuf {
+    let config = M2DepthConfig::new().with_side_view_attention(None);
+    let net = config.init(&Device::flex()).unwrap();
+    let path = dir.join("model.safetensors");
+    let mut store = SafetensorsStore::from_file(&path).overwrite(true);
+    net.save_into(&mut store).unwrap();
+    config.save(path.with_extension("json")).unwrap();
+    path
+}
+
+#[test]
+fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
+    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-e2e-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let root = tmp.0.join("synth");
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 5, [96, 128], 11), &root).unwrap();
+    let checkpoint = export_checkpoint(&tmp.0);
+    let out = tmp.0.join("pred");
+    let (stdout, _) = m2depth(&[
+        "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
+        "--out", out.to_str().unwrap(), "--views", "3", "--size", "64x128", "--mono-prior", "precomputed",
+        "--iters", "2,2,1,1", "--max-views", "2", "--save-stages",
+    ]);
+    assert!(stdout.contains("s/view") && stdout.contains("peak memory"), "{stdout}");
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
+    assert_eq!(run["views"].as_u64(), Some(2));
+    assert!(run["seconds_per_view"].as_f64().unwrap() > 0.0);
+    assert!(run["peak_memory_bytes"].as_u64().unwrap() > 1 << 20);
+    assert_eq!(run["size"], serde_json::json!([64, 128]));
+
+    let pred = PredictionDir::new(out.join("scan1"));
+    let views = pred.views().unwrap();
+    assert_eq!(views.len(), 2);
+    // The same sample through the library, with the same weights and K.
+    let device = Device::flex();
+    let network = Network::load(&checkpoint, Some([2, 2, 1, 1]), None, &device).unwrap();
+    let mut cfg = DatasetConfig::new(DatasetKind::DtuTest, &root);
+    cfg.views = 3;
+    cfg.size = Some([64, 128]);
+    cfg.mono_prior = MonoPriorSource::Precomputed;
+    let ds = MvsDataset::open(cfg).unwrap();
+    let index = ds.entries().iter().position(|e| e.ref_view == views[0]).unwrap();
+    let sample = ds.load(index).unwrap();
+    let expected = network.forward(cascade_input(sample, &device).unwrap()).unwrap();
+    let expected: Vec<f32> = expected.depth.into_data().try_into_vec_as::<f32>().unwrap();
+    let written = pfm::read_depth(&pred.map(MapKind::Depth, None, views[0])).unwrap();
+    assert_eq!((written.width, written.height), (128, 64));
+    for (a, b) in written.data.iter().zip(&expected) {
+        assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "CLI {a} vs library {b}");
+    }
+    let conf = pfm::read_depth(&pred.map(MapKind::Confidence, None, views[0])).unwrap();
+    assert!(conf.data.iter().all(|c| (0.0..=1.0).contains(c)));
+    for (l, size) in [(1, (16, 8)), (4, (128, 64))] {
+        let d = pfm::read_depth(&pred.map(MapKind::Depth, Some(l), views[0])).unwrap();
+        assert_eq!((d.width, d.height), size);
+    }
+    let before = pfm::read_depth(&pred.map(MapKind::MonoBefore, None, views[0])).unwrap();
+    assert_eq!((before.width, before.height), (16, 8));
+    assert!(pred.vis(views[0], "depth").is_file() && pred.vis(views[0], "mono_after").is_file());
+    // The written camera is the loader's: K of the 128×96 image cropped to 64 rows (cy − 16).
+    let raw = cam::read(&root.join("scan1/cams").join(format!("{:08}_cam.txt", views[0]))).unwrap();
+    let k = cam::read(&pred.cam(views[0])).unwrap().intrinsics;
+    assert!((k[(1, 2)] - (raw.intrinsics[(1, 2)] - 16.0)).abs() < 1e-9 && k[(0, 0)] == raw.intrinsics[(0, 0)]);
+
+    // The outputs feed the other commands.
+    let cloud = tmp.0.join("cloud.ply");
+    m2depth(&["fuse", "--depths", pred.root.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(), "--out", cloud.to_str().unwrap(), "--conf", "0"]);
+    assert!(cloud.is_file());
+    let metrics = tmp.0.join("depth.json");
+    m2depth(&["eval-depth", "--depths", out.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(), "--out", metrics.to_str().unwrap()]);
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&metrics).unwrap()).unwrap();
+    for row in ["final", "stage1", "stage4", "mono_before", "mono_after"] {
+        assert_eq!(m["views"][row].as_u64(), Some(2), "{row}: {m}");
+        assert!(m["metrics"][row]["absrel"].as_f64().unwrap().is_finite());
+    }
+}
