@@ -30,16 +30,19 @@ def main():
         # The input bench_dfm uses: sin(0.05·x + 0.03·y + c)·1.5.
         c, y, x = np.meshgrid(np.arange(3), np.arange(h), np.arange(w), indexing="ij")
         inp = torch.from_numpy((np.sin(x * 0.05 + y * 0.03 + c) * 1.5).astype(np.float32))[None]
-        times = []
+        times = []  # (total, encoder) per timed run; the split is the official forward's own two calls
         with torch.inference_mode():
             for run in range(args.warmup + args.iters):
                 start = time.perf_counter()
-                model(inp)
+                feats = model.pretrained.get_intermediate_layers(inp, [2, 5, 8, 11], return_class_token=True)
+                encoder = time.perf_counter() - start
+                torch.relu(model.depth_head(feats, h // 14, w // 14))
                 if run >= args.warmup:
-                    times.append(time.perf_counter() - start)
+                    times.append((time.perf_counter() - start, encoder))
         times.sort()
-        print(f"{h}x{w}: median {times[len(times) // 2] * 1e3:.1f} ms, min {times[0] * 1e3:.1f} ms, "
-              f"max {times[-1] * 1e3:.1f} ms")
+        total, encoder = times[len(times) // 2]
+        print(f"{h}x{w}: median {total * 1e3:.1f} ms (encoder {encoder * 1e3:.1f} ms, DPT head "
+              f"{(total - encoder) * 1e3:.1f} ms), min {times[0][0] * 1e3:.1f} ms, max {times[-1][0] * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":

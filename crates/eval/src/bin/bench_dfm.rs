@@ -64,24 +64,28 @@ fn main() -> Result<()> {
             })
             .collect();
         let input = burn::tensor::Tensor::<4>::from_data(burn::tensor::TensorData::new(vals, [1, 3, h, w]), &device);
+        // (total, encoder) seconds per timed run.
         let mut times = Vec::with_capacity(args.iters);
         for run in 0..args.warmup + args.iters {
             let start = Instant::now();
-            let (tokens, depth) = model.forward_with_tokens(input.clone());
+            let tokens = model.forward_tokens(input.clone());
             // Reading back forces the computation on lazy backends.
-            let _ = depth.into_data();
             let _ = tokens.layers[3].clone().into_data();
+            let encoder = start.elapsed().as_secs_f64();
+            let _ = model.depth_from_tokens(&tokens).into_data();
             if run >= args.warmup {
-                times.push(start.elapsed().as_secs_f64());
+                times.push((start.elapsed().as_secs_f64(), encoder));
             }
         }
-        times.sort_by(f64::total_cmp);
-        let median = times[times.len() / 2];
+        times.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (median, encoder) = times[times.len() / 2];
         println!(
-            "{h}x{w}: median {:.1} ms, min {:.1} ms, max {:.1} ms",
+            "{h}x{w}: median {:.1} ms (encoder {:.1} ms, DPT head {:.1} ms), min {:.1} ms, max {:.1} ms",
             median * 1e3,
-            times[0] * 1e3,
-            times[times.len() - 1] * 1e3
+            encoder * 1e3,
+            (median - encoder) * 1e3,
+            times[0].0 * 1e3,
+            times[times.len() - 1].0 * 1e3
         );
     }
     Ok(())

@@ -70,8 +70,8 @@ impl Attention {
         let h = self.num_heads;
         // [B, N, 3D] -> [B, N, 3, h, D/h] -> [3, B, h, N, D/h], as the official reshape/permute.
         let qkv = self.qkv.forward(x).reshape([b, n, 3, h, d / h]).permute([2, 0, 3, 1, 4]);
-        let mut parts = qkv.chunk(3, 0).into_iter().map(|t| t.squeeze_dim::<4>(0));
-        let (q, k, v) = (parts.next().unwrap(), parts.next().unwrap(), parts.next().unwrap());
+        let parts: Vec<Tensor<4>> = qkv.chunk(3, 0).into_iter().map(|t| t.squeeze_dim(0)).collect();
+        let [q, k, v]: [Tensor<4>; 3] = parts.try_into().expect("qkv splits into three");
         // softmax(q·kᵀ / √(D/h))·v; the scale is the fused op's default 1/√head_dim.
         let out = attention(q, k, v, None, None, AttentionModuleOptions::default());
         self.proj.forward(out.swap_dims(1, 2).reshape([b, n, d]))
