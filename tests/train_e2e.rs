@@ -16,15 +16,26 @@ fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Synthetic scenes shared by the tests of this process (generated once, on first use, by the first run).
+/// Synthetic scenes shared by the tests of this process, generated once before the first run (tests run in
+/// parallel: letting each trainer generate on first use would race).
 fn scenes_root() -> PathBuf {
-    std::env::temp_dir().join(format!("m2depth-e2e-scenes-{}", std::process::id()))
+    static SCENES: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    SCENES
+        .get_or_init(|| {
+            let root = std::env::temp_dir().join(format!("m2depth-e2e-scenes-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&root);
+            let dir = scratch("scenes-recipe");
+            let text = RECIPE.replace("{out}", &dir.display().to_string()).replace("{root}", &root.display().to_string());
+            let config = trainer::TrainConfig::from_toml(&text.replace("{name}", "scenes"), "e2e recipe").unwrap();
+            for validation in [false, true] {
+                data::synth::generate(&config.data.synth_config(validation), &config.data.split_root(validation)).unwrap();
+            }
+            root
+        })
+        .clone()
 }
 
-/// A tiny recipe: 64×64, two views, K = 1, lr high enough to move in a few steps; `edit` changes it.
-fn recipe(dir: &Path, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
-    let text = format!(
-        r#"
+const RECIPE: &str = r#"
 [run]
 name = "{name}"
 out_dir = "{out}"
@@ -48,6 +59,7 @@ supersampling = 1
 [model]
 mdr_iterations = [1, 1, 1, 1]
 mono_prior = "precomputed"
+side_view_attention = false
 
 [loss]
 ordinal_pairs = 64
@@ -59,7 +71,7 @@ batch_size = 1
 
 [checkpoint]
 every_steps = 2
-keep_last = 5
+keep_last = 2
 
 [validation]
 samples = 2
@@ -68,10 +80,14 @@ samples = 2
 scalar_every = 1
 image_every = 0
 progress = "plain"
-"#,
-        out = dir.display(),
-        root = scenes_root().display(),
-    );
+"#;
+
+/// A tiny recipe: 64×64, two views, K = 1, lr high enough to move in a few steps; `edit` changes it.
+fn recipe(dir: &Path, name: &str, edit: impl FnOnce(&mut toml::Table)) -> PathBuf {
+    let text = RECIPE
+        .replace("{name}", name)
+        .replace("{out}", &dir.display().to_string())
+        .replace("{root}", &scenes_root().display().to_string());
     let mut table: toml::Table = toml::from_str(&text).unwrap();
     edit(&mut table);
     let path = dir.join(format!("{name}.toml"));
@@ -122,10 +138,21 @@ fn export(run_dir: &Path, out: &Path) {
     assert!(out.with_extension("json").is_file(), "the network configuration is written beside the weights");
 }
 
+/// BatchNorm running statistics, which burn's multi-device mode averages over the worker threads instead of
+/// chaining them batch after batch: not comparable between the two modes.
+fn is_running_stat(name: &str) -> bool {
+    name.ends_with("running_mean") || name.ends_with("running_var")
+}
+
 fn max_abs_diff(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]) -> f32 {
+    max_abs_diff_where(a, b, |_| true)
+}
+
+fn max_abs_diff_where(a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)], keep: impl Fn(&str) -> bool) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter()
         .zip(b)
+        .filter(|((name, _), _)| keep(name))
         .flat_map(|((na, va), (nb, vb))| {
             assert_eq!(na, nb);
             assert_eq!(va.len(), vb.len(), "{na}");
@@ -159,13 +186,14 @@ fn wrong_configs_fail_fast_naming_the_field() {
     assert!(err.contains("`data.root`") && err.contains("datasets/dtu_training"), "{err}");
     let out = trainer(&["--config", "no-such-recipe"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("configs/no-such-recipe"));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_short_run_reduces_the_validation_error_and_writes_its_files() {
     let dir = scratch("learn");
     let path = recipe(&dir, "learn", |t| {
-        set(t, "optim", "epochs", toml::Value::Integer(3));
+        set(t, "optim", "max_steps", toml::Value::Integer(12));
         set(t, "logging", "image_every", toml::Value::Integer(4));
     });
     let out = trainer(&["--config", path.to_str().unwrap()]);
@@ -194,6 +222,7 @@ fn a_short_run_reduces_the_validation_error_and_writes_its_files() {
     for tag in ["train/loss", "train/stage1/ce", "train/stage4/mutual", "train/stage2/ordinal", "train/lr", "train/samples_per_sec", "val/absrel", "val/inlier_1.03", "val/stage1/absrel", "val/reference", "val/depth_gt", "val/depth_pred", "val/confidence", "preview/depth_pred"] {
         assert!(tags.contains(tag), "missing TensorBoard tag {tag}: {tags:?}");
     }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -216,6 +245,7 @@ fn resume_after_an_interruption_matches_the_uninterrupted_run() {
     export(&run, &dir.join("parts.safetensors"));
     let diff = max_abs_diff(&tensors(&dir.join("whole.safetensors")), &tensors(&dir.join("parts.safetensors")));
     assert!(diff <= 1e-6, "resumed parameters differ from the uninterrupted run's by {diff}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -239,11 +269,14 @@ fn two_devices_train_like_gradient_accumulation_over_the_same_batches() {
         export(&dir.join(name), &dir.join(format!("{name}.safetensors")));
     }
     let (m, a, s) = (tensors(&dir.join("multi.safetensors")), tensors(&dir.join("accum.safetensors")), tensors(&dir.join("single.safetensors")));
-    let same = max_abs_diff(&m, &a);
-    let other = max_abs_diff(&m, &s);
-    assert!(same < 1e-5, "multi-device differs from accumulation by {same}");
+    let trainable = |name: &str| !is_running_stat(name);
+    let same = max_abs_diff_where(&m, &a, trainable);
+    let other = max_abs_diff_where(&m, &s, trainable);
+    assert!(same <= 1e-6, "multi-device parameters differ from accumulation's by {same}");
     assert!(other > 1e-4, "the check cannot tell runs apart ({other})");
+    assert!(m.iter().filter(|(n, _)| is_running_stat(n)).all(|(_, v)| v.iter().all(|x| x.is_finite())));
     assert_eq!(summary(&dir.join("multi"))["steps"].as_u64(), Some(2));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -273,4 +306,5 @@ fn ctrl_c_saves_a_checkpoint_and_exits() {
     let ckpt = PathBuf::from(s["checkpoint"].as_str().unwrap());
     assert!(ckpt.join("model.bpk").is_file() && ckpt.join("optimizer.bpk").is_file());
     assert!(s["steps"].as_u64().unwrap() >= 1);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -77,7 +77,8 @@ pub struct BestRecord {
     pub step: u64,
 }
 
-/// Everything besides tensors that a resumed run needs.
+/// Everything besides tensors that a resumed run needs. (The checkpoint's `model.bpk` holds the network,
+/// `model::M2Depth`, so `trainer export` and inference load it directly.)
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
     /// Optimizer steps taken.
@@ -107,7 +108,12 @@ fn sync_file(path: &Path) -> Result<(), TrainerError> {
 }
 
 fn rec_err(path: &Path, e: impl std::fmt::Display) -> TrainerError {
-    TrainerError::checkpoint(path, e.to_string())
+    // burn lists every missing tensor: keep the message readable.
+    let mut message = e.to_string();
+    if message.chars().count() > 400 {
+        message = message.chars().take(400).collect::<String>() + " …";
+    }
+    TrainerError::checkpoint(path, message)
 }
 
 /// The `checkpoints/` folder of a run.

@@ -43,15 +43,27 @@ pub struct ModelConfig {
     pub mdr: bool,
     /// K per stage in training (paper: [12, 8, 5, 3]; Table VII sweeps it).
     pub mdr_iterations: [usize; 4],
+    /// K per stage in forward passes without autodiff (validation, inference); absent = `mdr_iterations`.
+    pub mdr_test_iterations: Option<[usize; 4]>,
     /// `dfm` or `precomputed`.
     pub mono_prior: PriorSource,
+    /// Side-view attention of the DINOv2 reference tokens into the 1/8 features (supplementary §A).
+    pub side_view_attention: bool,
     /// DAv2-Small weights (official `.pth` or Hugging Face `.safetensors`); absent = random (tests only).
     pub dfm_weights: Option<PathBuf>,
 }
 
 impl Default for ModelConfig {
     fn default() -> Self {
-        Self { cost_crafter: CostCrafterMode::Full, mdr: true, mdr_iterations: [12, 8, 5, 3], mono_prior: PriorSource::Dfm, dfm_weights: None }
+        Self {
+            cost_crafter: CostCrafterMode::Full,
+            mdr: true,
+            mdr_iterations: [12, 8, 5, 3],
+            mdr_test_iterations: None,
+            mono_prior: PriorSource::Dfm,
+            side_view_attention: true,
+            dfm_weights: None,
+        }
     }
 }
 
@@ -60,6 +72,9 @@ impl ModelConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.mdr && self.mdr_iterations.contains(&0) {
             return Err(FieldError::new("model.mdr_iterations", format!("must be ≥ 1 at every stage while MDR is on, got {:?}", self.mdr_iterations)));
+        }
+        if self.mdr && self.mdr_test_iterations.is_some_and(|k| k.contains(&0)) {
+            return Err(FieldError::new("model.mdr_test_iterations", format!("must be ≥ 1 at every stage, got {:?}", self.mdr_test_iterations)));
         }
         if let Some(p) = &self.dfm_weights
             && !p.is_file()

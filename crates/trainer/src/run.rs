@@ -137,8 +137,12 @@ impl Run {
     }
 
     pub(crate) fn save(&mut self, name: &str) -> Result<PathBuf, TrainerError> {
+        // burn's BatchNorm running statistics (`RunningState`) keep their latest update pending per thread and
+        // a record reads the value without it; `valid()` merges the pending updates into the shared value, so
+        // the checkpoint holds the statistics the next step would use (otherwise a resumed run drifts).
+        let _ = burn::module::Module::valid(&self.model);
         self.state.rng = RngState::capture(&self.rng);
-        let path = self.ckpt.save(name, &self.model, &self.optimizer, &self.scheduler, &self.state)?;
+        let path = self.ckpt.save(name, &self.model.net, &self.optimizer, &self.scheduler, &self.state)?;
         if name != BEST {
             self.ckpt.prune(self.config.checkpoint.keep_last)?;
         }

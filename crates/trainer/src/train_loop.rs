@@ -83,7 +83,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     let ckpt = CheckpointDir::new(&run_dir);
     let (model, optimizer, scheduler, state, rng) = match (resuming, ckpt.latest()) {
         (true, Some(latest)) => {
-            let (model, optimizer, scheduler, state) = checkpoint::load(&latest, model, optimizer, scheduler)?;
+            let (net, optimizer, scheduler, state) = checkpoint::load(&latest, model.net, optimizer, scheduler)?;
+            let model = TrainingModel { net, loss: model.loss };
             let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e))?;
             eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
             (model, optimizer, scheduler, state, rng)
