@@ -454,6 +454,54 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    fn fixture(name: &str) -> MatFile {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/mat").join(name);
+        MatFile::read(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn numeric<'a>(file: &'a MatFile, name: &str) -> (&'a [usize], &'a [f64]) {
+        let a = file.get(name).unwrap_or_else(|| panic!("no `{name}` in {:?}", file.arrays));
+        match &a.data {
+            MatData::Numeric(v) => (&a.dims, v),
+            other => panic!("`{name}` is {other:?}"),
+        }
+    }
+
+    #[test]
+    fn reads_files_written_by_matlab() {
+        // MATLAB's reshape(1:24, [2 3 4]), big-endian plain (6.1, Solaris) and compressed (7.4, Linux).
+        for name in ["test3dmatrix_6.1_SOL2.mat", "test3dmatrix_7.4_GLNX86.mat"] {
+            let file = fixture(name);
+            let (dims, values) = numeric(&file, "test3dmatrix");
+            assert_eq!(dims, [2, 3, 4], "{name}");
+            assert_eq!(values, (1..=24).map(f64::from).collect::<Vec<_>>(), "{name}");
+        }
+        let bools = fixture("testbool_8_WIN64.mat");
+        let b = bools.get("testbools").unwrap();
+        assert_eq!((b.dims.as_slice(), &b.data), ([2usize, 1].as_slice(), &MatData::Logical(vec![true, false])));
+        let theta: Vec<f64> = (0..9).map(|k| std::f64::consts::FRAC_PI_4 * k as f64).collect();
+        let doubles = fixture("testdouble_7.4_GLNX86.mat");
+        assert_eq!(numeric(&doubles, "testdouble"), ([1usize, 9].as_slice(), theta.as_slice()));
+        // 3×5, first row 1:5 and first column 1:3, column-major.
+        let a = [1.0, 2.0, 3.0, 2.0, 0.0, 0.0, 3.0, 0.0, 0.0, 4.0, 0.0, 0.0, 5.0, 0.0, 0.0];
+        let matrix = fixture("testmatrix_6.1_SOL2.mat");
+        assert_eq!(numeric(&matrix, "testmatrix"), ([3usize, 5].as_slice(), a.as_slice()));
+        let multi = fixture("testmulti_7.4_GLNX86.mat");
+        assert_eq!(numeric(&multi, "a").1, a.as_slice());
+        assert_eq!(numeric(&multi, "theta").1, theta.as_slice());
+        for name in ["big_endian.mat", "little_endian.mat"] {
+            let file = fixture(name);
+            assert_eq!(numeric(&file, "floats"), ([2usize, 2].as_slice(), [2.0, 3.0, 3.0, 4.0].as_slice()), "{name}");
+            let strings = file.get("strings").unwrap();
+            assert_eq!((strings.class, &strings.data), (MatClass::Cell, &MatData::Unsupported), "{name}");
+        }
+        // A cell array is listed without values; a v7.3 (HDF5) file is refused by name.
+        let cell = fixture("testcell_7.4_GLNX86.mat");
+        assert!(cell.arrays.iter().any(|a| a.class == MatClass::Cell && a.data == MatData::Unsupported));
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/mat/testhdf5_7.4_GLNX86.mat");
+        assert!(MatFile::read(&path).unwrap_err().to_string().contains("HDF5"));
+    }
+
     #[test]
     fn refuses_truncated_and_foreign_files() {
         let mut f = hand_written_file();
