@@ -11,7 +11,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::cameras::BatchCameras;
 use crate::config::{CascadeConfig, FinalConfidence, M2DepthConfig};
-use crate::cost_crafter::CostCrafter;
+use crate::cost_crafter::{CostCrafter, MultiViewVolume};
 use crate::cost_volume::{
     Regularizer, RegularizerConfig, cost_volume, initial_hypotheses, read_out, refined_hypotheses,
 };
@@ -65,12 +65,15 @@ impl M2DepthConfig {
             };
             f.init(out, device)
         });
-        let cost_crafter_on = self.cost_crafter.as_ref().is_some_and(|c| c.enabled());
+        let cost_crafter = self.cost_crafter.as_ref().filter(|c| c.enabled());
+        let cost_crafter_on = cost_crafter.is_some();
+        let raw_at_stage_1 = cost_crafter.is_some_and(|c| c.multi_view_volume == MultiViewVolume::Raw);
         let stages = (0..4)
             .map(|l| Stage {
                 regularizer: RegularizerConfig::new(self.cascade.groups[l])
                     .with_base_channels(self.cascade.regularizer_channels)
                     .with_probability_head(l > 0 || !cost_crafter_on)
+                    .with_trunk(l > 0 || !raw_at_stage_1)
                     .init(device),
                 mdr: self.mdr.as_ref().map(|m| {
                     let shape = MdrStageShape {
@@ -87,7 +90,7 @@ impl M2DepthConfig {
             fpe,
             side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(device)),
             stages,
-            cost_crafter: self.cost_crafter.as_ref().filter(|c| c.enabled()).map(|c| c.init(device)),
+            cost_crafter: cost_crafter.map(|c| c.init(device)),
             cascade: self.cascade.clone(),
         })
     }
@@ -268,7 +271,7 @@ impl M2Depth {
                 + fpe.encode_volume(reference_k, hypotheses.clone(), input.depth_min.clone(), input.depth_max.clone());
         }
         let regularizer = &self.stages[l].regularizer;
-        let cost_volume_reg = regularizer.trunk.forward(cost_volume_raw.clone());
+        let cost_volume_reg = regularizer.regularize(cost_volume_raw.clone());
         let logits = self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref());
         let readout = read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l]);
         let stage = StageOutput {

@@ -7,7 +7,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::tests::{scene, small_config, tokens};
 use super::*;
-use crate::cost_crafter::CostCrafterConfig;
+use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume};
 use crate::mdr::MdrConfig;
 use crate::mdr::scale_shift::align_inverse_scale_shift;
 use crate::test_support::{assert_all_parameters_learn, to_vec};
@@ -111,14 +111,26 @@ fn cost_crafter_and_mdr_are_wired_as_the_spec_says() {
         let [b, hl, wl] = trace.mono.last().unwrap().dims();
         incoming = upsample2x(trace.mono.last().unwrap().clone().reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl]);
     }
-    // Later hypotheses bracket the previous stage's final (refined) depth, at the corner pixels.
+    // Later hypotheses are centred on the previous stage's final (refined) depth: at the top-left pixel (where the
+    // ×2 upsampling samples the coarse map exactly) the middle of the window in inverse depth is 1/D_K^mvs,
+    // unless the window had to be shifted to stay inside the depth range.
+    let (lo, hi) = (2.5f32, 6.5f32);
+    let mut checked = 0;
     for l in 1..4 {
-        let prev = to_vec(&out.stages[l - 1].depth);
+        let prev = to_vec(&out.stages[l - 1].depth)[0];
         let hyp = &out.stages[l].hypotheses;
         let d = hyp.dims()[1];
-        let (near, far) = (to_vec(&hyp.clone().narrow(1, 0, 1)), to_vec(&hyp.clone().narrow(1, d - 1, 1)));
-        assert!(near[0] <= prev[0] * 1.0001 && prev[0] <= far[0] * 1.0001, "stage {l}");
+        let (near, far) = (to_vec(&hyp.clone().narrow(1, 0, 1))[0], to_vec(&hyp.clone().narrow(1, d - 1, 1))[0]);
+        let centre = 0.5 * (1.0 / near + 1.0 / far);
+        let shifted = (1.0 / near - 1.0 / lo).abs() < 1e-5 || (1.0 / far - 1.0 / hi).abs() < 1e-5;
+        assert!(
+            shifted || (centre * prev - 1.0).abs() < 1e-3,
+            "stage {l}: window centre 1/{} vs D_K^mvs {prev}",
+            1.0 / centre
+        );
+        checked += !shifted as usize;
     }
+    assert!(checked > 0, "no stage window was free of the range clamp: the check saw nothing");
     // The final confidence is the mean of the stages' C_K.
     assert!(to_vec(&out.confidence).iter().all(|c| (0.0..=1.0).contains(c)));
 
@@ -217,4 +229,29 @@ fn the_full_network_learns_on_the_second_device_too() {
     let model = row(Some(cc()), Some(small_mdr())).init(&ndarray).unwrap();
     let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(64, 64, 48, &ndarray))).unwrap();
     assert_network_learns(&model, &loss(&out, &s.depth).backward(), "row H on ndarray");
+}
+
+#[test]
+fn cost_crafter_on_the_raw_volume_replaces_the_whole_stage_1_regulariser() {
+    let device = Device::flex().autodiff();
+    let (h, w) = (64, 64);
+    let s = scene(2, h, w, &device);
+    let raw = CostCrafterConfig::new()
+        .with_multi_view_volume(MultiViewVolume::Raw)
+        .with_bin_spacing(BinSpacing::InverseDepth);
+    let model = row(Some(raw.clone()), None).init(&device).unwrap();
+    let stage1 = &model.stages[0].regularizer;
+    assert!(stage1.trunk.is_none() && stage1.head.is_none());
+    assert!(model.stages[1..].iter().all(|s| s.regularizer.trunk.is_some() && s.regularizer.head.is_some()));
+    let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(h, w, 48, &device))).unwrap();
+    let first = &out.stages[0];
+    assert_eq!(max_abs_diff(&first.cost_volume_reg, &first.cost_volume_raw), 0.0, "CV_reg is CV_raw");
+    let prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
+    let expect =
+        model.cost_crafter.as_ref().unwrap().forward(first.cost_volume_raw.clone(), first.hypotheses.clone(), prior);
+    assert_eq!(max_abs_diff(&first.logits, &expect), 0.0);
+    assert_network_learns(&model, &loss(&out, &s.depth).backward(), "Cost-Crafter on CV_raw");
+    // CV_raw has G_1 channels: a Cost-Crafter of another width is refused, naming the field.
+    let err = row(Some(raw.with_channels(4)), None).validate().unwrap_err();
+    assert!(err.to_string().starts_with("M2DepthConfig.cost_crafter.channels"), "{err}");
 }

@@ -2,7 +2,7 @@
 
 use burn::config::Config;
 
-use crate::cost_crafter::CostCrafterConfig;
+use crate::cost_crafter::{CostCrafterConfig, MultiViewVolume};
 use crate::cost_volume::{DepthReadout, RangeSchedule};
 use crate::error::ModelError;
 use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
@@ -120,11 +120,12 @@ impl M2DepthConfig {
         }
         if let Some(cc) = &self.cost_crafter {
             cc.validate()?;
-            if cc.channels != c.regularizer_channels {
-                return bad(
-                    "cost_crafter.channels",
-                    format!("{} differs from CV_reg's {} (regularizer_channels)", cc.channels, c.regularizer_channels),
-                );
+            let (volume, expected) = match cc.multi_view_volume {
+                MultiViewVolume::Regularized => ("CV_reg's (regularizer_channels)", c.regularizer_channels),
+                MultiViewVolume::Raw => ("CV_raw's (groups[0])", c.groups[0]),
+            };
+            if cc.channels != expected {
+                return bad("cost_crafter.channels", format!("{} differs from {volume} {expected}", cc.channels));
             }
         }
         if let Some(mdr) = &self.mdr {

@@ -62,8 +62,8 @@ pub fn to_ints<const D: usize>(t: &Tensor<D, burn::tensor::Int>) -> Vec<i64> {
     t.to_data().try_to_vec_as::<i64>().unwrap()
 }
 
-/// Every float parameter of a module, by path, with the largest absolute value of its gradient (`None`: no
-/// gradient at all).
+/// Every trainable (not frozen) float parameter of a module, by path, with the largest absolute value of its
+/// gradient (`None`: no gradient at all).
 pub fn gradient_census<M: Module>(module: &M, grads: &Gradients) -> Vec<(String, Option<f32>)> {
     struct Census<'a> {
         grads: &'a Gradients,
@@ -78,6 +78,9 @@ pub fn gradient_census<M: Module>(module: &M, grads: &Gradients) -> Vec<(String,
             self.path.pop();
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if !param.is_require_grad() {
+                return; // frozen (the DFM): not trained
+            }
             let g = param.val().grad(self.grads).map(|g| to_vec(&g).iter().fold(0f32, |m, v| m.max(v.abs())));
             self.out.push((self.path.join("."), g));
         }

@@ -4,6 +4,9 @@
 //! projected by separate 3D convolutions and fused; the fused volume attends to M depth-bin tokens and back;
 //! a 1×1×1 conv → 3D LayerNorm → 1×1×1 conv head gives the logits of the refined probability volume.
 //!
+//! The head is 1×1×1 conv → LayerNorm over channels → 1×1×1 conv to one channel (spec [choice]): the paper's
+//! literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single channel to zero.
+//!
 //! The ablation rows of the paper's Table V: `mono_volume` (MV) and `bin_attention` (BM) switch the two halves.
 //! Row A (neither) is the cascade without a Cost-Crafter at all; B = MV only, C = BM only, D = both.
 
@@ -20,17 +23,32 @@ use burn::tensor::{Device, Tensor};
 use crate::error::ModelError;
 
 pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
-pub use mono_volume::{bin_mask, mono_cost_volume};
+pub use mono_volume::{BinSpacing, bin_mask, mono_cost_volume};
+
+/// Which volume Cost-Crafter refines as CV_multi (spec §5 [choice]).
+#[derive(Config, Debug, PartialEq, Copy)]
+pub enum MultiViewVolume {
+    /// CV_reg: the stage-1 regulariser trunk's output before its probability head (C = 8).
+    Regularized,
+    /// CV_raw: the aggregated correlation volume itself (C = G_1); stage 1 then has no regulariser at all.
+    Raw,
+}
 
 /// Configuration of [`CostCrafter`].
 #[derive(Config, Debug)]
 pub struct CostCrafterConfig {
-    /// C: channels of CV_multi = CV_reg, and of every Cost-Crafter feature volume.
+    /// C: channels of CV_multi (CV_reg's C, or G_1 for `Raw`), and of every Cost-Crafter feature volume.
     #[config(default = 8)]
     pub channels: usize,
-    /// M: number of depth bins of the mask M_bin, uniform in depth over D_mono's range in the image.
+    /// The volume refined as CV_multi.
+    #[config(default = "MultiViewVolume::Regularized")]
+    pub multi_view_volume: MultiViewVolume,
+    /// M: number of depth bins of the mask M_bin, over D_mono's range in the image.
     #[config(default = 10)]
     pub num_bins: usize,
+    /// In what the bins are uniform.
+    #[config(default = "BinSpacing::Depth")]
+    pub bin_spacing: BinSpacing,
     /// MV: fuse CV_mono with CV_multi (ablation rows B, D). Off: F is the projected CV_multi alone.
     #[config(default = true)]
     pub mono_volume: bool,
@@ -76,6 +94,8 @@ pub struct CostCrafter {
     pub head_out: Conv3d,
     #[module(skip)]
     num_bins: usize,
+    #[module(skip)]
+    bin_spacing: BinSpacing,
     #[module(skip)]
     sigma_scale: f64,
 }
@@ -132,6 +152,7 @@ impl CostCrafterConfig {
             head_norm: LayerNormConfig::new(c).init(device),
             head_out: conv(c, 1, 1),
             num_bins: self.num_bins,
+            bin_spacing: self.bin_spacing,
             sigma_scale: self.sigma_scale,
         }
     }
@@ -157,8 +178,10 @@ impl CostCrafter {
             Some(attention) => {
                 // F_flatten [B, S, C] with S = D·H1·W1 (D outermost); M_flatten = the bin mask replicated along D.
                 let flat = fused.permute([0, 2, 3, 4, 1]).reshape([b, d * h * w, c]);
-                let bins =
-                    bin_mask(d_mono, self.num_bins).unsqueeze_dim::<4>(1).repeat_dim(1, d).reshape([b, d * h * w]);
+                let bins = bin_mask(d_mono, self.num_bins, self.bin_spacing)
+                    .unsqueeze_dim::<4>(1)
+                    .repeat_dim(1, d)
+                    .reshape([b, d * h * w]);
                 attention.forward(flat, bins, self.num_bins).reshape([b, d, h, w, c]).permute([0, 4, 1, 2, 3])
             }
             None => fused,

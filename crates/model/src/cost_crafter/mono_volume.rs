@@ -1,8 +1,18 @@
 //! The two prior-derived inputs of Cost-Crafter (paper §III-A; spec §5): the monocular cost volume CV_mono, a
 //! Gaussian soft one-hot of D_mono over the stage's hypotheses, and the depth-bin mask M_bin.
 
+use burn::config::Config;
 use burn::tensor::activation::softmax;
 use burn::tensor::{Int, Tensor};
+
+/// In what the M bins of M_bin are uniform (spec §5 [choice]: depth).
+#[derive(Config, Debug, PartialEq, Copy)]
+pub enum BinSpacing {
+    /// Uniform in depth over the image's D_mono range.
+    Depth,
+    /// Uniform in inverse depth over the same range (finer bins near the camera, as the stage-1 hypotheses).
+    InverseDepth,
+}
 
 /// Smallest σ (in depth units): keeps the Gaussian finite if all hypotheses of a pixel coincide.
 const MIN_SIGMA: f64 = 1e-6;
@@ -34,13 +44,19 @@ pub fn mono_cost_volume(hypotheses: Tensor<4>, d_mono: Tensor<3>, sigma_scale: f
     softmax(scores, 1).unsqueeze_dim::<5>(1)
 }
 
-/// M_bin: D_mono quantised into `num_bins` bins uniform in depth over the image's own D_mono range (spec §5,
-/// [choice]). Bin ids are 0-based (the paper's 1..M minus one); the prior is detached (the mask is discrete).
+/// M_bin: D_mono quantised into `num_bins` bins uniform in depth (or inverse depth) over the image's own D_mono
+/// range (spec §5, [choice]). Bin ids are 0-based (the paper's 1..M minus one) and grow with depth; the prior is
+/// detached (the mask is discrete).
 ///
 /// `d_mono [B, H1, W1]` -> `[B, H1, W1]` with values in `0..num_bins`.
-pub fn bin_mask(d_mono: Tensor<3>, num_bins: usize) -> Tensor<3, Int> {
+pub fn bin_mask(d_mono: Tensor<3>, num_bins: usize, spacing: BinSpacing) -> Tensor<3, Int> {
     let [b, h, w] = d_mono.dims();
     let flat = d_mono.detach().reshape([b, h * w]);
+    // −1/d grows with d, so inverse-depth bins keep the depth order.
+    let flat = match spacing {
+        BinSpacing::Depth => flat,
+        BinSpacing::InverseDepth => flat.clamp_min(MIN_RANGE).recip().neg(),
+    };
     let lo = flat.clone().min_dim(1);
     let hi = flat.clone().max_dim(1);
     let t = (flat - lo.clone()).div((hi - lo).clamp_min(MIN_RANGE));
@@ -92,15 +108,20 @@ mod tests {
                 TensorData::new(vec![10.0f32, 14.9, 15.1, 30.0, 22.0, 26.0, 29.0, 10.0], [2, 2, 2]),
                 &device,
             );
-            let bins = to_ints(&bin_mask(mono, 4));
+            let bins = to_ints(&bin_mask(mono, 4, BinSpacing::Depth));
             assert_eq!(bins, vec![0, 0, 1, 3, 2, 3, 3, 0]);
             // The range is per image: [10, 20] puts 15.5 in bin 2 of 4, where [10, 30] would put it in bin 1.
             let narrow = Tensor::<3>::from_data(TensorData::new(vec![10.0f32, 15.5, 20.0, 12.0], [1, 2, 2]), &device);
-            let bins = to_ints(&bin_mask(narrow, 4));
+            let bins = to_ints(&bin_mask(narrow, 4, BinSpacing::Depth));
             assert_eq!(bins, vec![0, 2, 3, 0]);
             let constant = Tensor::<3>::from_data(TensorData::new(vec![7.0f32; 4], [1, 2, 2]), &device);
-            let bins = to_ints(&bin_mask(constant, 10));
+            let bins = to_ints(&bin_mask(constant, 10, BinSpacing::Depth));
             assert_eq!(bins, vec![0, 0, 0, 0]);
+            // Inverse depth on [1, 4]: 1/d spans [0.25, 1], bins of 0.1875: d = 1.2 (1/d = 0.833) → bin 0,
+            // d = 2 (0.5) → bin 2, d = 3.9 (0.256) → bin 3, d = 4 → bin 3.
+            let inverse = Tensor::<3>::from_data(TensorData::new(vec![1.2f32, 2.0, 3.9, 4.0, 1.0], [1, 1, 5]), &device);
+            let bins = to_ints(&bin_mask(inverse, 4, BinSpacing::InverseDepth));
+            assert_eq!(bins, vec![0, 2, 3, 3, 0]);
         }
     }
 }

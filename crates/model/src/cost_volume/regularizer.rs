@@ -23,6 +23,10 @@ pub struct RegularizerConfig {
     /// Whether the stage has its own probability head (off at stage 1 when Cost-Crafter gives the logits).
     #[config(default = true)]
     pub probability_head: bool,
+    /// Whether the stage has a trunk (off at stage 1 when Cost-Crafter refines CV_raw itself); without one,
+    /// CV_reg is CV_raw.
+    #[config(default = true)]
+    pub trunk: bool,
 }
 
 /// The U-Net trunk: CV_raw `[B, G, D, H, W]` → CV_reg `[B, C, D, H, W]`.
@@ -48,8 +52,8 @@ pub struct ProbabilityHead {
 /// Trunk + head of one stage.
 #[derive(Module, Debug)]
 pub struct Regularizer {
-    /// CV_raw → CV_reg.
-    pub trunk: RegularizerTrunk,
+    /// CV_raw → CV_reg; `None` where Cost-Crafter takes CV_raw directly (spec §5 [choice]).
+    pub trunk: Option<RegularizerTrunk>,
     /// CV_reg → logits; `None` where Cost-Crafter replaces it (stage 1, spec §5).
     pub head: Option<ProbabilityHead>,
 }
@@ -60,12 +64,12 @@ impl RegularizerConfig {
         let c = self.base_channels;
         let widths = [c, 2 * c, 4 * c, 8 * c];
         let plane = |i, o, s| ConvBnAct3dConfig::new([i, o], [1, 3, 3]).with_stride(s).init(device);
-        let trunk = RegularizerTrunk {
+        let trunk = self.trunk.then(|| RegularizerTrunk {
             input: plane(self.groups, c, [1, 1, 1]),
             down: (0..3).map(|l| plane(widths[l], widths[l + 1], [1, 2, 2])).collect(),
             mix: (1..4).map(|l| ConvBnAct3dConfig::new([widths[l], widths[l]], [3, 3, 3]).init(device)).collect(),
             up: (1..4).rev().map(|l| DeconvBnAct3dConfig::new([widths[l], widths[l - 1]]).init(device)).collect(),
-        };
+        });
         let head = self
             .probability_head
             .then(|| ProbabilityHead { conv: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device) });
@@ -98,9 +102,17 @@ impl ProbabilityHead {
 }
 
 impl Regularizer {
-    /// CV_raw → (CV_reg, logits); no logits without a head.
+    /// CV_raw → CV_reg (CV_raw itself without a trunk).
+    pub fn regularize(&self, cost_volume: Tensor<5>) -> Tensor<5> {
+        match &self.trunk {
+            Some(trunk) => trunk.forward(cost_volume),
+            None => cost_volume,
+        }
+    }
+
+    /// CV_raw → (CV_reg, logits); CV_reg = CV_raw without a trunk, no logits without a head.
     pub fn forward(&self, cost_volume: Tensor<5>) -> (Tensor<5>, Option<Tensor<4>>) {
-        let reg = self.trunk.forward(cost_volume);
+        let reg = self.regularize(cost_volume);
         let logits = self.head.as_ref().map(|head| head.forward(reg.clone()));
         (reg, logits)
     }
