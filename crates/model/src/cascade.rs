@@ -15,7 +15,8 @@ use crate::cost_crafter::{CostCrafter, MultiViewVolume};
 use crate::cost_volume::{
     Regularizer, RegularizerConfig, cost_volume, initial_hypotheses, read_out, refined_hypotheses,
 };
-use crate::dfm::DinoTokens;
+use crate::dfm::preprocess::resize_for_dfm;
+use crate::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use crate::error::ModelError;
 use crate::features::{FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
 use crate::layers::trainable_parameter_count;
@@ -48,9 +49,14 @@ pub struct M2Depth {
     pub stages: Vec<Stage>,
     /// Cost-Crafter, replacing stage 1's probability head (spec §5), when on.
     pub cost_crafter: Option<CostCrafter>,
+    /// The frozen DFM on the reference view: DINOv2 tokens and, without a precomputed prior, D_mono.
+    pub dfm: Option<FrozenDepthAnything>,
     /// Hypotheses, groups, read-out and confidence settings.
     #[module(skip)]
     pub cascade: CascadeConfig,
+    /// How D_mono is formed from the DFM output or a precomputed prior.
+    #[module(skip)]
+    pub mono_prior: MonoPriorConfig,
 }
 
 impl M2DepthConfig {
@@ -91,7 +97,9 @@ impl M2DepthConfig {
             side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(device)),
             stages,
             cost_crafter: cost_crafter.map(|c| c.init(device)),
+            dfm: self.dfm.as_ref().map(|c| FrozenDepthAnything::new(c.init(device))),
             cascade: self.cascade.clone(),
+            mono_prior: self.mono_prior.clone(),
         })
     }
 }
@@ -155,6 +163,41 @@ fn split_views(features: Tensor<4>, views: usize) -> (Tensor<4>, Vec<Tensor<4>>)
 }
 
 impl M2Depth {
+    /// The whole network for a batch (spec §0): the frozen DFM on the reference view gives the DINOv2 tokens
+    /// (when side-view attention is on) and D_mono (unless `input.mono_prior` brings a precomputed one, which
+    /// is validated and used instead), then the cascade.
+    pub fn forward(&self, mut input: CascadeInput) -> Result<CascadeOutput, ModelError> {
+        validate_input(&input)?;
+        let [b, _, c, h, w] = input.images.dims();
+        let needs_tokens = self.side_view_attention.is_some();
+        let tokens = match (&self.dfm, needs_tokens || input.mono_prior.is_none()) {
+            (_, false) => None,
+            (None, true) => {
+                return Err(ModelError::Missing {
+                    field: "M2Depth.dfm",
+                    reason: "side-view attention and batches without a precomputed prior need the DFM",
+                });
+            }
+            (Some(dfm), true) => {
+                let reference = resize_for_dfm(input.images.clone().narrow(1, 0, 1).reshape([b, c, h, w]))?;
+                if input.mono_prior.is_some() {
+                    // Tokens only: the DPT head is not needed.
+                    let tokens = dfm.model.forward_tokens(reference.detach());
+                    Some(DinoTokens { layers: tokens.layers.into_iter().map(Tensor::detach).collect(), ..tokens })
+                } else {
+                    let (tokens, inverse_depth) = dfm.forward(reference);
+                    let (lo, hi) = (input.depth_min.clone(), input.depth_max.clone());
+                    input.mono_prior = Some(self.mono_prior.from_dfm(inverse_depth, (h, w), lo, hi)?);
+                    Some(tokens)
+                }
+            }
+        };
+        if let Some(prior) = input.mono_prior.take() {
+            input.mono_prior = Some(self.mono_prior.precomputed(prior, (h, w))?);
+        }
+        self.forward_with_tokens(input, tokens.as_ref().filter(|_| needs_tokens))
+    }
+
     /// The whole cascade for a batch whose monocular prior arrives in `input.mono_prior` and whose reference
     /// DINOv2 tokens are `tokens` (needed when side-view attention is on).
     pub fn forward_with_tokens(
@@ -367,6 +410,9 @@ impl M2Depth {
         }
         if let Some(cc) = &self.cost_crafter {
             counts.push(("cost_crafter".into(), trainable_parameter_count(cc)));
+        }
+        if let Some(dfm) = &self.dfm {
+            counts.push(("dfm (frozen)".into(), dfm.num_params()));
         }
         for (l, stage) in self.stages.iter().enumerate() {
             counts.push((format!("stage{}.regularizer", l + 1), trainable_parameter_count(&stage.regularizer)));

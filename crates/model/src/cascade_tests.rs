@@ -9,6 +9,7 @@ use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, Vector3};
 
 use super::*;
 use crate::config::{CascadeConfig, M2DepthConfig};
+use crate::dfm::DepthAnythingConfig;
 use crate::features::{FpeConfig, FpePlacement, SideViewAttentionConfig};
 
 /// A rendered scene at one resolution, as the batcher would deliver it.
@@ -117,6 +118,7 @@ pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTok
 pub(crate) fn small_config() -> M2DepthConfig {
     M2DepthConfig::new()
         .with_side_view_attention(Some(SideViewAttentionConfig::new().with_token_dim(48).with_heads(4)))
+        .with_dfm(Some(DepthAnythingConfig::small(48, 4, 16, [8, 8, 16, 16])))
         .with_cost_crafter(None)
         .with_mdr(None)
 }
@@ -214,12 +216,20 @@ fn later_stages_bracket_the_previous_depth() {
     }
 }
 
-/// Every float parameter's path and whether it received a non-zero, finite gradient.
-fn gradient_report<M: Module>(module: &M, grads: &Gradients) -> Vec<(String, bool)> {
+/// One float parameter after a backward pass.
+struct ParamGradient {
+    path: String,
+    /// It requires a gradient (false for frozen parameters and batch-norm statistics).
+    trainable: bool,
+    /// It received a non-zero, finite gradient.
+    learns: bool,
+}
+
+fn gradient_report<M: Module>(module: &M, grads: &Gradients) -> Vec<ParamGradient> {
     struct Report<'a> {
         grads: &'a Gradients,
         path: Vec<String>,
-        out: Vec<(String, bool)>,
+        out: Vec<ParamGradient>,
     }
     impl ModuleVisitor for Report<'_> {
         fn enter_module(&mut self, name: &str, _: &str) {
@@ -229,19 +239,22 @@ fn gradient_report<M: Module>(module: &M, grads: &Gradients) -> Vec<(String, boo
             self.path.pop();
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            if self.path.last().is_some_and(|f| f.starts_with("running_")) {
-                return; // batch-norm statistics, not trained by gradients
-            }
-            let ok = param.val().grad(self.grads).is_some_and(|g| {
+            let value = param.val();
+            let learns = value.grad(self.grads).is_some_and(|g| {
                 let m = g.abs().max().into_scalar::<f32>();
                 m > 0.0 && m.is_finite()
             });
-            self.out.push((self.path.join("."), ok));
+            self.out.push(ParamGradient { path: self.path.join("."), trainable: value.is_require_grad(), learns });
         }
     }
     let mut report = Report { grads, path: Vec::new(), out: Vec::new() };
     module.visit(&mut report);
     report.out
+}
+
+/// Paths of the trainable parameters that got no gradient.
+fn dead_parameters<M: Module>(module: &M, grads: &Gradients) -> Vec<String> {
+    gradient_report(module, grads).into_iter().filter(|p| p.trainable && !p.learns).map(|p| p.path).collect()
 }
 
 #[test]
@@ -255,8 +268,9 @@ fn gradients_reach_every_trainable_parameter() {
         let out = model.forward_with_tokens(s.input, Some(&tokens(64, 64, 48, &device))).unwrap();
         let grads = cross_entropy(&out, &s.depth).backward();
         let report = gradient_report(&model, &grads);
-        assert!(report.len() > 100, "{} parameters", report.len());
-        let dead: Vec<&String> = report.iter().filter(|(_, ok)| !ok).map(|(p, _)| p).collect();
+        let trainable = report.iter().filter(|p| p.trainable).count();
+        assert!(trainable > 100, "{trainable} trainable parameters");
+        let dead = dead_parameters(&model, &grads);
         assert!(dead.is_empty(), "{placement:?}: no gradient for {dead:?}");
     }
 }
@@ -292,14 +306,16 @@ fn expectation_readout_and_stage_mean_confidence_options() {
     assert!((got - expect).abs() < 1e-6);
 }
 
-/// Overfitting one scene: a few hundred Adam steps must bring the stage-4 depth error well below its start.
+/// Overfitting one scene (64×64, one source): 80 Adam steps on a per-stage cross-entropy must bring the stage-4
+/// depth error well below its start (measured: ~1.0 → ~0.02 in 80 steps, ~0.01 in 120).
 #[test]
 fn training_on_one_scene_reduces_the_stage_four_error() {
     let plain = Device::flex();
     let device = plain.clone().autodiff();
     let (h, w) = (64, 64);
-    let (train, eval) = (scene(3, h, w, &device), scene(3, h, w, &plain));
+    let (train, eval) = (scene(2, h, w, &device), scene(2, h, w, &plain));
     let (train_tokens, eval_tokens) = (tokens(h, w, 48, &device), tokens(h, w, 48, &plain));
+    device.seed(17);
     let mut model = small_config().init(&device).unwrap();
     let mut optim = AdamConfig::new().init();
     let error = |model: &M2Depth| {
@@ -307,7 +323,7 @@ fn training_on_one_scene_reduces_the_stage_four_error() {
         mean_abs_error(&out.depth, &eval.depth[3])
     };
     let start = error(&model);
-    for _ in 0..200 {
+    for _ in 0..80 {
         let out = model.forward_with_tokens(train.input.clone(), Some(&train_tokens)).unwrap();
         let loss = cross_entropy(&out, &train.depth);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -316,4 +332,46 @@ fn training_on_one_scene_reduces_the_stage_four_error() {
     let end = error(&model);
     eprintln!("stage-4 depth MAE before {start:.4}, after {end:.4}");
     assert!(end < 0.3 * start, "stage-4 MAE {start} → {end}");
+}
+
+#[test]
+fn the_frozen_dfm_gives_tokens_and_prior_and_receives_no_gradient() {
+    for device in [Device::ndarray(), Device::flex()] {
+        let device = device.autodiff();
+        let model = small_config().init(&device).unwrap();
+        let mut s = scene(2, 64, 64, &device);
+        s.input.mono_prior = None;
+        let out = model.forward(s.input.clone()).unwrap();
+        // D_mono from the DFM lies in the scene range (spec §2 mapping).
+        let prior = out.mono_prior.clone().expect("the DFM's prior");
+        assert_eq!(prior.dims(), [1, 8, 8]);
+        let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();
+        assert!(p.iter().all(|d| (2.5 - 1e-3..=6.5 + 1e-3).contains(d)), "{p:?}");
+
+        let grads = cross_entropy(&out, &s.depth).backward();
+        let dfm = gradient_report(model.dfm.as_ref().unwrap(), &grads);
+        assert!(dfm.len() > 100 && dfm.iter().all(|p| !p.trainable), "the DFM is frozen");
+        let reached: Vec<&String> = dfm.iter().filter(|p| p.learns).map(|p| &p.path).collect();
+        assert!(reached.is_empty(), "gradient reached the frozen DFM: {reached:?}");
+        let dead = dead_parameters(&model, &grads);
+        assert!(dead.is_empty(), "no gradient for {dead:?}");
+    }
+}
+
+#[test]
+fn a_precomputed_prior_is_used_as_given_with_the_dfm_tokens() {
+    let device = Device::flex();
+    let model = small_config().init(&device).unwrap();
+    let s = scene(2, 64, 64, &device);
+    let out = model.forward(s.input.clone()).unwrap();
+    let given = s.input.mono_prior.clone().unwrap().reshape([1, 8, 8]);
+    assert!(mean_abs_error(out.mono_prior.as_ref().unwrap(), &given) < 1e-6);
+    // The same as feeding the DFM's tokens by hand.
+    let reference = crate::dfm::preprocess::resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
+    let tokens = model.dfm.as_ref().unwrap().model.forward_tokens(reference.unwrap());
+    let by_hand = model.forward_with_tokens(s.input, Some(&tokens)).unwrap();
+    assert!(mean_abs_error(&out.depth, &by_hand.depth) < 1e-6);
+    // Without a DFM the network cannot run side-view attention.
+    let err = small_config().with_dfm(None).validate().unwrap_err();
+    assert!(err.to_string().starts_with("M2DepthConfig.dfm"), "{err}");
 }

@@ -4,6 +4,7 @@ use burn::config::Config;
 
 use crate::cost_crafter::{CostCrafterConfig, MultiViewVolume};
 use crate::cost_volume::{DepthReadout, RangeSchedule};
+use crate::dfm::{DepthAnythingConfig, MonoPriorConfig};
 use crate::error::ModelError;
 use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
 use crate::mdr::MdrConfig;
@@ -65,6 +66,14 @@ pub struct M2DepthConfig {
     /// The cost-volume stages.
     #[config(default = "CascadeConfig::new()")]
     pub cascade: CascadeConfig,
+    /// The frozen depth foundation model run on the reference view (spec §1): the DINOv2 tokens of side-view
+    /// attention and, when a batch has no precomputed prior, D_mono. `None`: every batch must bring its prior and
+    /// side-view attention must be off.
+    #[config(default = "Some(DepthAnythingConfig::vits())")]
+    pub dfm: Option<DepthAnythingConfig>,
+    /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (spec §2).
+    #[config(default = "MonoPriorConfig::new()")]
+    pub mono_prior: MonoPriorConfig,
     /// Cost-Crafter at stage 1 (spec §5); its `mono_volume` and `bin_attention` are the ablation's MV and BM
     /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
     #[config(default = "Some(CostCrafterConfig::new())")]
@@ -114,6 +123,40 @@ impl M2DepthConfig {
                     format!("{} differs from the FPN's 1/8 channels {}", sva.feature_channels, channels[0]),
                 );
             }
+        }
+        if let Some(dfm) = &self.dfm {
+            let (enc, head) = (&dfm.encoder, &dfm.head);
+            if enc.num_heads == 0 || enc.embed_dim % enc.num_heads != 0 {
+                return bad("dfm.encoder", format!("{} heads do not divide the width {}", enc.num_heads, enc.embed_dim));
+            }
+            if head.in_channels != enc.embed_dim || head.patch_size != enc.patch_size {
+                return bad(
+                    "dfm.head",
+                    format!(
+                        "in_channels {} / patch_size {} must equal the encoder's {} / {}",
+                        head.in_channels, head.patch_size, enc.embed_dim, enc.patch_size
+                    ),
+                );
+            }
+            if dfm.intermediate_layers.iter().any(|&i| i >= enc.depth) {
+                return bad("dfm.intermediate_layers", format!("{:?} exceed the depth {}", dfm.intermediate_layers, enc.depth));
+            }
+            if let Some(sva) = &self.side_view_attention
+                && sva.token_dim != enc.embed_dim
+            {
+                return bad(
+                    "side_view_attention.token_dim",
+                    format!("{} differs from the DFM's token width {}", sva.token_dim, enc.embed_dim),
+                );
+            }
+        } else if self.side_view_attention.is_some() {
+            return bad("dfm", "side-view attention needs the DFM's tokens: set dfm or switch it off".into());
+        }
+        if self.side_view_attention.as_ref().is_some_and(|s| s.token_layers.iter().any(|&i| i > 3)) {
+            return bad("side_view_attention.token_layers", "indices into the DFM's four token levels are 0..=3".into());
+        }
+        if self.mono_prior.downsample != 8 {
+            return bad("mono_prior.downsample", format!("{}: stage 1 is at 1/8", self.mono_prior.downsample));
         }
         if self.fpe.as_ref().is_some_and(|f| f.frequencies == 0) {
             return bad("fpe.frequencies", "must be positive".into());

@@ -24,6 +24,9 @@ pub enum ModelError {
     /// An input the configured network needs was not given.
     #[error("{field}: {reason}")]
     Missing { field: &'static str, reason: &'static str },
+    /// The depth foundation model refused its input (size, prior, depth range).
+    #[error(transparent)]
+    Dfm(#[from] crate::dfm::DfmError),
     /// A configuration value is inconsistent.
     #[error("M2DepthConfig.{field}: {reason}")]
     Config { field: &'static str, reason: String },
