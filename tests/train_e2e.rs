@@ -1,5 +1,6 @@
 //! End-to-end training through the real `trainer` binary on tiny synthetic scenes: learning, resume,
-//! multi-device, export, Ctrl-C and config errors. Sizes are the smallest the network takes (64×64, V = 2).
+//! multi-device, export, Ctrl-C and config errors. The full network (Cost-Crafter, MDR, side-view attention on
+//! a random DAv2-Small, precomputed priors) at the smallest size it takes (64×64, V = 2, K = 1).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -59,7 +60,6 @@ supersampling = 1
 [model]
 mdr_iterations = [1, 1, 1, 1]
 mono_prior = "precomputed"
-side_view_attention = false
 
 [loss]
 ordinal_pairs = 64
@@ -245,6 +245,9 @@ fn resume_after_an_interruption_matches_the_uninterrupted_run() {
     export(&run, &dir.join("parts.safetensors"));
     let diff = max_abs_diff(&tensors(&dir.join("whole.safetensors")), &tensors(&dir.join("parts.safetensors")));
     assert!(diff <= 1e-6, "resumed parameters differ from the uninterrupted run's by {diff}");
+    // The random DFM (side-view attention's tokens) is the same one in both runs and survives the resume.
+    let dfm = max_abs_diff(&tensors(&dir.join("whole.dfm.safetensors")), &tensors(&dir.join("parts.dfm.safetensors")));
+    assert_eq!(dfm, 0.0);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

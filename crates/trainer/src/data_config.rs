@@ -163,7 +163,10 @@ impl DataConfig {
     /// The loader settings of the training split (`precomputed_prior`: read `mono_priors/`).
     pub fn train_dataset(&self, seed: u64, precomputed_prior: bool) -> DatasetConfig {
         DatasetConfig {
-            list: self.train_list.clone(),
+            list: match self.kind {
+                DatasetKind::Synthetic => Some(self.split_root(false).join("scans.txt")),
+                _ => self.train_list.clone(),
+            },
             views: self.views,
             size: Some([self.height, self.width]),
             lights: self.lights.clone(),
@@ -179,11 +182,11 @@ impl DataConfig {
     /// The loader settings of the validation split, when there is one.
     pub fn val_dataset(&self, seed: u64, precomputed_prior: bool) -> Option<DatasetConfig> {
         let list = match self.kind {
-            DatasetKind::Synthetic => None,
-            _ => Some(self.val_list.clone()?),
+            DatasetKind::Synthetic => self.split_root(true).join("scans.txt"),
+            _ => self.val_list.clone()?,
         };
         Some(DatasetConfig {
-            list,
+            list: Some(list),
             views: self.views,
             size: Some([self.height, self.width]),
             lights: self.val_lights.clone(),

@@ -33,14 +33,16 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
     if d.kind == DatasetKind::Synthetic {
         for validation in [false, true] {
             let root = d.split_root(validation);
-            if !has_scenes(&root) {
-                if !d.synthetic.generate_if_missing {
-                    return Err(TrainerError::Data(format!("{} holds no synthetic scenes", root.display())));
-                }
-                let synth = d.synth_config(validation);
-                log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
-                data::synth::generate(&synth, &root).map_err(data_err)?;
+            let synth = d.synth_config(validation);
+            if has_scenes(&root) {
+                check_manifest(&root, &synth)?;
+                continue;
             }
+            if !d.synthetic.generate_if_missing {
+                return Err(TrainerError::Data(format!("{} holds no synthetic scenes", root.display())));
+            }
+            log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
+            data::synth::generate(&synth, &root).map_err(data_err)?;
         }
     }
     let precomputed = config.model.mono_prior == PriorSource::Precomputed;
@@ -50,6 +52,32 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
         None => None,
     };
     Ok(Splits { train: Arc::new(train), val })
+}
+
+/// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would
+/// otherwise be trained on silently).
+fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -> Result<(), TrainerError> {
+    let path = root.join(data::synth::SYNTH_MANIFEST);
+    let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
+    let found: data::synth::SynthConfig =
+        serde_json::from_str(&text).map_err(|e| TrainerError::Data(format!("{}: {e}", path.display())))?;
+    if &found != expected {
+        return Err(TrainerError::Data(format!(
+            "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
+             ({} scenes of {}×{} with seed {}, expected {} of {}×{} with seed {}): delete the folder to regenerate \
+             it, or point `data.root` elsewhere",
+            root.display(),
+            found.scenes,
+            found.size[0],
+            found.size[1],
+            found.seed,
+            expected.scenes,
+            expected.size[0],
+            expected.size[1],
+            expected.seed
+        )));
+    }
+    Ok(())
 }
 
 /// The order of the training samples in `epoch`: a permutation drawn from (seed, epoch) alone, so a resumed run

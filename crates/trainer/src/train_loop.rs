@@ -12,7 +12,7 @@ use crate::config::TrainConfig;
 use crate::data_pipeline::{Loader, chunks, epoch_order, open_splits};
 use crate::error::TrainerError;
 use crate::executor::Executor;
-use crate::model_build::build_network;
+use crate::model_build::build_training_model;
 use crate::optimizer::build_optimizer;
 use crate::progress::{Progress, StepReport};
 use crate::run::{RUN_CONFIG, Run, RunOptions, SUMMARY, Summary, unique_run_dir};
@@ -53,7 +53,6 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         .map(|&i| config.run.backend.device(i).map(Device::autodiff))
         .collect::<Result<_, _>>()
         .map_err(|e| TrainerError::InvalidField { file: RUN_CONFIG.into(), field: "run.backend".into(), message: e })?;
-    devices[0].seed(config.run.seed);
 
     let splits = open_splits(&config, &|line| eprintln!("{line}"))?;
     let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;
@@ -69,8 +68,7 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         });
     }
     let total = total_steps(&config.optim, steps_per_epoch);
-    let net = build_network(&config, &devices[0])?;
-    let mut model = TrainingModel { net, loss: config.loss.clone() };
+    let mut model = build_training_model(&config, &devices[0], &run_dir, resuming)?;
     if let Some(init) = &config.run.init_from
         && !resuming
     {
@@ -84,7 +82,7 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     let (model, optimizer, scheduler, state, rng) = match (resuming, ckpt.latest()) {
         (true, Some(latest)) => {
             let (net, optimizer, scheduler, state) = checkpoint::load(&latest, model.net, optimizer, scheduler)?;
-            let model = TrainingModel { net, loss: model.loss };
+            let model = TrainingModel { net, ..model };
             let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e))?;
             eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
             (model, optimizer, scheduler, state, rng)

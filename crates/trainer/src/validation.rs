@@ -119,7 +119,7 @@ pub fn validate(
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for samples in Loader::start(dataset.clone(), chunks(&order, batch, true), workers) {
         let batch = MvsBatcher.try_batch(samples?, &device).map_err(|e| TrainerError::Data(e.to_string()))?;
-        let out = forward(&model.net, &batch).map_err(TrainerError::Data)?;
+        let out = forward(&model, &batch).map_err(TrainerError::Data)?;
         let (Some(gt), Some(mask)) = (&batch.depth_gt, &batch.mask) else {
             return Err(TrainerError::Data("validation samples carry no ground-truth depth".into()));
         };
