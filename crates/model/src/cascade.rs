@@ -104,47 +104,6 @@ impl M2DepthConfig {
     }
 }
 
-/// Checks a batch against the network's input contract (DESIGN.md "Model"): shapes, V ≥ 2, H and W multiples
-/// of 64, 0 < dmin < dmax. Cameras are checked when they are read ([`BatchCameras::from_tensors`]).
-pub fn validate_input(input: &CascadeInput) -> Result<(), ModelError> {
-    let [b, v, c, h, w] = input.images.dims();
-    if c != 3 {
-        return Err(ModelError::Shape {
-            field: "CascadeInput.images",
-            got: input.images.dims().to_vec(),
-            expected: "[B, V, 3, H, W]".into(),
-        });
-    }
-    if v < 2 {
-        return Err(ModelError::TooFewViews(v));
-    }
-    if h == 0 || w == 0 || h % 64 != 0 || w % 64 != 0 {
-        return Err(ModelError::InputSize { height: h, width: w });
-    }
-    let shape = |field, got: &[usize], expected: &[usize]| {
-        if got == expected {
-            Ok(())
-        } else {
-            Err(ModelError::Shape { field, got: got.to_vec(), expected: format!("{expected:?}") })
-        }
-    };
-    shape("CascadeInput.intrinsics", &input.intrinsics.dims(), &[b, v, 3, 3])?;
-    shape("CascadeInput.extrinsics", &input.extrinsics.dims(), &[b, v, 4, 4])?;
-    shape("CascadeInput.depth_min", &input.depth_min.dims(), &[b])?;
-    shape("CascadeInput.depth_max", &input.depth_max.dims(), &[b])?;
-    if let Some(prior) = &input.mono_prior {
-        shape("CascadeInput.mono_prior", &prior.dims(), &[b, 1, h / 8, w / 8])?;
-    }
-    let lo: Vec<f32> = input.depth_min.to_data().convert::<f32>().try_to_vec().expect("float data");
-    let hi: Vec<f32> = input.depth_max.to_data().convert::<f32>().try_to_vec().expect("float data");
-    for (i, (min, max)) in lo.into_iter().zip(hi).enumerate() {
-        if !(min.is_finite() && max.is_finite() && min > 0.0 && min < max) {
-            return Err(ModelError::DepthRange { batch: i, min, max });
-        }
-    }
-    Ok(())
-}
-
 /// Nearest upsampling of `[B, h, w]` by an integer factor → `[B, f·h, f·w]`.
 fn nearest_upsample(x: Tensor<3>, factor: usize) -> Tensor<3> {
     if factor == 1 {
@@ -167,7 +126,7 @@ impl M2Depth {
     /// (when side-view attention is on) and D_mono (unless `input.mono_prior` brings a precomputed one, which
     /// is validated and used instead), then the cascade.
     pub fn forward(&self, mut input: CascadeInput) -> Result<CascadeOutput, ModelError> {
-        validate_input(&input)?;
+        input.validate()?;
         let [b, _, c, h, w] = input.images.dims();
         let needs_tokens = self.side_view_attention.is_some();
         let tokens = match (&self.dfm, needs_tokens || input.mono_prior.is_none()) {
@@ -205,7 +164,7 @@ impl M2Depth {
         input: CascadeInput,
         tokens: Option<&DinoTokens>,
     ) -> Result<CascadeOutput, ModelError> {
-        validate_input(&input)?;
+        input.validate()?;
         let cameras = BatchCameras::from_tensors(&input.intrinsics, &input.extrinsics)?;
         let [b, v, _, h, w] = input.images.dims();
         let device = input.images.device();

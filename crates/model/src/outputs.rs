@@ -4,6 +4,8 @@
 
 use burn::tensor::Tensor;
 
+use crate::error::ModelError;
+
 /// One batch for the cascade forward pass (DESIGN.md "Model").
 #[derive(Clone, Debug)]
 pub struct CascadeInput {
@@ -20,6 +22,50 @@ pub struct CascadeInput {
     /// `[B, 1, H/8, W/8]`, a precomputed monocular prior in depth units (spec §2, `precomputed` source);
     /// `None` makes the network run its own DFM on the reference image.
     pub mono_prior: Option<Tensor<4>>,
+}
+
+impl CascadeInput {
+    /// Checks the batch against the network's input contract (DESIGN.md "Model"): shapes, V ≥ 2, H and W
+    /// multiples of 64, 0 < dmin < dmax. Cameras are checked when they are read
+    /// ([`crate::cameras::BatchCameras::from_tensors`]).
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let [b, v, c, h, w] = self.images.dims();
+        if c != 3 {
+            return Err(ModelError::Shape {
+                field: "CascadeInput.images",
+                got: self.images.dims().to_vec(),
+                expected: "[B, V, 3, H, W]".into(),
+            });
+        }
+        if v < 2 {
+            return Err(ModelError::TooFewViews(v));
+        }
+        if h == 0 || w == 0 || h % 64 != 0 || w % 64 != 0 {
+            return Err(ModelError::InputSize { height: h, width: w });
+        }
+        let shape = |field, got: &[usize], expected: &[usize]| {
+            if got == expected {
+                Ok(())
+            } else {
+                Err(ModelError::Shape { field, got: got.to_vec(), expected: format!("{expected:?}") })
+            }
+        };
+        shape("CascadeInput.intrinsics", &self.intrinsics.dims(), &[b, v, 3, 3])?;
+        shape("CascadeInput.extrinsics", &self.extrinsics.dims(), &[b, v, 4, 4])?;
+        shape("CascadeInput.depth_min", &self.depth_min.dims(), &[b])?;
+        shape("CascadeInput.depth_max", &self.depth_max.dims(), &[b])?;
+        if let Some(prior) = &self.mono_prior {
+            shape("CascadeInput.mono_prior", &prior.dims(), &[b, 1, h / 8, w / 8])?;
+        }
+        let lo: Vec<f32> = self.depth_min.to_data().convert::<f32>().try_to_vec().expect("float data");
+        let hi: Vec<f32> = self.depth_max.to_data().convert::<f32>().try_to_vec().expect("float data");
+        for (i, (min, max)) in lo.into_iter().zip(hi).enumerate() {
+            if !(min.is_finite() && max.is_finite() && min > 0.0 && min < max) {
+                return Err(ModelError::DepthRange { batch: i, min, max });
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Everything MDR produced at one stage: all K intermediate iterates (paper §III-B).
