@@ -1,7 +1,7 @@
 //! The convolutional GRU of both MDR branches (paper §III-B, the z/r/h̃ equations; spec §6: 3×3).
 
 use burn::config::Config;
-use burn::module::Module;
+use burn::module::{Initializer, Module};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::{sigmoid, tanh};
@@ -19,37 +19,60 @@ pub struct ConvGruConfig {
     pub kernel: usize,
 }
 
-/// z = σ(Conv([h, x])), r = σ(Conv([h, x])), h̃ = tanh(Conv([r ⊙ h, x])), h' = (1 − z) ⊙ h + z ⊙ h̃.
+/// z = σ(Conv([h, x], W_z) + c_z), r = σ(Conv([h, x], W_r) + c_r), h̃ = tanh(Conv([r ⊙ h, x], W_h) + c_h),
+/// h' = (1 − z) ⊙ h + z ⊙ h̃.
+///
+/// Each kernel W_* = [W_*h | W_*x] is stored split by input: a convolution is linear in its input channels, so
+/// Conv([h, x], W) = Conv(h, W_h) + Conv(x, W_x). The x parts of all three gates then share one convolution
+/// (one im2col of the wide input instead of three), as do the h parts of z and r — the same function, faster.
 #[derive(Module, Debug)]
 pub struct ConvGru {
-    /// W_z, c_z: weight `[hidden, hidden + input, k, k]`.
-    pub update: Conv2d,
-    /// W_r, c_r: weight `[hidden, hidden + input, k, k]`.
-    pub reset: Conv2d,
-    /// W_h, c_h: weight `[hidden, hidden + input, k, k]`.
-    pub candidate: Conv2d,
+    /// [W_zx; W_rx; W_hx] and [c_z; c_r; c_h]: weight `[3·hidden, input, k, k]`, bias `[3·hidden]`.
+    pub input_gates: Conv2d,
+    /// [W_zh; W_rh]: weight `[2·hidden, hidden, k, k]`, no bias.
+    pub hidden_gates: Conv2d,
+    /// W_hh (applied to r ⊙ h): weight `[hidden, hidden, k, k]`, no bias.
+    pub hidden_candidate: Conv2d,
+    #[module(skip)]
+    hidden: usize,
 }
 
 impl ConvGruConfig {
     /// Builds the three gates on `device`.
     pub fn init(&self, device: &Device) -> ConvGru {
-        let p = self.kernel / 2;
-        let conv = || {
-            Conv2dConfig::new([self.hidden + self.input, self.hidden], [self.kernel, self.kernel])
+        let (h, p, k) = (self.hidden, self.kernel / 2, self.kernel);
+        // PyTorch-style init of one [h, h + x, k, k] kernel per gate: bound from fan-in (h + x)·k².
+        let fan_in = (self.hidden + self.input) * k * k;
+        let init = Initializer::KaimingUniform { gain: 1.0 / 3f64.sqrt(), fan_out_only: false };
+        let conv = |c_in: usize, c_out: usize, bias: bool| {
+            let mut conv = Conv2dConfig::new([c_in, c_out], [k, k])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
-                .init(device)
+                .with_bias(bias)
+                .init(device);
+            conv.weight = init.init_with([c_out, c_in, k, k], Some(fan_in), None, device);
+            if bias {
+                conv.bias = Some(init.init_with([c_out], Some(fan_in), None, device));
+            }
+            conv
         };
-        ConvGru { update: conv(), reset: conv(), candidate: conv() }
+        ConvGru {
+            input_gates: conv(self.input, 3 * h, true),
+            hidden_gates: conv(h, 2 * h, false),
+            hidden_candidate: conv(h, h, false),
+            hidden: h,
+        }
     }
 }
 
 impl ConvGru {
     /// `h [B, hidden, H, W]`, `x [B, input, H, W]` -> h' `[B, hidden, H, W]`.
     pub fn forward(&self, h: Tensor<4>, x: Tensor<4>) -> Tensor<4> {
-        let hx = Tensor::cat(vec![h.clone(), x.clone()], 1);
-        let z = sigmoid(self.update.forward(hx.clone()));
-        let r = sigmoid(self.reset.forward(hx));
-        let candidate = tanh(self.candidate.forward(Tensor::cat(vec![r * h.clone(), x], 1)));
+        let n = self.hidden;
+        let from_x = self.input_gates.forward(x);
+        let from_h = self.hidden_gates.forward(h.clone());
+        let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
+        let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
+        let candidate = tanh(self.hidden_candidate.forward(r * h.clone()) + from_x.narrow(1, 2 * n, n));
         h.clone() - z.clone() * h + z * candidate
     }
 }
@@ -58,33 +81,57 @@ impl ConvGru {
 mod tests {
     use super::*;
     use crate::test_support::{Rng, devices, to_vec};
+    use burn::module::Param;
 
     #[test]
     fn matches_the_gru_equations_with_one_by_one_kernels() {
         for device in devices() {
             // 1×1 kernels, one hidden and one input channel: the GRU is scalar per pixel.
             let gru = ConvGruConfig::new(1, 1).with_kernel(1).init(&device);
-            let w = |c: &Conv2d| (to_vec(&c.weight.val()), to_vec(&c.bias.as_ref().unwrap().val())[0]);
-            let ((wz, bz), (wr, br), (wh, bh)) = (w(&gru.update), w(&gru.reset), w(&gru.candidate));
+            let wx = to_vec(&gru.input_gates.weight.val()); // [W_zx, W_rx, W_hx]
+            let c = to_vec(&gru.input_gates.bias.as_ref().unwrap().val()); // [c_z, c_r, c_h]
+            let wh = to_vec(&gru.hidden_gates.weight.val()); // [W_zh, W_rh]
+            let whh = to_vec(&gru.hidden_candidate.weight.val())[0];
             let mut rng = Rng::new(2);
             let h = rng.tensor([1, 1, 2, 3], -1.0, 1.0, &device);
             let x = rng.tensor([1, 1, 2, 3], -1.0, 1.0, &device);
             let got = to_vec(&gru.forward(h.clone(), x.clone()));
             let sig = |v: f32| 1.0 / (1.0 + (-v).exp());
             for ((g, h), x) in got.iter().zip(to_vec(&h)).zip(to_vec(&x)) {
-                let z = sig(wz[0] * h + wz[1] * x + bz);
-                let r = sig(wr[0] * h + wr[1] * x + br);
-                let cand = (wh[0] * r * h + wh[1] * x + bh).tanh();
+                let z = sig(wh[0] * h + wx[0] * x + c[0]);
+                let r = sig(wh[1] * h + wx[1] * x + c[1]);
+                let cand = (whh * r * h + wx[2] * x + c[2]).tanh();
                 let expect = (1.0 - z) * h + z * cand;
                 assert!((g - expect).abs() < 1e-5, "{g} vs {expect}");
             }
-            assert_eq!(
-                ConvGruConfig::new(4, 3)
-                    .init(&device)
-                    .forward(Tensor::zeros([2, 4, 5, 6], &device), Tensor::zeros([2, 3, 5, 6], &device),)
-                    .dims(),
-                [2, 4, 5, 6]
+        }
+    }
+
+    #[test]
+    fn split_kernels_equal_one_convolution_over_the_concatenation() {
+        for device in devices() {
+            // The z gate of a 3×3 GRU (hidden 2, input 3) against Conv([h, x], [W_zh | W_zx]) + c_z.
+            let gru = ConvGruConfig::new(2, 3).init(&device);
+            let mut rng = Rng::new(4);
+            let (h, x) = (rng.tensor([1, 2, 5, 4], -1.0, 1.0, &device), rng.tensor([1, 3, 5, 4], -1.0, 1.0, &device));
+            let w = Tensor::cat(
+                vec![gru.hidden_gates.weight.val().narrow(0, 0, 2), gru.input_gates.weight.val().narrow(0, 0, 2)],
+                1,
             );
+            let mut joint =
+                Conv2dConfig::new([5, 2], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&device);
+            joint.weight = Param::from_tensor(w);
+            joint.bias = Some(Param::from_tensor(gru.input_gates.bias.as_ref().unwrap().val().narrow(0, 0, 2)));
+            let z_joint = sigmoid(joint.forward(Tensor::cat(vec![h.clone(), x.clone()], 1)));
+            let z_split = sigmoid(
+                gru.hidden_gates.forward(h.clone()).narrow(1, 0, 2)
+                    + gru.input_gates.forward(x.clone()).narrow(1, 0, 2),
+            );
+            let diff = to_vec(&(z_joint - z_split).abs()).into_iter().fold(0f32, f32::max);
+            assert!(diff < 1e-5, "{diff}");
+            assert_eq!(gru.forward(h, x).dims(), [1, 2, 5, 4]);
+            // Parameters: three [2, 5, 3, 3] kernels and three biases of 2, as the unsplit GRU.
+            assert_eq!(gru.num_params(), 3 * (2 * 5 * 9 + 2));
         }
     }
 }
