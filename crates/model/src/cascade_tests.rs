@@ -172,6 +172,37 @@ fn shapes_of_every_stage_output_for_any_view_count() {
 }
 
 #[test]
+fn batch_items_are_independent() {
+    // Two different samples in one batch give what each gives alone (inference mode: batch norms use their
+    // running statistics), so no tensor mixes the items or the views of different items.
+    let device = Device::flex();
+    let model = small_config().init(&device).unwrap();
+    let a = scene(3, 64, 64, &device).input;
+    let mut b = scene(3, 64, 64, &device).input;
+    b.depth_min = Tensor::from_floats([2.0], &device);
+    b.depth_max = Tensor::from_floats([8.0], &device);
+    b.images = b.images.mul_scalar(0.8);
+    let both = CascadeInput {
+        images: Tensor::cat(vec![a.images.clone(), b.images.clone()], 0),
+        intrinsics: Tensor::cat(vec![a.intrinsics.clone(), b.intrinsics.clone()], 0),
+        extrinsics: Tensor::cat(vec![a.extrinsics.clone(), b.extrinsics.clone()], 0),
+        depth_min: Tensor::cat(vec![a.depth_min.clone(), b.depth_min.clone()], 0),
+        depth_max: Tensor::cat(vec![a.depth_max.clone(), b.depth_max.clone()], 0),
+        mono_prior: Some(Tensor::cat(vec![a.mono_prior.clone().unwrap(), b.mono_prior.clone().unwrap()], 0)),
+    };
+    let together = model.forward(both).unwrap();
+    for (i, alone) in [a, b].into_iter().enumerate() {
+        let alone = model.forward(alone).unwrap();
+        for (l, (t, s)) in together.stages.iter().zip(&alone.stages).enumerate() {
+            let item = t.probability_volume.clone().narrow(0, i, 1);
+            let diff = (item - s.probability_volume.clone()).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-4, "item {i}, stage {l}: PV differs by {diff}");
+        }
+        assert!(mean_abs_error(&together.depth.clone().narrow(0, i, 1), &alone.depth) < 1e-5);
+    }
+}
+
+#[test]
 fn sizes_that_are_not_multiples_of_64_are_refused() {
     let device = Device::flex();
     let model = small_config().init(&device).unwrap();

@@ -79,13 +79,12 @@ pub fn sample_rows(rows: Tensor<2>, grid: &WarpGrid, src_h: usize, src_w: usize)
     let y = coords.slice([0..n, 1..2]).add_scalar(1.0).mul_scalar((src_h as f64 - 1.0) / 2.0);
     let (x0, y0) = (x.clone().floor(), y.clone().floor());
     let (fx, fy) = (x - x0.clone(), y - y0.clone());
-    // Row offset of each sample's batch item.
+    // Row offset of each sample's batch item (integer arithmetic: f32 is exact only up to 2^24 rows).
     let item = Tensor::<1, Int>::arange(0..b as i64, &device)
         .reshape([b, 1])
         .repeat_dim(1, d * h * w)
-        .reshape([n, 1])
-        .float()
-        .mul_scalar((src_h * src_w) as f64);
+        .reshape([n])
+        .mul_scalar((src_h * src_w) as i64);
     let mut out: Option<Tensor<2>> = None;
     for (dx, dy) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
         let xi = x0.clone().add_scalar(dx);
@@ -97,10 +96,8 @@ pub fn sample_rows(rows: Tensor<2>, grid: &WarpGrid, src_h: usize, src_w: usize)
             .bool_and(yi.clone().greater_equal_elem(0.0))
             .bool_and(yi.clone().lower_equal_elem(src_h as f64 - 1.0));
         let weight = (wx * wy).mask_fill(valid.bool_not(), 0.0); // [N, 1]
-        let index = yi.clamp(0.0, src_h as f64 - 1.0).mul_scalar(src_w as f64)
-            + xi.clamp(0.0, src_w as f64 - 1.0)
-            + item.clone();
-        let index = index.reshape([n]).int();
+        let row = yi.clamp(0.0, src_h as f64 - 1.0).reshape([n]).int().mul_scalar(src_w as i64);
+        let index = row + xi.clamp(0.0, src_w as f64 - 1.0).reshape([n]).int() + item.clone();
         let term = rows.clone().select(0, index).mul(weight);
         out = Some(match out {
             Some(acc) => acc + term,
