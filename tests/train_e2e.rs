@@ -245,9 +245,8 @@ fn resume_after_an_interruption_matches_the_uninterrupted_run() {
     export(&run, &dir.join("parts.safetensors"));
     let diff = max_abs_diff(&tensors(&dir.join("whole.safetensors")), &tensors(&dir.join("parts.safetensors")));
     assert!(diff <= 1e-6, "resumed parameters differ from the uninterrupted run's by {diff}");
-    // The random DFM (side-view attention's tokens) is the same one in both runs and survives the resume.
-    let dfm = max_abs_diff(&tensors(&dir.join("whole.dfm.safetensors")), &tensors(&dir.join("parts.dfm.safetensors")));
-    assert_eq!(dfm, 0.0);
+    // The export holds the frozen DFM too (side-view attention's tokens come from it).
+    assert!(tensors(&dir.join("parts.safetensors")).iter().any(|(name, _)| name.starts_with("dfm.")));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

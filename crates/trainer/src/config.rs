@@ -84,8 +84,8 @@ pub struct RunConfig {
     /// Device indices of the backend; more than one trains data-parallel (see `parallel`).
     #[serde(default = "default_devices")]
     pub devices: Vec<usize>,
-    /// Multi-device strategy: `multi` (burn's multi-device step: gradients summed on the first device, any
-    /// backend) or `ddp` (burn's collective all-reduce; CUDA only).
+    /// Multi-device strategy: `multi` (burn-train's multi-device step: one worker per device, gradients summed
+    /// on the first device; any backend, several CUDA GPUs included). `ddp` is refused, see [`ParallelMode::Ddp`].
     #[serde(default)]
     pub parallel: ParallelMode,
     /// Start from this checkpoint's weights (a run directory, a step directory or a `.bpk`/`.safetensors`
@@ -109,7 +109,11 @@ pub enum ParallelMode {
     /// burn-train's `MultiDevicesTrainStep`: one worker thread per device, gradients summed on device 0.
     #[default]
     Multi,
-    /// Distributed data parallel with collective all-reduce (burn `ExecutionStrategy::ddp`; CUDA + NCCL only).
+    /// burn's distributed data parallel (`ExecutionStrategy::ddp`: parameters marked distributed, gradients
+    /// all-reduced inside backward). Not available in this trainer: burn 0.22 implements the all-reduce only on
+    /// CubeCL/CUDA (NCCL; `unimplemented!()` on flex and ndarray) and drives it from its own `Learner`, whose
+    /// checkpoints are per epoch; no multi-GPU machine was at hand to build and verify a step-level DDP loop, so
+    /// the recipe is refused with that reason rather than run untested.
     Ddp,
 }
 
@@ -371,8 +375,12 @@ impl TrainConfig {
         if !r.backend.is_compiled() {
             return Err(FieldError::new("run.backend", format!("`{}` is not compiled into this build (rebuild with `--features cuda`)", r.backend)));
         }
-        if r.parallel == ParallelMode::Ddp && r.backend != Backend::Cuda {
-            return Err(FieldError::new("run.parallel", "`ddp` needs `run.backend = \"cuda\"` (burn's all-reduce runs on NCCL); use `multi`"));
+        if r.parallel == ParallelMode::Ddp {
+            return Err(FieldError::new(
+                "run.parallel",
+                "`ddp` is not available in this trainer (burn's all-reduce exists only on CUDA/NCCL, inside its own Learner); \
+                 use `multi`, burn-train's multi-device step, which also trains on several CUDA GPUs",
+            ));
         }
         if let Some(p) = &r.init_from
             && !p.exists()

@@ -1,8 +1,7 @@
 //! `trainer export`: a checkpoint's network weights as SafeTensors, with the network configuration beside it
-//! (`<out>.json`, burn's config JSON of `model::M2DepthConfig`), for inference and sharing. A run whose DFM was
-//! randomly initialised (no official weights: the quickstart, tests) also gets that DFM as
-//! `<out>.dfm.safetensors` (burn's own tensor names and layout: load it with `SafetensorsStore` into
-//! `DepthAnythingConfig::vits().init(..)`, not with the official-checkpoint loader).
+//! (`<out>.json`, burn's config JSON of `model::M2DepthConfig`), for inference and sharing. The weights include
+//! M2Depth's frozen DFM, so a network trained with a randomly initialised DAv2-Small (the quickstart, tests)
+//! runs at inference with the same side-view tokens.
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +13,7 @@ use model::M2Depth;
 use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::TrainerError;
-use crate::model_build::{DFM_FILE, build_dfm, build_network, network_config};
+use crate::model_build::{build_network, network_config};
 use crate::run::RUN_CONFIG;
 
 /// What an export wrote.
@@ -26,8 +25,6 @@ pub struct Exported {
     pub weights: PathBuf,
     /// The network configuration (JSON).
     pub config: PathBuf,
-    /// The run's random DFM, when it had one.
-    pub dfm: Option<PathBuf>,
     /// Scalar parameters written.
     pub parameters: usize,
 }
@@ -37,10 +34,6 @@ pub fn config_path_for(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
-/// The random-DFM file written beside an exported `weights` file.
-pub fn dfm_path_for(weights: &Path) -> PathBuf {
-    weights.with_extension("dfm.safetensors")
-}
 
 /// The run directory a checkpoint folder belongs to (`RUN_DIR/checkpoints/<name>`).
 fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
@@ -73,19 +66,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     let json = burn::config::config_to_json(&network_config(&config)?);
     std::fs::write(&config_path, json).map_err(|e| TrainerError::io(&config_path, e))?;
     let parameters = net.num_params();
-    let random_dfm = run.join(DFM_FILE);
-    let dfm = if random_dfm.is_file() {
-        let frozen = build_dfm(&config, &device)?
-            .ok_or_else(|| TrainerError::checkpoint(&random_dfm, "the run's recipe needs no DFM, yet the run stored one"))?;
-        let frozen = frozen.try_load_file(&random_dfm).map_err(|e| TrainerError::checkpoint(&random_dfm, e.to_string()))?;
-        let path = dfm_path_for(out);
-        let mut store = SafetensorsStore::from_file(&path).overwrite(true).metadata("producer", "m2depth trainer export (random DFM)");
-        frozen.model.save_into(&mut store).map_err(|e| TrainerError::checkpoint(&path, e.to_string()))?;
-        Some(path)
-    } else {
-        None
-    };
-    Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, dfm, parameters })
+    Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, parameters })
 }
 
 /// Loads network weights from a checkpoint folder, a `.bpk` file or an exported `.safetensors` file.

@@ -1,12 +1,9 @@
-//! The networks a recipe asks for: `[model]` mapped onto `model::M2DepthConfig` (spec defaults for everything
-//! a recipe does not set), and the frozen DAv2-Small beside it.
+//! The network a recipe asks for: `[model]` mapped onto `model::M2DepthConfig` (spec defaults for everything
+//! a recipe does not set), with its frozen DAv2-Small loaded from `model.dfm_weights` when given.
 
-use std::path::Path;
-
-use burn::module::Module;
 use burn::tensor::Device;
 use model::cost_crafter::CostCrafterConfig;
-use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, MonoPriorConfig, load_weights};
+use model::dfm::{FrozenDepthAnything, load_weights};
 use model::mdr::MdrConfig;
 use model::{M2Depth, M2DepthConfig};
 
@@ -14,13 +11,6 @@ use crate::config::TrainConfig;
 use crate::error::TrainerError;
 use crate::model_config::{CostCrafterMode, PriorSource};
 use crate::train_step::TrainingModel;
-
-/// Where a run keeps a randomly initialised DFM (`RUN_DIR/dfm.bpk`): it never changes during the run, so it is
-/// written once, read back on resume and shipped by `export`.
-pub const DFM_FILE: &str = "dfm.bpk";
-
-/// Offset of the DFM's initialisation seed from `run.seed` (the network uses `run.seed` itself).
-const DFM_SEED_OFFSET: u64 = 0x0DF3;
 
 fn model_error(e: model::ModelError) -> TrainerError {
     TrainerError::InvalidField { file: "config".into(), field: "model".into(), message: format!("gives an invalid network: {e}") }
@@ -40,6 +30,9 @@ pub fn network_config(config: &TrainConfig) -> Result<M2DepthConfig, TrainerErro
     if !m.side_view_attention {
         net.side_view_attention = None;
     }
+    if !needs_dfm(config) {
+        net.dfm = None;
+    }
     net.validate().map_err(model_error)?;
     Ok(net)
 }
@@ -54,53 +47,25 @@ pub fn needs_dfm(config: &TrainConfig) -> bool {
     config.model.side_view_attention || config.model.mono_prior == PriorSource::Dfm
 }
 
-/// The frozen DAv2-Small: the official weights of `model.dfm_weights`, or — without them — a random
-/// initialisation (spec §2: tests and the quickstart; its tokens are then a fixed random feature extractor).
-pub fn build_dfm(config: &TrainConfig, device: &Device) -> Result<Option<FrozenDepthAnything>, TrainerError> {
-    if !needs_dfm(config) {
-        return Ok(None);
-    }
-    let dav2 = DepthAnythingConfig::vits().init(device);
-    let dav2 = match &config.model.dfm_weights {
-        Some(path) => {
-            let field = |e: model::dfm::DfmError| TrainerError::InvalidField {
-                file: "config".into(),
-                field: "model.dfm_weights".into(),
-                message: format!("{}: {e}", path.display()),
-            };
-            let (dav2, report) = load_weights(dav2, path).map_err(field)?;
-            report.require_complete(path).map_err(field)?;
-            dav2
-        }
-        None => dav2,
-    };
-    Ok(Some(FrozenDepthAnything::new(dav2)))
-}
-
-/// Everything a training worker runs, on `device`: the network (seeded by `run.seed`), the frozen DFM (seeded
-/// apart, or loaded), the loss settings. A random DFM is stored in `run_dir` on the first start and read back
-/// on resume.
-pub fn build_training_model(config: &TrainConfig, device: &Device, run_dir: &Path, resuming: bool) -> Result<TrainingModel, TrainerError> {
+/// Everything a training worker runs, on `device`: the network (drawn from the device RNG seeded by
+/// `run.seed`; a DFM without `model.dfm_weights` stays randomly initialised — spec §2: tests and the quickstart,
+/// its tokens are then a fixed random feature extractor) and the loss settings.
+pub fn build_training_model(config: &TrainConfig, device: &Device) -> Result<TrainingModel, TrainerError> {
     device.seed(config.run.seed);
-    let net = build_network(config, device)?;
-    device.seed(config.run.seed.wrapping_add(DFM_SEED_OFFSET));
-    let dfm = match build_dfm(config, device)? {
-        Some(d) if config.model.dfm_weights.is_none() => Some(keep_random_dfm(d, run_dir, resuming)?),
-        other => other,
-    };
-    Ok(TrainingModel { net, dfm, loss: config.loss.clone(), prior: MonoPriorConfig::new() })
-}
-
-/// Reads the run's random DFM back on resume, or stores it (atomically) on the first start.
-fn keep_random_dfm(dfm: FrozenDepthAnything, run_dir: &Path, resuming: bool) -> Result<FrozenDepthAnything, TrainerError> {
-    let file = run_dir.join(DFM_FILE);
-    if resuming && file.is_file() {
-        return dfm.try_load_file(&file).map_err(|e| TrainerError::checkpoint(&file, e.to_string()));
+    let mut net = build_network(config, device)?;
+    if let Some(path) = &config.model.dfm_weights
+        && let Some(frozen) = net.dfm.take()
+    {
+        let field = |e: model::dfm::DfmError| TrainerError::InvalidField {
+            file: "config".into(),
+            field: "model.dfm_weights".into(),
+            message: format!("{}: {e}", path.display()),
+        };
+        let (dav2, report) = load_weights(frozen.model, path).map_err(field)?;
+        report.require_complete(path).map_err(field)?;
+        net.dfm = Some(FrozenDepthAnything::new(dav2));
     }
-    let tmp = run_dir.join(format!(".{DFM_FILE}.tmp"));
-    dfm.clone().save_file(&tmp).map_err(|e| TrainerError::checkpoint(&tmp, e.to_string()))?;
-    std::fs::rename(&tmp, &file).map_err(|e| TrainerError::io(&file, e))?;
-    Ok(dfm)
+    Ok(TrainingModel { net, loss: config.loss.clone() })
 }
 
 #[cfg(test)]
@@ -115,7 +80,7 @@ mod tests {
         let cc = full.cost_crafter.as_ref().unwrap();
         assert!(cc.mono_volume && cc.bin_attention);
         assert_eq!(full.mdr.as_ref().unwrap().iterations, c.model.mdr_iterations);
-        assert!(full.side_view_attention.is_some() && needs_dfm(&c));
+        assert!(full.side_view_attention.is_some() && full.dfm.is_some() && needs_dfm(&c));
         c.model.cost_crafter = CostCrafterMode::MonoVolume;
         let b = network_config(&c).unwrap();
         assert!(b.cost_crafter.as_ref().is_some_and(|cc| cc.mono_volume && !cc.bin_attention));
@@ -127,6 +92,23 @@ mod tests {
         c.model.side_view_attention = false;
         let a = network_config(&c).unwrap();
         assert!(a.cost_crafter.is_none() && a.mdr.is_none() && a.side_view_attention.is_none());
-        assert!(!needs_dfm(&c), "precomputed prior and no side-view attention: no DFM");
+        assert!(!needs_dfm(&c) && a.dfm.is_none(), "precomputed prior and no side-view attention: no DFM");
+    }
+
+    #[test]
+    fn unreadable_dfm_weights_name_the_field() {
+        let path = std::env::temp_dir().join(format!("m2depth-not-weights-{}.safetensors", std::process::id()));
+        std::fs::write(&path, b"not a weights file").unwrap();
+        let mut c = TrainConfig::quickstart();
+        c.model.dfm_weights = Some(path.clone());
+        let err = build_training_model(&c, &Device::flex()).err().expect("garbage weights are refused");
+        std::fs::remove_file(&path).unwrap();
+        match err {
+            TrainerError::InvalidField { field, message, .. } => {
+                assert_eq!(field, "model.dfm_weights");
+                assert!(message.contains("m2depth-not-weights"), "{message}");
+            }
+            other => panic!("{other}"),
+        }
     }
 }

@@ -68,7 +68,7 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         });
     }
     let total = total_steps(&config.optim, steps_per_epoch);
-    let mut model = build_training_model(&config, &devices[0], &run_dir, resuming)?;
+    let mut model = build_training_model(&config, &devices[0])?;
     if let Some(init) = &config.run.init_from
         && !resuming
     {

@@ -6,32 +6,21 @@ use burn::optim::GradientsParams;
 use burn::tensor::{ExecutionError, Tensor};
 use burn::train::{InferenceStep, ItemLazy, TrainOutput, TrainStep};
 use data::MvsBatch;
-use model::dfm::preprocess::resize_for_dfm;
-use model::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use model::{CascadeInput, CascadeOutput, M2Depth};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::losses::{LossConfig, LossValues, cascade_loss};
 
-/// The network, the frozen depth foundation model that feeds it, and the loss settings: what a training worker
-/// runs.
-///
-/// The DFM sits beside M2Depth (as in `eval`'s inference network): it gives the reference DINOv2 tokens of
-/// side-view attention and, without a precomputed prior, D_mono (spec §1–§2). It is frozen
-/// (`FrozenDepthAnything`: no gradient reaches it), so the optimizer keeps no state for it.
+/// The network with the loss settings: what a training worker runs. M2Depth holds its frozen DAv2-Small
+/// (`FrozenDepthAnything`: no gradient reaches it, so the optimizer keeps no state for it).
 #[derive(Module, Debug)]
 pub struct TrainingModel {
-    /// M2Depth.
+    /// M2Depth, its DFM included.
     pub net: M2Depth,
-    /// The frozen DAv2-Small, when side-view attention or the prior needs it.
-    pub dfm: Option<FrozenDepthAnything>,
     /// Loss weights and forms (not parameters).
     #[module(skip)]
     pub loss: LossConfig,
-    /// How the DFM output becomes D_mono (spec §2).
-    #[module(skip)]
-    pub prior: MonoPriorConfig,
 }
 
 /// One batch for one device, with what the step needs besides tensors.
@@ -77,34 +66,10 @@ pub fn cascade_input(batch: &MvsBatch) -> CascadeInput {
     }
 }
 
-/// The DFM's share of a forward pass: the reference tokens when side-view attention needs them, and D_mono
-/// from the DFM when the batch has no precomputed prior.
-fn run_dfm(model: &TrainingModel, input: &mut CascadeInput) -> Result<Option<DinoTokens>, String> {
-    let needs_prior = input.mono_prior.is_none();
-    let needs_tokens = model.net.side_view_attention.is_some();
-    if !needs_prior && !needs_tokens {
-        return Ok(None);
-    }
-    let dfm = model.dfm.as_ref().ok_or("the network needs the DFM (side-view attention or no precomputed prior) but none is loaded")?;
-    let [b, _, c, h, w] = input.images.dims();
-    let reference = resize_for_dfm(input.images.clone().narrow(1, 0, 1).reshape([b, c, h, w])).map_err(|e| e.to_string())?;
-    if needs_prior {
-        let (tokens, inverse_depth) = dfm.forward(reference);
-        let prior = model.prior.from_dfm(inverse_depth, (h, w), input.depth_min.clone(), input.depth_max.clone()).map_err(|e| e.to_string())?;
-        input.mono_prior = Some(prior);
-        return Ok(needs_tokens.then_some(tokens));
-    }
-    // Tokens only: skip the DPT head.
-    let tokens = dfm.model.forward_tokens(reference.detach());
-    Ok(Some(DinoTokens { layers: tokens.layers.into_iter().map(Tensor::detach).collect(), grid: tokens.grid }))
-}
-
-/// Runs the DFM (when needed) and the network; a batch that violates the network's input contract (shapes,
-/// depth range) gives the model's message.
+/// Runs the whole network (its DFM included); a batch that violates the network's input contract (shapes, depth
+/// range, prior) gives the model's message.
 pub fn forward(model: &TrainingModel, batch: &MvsBatch) -> Result<CascadeOutput, String> {
-    let mut input = cascade_input(batch);
-    let tokens = run_dfm(model, &mut input).map_err(|e| format!("batch {}: {e}", scans(batch)))?;
-    model.net.forward_with_tokens(input, tokens.as_ref()).map_err(|e| format!("the network refused batch {}: {e}", scans(batch)))
+    model.net.forward(cascade_input(batch)).map_err(|e| format!("the network refused batch {}: {e}", scans(batch)))
 }
 
 fn scans(batch: &MvsBatch) -> String {

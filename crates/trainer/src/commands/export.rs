@@ -21,8 +21,5 @@ pub fn run(args: ExportArgs) -> Result<()> {
     let e = trainer::export::export(&args.checkpoint, &args.out)?;
     println!("exported {} ({} parameters) from {}", e.weights.display(), e.parameters, e.checkpoint.display());
     println!("network configuration: {}", e.config.display());
-    if let Some(dfm) = &e.dfm {
-        println!("the run's random DFM (burn tensor names): {}", dfm.display());
-    }
     Ok(())
 }

@@ -84,13 +84,15 @@ fn missing_dataset_root_fails_fast() {
 }
 
 #[test]
-fn ddp_needs_cuda() {
+fn ddp_is_refused_with_its_reason() {
     let text = quickstart_with(|t| {
         let run = section(t, "run");
         run.insert("parallel".into(), toml::Value::String("ddp".into()));
         run.insert("devices".into(), toml::Value::Array(vec![toml::Value::Integer(0), toml::Value::Integer(1)]));
     });
-    assert_eq!(field_error(&text).0, "run.parallel");
+    let (field, message) = field_error(&text);
+    assert_eq!(field, "run.parallel");
+    assert!(message.contains("multi"), "{message}");
 }
 
 #[test]
