@@ -226,7 +226,7 @@ fn a_short_run_reduces_the_validation_error_and_writes_its_files() {
 }
 
 #[test]
-fn resume_after_an_interruption_matches_the_uninterrupted_run() {
+fn resume_and_fine_tuning_restore_the_exact_state() {
     let dir = scratch("resume");
     let whole = recipe(&dir, "whole", |t| set(t, "optim", "max_steps", toml::Value::Integer(6)));
     let parts = recipe(&dir, "parts", |t| set(t, "optim", "max_steps", toml::Value::Integer(6)));
@@ -247,6 +247,18 @@ fn resume_after_an_interruption_matches_the_uninterrupted_run() {
     assert!(diff <= 1e-6, "resumed parameters differ from the uninterrupted run's by {diff}");
     // The export holds the frozen DFM too (side-view attention's tokens come from it).
     assert!(tensors(&dir.join("parts.safetensors")).iter().any(|(name, _)| name.starts_with("dfm.")));
+    // Fine-tuning (`run.init_from`, as the BlendedMVS recipe starts from DTU): a new run from the finished run's
+    // weights validates, before its first step, exactly as that run did after its last.
+    let whole_dir = dir.join("whole");
+    let tuned = recipe(&dir, "tuned", |t| {
+        set(t, "run", "init_from", toml::Value::String(whole_dir.display().to_string()));
+        set(t, "run", "seed", toml::Value::Integer(11));
+        set(t, "optim", "max_steps", toml::Value::Integer(1));
+    });
+    assert!(trainer(&["--config", tuned.to_str().unwrap()]).status.success());
+    let (before, after) = (summary(&dir.join("tuned"))["initial_val"].clone(), summary(&whole_dir)["final_val"].clone());
+    assert_eq!(before["absrel"], after["absrel"]);
+    assert_eq!(before["stages"], after["stages"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
