@@ -1,11 +1,11 @@
 //! Cost-Crafter: prior depth-guided cost volume refinement at stage 1 (paper §III-A, Fig. 4; spec §5).
 //!
 //! CV_multi (the stage-1 trunk's CV_reg) and CV_mono (the prior as a soft one-hot over the hypotheses) are
-//! projected by separate 3D convolutions and fused; the fused volume attends to M depth-bin tokens and back;
-//! a 1×1×1 conv → 3D LayerNorm → 1×1×1 conv head gives the logits of the refined probability volume.
-//!
-//! The head is 1×1×1 conv → LayerNorm over channels → 1×1×1 conv to one channel (spec [choice]): the paper's
-//! literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single channel to zero.
+//! projected by separate 3D convolutions (each followed by a ReLU; the paper names only the convolutions) and
+//! fused by a third; the fused volume attends to M depth-bin tokens and back; the head gives the logits of the
+//! refined probability volume. The head is 1×1×1 conv → LayerNorm over channels → 1×1×1 conv to one channel
+//! (spec [choice]): the paper's literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single
+//! channel to zero.
 //!
 //! The ablation rows of the paper's Table V: `mono_volume` (MV) and `bin_attention` (BM) switch the two halves.
 //! Row A (neither) is the cascade without a Cost-Crafter at all; B = MV only, C = BM only, D = both.
