@@ -1,18 +1,22 @@
 //! Times one configuration of the cascade per process and reports its peak memory (VmHWM).
 //!
 //! ```text
-//! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> <forward|backward> [iters]
+//! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> <forward|backward> \
+//!     [full|baseline] [iters]
 //! ```
-//! `forward` runs on the plain device (inference, `valid()` module); `backward` runs forward + backward on the
-//! autodiff device with a cross-entropy-like loss on every stage. Prints one line of `key=value` pairs and the
-//! parameter count of each module. Run each configuration in its own process so VmHWM is its own peak.
+//! `full` is the default `M2DepthConfig` (DAv2-Small DFM for the tokens and D_mono, FPN + FPE + side-view
+//! attention, Cost-Crafter, MDR with the training K); `baseline` is ablation row A (the same without Cost-Crafter
+//! and MDR). Both run `M2Depth::forward` (the DFM included; random weights: timing does not depend on them).
+//! `forward` runs on the plain device (inference, `valid()` module, MDR at its test K); `backward` runs forward +
+//! backward on the autodiff device with a cross-entropy-like loss on every stage. Prints one line of
+//! `key=value` pairs and the trainable parameter count of each module. Run each configuration in its own process
+//! so VmHWM is its own peak.
 
 use std::time::Instant;
 
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use model::dfm::DinoTokens;
 use model::{CascadeInput, M2DepthConfig};
 
 fn peak_rss_mib() -> f64 {
@@ -46,21 +50,14 @@ fn input(b: usize, v: usize, h: usize, w: usize, device: &Device) -> CascadeInpu
         extrinsics: Tensor::from_data(TensorData::new(es, [b, v, 4, 4]), device),
         depth_min: Tensor::full([b], 2.0, device),
         depth_max: Tensor::full([b], 8.0, device),
-        mono_prior: Some(Tensor::full([b, 1, h / 8, w / 8], 4.0, device)),
+        mono_prior: None,
     }
-}
-
-fn tokens(b: usize, h: usize, w: usize, device: &Device) -> DinoTokens {
-    let grid = (h / 14, w / 14);
-    let layers =
-        (0..4).map(|_| Tensor::random([b, grid.0 * grid.1, 384], Distribution::Normal(0.0, 1.0), device)).collect();
-    DinoTokens { layers, grid }
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 6 {
-        eprintln!("usage: bench_cascade <flex|ndarray> <H> <W> <V> <forward|backward> [iters]");
+        eprintln!("usage: bench_cascade <flex|ndarray> <H> <W> <V> <forward|backward> [full|baseline] [iters]");
         std::process::exit(2);
     }
     let plain = match args[1].as_str() {
@@ -75,16 +72,24 @@ fn main() {
     let parse = |i: usize| args[i].parse::<usize>().expect("a number");
     let (h, w, v) = (parse(2), parse(3), parse(4));
     let backward = args[5] == "backward";
-    let iters = args.get(6).map(|s| s.parse::<usize>().expect("a number")).unwrap_or(3);
+    let variant = args.get(6).map(String::as_str).unwrap_or("full");
+    let iters = args.get(7).map(|s| s.parse::<usize>().expect("a number")).unwrap_or(3);
     let device = if backward { plain.autodiff() } else { plain.clone() };
 
-    let model = M2DepthConfig::new().init(&device).expect("default config");
+    let config = match variant {
+        "full" => M2DepthConfig::new(),
+        "baseline" => M2DepthConfig::new().with_cost_crafter(None).with_mdr(None),
+        other => {
+            eprintln!("unknown variant {other}");
+            std::process::exit(2);
+        }
+    };
+    let model = config.init(&device).expect("default config");
     let model = if backward { model } else { model.valid() };
     let batch = input(1, v, h, w, &device);
-    let tok = tokens(1, h, w, &device);
 
     let run = || {
-        let out = model.forward_with_tokens(batch.clone(), Some(&tok)).expect("valid input");
+        let out = model.forward(batch.clone()).expect("valid input");
         if backward {
             let loss = out
                 .stages
@@ -108,14 +113,16 @@ fn main() {
     }
     let mean = t1.elapsed().as_secs_f64() / iters as f64;
     println!(
-        "backend={} size={h}x{w} views={v} mode={} first_s={warm:.3} mean_s={mean:.3} iters={iters} peak_rss_mib={:.0}",
+        "backend={} size={h}x{w} views={v} mode={} variant={variant} first_s={warm:.3} mean_s={mean:.3} iters={iters} \
+         peak_rss_mib={:.0}",
         args[1],
         args[5],
         peak_rss_mib()
     );
-    let total: usize = model.parameter_counts().iter().map(|(_, n)| n).sum();
-    for (name, n) in model.parameter_counts() {
+    let counts = model.parameter_counts();
+    let trainable: usize = counts.iter().filter(|(name, _)| !name.contains("frozen")).map(|(_, n)| n).sum();
+    for (name, n) in &counts {
         println!("params {name}={n}");
     }
-    println!("params total={total}");
+    println!("params trainable_total={trainable}");
 }
