@@ -14,6 +14,7 @@ use crate::losses::LossConfig;
 
 pub use crate::data_config::{DataConfig, DatasetKind};
 pub use crate::model_config::ModelConfig;
+pub use crate::optim_config::{OptimConfig, OptimizerKind, ScheduleConfig, ScheduleKind};
 
 /// The embedded default recipe (`configs/quickstart.toml`).
 pub const QUICKSTART_TOML: &str = include_str!("../../../configs/quickstart.toml");
@@ -115,126 +116,6 @@ pub enum ParallelMode {
     /// checkpoints are per epoch; no multi-GPU machine was at hand to build and verify a step-level DDP loop, so
     /// the recipe is refused with that reason rather than run untested.
     Ddp,
-}
-
-/// `[optim]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct OptimConfig {
-    /// `adam` or `adamw`.
-    #[serde(default)]
-    pub optimizer: OptimizerKind,
-    /// Peak learning rate.
-    pub lr: f64,
-    /// Adam β₁.
-    #[serde(default = "default_beta1")]
-    pub beta1: f32,
-    /// Adam β₂.
-    #[serde(default = "default_beta2")]
-    pub beta2: f32,
-    /// Adam ε.
-    #[serde(default = "default_epsilon")]
-    pub epsilon: f32,
-    /// Weight decay (L2 for Adam, decoupled for AdamW).
-    #[serde(default)]
-    pub weight_decay: f32,
-    /// Epochs over the training set.
-    pub epochs: usize,
-    /// Samples per optimizer step on each device, before accumulation.
-    pub batch_size: usize,
-    /// Batches whose gradients are summed (and averaged) into one optimizer step.
-    #[serde(default = "one")]
-    pub grad_accumulation: usize,
-    /// Clip the global L2 norm of all gradients to this value (PyTorch's `clip_grad_norm_`); absent = off.
-    #[serde(default)]
-    pub grad_clip_norm: Option<f64>,
-    /// Stop after this many optimizer steps even if epochs remain (short runs and tests); absent = no limit.
-    #[serde(default)]
-    pub max_steps: Option<u64>,
-    /// Learning-rate schedule.
-    #[serde(default)]
-    pub schedule: ScheduleConfig,
-}
-
-fn default_beta1() -> f32 {
-    0.9
-}
-fn default_beta2() -> f32 {
-    0.999
-}
-fn default_epsilon() -> f32 {
-    1e-8
-}
-fn one() -> usize {
-    1
-}
-
-/// Which optimizer.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum OptimizerKind {
-    /// Adam (the paper's recipe, spec §8).
-    #[default]
-    Adam,
-    /// AdamW (decoupled weight decay).
-    Adamw,
-}
-
-/// `[optim.schedule]`: warm-up, then constant, multi-step decay at epoch milestones, or cosine.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ScheduleConfig {
-    /// `constant`, `multistep` or `cosine`.
-    #[serde(default)]
-    pub kind: ScheduleKind,
-    /// Linear warm-up steps from `warmup_start_factor·lr` to `lr` (MonoMVSNet: 500); 0 = none.
-    #[serde(default)]
-    pub warmup_steps: u64,
-    /// The warm-up's starting fraction of `lr`.
-    #[serde(default = "default_warmup_start")]
-    pub warmup_start_factor: f64,
-    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (spec §8 DTU: 4, 6, 8).
-    #[serde(default)]
-    pub milestones: Vec<usize>,
-    /// `multistep`: the decay factor (spec §8: 0.5).
-    #[serde(default = "default_gamma")]
-    pub gamma: f64,
-    /// `cosine`: the final learning rate.
-    #[serde(default)]
-    pub min_lr: f64,
-}
-
-fn default_warmup_start() -> f64 {
-    0.001
-}
-fn default_gamma() -> f64 {
-    0.5
-}
-
-impl Default for ScheduleConfig {
-    fn default() -> Self {
-        Self {
-            kind: ScheduleKind::Constant,
-            warmup_steps: 0,
-            warmup_start_factor: default_warmup_start(),
-            milestones: Vec::new(),
-            gamma: default_gamma(),
-            min_lr: 0.0,
-        }
-    }
-}
-
-/// The schedule after warm-up.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ScheduleKind {
-    /// Constant `lr`.
-    #[default]
-    Constant,
-    /// `lr·gamma^(milestones passed)`.
-    Multistep,
-    /// Cosine annealing from `lr` to `min_lr` over the remaining steps.
-    Cosine,
 }
 
 /// `[checkpoint]`.
@@ -400,66 +281,6 @@ impl TrainConfig {
         }
         if self.logging.scalar_every == 0 {
             return Err(FieldError::new("logging.scalar_every", "must be ≥ 1"));
-        }
-        Ok(())
-    }
-}
-
-impl OptimConfig {
-    fn validate(&self) -> Result<(), FieldError> {
-        if !(self.lr.is_finite() && self.lr > 0.0) {
-            return Err(FieldError::new("optim.lr", format!("must be a finite number > 0, got {}", self.lr)));
-        }
-        for (name, b) in [("beta1", self.beta1), ("beta2", self.beta2)] {
-            if !(0.0..1.0).contains(&b) {
-                return Err(FieldError::new(format!("optim.{name}"), format!("must lie in [0, 1), got {b}")));
-            }
-        }
-        if !(self.epsilon.is_finite() && self.epsilon > 0.0) {
-            return Err(FieldError::new("optim.epsilon", format!("must be > 0, got {}", self.epsilon)));
-        }
-        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return Err(FieldError::new("optim.weight_decay", format!("must be ≥ 0, got {}", self.weight_decay)));
-        }
-        if self.epochs == 0 {
-            return Err(FieldError::new("optim.epochs", "must be ≥ 1"));
-        }
-        if self.batch_size == 0 {
-            return Err(FieldError::new("optim.batch_size", "must be ≥ 1"));
-        }
-        if self.grad_accumulation == 0 {
-            return Err(FieldError::new("optim.grad_accumulation", "must be ≥ 1"));
-        }
-        if let Some(c) = self.grad_clip_norm
-            && !(c.is_finite() && c > 0.0)
-        {
-            return Err(FieldError::new("optim.grad_clip_norm", format!("must be > 0 (remove the key to switch clipping off), got {c}")));
-        }
-        if self.max_steps == Some(0) {
-            return Err(FieldError::new("optim.max_steps", "must be ≥ 1 (remove the key for no limit)"));
-        }
-        let s = &self.schedule;
-        if !(s.warmup_start_factor > 0.0 && s.warmup_start_factor <= 1.0) {
-            return Err(FieldError::new("optim.schedule.warmup_start_factor", format!("must lie in (0, 1], got {}", s.warmup_start_factor)));
-        }
-        match s.kind {
-            ScheduleKind::Multistep => {
-                if s.milestones.is_empty() {
-                    return Err(FieldError::new("optim.schedule.milestones", "must list at least one epoch for `multistep`"));
-                }
-                if s.milestones.windows(2).any(|w| w[0] >= w[1]) || s.milestones[0] == 0 {
-                    return Err(FieldError::new("optim.schedule.milestones", format!("must be increasing epochs ≥ 1, got {:?}", s.milestones)));
-                }
-                if !(s.gamma > 0.0 && s.gamma <= 1.0) {
-                    return Err(FieldError::new("optim.schedule.gamma", format!("must lie in (0, 1], got {}", s.gamma)));
-                }
-            }
-            ScheduleKind::Cosine => {
-                if !(s.min_lr >= 0.0 && s.min_lr < self.lr) {
-                    return Err(FieldError::new("optim.schedule.min_lr", format!("must lie in [0, optim.lr), got {}", s.min_lr)));
-                }
-            }
-            ScheduleKind::Constant => {}
         }
         Ok(())
     }

@@ -11,6 +11,8 @@ pub mod export;
 pub mod losses;
 pub mod model_build;
 pub mod model_config;
+pub mod nonfinite;
+pub mod optim_config;
 pub mod optimizer;
 pub mod progress;
 pub mod run;

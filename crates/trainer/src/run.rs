@@ -19,6 +19,7 @@ use crate::config::{BestMetric, TrainConfig};
 use crate::data_pipeline::Splits;
 use crate::error::TrainerError;
 use crate::executor::Executor;
+use crate::nonfinite::{NonFiniteGuard, Snapshot};
 use crate::optimizer::{clip_global_norm, global_grad_norm};
 use crate::progress::Progress;
 use crate::tensorboard::EventWriter;
@@ -228,17 +229,18 @@ impl Run {
     /// One optimizer step from `batches`; returns whether the parameters changed.
     pub(crate) fn step(&mut self, batches: Vec<Vec<data::MvsSample>>) -> Result<bool, TrainerError> {
         let seeds: Vec<u64> = batches.iter().map(|_| self.rng.random::<u64>()).collect();
+        let before = Snapshot::take(&self.model);
         let out = self.executor.run(&self.model, batches, &seeds)?;
         let samples = out.samples() as u64;
         self.state.samples_seen += samples;
         let losses = out.mean_losses();
         let mut grads = match out.grads {
             Some(g) => g,
-            None => return self.skip("loss", losses.total as f64),
+            None => return self.skip("loss", losses.total as f64, before),
         };
         let norm = global_grad_norm(&self.model, &grads);
         if !norm.is_finite() {
-            return self.skip("gradient norm", norm);
+            return self.skip("gradient norm", norm, before);
         }
         if let Some(max) = self.config.optim.grad_clip_norm {
             clip_global_norm(&self.model, &mut grads, max, norm);
@@ -249,6 +251,7 @@ impl Run {
         self.model = self.optimizer.step(lr, model, grads);
         self.state.step += 1;
         self.state.consecutive_nonfinite = 0;
+        drop(before);
         if self.state.step % self.config.logging.scalar_every == 0 || self.state.step == 1 {
             self.scalar("train/loss", losses.total as f64)?;
             for (l, s) in losses.stages.iter().enumerate() {
@@ -263,19 +266,18 @@ impl Run {
         Ok(true)
     }
 
-    fn skip(&mut self, what: &str, value: f64) -> Result<bool, TrainerError> {
-        self.state.consecutive_nonfinite += 1;
-        self.state.skipped_total += 1;
-        let limit = self.config.checkpoint.max_nonfinite;
+    /// Drops the batch: the module goes back to its state before it (BatchNorm statistics included).
+    fn skip(&mut self, what: &str, value: f64, before: Snapshot<TrainingModel>) -> Result<bool, TrainerError> {
+        self.model = before.restore();
+        let mut guard = NonFiniteGuard::new(self.config.checkpoint.max_nonfinite, self.state.consecutive_nonfinite, self.state.skipped_total);
+        let verdict = guard.skipped(self.state.step);
+        (self.state.consecutive_nonfinite, self.state.skipped_total) = (guard.consecutive, guard.total);
         self.log(&format!(
-            "warning: step {}: non-finite {what} ({value}); batch skipped ({} in a row, limit {limit})",
+            "warning: step {}: non-finite {what} ({value}); batch skipped ({} in a row, limit {})",
             self.state.step + 1,
-            self.state.consecutive_nonfinite
+            guard.consecutive,
+            guard.limit
         ));
-        if self.state.consecutive_nonfinite >= limit {
-            return Err(TrainerError::NonFinite { step: self.state.step, count: self.state.consecutive_nonfinite, limit });
-        }
-        Ok(false)
+        verdict.map(|_| false)
     }
 }
-
