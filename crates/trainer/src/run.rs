@@ -261,6 +261,9 @@ impl Run {
             }
             self.scalar("train/lr", self.last_lr)?;
             self.scalar("train/grad_norm", norm)?;
+            if let Some(tb) = &mut self.tb {
+                tb.flush()?;
+            }
         }
         self.last_loss = losses.total;
         Ok(true)
