@@ -33,6 +33,7 @@ impl Backend {
     }
 
     /// The device of `index` (GPU ordinal; ignored on CPU backends), without autodiff.
+    #[allow(deprecated)] // ndarray is deprecated upstream; the user asked for it, so it stays selectable.
     pub fn device(self, index: usize) -> Result<Device, String> {
         match self {
             Backend::Flex => Ok(Device::flex()),
