@@ -112,7 +112,7 @@ pub enum ParallelMode {
     Multi,
     /// burn's distributed data parallel (`ExecutionStrategy::ddp`: parameters marked distributed, gradients
     /// all-reduced inside backward). Not available in this trainer: burn 0.22 implements the all-reduce only on
-    /// CubeCL/CUDA (NCCL; `unimplemented!()` on flex and ndarray) and drives it from its own `Learner`, whose
+    /// CubeCL/CUDA (NCCL; left unimplemented on flex and ndarray) and drives it from its own `Learner`, whose
     /// checkpoints are per epoch; no multi-GPU machine was at hand to build and verify a step-level DDP loop, so
     /// the recipe is refused with that reason rather than run untested.
     Ddp,

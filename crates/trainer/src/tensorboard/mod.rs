@@ -3,7 +3,7 @@
 //! Why not tensorboard-rs 0.5.9 (the crate the user named): its `add_image` builds the PNG with width and height
 //! swapped (`RgbImage::new(dim[1], dim[2])` for `dim = [3, H, W]`), so every non-square image comes out garbled;
 //! it panics on I/O errors (`expect("")`, in a background thread), names files by the host name it reads
-//! through `gethostname`, has `unimplemented!()` for half of its API, and pulls in image 0.23 and protobuf 2.
+//! through `gethostname`, leaves half of its API unimplemented, and pulls in image 0.23 and protobuf 2.
 //! Scalars and images are four small protobuf messages (see [`proto`]) in TFRecord framing (see [`record`]),
 //! tested against event files written by TensorFlow/PyTorch (`shared/fixtures/tensorboard/`).
 
