@@ -129,12 +129,14 @@ impl MvsBatcher {
 }
 
 impl Batcher<MvsSample, MvsBatch> for MvsBatcher {
-    /// burn's `Batcher` cannot fail: a batch of mismatched samples (a configuration error: the dataset's `size`
-    /// is unset while scans differ in size) stops with [`MvsBatcher::try_batch`]'s message.
+    /// burn's `Batcher` cannot fail, so the shapes are guaranteed upstream: an [`MvsDataset`](crate::MvsDataset)
+    /// hands burn's data loaders only samples of one V, H × W and prior setting, and reports any other as a
+    /// `DatasetError` naming the file (the loader's iterator yields it). Code that mixes samples of several
+    /// datasets calls [`MvsBatcher::try_batch`], which reports a mismatch; here it would be a programming error.
     fn batch(&self, items: Vec<MvsSample>, device: &Device) -> MvsBatch {
         match self.try_batch(items, device) {
             Ok(b) => b,
-            Err(e) => panic!("{e}"),
+            Err(e) => panic!("MvsBatcher::batch on samples of different shapes (use try_batch to mix datasets): {e}"),
         }
     }
 }

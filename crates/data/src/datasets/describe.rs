@@ -1,13 +1,16 @@
 //! A sample described from its files, without loading pixels: what `trainer inspect --json` prints. Every file
 //! the sample names is checked (cams parsed, image and PFM headers read, sizes compared), so a bad file fails here
-//! with its name rather than later in training.
+//! with its name rather than later in training. [`MvsDataset::verify`] also decodes every file in full (what
+//! `trainer inspect` runs: a truncated image or depth map passes a header check).
 
+use std::collections::HashSet;
 use std::path::PathBuf;
 
 use serde::Serialize;
 
 use super::{Entry, MvsDataset, mono_prior_path};
 use crate::error::{DataError, Result};
+use crate::formats::cam::DepthRange;
 use crate::formats::{cam, image, pfm};
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -106,4 +109,40 @@ pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescripti
         depth_path,
         mono_prior_path,
     })
+}
+
+impl MvsDataset {
+    /// [`MvsDataset::describe`], then every file the sample reads decoded in full: each image, the reference's
+    /// ground truth as the loader reads it (with DTU's `depth_visual` mask, sizes compared) and its precomputed
+    /// prior. Files already in `checked` are skipped and the ones checked here are added, so a listing decodes
+    /// each file once.
+    pub fn verify(&self, index: usize, checked: &mut HashSet<PathBuf>) -> Result<SampleDescription> {
+        let d = self.describe(index)?;
+        for (i, path) in d.image_paths.iter().enumerate() {
+            if checked.contains(path) {
+                continue;
+            }
+            let (w, h) = image::decode_check(path)?;
+            if i == 0 && [w, h] != d.image_size {
+                return Err(DataError::WrongSize {
+                    path: path.clone(),
+                    found_w: w,
+                    found_h: h,
+                    expected: format!("the {}×{} its header states", d.image_size[0], d.image_size[1]),
+                });
+            }
+            checked.insert(path.clone());
+        }
+        if let Some(depth) = d.depth_path.as_ref().filter(|p| !checked.contains(*p)) {
+            let range = DepthRange { min: d.depth_min, max: d.depth_max, num: d.num_hypotheses };
+            let [w, h] = d.image_size;
+            self.layout.load_depth(&d.scan, d.ref_view, w, h, &range)?;
+            checked.insert(depth.clone());
+        }
+        if let Some(prior) = d.mono_prior_path.as_ref().filter(|p| !checked.contains(*p)) {
+            pfm::read_depth(prior)?;
+            checked.insert(prior.clone());
+        }
+        Ok(d)
+    }
 }

@@ -6,8 +6,11 @@
 //! also: the depth range from its cam, the ground truth warped by nearest neighbour with the reference's map (a
 //! random crop is redrawn up to 10 times until stage 1 holds a valid pixel, as MVSFormer++ does), the per-stage
 //! pyramid, and the precomputed prior sampled at H/8 × W/8.
+//!
+//! burn's `Dataset::get` is [`MvsDataset::load`] with the shape check that makes burn's batching infallible.
 
 use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
 
 use super::{Entry, MonoPriorSource, MvsDataset, SourceChoice, mono_prior_path};
 use crate::augment::{ColourJitter, Crop, draw_scene_scale, draw_zoom, sample_rng, view_map, warp_view};
@@ -20,15 +23,22 @@ use crate::sample::{MvsSample, stage_pyramid};
 const CROP_ATTEMPTS: usize = 10;
 
 pub(super) fn load(ds: &MvsDataset, entry: &Entry, index: usize) -> Result<MvsSample> {
+    let mut rng = sample_rng(ds.config.seed, ds.epoch(), index);
+    let mut sources = entry.sources.clone();
+    if ds.config.sources == SourceChoice::Random {
+        sources.shuffle(&mut rng);
+    }
+    sources.truncate(ds.config.views - 1);
+    load_sources(ds, entry, sources, rng)
+}
+
+/// The sample of `entry`'s reference with exactly `sources` (V = 1 + their number), the remaining draws from
+/// `rng`.
+pub(super) fn load_sources(ds: &MvsDataset, entry: &Entry, sources: Vec<usize>, mut rng: ChaCha8Rng) -> Result<MvsSample> {
     let cfg = &ds.config;
     let layout = ds.layout.as_ref();
     let scan = &ds.scans[entry.scan];
-    let mut rng = sample_rng(cfg.seed, ds.epoch(), index);
-    let mut sources = entry.sources.clone();
-    if cfg.sources == SourceChoice::Random {
-        sources.shuffle(&mut rng);
-    }
-    sources.truncate(cfg.views - 1);
+    let views = sources.len() + 1;
 
     let aug = cfg.augment.as_ref();
     let jitter = aug.map(|a| ColourJitter::sample(a, &mut rng));
@@ -36,8 +46,8 @@ pub(super) fn load(ds: &MvsDataset, entry: &Entry, index: usize) -> Result<MvsSa
     let random_crop = aug.is_some_and(|a| a.resize.is_some());
 
     let mut out_size = cfg.size.map(|[h, w]| (w, h));
-    let mut images = Vec::with_capacity(cfg.views);
-    let mut cameras = Vec::with_capacity(cfg.views);
+    let mut images = Vec::with_capacity(views);
+    let mut cameras = Vec::with_capacity(views);
     let mut ref_rgb = None;
     let mut range = None;
     let mut ground_truth = None;
@@ -154,4 +164,32 @@ fn load_prior(path: &std::path::Path, w: usize, h: usize, map: &PixelMap, ow: us
         }
     }
     Ok(out)
+}
+
+/// burn's data loaders batch what `get` returns, and a burn `Batcher` cannot fail: `get` therefore hands out
+/// only samples of one shape — V = `views` (the index holds no reference with fewer sources), H × W =
+/// [`MvsDataset::sample_size`], a prior on every sample or on none (one `mono_prior` setting) — and reports a
+/// scan whose stored size differs (with `size` unset) as an error naming its image, so that
+/// [`MvsBatcher`](crate::MvsBatcher) never receives a mismatched batch. [`MvsDataset::load`] serves any size.
+impl burn::data::dataset::Dataset<MvsSample> for MvsDataset {
+    fn get(&self, index: usize) -> std::result::Result<MvsSample, burn::data::dataset::DatasetError> {
+        let sample = self.load(index).map_err(burn::data::dataset::DatasetError::new)?;
+        let (h, w) = self.sample_size;
+        if sample.size() != (h, w) {
+            let entry = &self.entries[index];
+            let scan = &self.scans[entry.scan].name;
+            let path = self.layout.image_path(scan, entry.ref_view, entry.light).map_err(burn::data::dataset::DatasetError::new)?;
+            return Err(burn::data::dataset::DatasetError::new(DataError::WrongSize {
+                path,
+                found_w: sample.size().1,
+                found_h: sample.size().0,
+                expected: format!("{w}×{h} as the dataset's other samples to batch them: set the dataset's size"),
+            }));
+        }
+        Ok(sample)
+    }
+
+    fn len(&self) -> usize {
+        self.entries.len()
+    }
 }

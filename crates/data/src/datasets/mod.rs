@@ -4,9 +4,11 @@
 
 mod blendedmvs;
 mod describe;
+mod discover;
 mod dtu_train;
 mod load;
 mod scene;
+mod views;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -15,11 +17,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use serde::{Deserialize, Serialize};
 
 pub use describe::SampleDescription;
+pub(crate) use discover::subfolders;
 
 use crate::augment::AugmentConfig;
 use crate::error::{DataError, Result};
 use crate::formats::cam::{DepthRange, DepthRangeRule};
-use crate::formats::{lists, pair};
+use crate::formats::{image, lists, pair};
 use crate::raster::{DepthMap, MaskMap};
 use crate::sample::MvsSample;
 
@@ -212,6 +215,9 @@ pub struct MvsDataset {
     entries: Vec<Entry>,
     /// References skipped for having fewer than V − 1 sources.
     skipped: usize,
+    /// (H, W) of every sample burn's [`Dataset::get`](burn::data::dataset::Dataset::get) hands out: the
+    /// configured size, else the first reference's stored size.
+    sample_size: (usize, usize),
     epoch: Arc<AtomicU64>,
 }
 
@@ -302,7 +308,15 @@ impl MvsDataset {
                 config.views
             )));
         }
-        Ok(Self { config, layout, scans, entries, skipped, epoch: Arc::new(AtomicU64::new(0)) })
+        let sample_size = match config.size {
+            Some([h, w]) => (h, w),
+            None => {
+                let first = &entries[0];
+                let (w, h) = image::dimensions(&layout.image_path(&scans[first.scan].name, first.ref_view, first.light)?)?;
+                (h, w)
+            }
+        };
+        Ok(Self { config, layout, scans, entries, skipped, sample_size, epoch: Arc::new(AtomicU64::new(0)) })
     }
 
     pub fn config(&self) -> &DatasetConfig {
@@ -315,6 +329,12 @@ impl MvsDataset {
 
     pub fn entries(&self) -> &[Entry] {
         &self.entries
+    }
+
+    /// (H, W) of the samples burn's `Dataset::get` returns: the configured `size`, else the stored size of
+    /// the first reference.
+    pub fn sample_size(&self) -> (usize, usize) {
+        self.sample_size
     }
 
     /// References left out for having fewer than V − 1 sources.
@@ -357,44 +377,6 @@ impl MvsDataset {
             .ok_or_else(|| DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len())))?;
         describe::describe(self, entry)
     }
-}
-
-impl burn::data::dataset::Dataset<MvsSample> for MvsDataset {
-    fn get(&self, index: usize) -> std::result::Result<MvsSample, burn::data::dataset::DatasetError> {
-        self.load(index).map_err(burn::data::dataset::DatasetError::new)
-    }
-
-    fn len(&self) -> usize {
-        self.entries.len()
-    }
-}
-
-/// Sorts names like `scan2 < scan10` (by the trailing number when the prefixes agree).
-pub(crate) fn natural_sort(names: &mut [String]) {
-    fn key(s: &str) -> (String, u64, String) {
-        let digits = s.trim_start_matches(|c: char| !c.is_ascii_digit());
-        let prefix = &s[..s.len() - digits.len()];
-        let n: String = digits.chars().take_while(|c| c.is_ascii_digit()).collect();
-        (prefix.to_string(), n.parse().unwrap_or(0), s.to_string())
-    }
-    names.sort_by_cached_key(|s| key(s));
-}
-
-/// Sub-folders of `dir` for which `keep` holds, by natural order.
-pub(crate) fn subfolders(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec<String>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
-    let mut out = Vec::new();
-    for entry in rd {
-        let entry = entry.map_err(|e| DataError::io(dir, e))?;
-        let path = entry.path();
-        if path.is_dir() && keep(&path)
-            && let Some(name) = path.file_name().and_then(|n| n.to_str())
-        {
-            out.push(name.to_string());
-        }
-    }
-    natural_sort(&mut out);
-    Ok(out)
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use geometry::{Camera, reproject};
 
 use super::*;
+use super::discover::natural_sort;
 use crate::formats::{cam, pfm};
 use crate::formats::pair;
 use crate::raster::{IMAGENET_MEAN, IMAGENET_STD, ImageF32};
@@ -373,4 +374,43 @@ fn names_sort_naturally() {
     assert_eq!(v, ["Family", "scan1", "scan2", "scan10"]);
     assert_eq!(DatasetKind::from_name("tnt"), Some(DatasetKind::Tnt));
     assert_eq!(DatasetKind::NAMES.iter().filter_map(|n| DatasetKind::from_name(n)).count(), 5);
+}
+
+#[test]
+fn burn_get_reports_a_sample_of_another_size_instead_of_a_batcher_panic() {
+    use burn::data::dataloader::DataLoaderBuilder;
+    use burn::data::dataset::Dataset;
+    let dir = TempDir::new("ds-sizes");
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [48, 64], 1), &a).unwrap();
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [32, 64], 2), &b).unwrap();
+    std::fs::rename(b.join("scan1"), a.join("scan2")).unwrap();
+    let mut cfg = DatasetConfig::new(DatasetKind::DtuTest, &a);
+    cfg.views = 2;
+    let ds = std::sync::Arc::new(MvsDataset::open(cfg.clone()).unwrap());
+    assert_eq!(ds.sample_size(), (48, 64));
+    let second = ds.entries().iter().position(|e| ds.scans()[e.scan].name == "scan2").unwrap();
+    assert_eq!(ds.load(second).unwrap().size(), (32, 64), "load serves any stored size");
+    let msg = ds.get(second).unwrap_err().to_string();
+    let image = format!("scan2/images/{:08}", ds.entries()[second].ref_view);
+    assert!(msg.contains(&image) && msg.contains("size 64×32") && msg.contains("set the dataset's size"), "{msg}");
+    // burn's loader yields the error through its iterator (and repeats it: a consumer stops at the first
+    // error); the batcher never sees mixed shapes.
+    let loader = DataLoaderBuilder::new(crate::MvsBatcher).batch_size(2).build(ds.clone());
+    let mut iter = loader.iter();
+    let mut ok = 0;
+    let err = loop {
+        match iter.next().expect("the loader reaches scan2") {
+            Ok(_) => ok += 1,
+            Err(e) => break e.to_string(),
+        }
+    };
+    assert_eq!(ok, 1, "scan1's first two samples batch");
+    assert!(err.contains("size 64×32"), "{err}");
+    // With a size, every sample has it and every batch loads.
+    cfg.size = Some([32, 64]);
+    let ds = std::sync::Arc::new(MvsDataset::open(cfg).unwrap());
+    let loader = DataLoaderBuilder::new(crate::MvsBatcher).batch_size(2).build(ds);
+    let shapes: Vec<[usize; 5]> = loader.iter().map(|r| r.unwrap().images.dims()).collect();
+    assert_eq!(shapes, vec![[2, 2, 3, 32, 64]; 3]);
 }

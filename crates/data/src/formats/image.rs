@@ -54,6 +54,18 @@ pub fn dimensions(path: &Path) -> Result<(usize, usize)> {
     Ok((w as usize, h as usize))
 }
 
+/// Decodes the whole image (a truncated or corrupt pixel stream fails here, not only a bad header) and returns
+/// its width and height; the pixels are dropped.
+pub fn decode_check(path: &Path) -> Result<(usize, usize)> {
+    let img = image::ImageReader::open(path)
+        .map_err(|e| DataError::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| DataError::io(path, e))?
+        .decode()
+        .map_err(|e| image_error(path, e))?;
+    Ok((img.width() as usize, img.height() as usize))
+}
+
 fn format_of(path: &Path) -> Result<ImageFormat> {
     match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
         Some("png") => Ok(ImageFormat::Png),
@@ -153,5 +165,22 @@ mod tests {
         let missing = read_rgb(&dir.path().join("none.jpg")).unwrap_err().to_string();
         assert!(missing.contains("none.jpg"), "{missing}");
         assert!(write_rgb(&dir.path().join("x.bmp"), &pattern()).is_err());
+    }
+
+    #[test]
+    fn a_truncated_png_passes_the_header_but_not_the_decode() {
+        let dir = TempDir::new("img");
+        let path = dir.path().join("t.png");
+        let mut noisy = ImageF32::new(3, 48, 64, 0.0);
+        for (i, v) in noisy.data.iter_mut().enumerate() {
+            *v = ((i * 7919) % 251) as f32 / 250.0;
+        }
+        write_rgb(&path, &noisy).unwrap();
+        assert_eq!(decode_check(&path).unwrap(), (64, 48));
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        assert_eq!(dimensions(&path).unwrap(), (64, 48), "the header is intact");
+        let msg = decode_check(&path).unwrap_err().to_string();
+        assert!(msg.contains("t.png"), "{msg}");
     }
 }
