@@ -111,3 +111,84 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
         assert!(m["metrics"][row]["absrel"].as_f64().unwrap().is_finite());
     }
 }
+
+/// The depth `infer` wrote for `view` next to what the library computes with `network` on the same sample.
+fn cli_and_library_depth(out: &Path, root: &Path, network: &Network, view: usize) -> (Vec<f32>, Vec<f32>) {
+    let device = Device::flex();
+    let mut cfg = DatasetConfig::new(DatasetKind::DtuTest, root);
+    cfg.views = 3;
+    cfg.size = Some([64, 128]);
+    let ds = MvsDataset::open(cfg).unwrap();
+    let index = ds.entries().iter().position(|e| e.ref_view == view).unwrap();
+    let expected = network.forward(cascade_input(ds.load(index).unwrap(), &device).unwrap()).unwrap();
+    let written = pfm::read_depth(&PredictionDir::new(out.join("scan1")).map(MapKind::Depth, None, view)).unwrap();
+    (written.data, expected.depth.into_data().try_into_vec_as::<f32>().unwrap())
+}
+
+fn assert_close(a: &[f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len());
+    for (a, b) in a.iter().zip(b) {
+        assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "CLI {a} vs library {b}");
+    }
+}
+
+#[test]
+fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
+    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-dfm-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let root = tmp.0.join("synth");
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 128], 5), &root).unwrap();
+    // D_mono from the network's own DFM (no precomputed prior), a small DAv2 so that the test stays fast; the
+    // export holds its (random) weights.
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/tests/fixtures/dav2");
+    let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
+    let config = M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small));
+    let checkpoint = tmp.0.join("model.safetensors");
+    let mut store = SafetensorsStore::from_file(&checkpoint).overwrite(true);
+    config.init(&Device::flex()).unwrap().save_into(&mut store).unwrap();
+    config.save(checkpoint.with_extension("json")).unwrap();
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
+            "--out", out.to_str().unwrap(), "--views", "3", "--size", "64x128", "--iters", "1,1,1,1", "--max-views", "1",
+            "--no-png",
+        ];
+        args.extend_from_slice(extra);
+        m2depth(&args);
+    };
+    let device = Device::flex();
+    let (exported, replaced) = (tmp.0.join("exported"), tmp.0.join("replaced"));
+    run(&exported, &[]);
+    let view = PredictionDir::new(exported.join("scan1")).views().unwrap()[0];
+    let network = Network::load(&checkpoint, Some([1, 1, 1, 1]), None, &device).unwrap();
+    let (cli, lib) = cli_and_library_depth(&exported, &root, &network, view);
+    assert_close(&cli, &lib);
+    // --dfm-weights: the fixture's trained-shape weights instead of the exported ones.
+    let weights = fixtures.join("small.pth");
+    run(&replaced, &["--dfm-weights", weights.to_str().unwrap()]);
+    let network = Network::load(&checkpoint, Some([1, 1, 1, 1]), Some(&weights), &device).unwrap();
+    let (cli_replaced, lib_replaced) = cli_and_library_depth(&replaced, &root, &network, view);
+    assert_close(&cli_replaced, &lib_replaced);
+    let moved = cli.iter().zip(&cli_replaced).filter(|(a, b)| a != b).count();
+    assert!(moved > cli.len() / 2, "other DFM weights change D_mono and so the depth ({moved} of {} pixels)", cli.len());
+}
+
+#[test]
+fn infer_without_a_dfm_needs_precomputed_priors() {
+    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-nodfm-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let root = tmp.0.join("synth");
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
+    let config = M2DepthConfig::new().with_side_view_attention(None).with_dfm(None);
+    let checkpoint = tmp.0.join("model.safetensors");
+    let mut store = SafetensorsStore::from_file(&checkpoint).overwrite(true);
+    config.init(&Device::flex()).unwrap().save_into(&mut store).unwrap();
+    config.save(checkpoint.with_extension("json")).unwrap();
+    let out = Command::new(BIN)
+        .args(["infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap()])
+        .args(["--out", tmp.0.join("pred").to_str().unwrap(), "--size", "64x64", "--views", "3"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("has no DFM") && stderr.contains("--mono-prior precomputed"), "{stderr}");
+}

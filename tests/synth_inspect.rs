@@ -153,6 +153,16 @@ fn bad_input_exits_non_zero_naming_the_file() {
     let img = scan.join("images/00000009.png");
     std::fs::write(&img, b"\x89PNG\r\n\x1a\ngarbage").unwrap();
     fails_naming(inspect(&[]), "00000009.png");
+    // A truncated PNG: its header is intact, its pixel data is not.
+    let mut noisy = image::RgbImage::new(16, 12);
+    for (i, p) in noisy.pixels_mut().enumerate() {
+        *p = image::Rgb([(i * 37 % 256) as u8, (i * 91 % 256) as u8, (i * 13 % 256) as u8]);
+    }
+    noisy.save(&img).unwrap();
+    assert!(inspect(&[]).status.success(), "the intact image inspects");
+    let bytes = std::fs::read(&img).unwrap();
+    std::fs::write(&img, &bytes[..bytes.len() / 2]).unwrap();
+    fails_naming(inspect(&[]), "00000009.png");
     std::fs::remove_file(&img).unwrap();
     fails_naming(inspect(&[]), "scan1/pair.txt: view 9 is listed but");
     image::RgbImage::new(16, 12).save(&img).unwrap();

@@ -1,13 +1,13 @@
 //! `m2depth mono`: relative inverse depth of one image with Depth Anything V2, through the official
 //! `infer_image` path (spec §1), written as PFM and optionally as a colourised PNG.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use burn::config::Config;
+use data::DepthMap;
+use data::formats::pfm;
 use eval::backend::Backend;
 use eval::colormap::colorize;
 use model::dfm::preprocess::infer_image;
@@ -65,16 +65,20 @@ pub fn run(args: &MonoArgs) -> Result<()> {
     let depth = infer_image(&model, image.as_raw(), height, width, args.input_size)?;
     let values: Vec<f32> = depth.to_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| anyhow!("{e:?}"))?;
     let elapsed = start.elapsed();
-    write_pfm(&args.out, width, height, &values)?;
+    if values.len() != width * height {
+        bail!("the model returned {} values for the {width}×{height} image", values.len());
+    }
+    let (min, max) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let depth = DepthMap { width, height, data: values };
+    pfm::write_depth(&args.out, &depth)?;
     if let Some(png) = &args.png {
-        image::RgbImage::from_raw(width as u32, height as u32, colorize(&values))
+        image::RgbImage::from_raw(width as u32, height as u32, colorize(&depth.data))
             .expect("one RGB triple per pixel")
             .save(png)
             .with_context(|| format!("cannot write {}", png.display()))?;
     }
-    let (lo, hi) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     println!(
-        "{}: {width}×{height}, relative inverse depth in [{lo:.4}, {hi:.4}], {:.2} s on {} ({:?} weights) → {}",
+        "{}: {width}×{height}, relative inverse depth in [{min:.4}, {max:.4}], {:.2} s on {} ({:?} weights) → {}",
         args.image.display(),
         elapsed.as_secs_f64(),
         args.backend,
@@ -82,41 +86,4 @@ pub fn run(args: &MonoArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
-}
-
-/// One-channel little-endian PFM (`Pf`, scale −1), rows bottom to top as the format stores them.
-/// `values` are `height · width`, rows top to bottom.
-pub fn write_pfm(path: &Path, width: usize, height: usize, values: &[f32]) -> Result<()> {
-    if values.len() != width * height {
-        bail!("PFM {}: {} values for {width}×{height}", path.display(), values.len());
-    }
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut out = BufWriter::new(file);
-    write!(out, "Pf\n{width} {height}\n-1.0\n")?;
-    for row in values.chunks_exact(width).rev() {
-        for v in row {
-            out.write_all(&v.to_le_bytes())?;
-        }
-    }
-    out.flush().with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pfm_layout_is_bottom_up_little_endian() {
-        let path = std::env::temp_dir().join(format!("m2depth-mono-{}.pfm", std::process::id()));
-        write_pfm(&path, 2, 2, &[1.0, 2.0, 3.0, 4.0]).unwrap();
-        let bytes = std::fs::read(&path).unwrap();
-        let header = b"Pf\n2 2\n-1.0\n";
-        assert_eq!(&bytes[..header.len()], header);
-        let vals: Vec<f32> =
-            bytes[header.len()..].chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
-        assert_eq!(vals, vec![3.0, 4.0, 1.0, 2.0]);
-        assert!(write_pfm(&path, 3, 2, &[0.0; 4]).is_err());
-        std::fs::remove_file(&path).ok();
-    }
 }

@@ -18,7 +18,6 @@ use eval::backend::Backend;
 use eval::infer::network::Network;
 use eval::infer::{InferOptions, run_dataset};
 use model::M2DepthConfig;
-use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, load_weights};
 
 #[derive(Parser, Debug)]
 #[command(about = "Seconds and peak memory per view of M2Depth inference")]
@@ -61,21 +60,14 @@ fn main() -> Result<()> {
         None => {
             let mut config = M2DepthConfig::new();
             if args.precomputed_prior {
-                config = config.with_side_view_attention(None);
+                config = config.with_side_view_attention(None).with_dfm(None);
             }
             let net = config.init(&device)?;
-            let dfm = if args.precomputed_prior {
-                None
-            } else {
-                let mut dav2 = DepthAnythingConfig::vits().init(&device);
-                if let Some(path) = &args.dfm_weights {
-                    let (loaded, report) = load_weights(dav2, path)?;
-                    report.require_complete(path)?;
-                    dav2 = loaded;
-                }
-                Some(FrozenDepthAnything::new(dav2))
-            };
-            Network::from_parts(net, config, dfm)
+            let mut network = Network::from_parts(net, config);
+            if let Some(path) = &args.dfm_weights {
+                network.load_dfm_weights(path)?;
+            }
+            network
         }
     };
     let mut cfg = DatasetConfig::new(DatasetKind::DtuTest, &args.root);

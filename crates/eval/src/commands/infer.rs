@@ -15,7 +15,7 @@ use eval::infer::{InferOptions, InferSummary, run_dataset};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PriorArg {
-    /// Depth Anything V2-Small on the reference image (needs --dfm-weights).
+    /// The checkpoint's frozen Depth Anything V2-Small on the reference image (or --dfm-weights).
     Dfm,
     /// The dataset's `mono_priors/{scan}/{id:08}.pfm`.
     Precomputed,
@@ -61,7 +61,8 @@ pub struct InferArgs {
     /// Where D_mono comes from.
     #[arg(long, value_enum, default_value = "dfm")]
     pub mono_prior: PriorArg,
-    /// Official Depth Anything V2-Small weights (`depth_anything_v2_vits.pth` or the Hugging Face safetensors).
+    /// Depth Anything V2-Small weights (`depth_anything_v2_vits.pth` or the Hugging Face safetensors) to use
+    /// instead of the DFM weights exported with the checkpoint.
     #[arg(long)]
     pub dfm_weights: Option<PathBuf>,
     /// Only these scans (comma-separated).
@@ -124,11 +125,15 @@ pub fn run(args: &InferArgs) -> Result<()> {
         bail!("backend {} is not compiled into this build (rebuild with --features cuda)", args.backend);
     }
     let device = args.backend.device(args.device).map_err(anyhow::Error::msg)?;
-    if args.mono_prior == PriorArg::Dfm && args.dfm_weights.is_none() {
-        bail!("--mono-prior dfm needs --dfm-weights (the official Depth Anything V2-Small checkpoint)");
-    }
     let network = Network::load(&args.checkpoint, iters, args.dfm_weights.as_deref(), &device)
         .with_context(|| format!("loading {}", args.checkpoint.display()))?;
+    if args.mono_prior == PriorArg::Dfm && !network.has_dfm() {
+        bail!(
+            "{} has no DFM (trained on precomputed priors without side-view attention): use --mono-prior precomputed, \
+             or --dfm-weights with the official Depth Anything V2-Small checkpoint",
+            args.checkpoint.display()
+        );
+    }
 
     let mut cfg = DatasetConfig::new(kind, &args.root);
     cfg.views = args.views;

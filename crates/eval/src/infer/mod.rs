@@ -5,7 +5,6 @@
 //! The loop is independent of how the network is built: it calls a forward function on one-sample batches, so the
 //! `infer` command plugs in the exported checkpoint and tests plug in a known function.
 
-pub mod explicit;
 pub mod network;
 pub mod writer;
 
@@ -132,7 +131,7 @@ pub fn run_dataset(
     for job in &jobs {
         let sample = match job {
             Job::Entry(i) => ds.load(*i)?,
-            Job::Explicit { scan, reference, sources } => explicit::load_views(&ds, scan, *reference, sources)?,
+            Job::Explicit { scan, reference, sources } => ds.load_views(scan, *reference, sources)?,
         };
         bar.set_message(format!("{} view {}", sample.scan, sample.ref_view));
         let (scan, reference, sources, scale) = (sample.scan.clone(), sample.ref_view, sample.src_views.clone(), sample.depth_scale);

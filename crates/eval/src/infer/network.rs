@@ -1,7 +1,8 @@
-//! The network as `infer` runs it: an exported checkpoint (`trainer export` writes `model.safetensors` and the
-//! `model::M2DepthConfig` JSON beside it as `model.json`), the test-time K, and — when the checkpoint needs the
-//! depth foundation model at run time — Depth Anything V2-Small for the monocular prior D_mono (spec §1–§2) and
-//! the reference DINOv2 tokens of side-view attention (spec §3).
+//! The network as `infer` runs it: an exported checkpoint (`trainer export` writes `model.safetensors` — the
+//! M2Depth weights, its frozen DFM included — and the `model::M2DepthConfig` JSON beside it as `model.json`),
+//! the test-time K, and optionally other DAv2-Small weights for the DFM (`--dfm-weights`). The forward pass is
+//! [`M2Depth::forward`]: the DFM on the reference view gives the side-view tokens and, without a precomputed
+//! prior, D_mono (spec §1–§3).
 
 use std::path::{Path, PathBuf};
 
@@ -9,8 +10,7 @@ use burn::config::Config;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 
-use model::dfm::preprocess::resize_for_dfm;
-use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, MonoPriorConfig, load_weights};
+use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, load_weights};
 use model::outputs::{CascadeInput, CascadeOutput};
 use model::{M2Depth, M2DepthConfig};
 
@@ -21,19 +21,21 @@ pub fn config_path(checkpoint: &Path) -> PathBuf {
     checkpoint.with_extension("json")
 }
 
-/// An exported M2Depth with what its forward pass needs at test time.
+/// Tensor-name prefix of M2Depth's frozen DFM (the `dfm` field).
+const DFM_PREFIX: &str = "dfm.";
+
+/// An exported M2Depth at test time.
 pub struct Network {
+    /// The network, its frozen DFM (when it has one) inside.
     pub net: M2Depth,
+    /// Its configuration (with the test-time K applied).
     pub config: M2DepthConfig,
-    /// The frozen DFM, when loaded (`--dfm-weights`).
-    pub dfm: Option<FrozenDepthAnything>,
-    /// How the DFM's relative inverse depth becomes D_mono.
-    pub prior: MonoPriorConfig,
 }
 
 impl Network {
-    /// Loads `checkpoint` (+ its `.json`), with test-time MDR iterations `iters` when given and the official
-    /// DAv2-Small weights `dfm_weights` when given.
+    /// Loads `checkpoint` (+ its `.json`), with test-time MDR iterations `iters` when given. `dfm_weights`
+    /// (official Depth Anything V2 `.pth` or Hugging Face safetensors) replace the DFM weights of the export; a
+    /// checkpoint without a DFM (a precomputed-prior recipe without side-view attention) gains a DAv2-Small one.
     pub fn load(checkpoint: &Path, iters: Option<[usize; 4]>, dfm_weights: Option<&Path>, device: &Device) -> Result<Self, EvalError> {
         let cfg_path = config_path(checkpoint);
         let mut config = M2DepthConfig::load(&cfg_path).map_err(|e| EvalError::Json {
@@ -46,6 +48,9 @@ impl Network {
                 None => return Err(EvalError::invalid("--iters", "the checkpoint has no MDR (ablation rows A–D): K does not apply")),
             }
         }
+        if dfm_weights.is_some() && config.dfm.is_none() {
+            config.dfm = Some(DepthAnythingConfig::vits());
+        }
         let mut net = config.init(device)?;
         if !checkpoint.is_file() {
             return Err(EvalError::io(checkpoint, std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint")));
@@ -54,60 +59,54 @@ impl Network {
         let applied = net
             .load_from(&mut store)
             .map_err(|e| EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")))?;
-        if !applied.missing.is_empty() {
+        if let Some(e) = applied.errors.first() {
+            return Err(EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")));
+        }
+        // The DFM's tensors may be absent when other weights replace them.
+        let missing: Vec<&str> = applied
+            .missing
+            .iter()
+            .map(|(name, _)| name.as_str())
+            .filter(|name| dfm_weights.is_none() || !name.starts_with(DFM_PREFIX))
+            .collect();
+        if let Some(first) = missing.first() {
             return Err(EvalError::invalid(
                 checkpoint.display().to_string(),
-                format!("lacks {} tensors of the configured network, e.g. `{}`", applied.missing.len(), applied.missing[0].0),
+                format!("lacks {} tensors of the configured network, e.g. `{first}`", missing.len()),
             ));
         }
-        let dfm = match dfm_weights {
-            Some(path) => {
-                let (dav2, report) = load_weights(DepthAnythingConfig::vits().init(device), path)?;
-                report.require_complete(path)?;
-                Some(FrozenDepthAnything::new(dav2))
-            }
-            None => None,
-        };
-        Ok(Self { net, config, dfm, prior: MonoPriorConfig::new() })
+        let mut network = Self { net, config };
+        if let Some(path) = dfm_weights {
+            network.load_dfm_weights(path)?;
+        }
+        Ok(network)
     }
 
     /// A network already in memory (benchmarks: timing and memory do not depend on the weights' values).
-    pub fn from_parts(net: M2Depth, config: M2DepthConfig, dfm: Option<FrozenDepthAnything>) -> Self {
-        Self { net, config, dfm, prior: MonoPriorConfig::new() }
+    pub fn from_parts(net: M2Depth, config: M2DepthConfig) -> Self {
+        Self { net, config }
     }
 
-    /// Whether a batch without a precomputed prior can run (the DFM is loaded), and whether side-view attention
-    /// needs the DFM even with one.
-    pub fn needs_dfm(&self, has_prior: bool) -> bool {
-        !has_prior || self.net.side_view_attention.is_some()
+    /// Replaces the weights of the network's DFM by the Depth Anything V2 file `path` (every tensor required).
+    pub fn load_dfm_weights(&mut self, path: &Path) -> Result<(), EvalError> {
+        let frozen = self
+            .net
+            .dfm
+            .take()
+            .ok_or_else(|| EvalError::invalid("--dfm-weights", "the network is configured without a DFM"))?;
+        let (dav2, report) = load_weights(frozen.model, path)?;
+        report.require_complete(path)?;
+        self.net.dfm = Some(FrozenDepthAnything::new(dav2));
+        Ok(())
     }
 
-    /// The full forward pass: DFM on the reference image when needed, then the cascade.
-    /// `[B, V, 3, H, W]` images etc. → [`CascadeOutput`].
-    pub fn forward(&self, mut input: CascadeInput) -> Result<CascadeOutput, EvalError> {
-        let tokens = if self.needs_dfm(input.mono_prior.is_some()) {
-            let dfm = self.dfm.as_ref().ok_or_else(|| {
-                EvalError::invalid(
-                    "network",
-                    if input.mono_prior.is_none() {
-                        "needs D_mono: give --dfm-weights (official Depth Anything V2-Small) or --mono-prior precomputed"
-                    } else {
-                        "has side-view attention, which needs the DINOv2 tokens: give --dfm-weights"
-                    },
-                )
-            })?;
-            let [b, _, c, h, w] = input.images.dims();
-            let reference = input.images.clone().narrow(1, 0, 1).reshape([b, c, h, w]);
-            let (tokens, inverse_depth) = dfm.forward(resize_for_dfm(reference)?);
-            if input.mono_prior.is_none() {
-                let depth_min = input.depth_min.clone();
-                let depth_max = input.depth_max.clone();
-                input.mono_prior = Some(self.prior.from_dfm(inverse_depth, (h, w), depth_min, depth_max)?);
-            }
-            Some(tokens)
-        } else {
-            None
-        };
-        Ok(self.net.forward_with_tokens(input, tokens.as_ref())?)
+    /// Whether batches without a precomputed prior can run: the network holds its DFM.
+    pub fn has_dfm(&self) -> bool {
+        self.net.dfm.is_some()
+    }
+
+    /// The whole network, [`M2Depth::forward`]: `[B, V, 3, H, W]` images etc. → [`CascadeOutput`].
+    pub fn forward(&self, input: CascadeInput) -> Result<CascadeOutput, EvalError> {
+        Ok(self.net.forward(input)?)
     }
 }

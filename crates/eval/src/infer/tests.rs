@@ -112,7 +112,7 @@ fn explicit_view_sets_make_each_view_the_reference_in_turn() {
         constant_forward(input)
     };
     let opts = InferOptions { view_ids: Some(vec![4, 1, 2]), ..Default::default() };
-    let summary = run_dataset(cfg.clone(), &opts, &out, &Device::flex(), &mut forward).unwrap();
+    let summary = run_dataset(cfg, &opts, &out, &Device::flex(), &mut forward).unwrap();
     assert_eq!(summary.views, 3);
     assert_eq!(seen, vec![3, 3, 3]);
     let record = PredictionDir::new(out.join("scan1")).record().unwrap().unwrap();
@@ -120,14 +120,6 @@ fn explicit_view_sets_make_each_view_the_reference_in_turn() {
     assert_eq!(record.sources[&4], vec![1, 2]);
     assert_eq!(record.sources[&1], vec![4, 2]);
     assert_eq!(PredictionDir::new(out.join("scan1")).views().unwrap(), vec![1, 2, 4]);
-    // The explicit loader and the pair-driven one agree on the reference's camera and images.
-    let ds = MvsDataset::open(DatasetConfig { views: 2, ..cfg }).unwrap();
-    let index = ds.entries().iter().position(|e| e.ref_view == 1).unwrap();
-    let by_pair = ds.load(index).unwrap();
-    let explicit = explicit::load_views(&ds, "scan1", 1, &[4, 2]).unwrap();
-    assert_eq!(explicit.cameras[0], by_pair.cameras[0]);
-    assert_eq!(explicit.images[0], by_pair.images[0]);
-    assert_eq!((explicit.depth_min, explicit.depth_max), (by_pair.depth_min, by_pair.depth_max));
     // Errors name what is wrong.
     let bad = InferOptions { view_ids: Some(vec![1, 99]), ..Default::default() };
     let msg = run_dataset(DatasetConfig::new(DatasetKind::DtuTest, &root), &bad, &out, &Device::flex(), &mut constant_forward)

@@ -1,5 +1,6 @@
-//! `trainer inspect`: lists a dataset's samples from its files, checking every file each sample names
-//! (cams parsed, image and PFM headers read, sizes compared). `--json`: one JSON object per line.
+//! `trainer inspect`: lists a dataset's samples from its files, checking every file each sample names (cams
+//! parsed, images and PFMs decoded in full, sizes compared; `data::MvsDataset::verify`), and exits non-zero
+//! naming the first unreadable or malformed file. `--json`: one JSON object per line.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -59,8 +60,9 @@ pub fn run(args: InspectArgs) -> Result<()> {
     let ds = MvsDataset::open(cfg).with_context(|| format!("inspect: cannot open {}", args.root.display()))?;
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut checked = std::collections::HashSet::new();
     for i in 0..ds.len() {
-        let d = ds.describe(i).context("inspect")?;
+        let d = ds.verify(i, &mut checked).context("inspect")?;
         let line = if args.json {
             serde_json::to_string(&d)?
         } else {
