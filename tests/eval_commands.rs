@@ -14,26 +14,12 @@ use eval::mat::{MatArray, MatFile};
 use eval::ply::{PointCloud, read_ply, write_ply};
 use eval::predictions::{MapKind, PredictionDir, ScanRecord};
 
+mod support;
+use support::TempDir;
+
 const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
 const SIZE: [usize; 2] = [96, 128];
 const VIEWS: usize = 6;
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("m2depth-e2e-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Self(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn m2depth(args: &[&str]) -> String {
     let out = Command::new(BIN).args(args).output().expect("run m2depth");

@@ -16,15 +16,10 @@ use eval::infer::network::Network;
 use eval::predictions::{MapKind, PredictionDir};
 use model::M2DepthConfig;
 
+mod support;
+use support::TempDir;
+
 const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
-
-struct TempDir(PathBuf);
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn m2depth(args: &[&str]) -> (String, String) {
     let out = Command::new(BIN).args(args).output().expect("run m2depth");
@@ -33,10 +28,8 @@ fn m2depth(args: &[&str]) -> (String, String) {
     (stdout, stderr)
 }
 
-/// A network with random weights, exported: side-view attention off so that no DFM is needed with
-/// precomputed priors; Cost-Crafter and MDR on.
-fn export_checkpoint(dir: &Path) -> PathBuf {
-    let config = M2DepthConfig::new().with_side_view_attention(None);
+/// A network of `config` with random weights, exported as `trainer export` writes one.
+fn export_checkpoint(dir: &Path, config: &M2DepthConfig) -> PathBuf {
     let net = config.init(&Device::flex()).unwrap();
     let path = dir.join("model.safetensors");
     let mut store = SafetensorsStore::from_file(&path).overwrite(true);
@@ -47,11 +40,11 @@ fn export_checkpoint(dir: &Path) -> PathBuf {
 
 #[test]
 fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
-    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-e2e-{}", std::process::id())));
-    std::fs::create_dir_all(&tmp.0).unwrap();
+    let tmp = TempDir::new("infer-e2e");
     let root = tmp.0.join("synth");
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 5, [96, 128], 11), &root).unwrap();
-    let checkpoint = export_checkpoint(&tmp.0);
+    // Side-view attention off so that precomputed priors need no DFM; Cost-Crafter and MDR on.
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
     let out = tmp.0.join("pred");
     let (stdout, _) = m2depth(&[
         "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
@@ -134,19 +127,14 @@ fn assert_close(a: &[f32], b: &[f32]) {
 
 #[test]
 fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
-    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-dfm-{}", std::process::id())));
-    std::fs::create_dir_all(&tmp.0).unwrap();
+    let tmp = TempDir::new("infer-dfm");
     let root = tmp.0.join("synth");
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 128], 5), &root).unwrap();
     // D_mono from the network's own DFM (no precomputed prior), a small DAv2 so that the test stays fast; the
     // export holds its (random) weights.
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/tests/fixtures/dav2");
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
-    let config = M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small));
-    let checkpoint = tmp.0.join("model.safetensors");
-    let mut store = SafetensorsStore::from_file(&checkpoint).overwrite(true);
-    config.init(&Device::flex()).unwrap().save_into(&mut store).unwrap();
-    config.save(checkpoint.with_extension("json")).unwrap();
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
     let run = |out: &Path, extra: &[&str]| {
         let mut args = vec![
             "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
@@ -175,15 +163,10 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
 
 #[test]
 fn infer_without_a_dfm_needs_precomputed_priors() {
-    let tmp = TempDir(std::env::temp_dir().join(format!("m2depth-infer-nodfm-{}", std::process::id())));
-    std::fs::create_dir_all(&tmp.0).unwrap();
+    let tmp = TempDir::new("infer-nodfm");
     let root = tmp.0.join("synth");
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
-    let config = M2DepthConfig::new().with_side_view_attention(None).with_dfm(None);
-    let checkpoint = tmp.0.join("model.safetensors");
-    let mut store = SafetensorsStore::from_file(&checkpoint).overwrite(true);
-    config.init(&Device::flex()).unwrap().save_into(&mut store).unwrap();
-    config.save(checkpoint.with_extension("json")).unwrap();
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(None));
     let out = Command::new(BIN)
         .args(["infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap()])
         .args(["--out", tmp.0.join("pred").to_str().unwrap(), "--size", "64x64", "--views", "3"])

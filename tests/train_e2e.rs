@@ -7,15 +7,10 @@ use std::process::{Command, Output, Stdio};
 
 use safetensors::SafeTensors;
 
-const TRAINER: &str = env!("CARGO_BIN_EXE_trainer");
+mod support;
+use support::scratch;
 
-/// A scratch folder per test.
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("m2depth-e2e-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+const TRAINER: &str = env!("CARGO_BIN_EXE_trainer");
 
 /// Synthetic scenes shared by the tests of this process, generated once before the first run (tests run in
 /// parallel: letting each trainer generate on first use would race).

@@ -4,6 +4,8 @@
 
 use geometry::Camera;
 
+use crate::error::DataError;
+
 /// A planar float image `[C, H, W]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ImageF32 {
@@ -247,9 +249,27 @@ pub fn normalise_imagenet(img: &ImageF32) -> ImageF32 {
     out
 }
 
+/// `HxW` (also `HXW`, `H×W`) → [H, W], both positive: the text form of sizes on the command lines.
+pub fn parse_hw(s: &str) -> Result<[usize; 2], DataError> {
+    let bad = |why: String| DataError::Options(format!("size {s:?}: {why}"));
+    let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| bad("is not HxW (e.g. 128x160)".into()))?;
+    let num = |v: &str| v.trim().parse::<usize>().ok().filter(|&n| n > 0).ok_or_else(|| bad(format!("{v:?} is not a positive whole number")));
+    Ok([num(h)?, num(w)?])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sizes_parse_and_bad_sizes_explain() {
+        assert_eq!(parse_hw("128x160").unwrap(), [128, 160]);
+        assert_eq!(parse_hw("64×80").unwrap(), [64, 80]);
+        assert_eq!(parse_hw(" 8X16 ").unwrap(), [8, 16]);
+        assert!(parse_hw("128").unwrap_err().to_string().contains("is not HxW"));
+        assert!(parse_hw("ax8").unwrap_err().to_string().contains("\"a\" is not a positive"));
+        assert!(parse_hw("0x8").unwrap_err().to_string().contains("\"0\""));
+    }
     use approx::assert_relative_eq;
     use nalgebra::{Matrix3, Matrix4};
 

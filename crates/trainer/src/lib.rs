@@ -23,6 +23,9 @@ pub mod train_step;
 pub mod validation;
 pub mod visuals;
 
+#[cfg(test)]
+pub(crate) mod test_support;
+
 pub use config::TrainConfig;
 pub use error::TrainerError;
 pub use run::{RunOptions, Summary};

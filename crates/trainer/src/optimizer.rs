@@ -99,16 +99,12 @@ mod tests {
         b: Param<Tensor<2>>,
     }
 
+    use crate::test_support::devices;
+
     #[derive(Module, Debug)]
     struct WithFrozen {
         trained: Pair,
         frozen: Pair,
-    }
-
-    // ndarray is deprecated upstream but still a backend the project supports: keep testing it.
-    #[allow(deprecated)]
-    fn devices() -> [Device; 2] {
-        [Device::ndarray(), Device::flex()]
     }
 
     fn pair(device: &Device, a: [f32; 2], b: [f32; 4]) -> Pair {

@@ -49,6 +49,7 @@ pub enum DatasetKind {
 impl DatasetKind {
     pub const NAMES: [&'static str; 5] = ["dtu", "dtu-test", "tnt", "scene", "blendedmvs"];
 
+    /// The kind named `name` (one of [`DatasetKind::NAMES`]).
     pub fn from_name(name: &str) -> Option<Self> {
         Some(match name {
             "dtu" => Self::Dtu,
@@ -58,6 +59,16 @@ impl DatasetKind {
             "blendedmvs" => Self::BlendedMvs,
             _ => return None,
         })
+    }
+}
+
+/// Command-line form: one of [`DatasetKind::NAMES`]; anything else is an error listing them.
+impl std::str::FromStr for DatasetKind {
+    type Err = DataError;
+
+    fn from_str(name: &str) -> Result<Self> {
+        Self::from_name(name)
+            .ok_or_else(|| DataError::Options(format!("unknown dataset `{name}`: use one of {}", Self::NAMES.join(", "))))
     }
 }
 

@@ -374,6 +374,9 @@ fn names_sort_naturally() {
     assert_eq!(v, ["Family", "scan1", "scan2", "scan10"]);
     assert_eq!(DatasetKind::from_name("tnt"), Some(DatasetKind::Tnt));
     assert_eq!(DatasetKind::NAMES.iter().filter_map(|n| DatasetKind::from_name(n)).count(), 5);
+    assert_eq!("dtu-test".parse::<DatasetKind>().unwrap(), DatasetKind::DtuTest);
+    let msg = "kitti".parse::<DatasetKind>().unwrap_err().to_string();
+    assert!(msg.contains("unknown dataset `kitti`") && msg.contains("dtu, dtu-test, tnt, scene, blendedmvs"), "{msg}");
 }
 
 #[test]

@@ -32,9 +32,8 @@ struct Args {
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize)> {
-    let (h, w) = s.split_once('x').ok_or_else(|| anyhow!("size `{s}`: expected HxW"))?;
-    let (h, w): (usize, usize) = (h.trim().parse()?, w.trim().parse()?);
-    if h == 0 || w == 0 || h % 14 != 0 || w % 14 != 0 {
+    let [h, w] = data::raster::parse_hw(s)?;
+    if h % 14 != 0 || w % 14 != 0 {
         bail!("size {h}x{w}: both sides must be positive multiples of 14");
     }
     Ok((h, w))

@@ -52,8 +52,7 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let (h, w) = args.size.split_once('x').ok_or_else(|| anyhow!("--size {}: expected HxW", args.size))?;
-    let size = [h.parse::<usize>()?, w.parse::<usize>()?];
+    let size = data::raster::parse_hw(&args.size)?;
     let device = args.backend.device(0).map_err(|e| anyhow!(e))?;
     let network = match &args.checkpoint {
         Some(path) => Network::load(path, None, args.dfm_weights.as_deref(), &device)?,

@@ -26,7 +26,7 @@ pub struct EvalDepthArgs {
     pub depths: PathBuf,
     /// The dataset's layout: dtu, dtu-test, tnt, scene or blendedmvs (it must have ground-truth depth).
     #[arg(long)]
-    pub dataset: String,
+    pub dataset: DatasetKind,
     /// The dataset root.
     #[arg(long)]
     pub root: PathBuf,
@@ -56,8 +56,7 @@ struct Report {
 }
 
 pub fn run(args: &EvalDepthArgs) -> Result<()> {
-    let kind = DatasetKind::from_name(&args.dataset)
-        .with_context(|| format!("unknown --dataset `{}` (expected one of {:?})", args.dataset, DatasetKind::NAMES))?;
+    let kind = args.dataset;
     let scans: Vec<PredictionDir> = if PredictionDir::new(&args.depths).record()?.is_some() {
         vec![PredictionDir::new(&args.depths)]
     } else {

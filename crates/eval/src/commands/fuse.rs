@@ -22,7 +22,7 @@ pub struct FuseArgs {
     pub depths: PathBuf,
     /// Layout of the dataset the predictions came from: dtu-test, tnt, scene or blendedmvs.
     #[arg(long)]
-    pub dataset: String,
+    pub dataset: DatasetKind,
     /// The dataset root (for the pair file and the images that colour the points).
     #[arg(long)]
     pub root: PathBuf,
@@ -76,8 +76,7 @@ struct Loaded {
 
 pub fn run(args: &FuseArgs) -> Result<()> {
     let started = Instant::now();
-    let kind = DatasetKind::from_name(&args.dataset)
-        .with_context(|| format!("unknown --dataset `{}` (expected one of {:?})", args.dataset, DatasetKind::NAMES))?;
+    let kind = args.dataset;
     if kind == DatasetKind::Dtu {
         bail!("fusion runs on test layouts (dtu-test, tnt, scene, blendedmvs), not on the DTU training layout");
     }

@@ -30,7 +30,7 @@ pub struct InferArgs {
     pub checkpoint: PathBuf,
     /// Dataset layout: dtu-test, tnt, scene, blendedmvs (or dtu, the training layout).
     #[arg(long)]
-    pub dataset: String,
+    pub dataset: DatasetKind,
     /// Dataset root.
     #[arg(long)]
     pub root: PathBuf,
@@ -96,17 +96,15 @@ struct RunRecord<'a> {
 }
 
 fn parse_size(s: &str) -> Result<[usize; 2]> {
-    let (h, w) = s.split_once(['x', 'X']).with_context(|| format!("--size `{s}`: expected HxW, e.g. 832x1152"))?;
-    let (h, w) = (h.trim().parse::<usize>()?, w.trim().parse::<usize>()?);
-    if h == 0 || w == 0 || h % 64 != 0 || w % 64 != 0 {
-        bail!("--size {h}x{w}: H and W must be positive multiples of 64");
+    let [h, w] = data::raster::parse_hw(s).context("--size")?;
+    if h % 64 != 0 || w % 64 != 0 {
+        bail!("--size {h}x{w}: H and W must be multiples of 64");
     }
     Ok([h, w])
 }
 
 pub fn run(args: &InferArgs) -> Result<()> {
-    let kind = DatasetKind::from_name(&args.dataset)
-        .with_context(|| format!("unknown --dataset `{}` (expected one of {:?})", args.dataset, DatasetKind::NAMES))?;
+    let kind = args.dataset;
     let size = match &args.size {
         Some(s) => Some(parse_size(s)?),
         None => match kind {

@@ -13,7 +13,7 @@ use data::{DatasetConfig, DatasetKind, MvsDataset};
 #[derive(Args, Debug)]
 pub struct InspectArgs {
     /// Layout: `dtu` (training), `dtu-test`, `tnt`, `scene` (all three the scene layout) or `blendedmvs`.
-    #[arg(long, value_parser = parse_kind)]
+    #[arg(long)]
     pub dataset: DatasetKind,
     /// The dataset's root folder.
     #[arg(long)]
@@ -34,10 +34,6 @@ pub struct InspectArgs {
     /// DTU lighting indices, comma-separated (default: all seven).
     #[arg(long, value_delimiter = ',')]
     pub lights: Option<Vec<usize>>,
-}
-
-fn parse_kind(s: &str) -> Result<DatasetKind, String> {
-    DatasetKind::from_name(s).ok_or_else(|| format!("unknown dataset {s:?}: use one of {}", DatasetKind::NAMES.join(", ")))
 }
 
 fn parse_depth_line(s: &str) -> Result<DepthLine, String> {

@@ -23,7 +23,7 @@ pub struct SynthArgs {
     pub views: usize,
     /// Stored image size HxW, multiples of 8 (default: the real data's, dtu 512x640, dtu-test 1200x1600,
     /// blendedmvs 576x768; for `dtu` this is the cropped `Rectified` size).
-    #[arg(long, value_parser = parse_size)]
+    #[arg(long, value_parser = data::raster::parse_hw)]
     pub size: Option<[usize; 2]>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -40,13 +40,6 @@ pub struct SynthArgs {
 
 fn parse_layout(s: &str) -> Result<SynthLayout, String> {
     SynthLayout::from_name(s).ok_or_else(|| format!("unknown layout {s:?}: use dtu, dtu-test or blendedmvs"))
-}
-
-/// `HxW` (also `H×W`) → [H, W].
-pub fn parse_size(s: &str) -> Result<[usize; 2], String> {
-    let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| format!("size {s:?} is not HxW (e.g. 128x160)"))?;
-    let num = |v: &str| v.trim().parse::<usize>().map_err(|_| format!("size {s:?}: {v:?} is not a whole number"));
-    Ok([num(h)?, num(w)?])
 }
 
 pub fn run(args: SynthArgs) -> Result<()> {
@@ -72,17 +65,4 @@ pub fn run(args: SynthArgs) -> Result<()> {
         summary.depth_max
     );
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn sizes_parse_and_bad_sizes_explain() {
-        assert_eq!(parse_size("128x160"), Ok([128, 160]));
-        assert_eq!(parse_size("64×80"), Ok([64, 80]));
-        assert!(parse_size("128").unwrap_err().contains("HxW"));
-        assert!(parse_size("ax8").unwrap_err().contains("\"a\""));
-    }
 }

@@ -58,13 +58,8 @@ pub fn cross_entropy_loss(logits: Tensor<4>, hypotheses: Tensor<4>, depth_gt: Te
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::devices;
     use burn::tensor::{Device, TensorData};
-
-    // ndarray is deprecated upstream but still a backend the project supports: keep testing it.
-    #[allow(deprecated)]
-    fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
-    }
 
     fn t4(v: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
         Tensor::from_data(TensorData::new(v, shape), device)

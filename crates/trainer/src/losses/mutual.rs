@@ -46,13 +46,8 @@ pub fn mutual_loss(iterates: &[Tensor<3>], depth_gt: Tensor<3>, mask: Tensor<3>,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_support::devices;
     use burn::tensor::{Device, TensorData};
-
-    // ndarray is deprecated upstream but still a backend the project supports: keep testing it.
-    #[allow(deprecated)]
-    fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
-    }
 
     fn t3(v: Vec<f32>, device: &Device) -> Tensor<3> {
         let n = v.len();

@@ -69,15 +69,9 @@ pub fn ordinal_loss(depth: Tensor<3>, pairs: &PixelPairs) -> Tensor<1> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::Device;
+    use crate::test_support::devices;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
-
-    // ndarray is deprecated upstream but still a backend the project supports: keep testing it.
-    #[allow(deprecated)]
-    fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
-    }
 
     #[test]
     fn hinge_counts_only_violations() {

@@ -6,11 +6,7 @@ use model::MdrTrace;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-// ndarray is deprecated upstream but still a backend the project supports: keep testing it.
-#[allow(deprecated)]
-fn devices() -> [Device; 2] {
-    [Device::ndarray(), Device::flex()]
-}
+use crate::test_support::devices;
 
 fn t3(v: Vec<f32>, device: &Device) -> Tensor<3> {
     let n = v.len();

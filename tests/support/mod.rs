@@ -1,0 +1,33 @@
+//! Helpers shared by the end-to-end tests of this folder (each test file includes this module with
+//! `mod support;`; not every file uses every helper).
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+/// A fresh folder `m2depth-e2e-{tag}-{pid}` under the system temp folder, for the test to remove when it is done
+/// (a failing test leaves it for inspection).
+pub fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("m2depth-e2e-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create the scratch folder");
+    dir
+}
+
+/// A [`scratch`] folder removed on drop.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> Self {
+        Self(scratch(tag))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
