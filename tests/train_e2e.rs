@@ -321,3 +321,56 @@ fn ctrl_c_saves_a_checkpoint_and_exits() {
     assert!(s["steps"].as_u64().unwrap() >= 1);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn dtu_layout_trains_and_blendedmvs_fine_tunes_from_it() {
+    // The recipes' data paths on synthetic scenes written in the real layouts (the same loaders as the real
+    // data): DTU training (`Rectified/`, `Cameras/train` at 1/4, `Depths_raw`), then BlendedMVS fine-tuning from
+    // the DTU run (`run.init_from`, per-scan depth rescaling), with augmentation on.
+    let dir = scratch("layouts");
+    let (dtu, bmvs) = (dir.join("dtu_training"), dir.join("BlendedMVS"));
+    let mut synth = data::synth::SynthConfig::new(data::synth::SynthLayout::Dtu, 2, 4, [64, 64], 7);
+    synth.lights = 2;
+    synth.supersampling = 1;
+    data::synth::generate(&synth, &dtu).unwrap();
+    let mut synth = data::synth::SynthConfig::new(data::synth::SynthLayout::BlendedMvs, 2, 4, [64, 64], 8);
+    synth.supersampling = 1;
+    data::synth::generate(&synth, &bmvs).unwrap();
+    let layout = |t: &mut toml::Table, kind: &str, root: &Path| {
+        let data = t["data"].as_table_mut().unwrap();
+        data.remove("synthetic");
+        for (key, value) in [
+            ("kind", toml::Value::String(kind.into())),
+            ("root", toml::Value::String(root.display().to_string())),
+            ("train_list", toml::Value::String(root.join("scans.txt").display().to_string())),
+            ("val_list", toml::Value::String(root.join("scans.txt").display().to_string())),
+            ("augment", toml::Value::Boolean(true)),
+        ] {
+            data.insert(key.into(), value);
+        }
+        set(t, "optim", "max_steps", toml::Value::Integer(2));
+        set(t, "validation", "samples", toml::Value::Integer(1));
+    };
+    let dtu_recipe = recipe(&dir, "dtu", |t| {
+        layout(t, "dtu", &dtu);
+        let data = t["data"].as_table_mut().unwrap();
+        data.insert("lights".into(), toml::Value::Array(vec![toml::Value::Integer(0), toml::Value::Integer(1)]));
+        data.insert("val_lights".into(), toml::Value::Array(vec![toml::Value::Integer(1)]));
+    });
+    assert!(trainer(&["--config", dtu_recipe.to_str().unwrap()]).status.success());
+    let s = summary(&dir.join("dtu"));
+    assert_eq!(s["steps"].as_u64(), Some(2));
+    assert!(s["final_val"]["absrel"].as_f64().unwrap().is_finite());
+    let dtu_run = dir.join("dtu");
+    let tuned = recipe(&dir, "blendedmvs", |t| {
+        layout(t, "blendedmvs", &bmvs);
+        set(t, "run", "init_from", toml::Value::String(dtu_run.join("checkpoints/best").display().to_string()));
+    });
+    let out = trainer(&["--config", tuned.to_str().unwrap()]);
+    assert!(out.status.success());
+    let s = summary(&dir.join("blendedmvs"));
+    assert_eq!(s["steps"].as_u64(), Some(2));
+    // BlendedMVS depths are rescaled per scan to depth_min = 100 (spec §7): errors in those units are finite.
+    assert!(s["initial_val"]["mae"].as_f64().unwrap().is_finite() && s["final_val"]["absrel"].as_f64().unwrap().is_finite());
+    let _ = std::fs::remove_dir_all(&dir);
+}
