@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// A file of `../shared/fixtures/` (the real sample files next to the project).
+/// A file of `../shared/fixtures/` (the real sample files next to the project). The manifest folder is read at run
+/// time first: a test binary built in another checkout sharing the target folder still finds this one's files.
 pub fn fixture(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures").join(rel)
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../../shared/fixtures").join(rel)
 }
 
 /// A fresh folder under the system temp folder, removed on drop.

@@ -18,7 +18,7 @@ use safetensors::{Dtype, SafeTensors};
 const TOLERANCE: f64 = 1e-4;
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/dav2")
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("tests/fixtures/dav2")
 }
 
 /// ndarray is deprecated upstream; the project keeps testing on it.
@@ -162,7 +162,7 @@ fn vits_preset_has_the_official_parameter_count_and_key_names() {
 
 #[test]
 fn full_vits_matches_pytorch_when_generated() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/out");
+    let dir = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../tools/out");
     let (weights, io) = (dir.join("vits.pth"), dir.join("vits_io.safetensors"));
     if !weights.is_file() || !io.is_file() {
         eprintln!(

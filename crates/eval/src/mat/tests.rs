@@ -81,7 +81,7 @@ fn compressed_and_plain_round_trip_with_column_major_3d_logicals() {
 }
 
 fn fixture(name: &str) -> MatFile {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/mat").join(name);
+    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("testdata/mat").join(name);
     MatFile::read(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -124,7 +124,7 @@ fn reads_files_written_by_matlab() {
     // A cell array is listed without values; a v7.3 (HDF5) file is refused by name.
     let cell = fixture("testcell_7.4_GLNX86.mat");
     assert!(cell.arrays.iter().any(|a| a.class == MatClass::Cell && a.data == MatData::Unsupported));
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/mat/testhdf5_7.4_GLNX86.mat");
+    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("testdata/mat/testhdf5_7.4_GLNX86.mat");
     assert!(MatFile::read(&path).unwrap_err().to_string().contains("HDF5"));
 }
 
