@@ -278,21 +278,22 @@ fn the_full_network_gives_the_same_outputs_and_learns_on_wgpu() {
     let Some(wgpu) = wgpu_device() else { return };
     let flex = Device::flex();
     let (h, w) = (64, 64);
-    let model = row(Some(CostCrafterConfig::new()), Some(small_mdr())).init(&flex).unwrap();
+    // The expectation read-out: argmax would flip wherever two hypotheses of the untrained network tie to within
+    // rounding, and the later stages would then sample other hypotheses.
+    let mut config = row(Some(CostCrafterConfig::new()), Some(small_mdr()));
+    config.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
+    let model = config.init(&flex).unwrap();
     let on_flex = model.forward_with_tokens(scene(3, h, w, &flex).input, Some(&tokens(h, w, 48, &flex))).unwrap();
     let moved = model.clone().to_device(&wgpu);
     let on_wgpu = moved.forward_with_tokens(scene(3, h, w, &wgpu).input, Some(&tokens(h, w, 48, &wgpu))).unwrap();
     for (l, (a, b)) in on_flex.stages.iter().zip(&on_wgpu.stages).enumerate() {
         let pv = max_abs_diff(&a.probability_volume, &b.probability_volume.clone().to_device(&flex));
         assert!(pv < 1e-3, "stage {l}: probability volumes differ by {pv} between flex and wgpu");
+        let depth = max_abs_diff(&a.depth, &b.depth.clone().to_device(&flex));
+        assert!(depth < 1e-3, "stage {l}: depths differ by {depth} between flex and wgpu (depth range 2.5..6.5)");
     }
-    // The untrained network's argmax read-outs flip where two hypotheses tie to within rounding and MDR's
-    // iterations carry that on, so the final depth is compared on most pixels (a wrong kernel moves them all).
-    let (a, b) = (to_vec(&on_flex.depth), to_vec(&on_wgpu.depth.clone().to_device(&flex)));
-    let close = a.iter().zip(&b).filter(|(x, y)| (*x - *y).abs() < 1e-3).count() as f32 / a.len() as f32;
-    let mean = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f32>() / a.len() as f32;
-    eprintln!("final depth flex vs wgpu: {:.2} % of pixels within 1e-3, mean |diff| {mean:.2e}", 100.0 * close);
-    assert!(close > 0.9 && mean < 5e-3, "final depth: {close} of pixels agree, mean |diff| {mean}");
+    let depth = max_abs_diff(&on_flex.depth, &on_wgpu.depth.clone().to_device(&flex));
+    assert!(depth < 1e-3, "final depth differs by {depth} between flex and wgpu");
 
     // Training on wgpu: every bilinear resize has its backward there too, and every parameter gets a gradient.
     let wgpu = wgpu.autodiff();
@@ -301,3 +302,4 @@ fn the_full_network_gives_the_same_outputs_and_learns_on_wgpu() {
     let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(h, w, 48, &wgpu))).unwrap();
     assert_network_learns(&model, &loss(&out, &s.depth).backward(), "row H on wgpu");
 }
+

@@ -90,7 +90,8 @@ pub struct CostCrafter {
     pub head_in: Conv3d,
     /// Head 3D LayerNorm over the C channels.
     pub head_norm: LayerNorm,
-    /// Head 1×1×1 conv to the logits, weight `[1, C, 1, 1, 1]`.
+    /// Head 1×1×1 conv to the logits, weight `[1, C, 1, 1, 1]`, no bias: one constant added to every hypothesis's
+    /// logit leaves the softmax over D unchanged, so a bias there would get no gradient.
     pub head_out: Conv3d,
     #[module(skip)]
     num_bins: usize,
@@ -150,7 +151,7 @@ impl CostCrafterConfig {
             }),
             head_in: conv(c, c, 1),
             head_norm: LayerNormConfig::new(c).init(device),
-            head_out: conv(c, 1, 1),
+            head_out: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device),
             num_bins: self.num_bins,
             bin_spacing: self.bin_spacing,
             sigma_scale: self.sigma_scale,
