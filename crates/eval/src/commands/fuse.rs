@@ -206,5 +206,16 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         fuse_seconds,
         started.elapsed().as_secs_f64()
     );
+    let photometric: usize = stats.iter().map(|s| s.photometric).sum();
+    if cloud.len() * 100 < with_depth {
+        // Almost nothing survived: say which filter removed it, so the user knows which threshold to look at.
+        eprintln!(
+            "note: {photometric} of {with_depth} pixels pass the confidence mask (--conf {}) and {} of those the \
+             consistency check; an undertrained model needs looser thresholds (--conf, --method geometric with \
+             --geo-pixel / --geo-depth)",
+            args.conf,
+            cloud.len()
+        );
+    }
     Ok(())
 }
