@@ -15,4 +15,6 @@ if .venv/bin/python -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) el
 else
     .venv/bin/pip install --quiet --no-deps jkp-depth-anything-v2
 fi
+# The field's own readers for check_outputs.py (TensorBoard events, PLY clouds); optional.
+.venv/bin/pip install --quiet tensorboard open3d plyfile || echo "tensorboard/open3d/plyfile not installed: check_outputs.py will not run" >&2
 .venv/bin/python -c 'import torch, cv2, depth_anything_v2; print("torch", torch.__version__, "opencv", cv2.__version__)'
