@@ -29,6 +29,9 @@ for size in "128 192" "512 640"; do
   done
 done
 
+# The same training step with burn's balanced gradient checkpointing (`run.gradient_checkpointing`).
+run "$R/examples/bench_cascade" flex 512 640 5 backward-checkpointed full 1
+
 # Issue 5: what Cost-Crafter and MDR (all stages, each stage) add to row A.
 run "$R/examples/bench_contributions" flex 128 192 512 640 --views 5 --iters 1
 

@@ -1,14 +1,15 @@
 //! Times one configuration of the cascade per process and reports its peak memory (VmHWM).
 //!
 //! ```text
-//! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> <forward|backward> \
-//!     [full|baseline] [iters]
+//! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> \
+//!     <forward|backward|backward-checkpointed> [full|baseline] [iters]
 //! ```
 //! `full` is the default `M2DepthConfig` (DAv2-Small DFM for the tokens and D_mono, FPN + FPE + side-view
 //! attention, Cost-Crafter, MDR with the training K); `baseline` is ablation row A (the same without Cost-Crafter
 //! and MDR). Both run `M2Depth::forward` (the DFM included; random weights: timing does not depend on them).
 //! `forward` runs on the plain device (inference, `valid()` module, MDR at its test K); `backward` runs forward +
-//! backward on the autodiff device with a cross-entropy-like loss on every stage. Prints one line of
+//! backward on the autodiff device with a cross-entropy-like loss on every stage; `backward-checkpointed` the same
+//! with burn's balanced gradient checkpointing. Prints one line of
 //! `key=value` pairs and the trainable parameter count of each module. Run each configuration in its own process
 //! so VmHWM is its own peak.
 
@@ -57,7 +58,10 @@ fn input(b: usize, v: usize, h: usize, w: usize, device: &Device) -> CascadeInpu
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 6 {
-        eprintln!("usage: bench_cascade <flex|ndarray> <H> <W> <V> <forward|backward> [full|baseline] [iters]");
+        eprintln!(
+            "usage: bench_cascade <flex|ndarray> <H> <W> <V> <forward|backward|backward-checkpointed> \
+             [full|baseline] [iters]"
+        );
         std::process::exit(2);
     }
     let plain = match args[1].as_str() {
@@ -71,10 +75,17 @@ fn main() {
     };
     let parse = |i: usize| args[i].parse::<usize>().expect("a number");
     let (h, w, v) = (parse(2), parse(3), parse(4));
-    let backward = args[5] == "backward";
+    let backward = args[5].starts_with("backward");
+    // `backward-checkpointed`: the same with burn's balanced gradient checkpointing (the trainer's
+    // `run.gradient_checkpointing`).
+    let checkpointed = args[5] == "backward-checkpointed";
     let variant = args.get(6).map(String::as_str).unwrap_or("full");
     let iters = args.get(7).map(|s| s.parse::<usize>().expect("a number")).unwrap_or(3);
-    let device = if backward { plain.autodiff() } else { plain.clone() };
+    let device = match (backward, checkpointed) {
+        (true, true) => plain.autodiff().gradient_checkpointing(),
+        (true, false) => plain.autodiff(),
+        _ => plain.clone(),
+    };
 
     let config = match variant {
         "full" => M2DepthConfig::new(),

@@ -89,6 +89,10 @@ pub struct RunConfig {
     /// on the first device; any backend, several CUDA GPUs included). `ddp` is refused, see [`ParallelMode::Ddp`].
     #[serde(default)]
     pub parallel: ParallelMode,
+    /// Recompute the memory-bound activations in the backward pass instead of keeping them (burn's balanced
+    /// gradient checkpointing): less peak memory, more time per step, the same gradients.
+    #[serde(default)]
+    pub gradient_checkpointing: bool,
     /// Start from this checkpoint's weights (a run directory, a step directory or a `.bpk`/`.safetensors`
     /// model file); the optimizer and schedule start fresh. The BlendedMVS recipe fine-tunes from DTU this way.
     #[serde(default)]

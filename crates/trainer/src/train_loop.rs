@@ -50,7 +50,10 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         .run
         .devices
         .iter()
-        .map(|&i| config.run.backend.device(i).map(Device::autodiff))
+        .map(|&i| -> Result<Device, String> {
+            let device = config.run.backend.device(i)?.autodiff();
+            Ok(if config.run.gradient_checkpointing { device.gradient_checkpointing() } else { device })
+        })
         .collect::<Result<_, _>>()
         .map_err(|e| TrainerError::InvalidField { file: RUN_CONFIG.into(), field: "run.backend".into(), message: e })?;
 
