@@ -176,6 +176,16 @@ pub fn fuse(
     pairs: &[(usize, Vec<usize>)],
     opts: &FusionOptions,
 ) -> Result<(PointCloud, Vec<ViewFusionStats>), EvalError> {
+    fuse_with_progress(views, pairs, opts, &|| {})
+}
+
+/// [`fuse`], calling `reference_done` once per fused reference view (from the worker threads).
+pub fn fuse_with_progress(
+    views: &[FusionView],
+    pairs: &[(usize, Vec<usize>)],
+    opts: &FusionOptions,
+    reference_done: &(dyn Fn() + Sync),
+) -> Result<(PointCloud, Vec<ViewFusionStats>), EvalError> {
     for (i, v) in views.iter().enumerate() {
         let n = v.width * v.height;
         if v.depth.len() != n || v.confidence.is_some_and(|c| c.len() != n) || v.rgb.is_some_and(|c| c.len() != n) {
@@ -190,7 +200,11 @@ pub fn fuse(
     let colored = pairs.iter().all(|(r, _)| views[*r].rgb.is_some());
     let per_view: Vec<(Vec<[f32; 3]>, Vec<[u8; 3]>, ViewFusionStats)> = pairs
         .par_iter()
-        .map(|(r, srcs)| fuse_reference(views, *r, srcs, opts))
+        .map(|(r, srcs)| {
+            let fused = fuse_reference(views, *r, srcs, opts);
+            reference_done();
+            fused
+        })
         .collect::<Result<_, _>>()?;
     let total: usize = per_view.iter().map(|(p, _, _)| p.len()).sum();
     let mut cloud = PointCloud { points: Vec::with_capacity(total), colors: colored.then(|| Vec::with_capacity(total)), normals: None };

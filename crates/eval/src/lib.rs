@@ -10,6 +10,7 @@ pub mod mat;
 pub mod metrics;
 pub mod ply;
 pub mod predictions;
+pub mod progress;
 pub mod report;
 
 pub use error::EvalError;

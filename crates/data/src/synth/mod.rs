@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use priors::PriorErrors;
-pub use writer::generate;
+pub use writer::{generate, generate_with_progress};
 
 /// Which real layout to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

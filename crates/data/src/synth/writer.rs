@@ -82,6 +82,11 @@ fn padded((lo, hi): (f64, f64)) -> (f64, f64) {
 
 /// Generates the scenes of `cfg` under `out`.
 pub fn generate(cfg: &SynthConfig, out: &Path) -> Result<SynthSummary> {
+    generate_with_progress(cfg, out, &|| {})
+}
+
+/// [`generate`], calling `view_done` once per rendered view (`scenes × views` calls, from the worker threads).
+pub fn generate_with_progress(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<SynthSummary> {
     let [h, w] = cfg.size;
     if cfg.scenes == 0 || cfg.views < 2 {
         return Err(DataError::Options(format!("synth needs at least 1 scene and 2 views (got {} and {})", cfg.scenes, cfg.views)));
@@ -94,9 +99,9 @@ pub fn generate(cfg: &SynthConfig, out: &Path) -> Result<SynthSummary> {
     }
     std::fs::create_dir_all(out).map_err(|e| DataError::io(out, e))?;
     let (scans, range) = match cfg.layout {
-        SynthLayout::Dtu => write_dtu(cfg, out)?,
-        SynthLayout::DtuTest => write_scene_layout(cfg, out)?,
-        SynthLayout::BlendedMvs => write_blendedmvs(cfg, out)?,
+        SynthLayout::Dtu => write_dtu(cfg, out, view_done)?,
+        SynthLayout::DtuTest => write_scene_layout(cfg, out, view_done)?,
+        SynthLayout::BlendedMvs => write_blendedmvs(cfg, out, view_done)?,
     };
     let list = out.join("scans.txt");
     lists::write(&list, &scans)?;
@@ -109,7 +114,7 @@ fn no_depth(what: &str) -> DataError {
     DataError::Options(format!("synthetic {what}: no view sees the scene (the rig misses the table)"))
 }
 
-fn write_dtu(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+fn write_dtu(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
     let [h, w] = cfg.size;
     let (mw, mh) = ((w as f64 / 8.0).round() as usize, (h as f64 * 44.0 / 512.0).round() as usize);
     let (half_w, half_h) = (w + 2 * mw, h + 2 * mh);
@@ -155,6 +160,7 @@ fn write_dtu(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))>
                 pfm::write_depth(&mono_prior_path(out, &name, v), &prior)?;
                 Ok((low, range_of(&gt)))
             })
+            .inspect(|_| view_done())
             .collect::<Result<_>>()?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         range = ranges.into_iter().fold(range, merge);
@@ -185,7 +191,15 @@ struct ViewFiles<'a> {
 
 /// Renders one scene into its per-view files; returns low-resolution depths for the pair scores (nearest ×1/q,
 /// matching the cameras scaled by 1/q) and each view's depth range. `prior_stream` seeds the priors' errors.
-fn render_views(cfg: &SynthConfig, scene: &Scene, cams: &[Camera], files: &ViewFiles<'_>, prior_stream: u64, q: usize) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
+fn render_views(
+    cfg: &SynthConfig,
+    scene: &Scene,
+    cams: &[Camera],
+    files: &ViewFiles<'_>,
+    prior_stream: u64,
+    q: usize,
+    view_done: &(dyn Fn() + Sync),
+) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
     let [h, w] = cfg.size;
     let lights = light_dirs(1);
     (0..cams.len())
@@ -199,6 +213,7 @@ fn render_views(cfg: &SynthConfig, scene: &Scene, cams: &[Camera], files: &ViewF
             pfm::write_depth(&(files.prior)(v), &prior)?;
             Ok((depth.downsample_nearest(q), range_of(&depth)))
         })
+        .inspect(|_| view_done())
         .collect()
 }
 
@@ -206,7 +221,7 @@ fn score_factor(w: usize) -> usize {
     (w / 160).max(1)
 }
 
-fn write_scene_layout(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+fn write_scene_layout(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
     let [h, w] = cfg.size;
     let f = DTU_F_OVER_W * w as f64;
     let radius = 2.0 * FRAMED_HALF_MM * DTU_F_OVER_W;
@@ -224,7 +239,7 @@ fn write_scene_layout(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f6
             depth: &|v| dir.join("depths").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &name, v),
         };
-        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q)?;
+        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q, view_done)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let (lo, hi) = padded(ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?);
         all = merge(all, Some((lo, hi)));
@@ -238,7 +253,7 @@ fn write_scene_layout(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f6
     Ok((scans, all.ok_or_else(|| no_depth("dtu-test"))?))
 }
 
-fn write_blendedmvs(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64, f64))> {
+fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
     let [h, w] = cfg.size;
     let f = BMVS_F_OVER_W * w as f64;
     let q = score_factor(w);
@@ -258,7 +273,7 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path) -> Result<(Vec<String>, (f64,
             depth: &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &pid, v),
         };
-        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q)?;
+        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q, view_done)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let scene_range = ranges.iter().copied().fold(None, merge).ok_or_else(|| no_depth(&pid))?;
         for (v, c) in cams.iter().enumerate() {
@@ -304,7 +319,13 @@ mod tests {
             cfg.lights = 2;
             let (a, b, c) = (dir.path().join("a"), dir.path().join("b"), dir.path().join("c"));
             generate(&cfg, &a).unwrap();
-            generate(&cfg, &b).unwrap();
+            // With progress reporting: the same files, one call per rendered view.
+            let done = std::sync::atomic::AtomicUsize::new(0);
+            generate_with_progress(&cfg, &b, &|| {
+                done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            })
+            .unwrap();
+            assert_eq!(done.into_inner(), 3, "{layout:?}: one progress call per view");
             generate(&SynthConfig { seed: 5, ..cfg.clone() }, &c).unwrap();
             let (fa, fb, fc) = (files(&a), files(&b), files(&c));
             assert!(fa.len() > 10, "{layout:?}");

@@ -10,9 +10,10 @@ use nalgebra::Vector3;
 
 use data::formats::{cam, image, pfm};
 use data::{DatasetConfig, DatasetKind, MvsDataset};
-use eval::fusion::{FusionMethod, FusionOptions, FusionView, fuse};
+use eval::fusion::{FusionMethod, FusionOptions, FusionView, fuse_with_progress};
 use eval::ply::write_ply;
 use eval::predictions::{MapKind, PredictionDir};
+use eval::progress::{next_phase, views_bar};
 
 /// Fuse a scan's depth maps (from `m2depth infer`) into a point cloud.
 #[derive(Args, Debug)]
@@ -102,8 +103,10 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let entries: BTreeMap<usize, usize> =
         ds.entries().iter().enumerate().filter(|(_, e)| e.scan == scan_index).map(|(i, e)| (e.ref_view, i)).collect();
 
+    let bar = views_bar(views.len(), "reading");
     let mut loaded: BTreeMap<usize, Loaded> = BTreeMap::new();
     for &v in &views {
+        bar.inc(1);
         let depth = pfm::read_depth(&pred.map(MapKind::Depth, None, v))?;
         let conf_path = pred.map(MapKind::Confidence, None, v);
         let confidence = if conf_path.is_file() {
@@ -141,7 +144,9 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     }
 
     if !args.no_color {
+        next_phase(&bar, views.len(), "colouring");
         for &v in &views {
+            bar.inc(1);
             let &i = entries.get(&v).with_context(|| format!("view {v}: no image entry in the dataset to colour it"))?;
             let desc = ds.describe(i)?;
             let img = image::read_rgb(&desc.image_paths[0])?;
@@ -189,7 +194,9 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         geometric_min_views: args.min_views,
     };
     let fuse_started = Instant::now();
-    let (cloud, stats) = fuse(&fusion_views, &pair_indices, &opts)?;
+    next_phase(&bar, pair_indices.len(), "fusing");
+    let (cloud, stats) = fuse_with_progress(&fusion_views, &pair_indices, &opts, &|| bar.inc(1))?;
+    bar.finish_and_clear();
     let fuse_seconds = fuse_started.elapsed().as_secs_f64();
     if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;

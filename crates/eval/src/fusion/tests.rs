@@ -142,7 +142,15 @@ fn a_known_depth_offset_gives_that_error() {
     let delta = 2.0f32;
     let shifted: Vec<Vec<f32>> = truth.iter().map(|d| d.iter().map(|v| v + delta).collect()).collect();
     let conf = vec![1.0f32; W * H];
-    let (cloud, _) = fuse(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default()).unwrap();
+    // (With progress reporting: the same cloud, one call per reference.)
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let count = || {
+        done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    };
+    let (cloud, _) = fuse_with_progress(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default(), &count).unwrap();
+    assert_eq!(done.into_inner(), 5, "one progress call per reference view");
+    let (plain, _) = fuse(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default()).unwrap();
+    assert_eq!(plain.points, cloud.points);
     assert!(!cloud.is_empty());
     // Dense GT samples (0.25 apart) on the central 60 × 60 of the plane, and an observation mask of that
     // square, so accuracy measures the offset and not the sampling: √(δ² + 0.18²) at most.

@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate};
+use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate_with_progress};
+use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Args, Debug)]
 pub struct SynthArgs {
@@ -51,7 +52,15 @@ pub fn run(args: SynthArgs) -> Result<()> {
         cfg.prior_errors = PriorErrors::exact();
     }
     let start = Instant::now();
-    let summary = generate(&cfg, &args.out).with_context(|| format!("synth: writing into {}", args.out.display()))?;
+    // A bar over the rendered views (drawn on a terminal only).
+    let bar = ProgressBar::new((args.scenes * args.views) as u64);
+    bar.set_style(
+        ProgressStyle::with_template("rendering {bar:30} {pos}/{len} views  {elapsed_precise} (eta {eta})")
+            .expect("valid progress template"),
+    );
+    let summary = generate_with_progress(&cfg, &args.out, &|| bar.inc(1))
+        .with_context(|| format!("synth: writing into {}", args.out.display()))?;
+    bar.finish_and_clear();
     println!(
         "wrote {} scene(s) × {} views at {}x{} in {:.1} s to {} (list {}, depth range {:.4} … {:.4})",
         summary.scans.len(),
