@@ -90,7 +90,7 @@ mod tests {
     use super::*;
 
     fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
+        crate::test_support::devices()
     }
 
     #[test]
@@ -122,7 +122,7 @@ mod tests {
             let vals: Vec<f32> = (0..2).flat_map(|h| (0..3).map(move |w| (10 * h + w) as f32)).collect();
             let x = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 2, 3]), &device).require_grad();
             let y = bilinear_resize(x.clone(), 3, 5, true);
-            let got: Vec<f32> = y.to_data().to_vec().unwrap();
+            let got: Vec<f32> = y.to_data().try_to_vec().unwrap();
             for h in 0..3 {
                 for w in 0..5 {
                     let expect = 10.0 * (h as f32 * 0.5) + w as f32 * 0.5;
@@ -130,7 +130,7 @@ mod tests {
                 }
             }
             let grads = y.sum().backward();
-            let g: Vec<f32> = x.grad(&grads).unwrap().to_data().to_vec().unwrap();
+            let g: Vec<f32> = x.grad(&grads).unwrap().to_data().try_to_vec().unwrap();
             // Each output distributes weight 1 over the inputs: total gradient mass = 15 outputs.
             assert!((g.iter().sum::<f32>() - 15.0).abs() < 1e-4);
             assert!(g.iter().all(|v| *v > 0.0));
