@@ -17,43 +17,9 @@ use std::time::Instant;
 
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use model::{CascadeInput, M2DepthConfig};
+use model::M2DepthConfig;
 
-fn peak_rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|kb| kb.parse::<f64>().ok())
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
-}
-
-/// A reference at the origin and sources on a ring, all looking down +z (a plausible rig for timing).
-fn input(b: usize, v: usize, h: usize, w: usize, device: &Device) -> CascadeInput {
-    let f = 0.9 * w as f32;
-    let k = [f, 0.0, w as f32 / 2.0, 0.0, f, h as f32 / 2.0, 0.0, 0.0, 1.0];
-    let mut ks = Vec::new();
-    let mut es = Vec::new();
-    for _ in 0..b {
-        for view in 0..v {
-            ks.extend_from_slice(&k);
-            let a = view as f32 * 1.3;
-            let (tx, ty) = if view == 0 { (0.0, 0.0) } else { (0.3 * a.cos(), 0.3 * a.sin()) };
-            es.extend_from_slice(&[1.0, 0.0, 0.0, tx, 0.0, 1.0, 0.0, ty, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
-        }
-    }
-    CascadeInput {
-        images: Tensor::random([b, v, 3, h, w], Distribution::Normal(0.0, 1.0), device),
-        intrinsics: Tensor::from_data(TensorData::new(ks, [b, v, 3, 3]), device),
-        extrinsics: Tensor::from_data(TensorData::new(es, [b, v, 4, 4]), device),
-        depth_min: Tensor::full([b], 2.0, device),
-        depth_max: Tensor::full([b], 8.0, device),
-        mono_prior: None,
-    }
-}
+mod common;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -64,14 +30,9 @@ fn main() {
         );
         std::process::exit(2);
     }
-    let plain = match args[1].as_str() {
-        "flex" => Device::flex(),
-        #[allow(deprecated)] // the deprecated backend is still a supported CPU device here
-        "ndarray" => Device::ndarray(),
-        other => {
-            eprintln!("unknown backend {other}");
-            std::process::exit(2);
-        }
+    let Some(plain) = common::cpu_device(&args[1]) else {
+        eprintln!("unknown backend {}", args[1]);
+        std::process::exit(2);
     };
     let parse = |i: usize| args[i].parse::<usize>().expect("a number");
     let (h, w, v) = (parse(2), parse(3), parse(4));
@@ -97,7 +58,7 @@ fn main() {
     };
     let model = config.init(&device).expect("default config");
     let model = if backward { model } else { model.valid() };
-    let batch = input(1, v, h, w, &device);
+    let batch = common::ring_rig(v, h, w, &device);
 
     let run = || {
         let out = model.forward(batch.clone()).expect("valid input");
@@ -128,7 +89,7 @@ fn main() {
          peak_rss_mib={:.0}",
         args[1],
         args[5],
-        peak_rss_mib()
+        common::peak_rss_mib()
     );
     let counts = model.parameter_counts();
     let trainable: usize = counts.iter().filter(|(name, _)| !name.contains("frozen")).map(|(_, n)| n).sum();

@@ -20,6 +20,8 @@ use model::dfm::DinoTokens;
 use model::mdr::MdrConfig;
 use model::{CascadeInput, M2DepthConfig};
 
+mod common;
+
 /// The configurations measured, by name.
 const ROWS: [&str; 7] = ["A", "CC", "MDR", "MDR@1", "MDR@2", "MDR@3", "MDR@4"];
 
@@ -50,38 +52,13 @@ fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
-fn peak_rss_mib() -> f64 {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))
-        .and_then(|l| l.split_whitespace().nth(1))
-        .and_then(|kb| kb.parse::<f64>().ok())
-        .map(|kb| kb / 1024.0)
-        .unwrap_or(f64::NAN)
-}
-
-/// A reference at the origin and sources on a ring, all looking down +z, depth range [2, 8], a prior tilted
-/// across the image so its bins are all used.
+/// The timing rig with a prior tilted across the image, so all of Cost-Crafter's bins are used.
 fn input(v: usize, h: usize, w: usize, device: &Device) -> CascadeInput {
-    let f = 0.9 * w as f32;
-    let k = [f, 0.0, w as f32 / 2.0, 0.0, f, h as f32 / 2.0, 0.0, 0.0, 1.0];
-    let (mut ks, mut es) = (Vec::new(), Vec::new());
-    for view in 0..v {
-        ks.extend_from_slice(&k);
-        let a = view as f32 * 1.3;
-        let (tx, ty) = if view == 0 { (0.0, 0.0) } else { (0.3 * a.cos(), 0.3 * a.sin()) };
-        es.extend_from_slice(&[1.0, 0.0, 0.0, tx, 0.0, 1.0, 0.0, ty, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
-    }
     let (h8, w8) = (h / 8, w / 8);
     let prior: Vec<f32> = (0..h8 * w8).map(|i| 3.0 + 4.0 * ((i % w8) as f32 / w8 as f32)).collect();
     CascadeInput {
-        images: Tensor::random([1, v, 3, h, w], Distribution::Normal(0.0, 1.0), device),
-        intrinsics: Tensor::from_data(TensorData::new(ks, [1, v, 3, 3]), device),
-        extrinsics: Tensor::from_data(TensorData::new(es, [1, v, 4, 4]), device),
-        depth_min: Tensor::full([1], 2.0, device),
-        depth_max: Tensor::full([1], 8.0, device),
         mono_prior: Some(Tensor::from_data(TensorData::new(prior, [1, 1, h8, w8]), device)),
+        ..common::ring_rig(v, h, w, device)
     }
 }
 
@@ -94,11 +71,7 @@ fn tokens(h: usize, w: usize, device: &Device) -> DinoTokens {
 
 /// One configuration in this process: prints `params=… mean_s=… peak_mib=…`.
 fn child(backend: &str, row: &str, h: usize, w: usize, v: usize, iters: usize) {
-    let device = match backend {
-        #[allow(deprecated)] // the deprecated backend is still a supported CPU device here
-        "ndarray" => Device::ndarray(),
-        _ => Device::flex(),
-    };
+    let device = common::cpu_device(backend).unwrap_or_else(Device::flex);
     device.seed(0);
     let model = config(row).init(&device).expect("valid config").valid();
     let batch = input(v, h, w, &device);
@@ -122,7 +95,7 @@ fn child(backend: &str, row: &str, h: usize, w: usize, v: usize, iters: usize) {
     println!(
         "params={} mean_s={mean:.3} cpu_s={cpu:.3} peak_mib={:.0} parts={}",
         trainable,
-        peak_rss_mib(),
+        common::peak_rss_mib(),
         parts.join(",")
     );
 }

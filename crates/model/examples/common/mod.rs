@@ -1,0 +1,48 @@
+//! What the benchmark examples share: the CPU device by name, the camera rig they time, and peak memory.
+
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use model::CascadeInput;
+
+/// `flex` or `ndarray`; `None` for any other name.
+pub fn cpu_device(name: &str) -> Option<Device> {
+    match name {
+        "flex" => Some(Device::flex()),
+        #[allow(deprecated)] // the deprecated backend is still a supported CPU device here
+        "ndarray" => Some(Device::ndarray()),
+        _ => None,
+    }
+}
+
+/// One sample: a reference at the origin and V − 1 sources on a ring, all looking down +z, random images
+/// `[1, V, 3, H, W]`, depth range [2, 8], no prior (a plausible rig for timing).
+pub fn ring_rig(v: usize, h: usize, w: usize, device: &Device) -> CascadeInput {
+    let f = 0.9 * w as f32;
+    let k = [f, 0.0, w as f32 / 2.0, 0.0, f, h as f32 / 2.0, 0.0, 0.0, 1.0];
+    let (mut ks, mut es) = (Vec::new(), Vec::new());
+    for view in 0..v {
+        ks.extend_from_slice(&k);
+        let a = view as f32 * 1.3;
+        let (tx, ty) = if view == 0 { (0.0, 0.0) } else { (0.3 * a.cos(), 0.3 * a.sin()) };
+        es.extend_from_slice(&[1.0, 0.0, 0.0, tx, 0.0, 1.0, 0.0, ty, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+    }
+    CascadeInput {
+        images: Tensor::random([1, v, 3, h, w], Distribution::Normal(0.0, 1.0), device),
+        intrinsics: Tensor::from_data(TensorData::new(ks, [1, v, 3, 3]), device),
+        extrinsics: Tensor::from_data(TensorData::new(es, [1, v, 4, 4]), device),
+        depth_min: Tensor::full([1], 2.0, device),
+        depth_max: Tensor::full([1], 8.0, device),
+        mono_prior: None,
+    }
+}
+
+/// Peak resident memory of this process so far (VmHWM), MiB; NaN off Linux.
+pub fn peak_rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map(|kb| kb / 1024.0)
+        .unwrap_or(f64::NAN)
+}
