@@ -132,7 +132,7 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 128], 5), &root).unwrap();
     // D_mono from the network's own DFM (no precomputed prior), a small DAv2 so that the test stays fast; the
     // export holds its (random) weights.
-    let fixtures = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../model/tests/fixtures/dav2");
+    let fixtures = support::manifest_dir().join("../model/tests/fixtures/dav2");
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
     let run = |out: &Path, extra: &[&str]| {

@@ -22,7 +22,7 @@ fn stderr(o: &Output) -> String {
 }
 
 fn fixtures() -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../../shared/fixtures")
+    support::manifest_dir().join("../../../shared/fixtures")
 }
 
 fn json_lines(o: &Output) -> Vec<Value> {

@@ -174,7 +174,7 @@ fn wrong_configs_fail_fast_naming_the_field() {
         assert!(!dir.join(format!("bad{i}")).exists(), "a refused recipe creates no run directory");
     }
     let missing = dir.join("dtu.toml");
-    std::fs::write(&missing, std::fs::read_to_string(Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../configs/dtu.toml")).unwrap()).unwrap();
+    std::fs::write(&missing, std::fs::read_to_string(support::manifest_dir().join("../../configs/dtu.toml")).unwrap()).unwrap();
     let out = trainer(&["--config", missing.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);

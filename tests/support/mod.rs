@@ -4,6 +4,12 @@
 
 use std::path::{Path, PathBuf};
 
+/// The package's folder, read at run time first: a test binary built by another checkout that shares the target
+/// folder (CI's clone) still finds this checkout's files; the compile-time path is the fallback.
+pub fn manifest_dir() -> PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
+}
+
 /// A fresh folder `m2depth-e2e-{tag}-{pid}` under the system temp folder, for the test to remove when it is done
 /// (a failing test leaves it for inspection).
 pub fn scratch(tag: &str) -> PathBuf {

@@ -3,10 +3,15 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// A file of `../shared/fixtures/` (the real sample files next to the project). The manifest folder is read at run
-/// time first: a test binary built in another checkout sharing the target folder still finds this one's files.
+/// A file of `../shared/fixtures/` (the real sample files next to the project).
 pub fn fixture(rel: &str) -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../../shared/fixtures").join(rel)
+    manifest_dir().join("../../../shared/fixtures").join(rel)
+}
+
+/// The package's folder, read at run time first: a test binary built by another checkout that shares the target
+/// folder (CI's clone) still finds this checkout's files; the compile-time path is the fallback.
+pub fn manifest_dir() -> PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
 }
 
 /// A fresh folder under the system temp folder, removed on drop.

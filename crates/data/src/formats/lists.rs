@@ -79,7 +79,7 @@ mod tests {
 
     #[test]
     fn the_repository_lists_are_the_official_ones() {
-        let repo = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../datasets");
+        let repo = crate::test_support::manifest_dir().join("../../datasets");
         for (ours, theirs) in [
             ("dtu/lists/train.txt", "dtu/lists/train.txt"),
             ("dtu/lists/val.txt", "dtu/lists/val.txt"),

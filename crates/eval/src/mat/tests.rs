@@ -2,6 +2,12 @@
 
 use super::*;
 
+/// The package's folder, read at run time first: a test binary built by another checkout that shares the target
+/// folder (CI's clone) still finds this checkout's files; the compile-time path is the fallback.
+fn manifest_dir() -> PathBuf {
+    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
+}
+
 /// A hand-assembled little-endian file as MATLAB writes it without compression: the scalar `Res = 0.5` whose
 /// name uses the small-element format, and a 1×3 double `P = [1 2 3]` stored compactly as miUINT8.
 fn hand_written_file() -> Vec<u8> {
@@ -81,7 +87,7 @@ fn compressed_and_plain_round_trip_with_column_major_3d_logicals() {
 }
 
 fn fixture(name: &str) -> MatFile {
-    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("testdata/mat").join(name);
+    let path = manifest_dir().join("testdata/mat").join(name);
     MatFile::read(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -124,7 +130,7 @@ fn reads_files_written_by_matlab() {
     // A cell array is listed without values; a v7.3 (HDF5) file is refused by name.
     let cell = fixture("testcell_7.4_GLNX86.mat");
     assert!(cell.arrays.iter().any(|a| a.class == MatClass::Cell && a.data == MatData::Unsupported));
-    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("testdata/mat/testhdf5_7.4_GLNX86.mat");
+    let path = manifest_dir().join("testdata/mat/testhdf5_7.4_GLNX86.mat");
     assert!(MatFile::read(&path).unwrap_err().to_string().contains("HDF5"));
 }
 

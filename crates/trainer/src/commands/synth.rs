@@ -6,7 +6,6 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Args;
 use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate_with_progress};
-use indicatif::{ProgressBar, ProgressStyle};
 
 #[derive(Args, Debug)]
 pub struct SynthArgs {
@@ -52,12 +51,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         cfg.prior_errors = PriorErrors::exact();
     }
     let start = Instant::now();
-    // A bar over the rendered views (drawn on a terminal only).
-    let bar = ProgressBar::new((args.scenes * args.views) as u64);
-    bar.set_style(
-        ProgressStyle::with_template("rendering {bar:30} {pos}/{len} views  {elapsed_precise} (eta {eta})")
-            .expect("valid progress template"),
-    );
+    let bar = eval::progress::views_bar(args.scenes * args.views, "rendering");
     let summary = generate_with_progress(&cfg, &args.out, &|| bar.inc(1))
         .with_context(|| format!("synth: writing into {}", args.out.display()))?;
     bar.finish_and_clear();

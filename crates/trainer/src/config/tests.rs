@@ -3,7 +3,7 @@
 use super::*;
 
 fn repo() -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../..")
+    crate::test_support::manifest_dir().join("../..")
 }
 
 fn quickstart_with(edit: impl FnOnce(&mut toml::Table)) -> String {

@@ -5,7 +5,7 @@ use super::record::{read_records, write_record};
 use super::*;
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../../../shared/fixtures/tensorboard").join(name)
+    crate::test_support::manifest_dir().join("../../../shared/fixtures/tensorboard").join(name)
 }
 
 #[test]
