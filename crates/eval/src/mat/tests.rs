@@ -1,5 +1,7 @@
 //! The reader against hand-assembled bytes, files written by MATLAB, and the writer's round trip.
 
+use std::path::PathBuf;
+
 use super::*;
 
 /// The package's folder, read at run time first: a test binary built by another checkout that shares the target
