@@ -22,7 +22,7 @@ fn stderr(o: &Output) -> String {
 }
 
 fn fixtures() -> PathBuf {
-    support::manifest_dir().join("../../../shared/fixtures")
+    support::manifest_dir().join("../../tests/fixtures")
 }
 
 fn json_lines(o: &Output) -> Vec<Value> {

@@ -3,9 +3,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// A file of `../shared/fixtures/` (the real sample files next to the project).
+/// A file of the repository's `tests/fixtures/` (real sample files from public MVS repositories).
 pub fn fixture(rel: &str) -> PathBuf {
-    manifest_dir().join("../../../shared/fixtures").join(rel)
+    manifest_dir().join("../../tests/fixtures").join(rel)
 }
 
 /// The package's folder, read at run time first: a test binary built by another checkout that shares the target

@@ -12,7 +12,7 @@
 //! depth_min depth_interval [num_depth [depth_max]]
 //! ```
 //!
-//! The depth line is ambiguous in the wild when it holds two values (see `../shared/fixtures/README.md`):
+//! The depth line is ambiguous in the wild when it holds two values (see `tests/fixtures/README.md`):
 //! MVSNet's DTU cams write `425.0 2.5` = (min, interval) while the `cams_1` DTU set and some Tanks and Temples cams
 //! write `425.0 935.0` = (min, max). [`DepthLine`] resolves it; the documented default rule is [`DepthLine::Auto`].
 

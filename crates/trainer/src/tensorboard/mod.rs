@@ -5,7 +5,7 @@
 //! it panics on I/O errors (`expect("")`, in a background thread), names files by the host name it reads
 //! through `gethostname`, leaves half of its API unimplemented, and pulls in image 0.23 and protobuf 2.
 //! Scalars and images are four small protobuf messages (see [`proto`]) in TFRecord framing (see [`record`]),
-//! tested against event files written by TensorFlow/PyTorch (`shared/fixtures/tensorboard/`).
+//! tested against event files written by TensorFlow/PyTorch (`tests/fixtures/tensorboard/`).
 
 pub mod proto;
 pub mod record;

@@ -5,7 +5,7 @@ use super::record::{read_records, write_record};
 use super::*;
 
 fn fixture(name: &str) -> PathBuf {
-    crate::test_support::manifest_dir().join("../../../shared/fixtures/tensorboard").join(name)
+    crate::test_support::manifest_dir().join("../../tests/fixtures/tensorboard").join(name)
 }
 
 #[test]
