@@ -7,9 +7,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use data::DepthMap;
 use data::formats::{cam, pfm};
 use data::synth::{SynthConfig, SynthLayout, generate};
-use data::DepthMap;
 use eval::mat::{MatArray, MatFile};
 use eval::ply::{PointCloud, read_ply, write_ply};
 use eval::predictions::{MapKind, PredictionDir, ScanRecord};
@@ -94,8 +94,19 @@ fn fusing_ground_truth_depth_lands_on_the_surface() {
     for method in ["dynamic", "geometric"] {
         let cloud_path = tmp.0.join(format!("{method}.ply"));
         m2depth(&[
-            "fuse", "--depths", pred.root.to_str().unwrap(), "--dataset", "dtu-test", "--root", root_s,
-            "--out", cloud_path.to_str().unwrap(), "--method", method, "--min-views", "2",
+            "fuse",
+            "--depths",
+            pred.root.to_str().unwrap(),
+            "--dataset",
+            "dtu-test",
+            "--root",
+            root_s,
+            "--out",
+            cloud_path.to_str().unwrap(),
+            "--method",
+            method,
+            "--min-views",
+            "2",
         ]);
         let cloud = read_ply(&cloud_path).unwrap();
         assert!(cloud.len() > gt.len() / 4, "{method}: {} points of {} surface samples", cloud.len(), gt.len());
@@ -103,8 +114,15 @@ fn fusing_ground_truth_depth_lands_on_the_surface() {
         let out = tmp.0.join(format!("{method}.json"));
         // The samples are a pixel footprint apart, so thin at a tenth of it (not DTU's 0.2 mm).
         let table = m2depth(&[
-            "eval-cloud", "--cloud", cloud_path.to_str().unwrap(), "--gt", gt_path.to_str().unwrap(),
-            "--downsample", &format!("{}", footprint / 10.0), "--out", out.to_str().unwrap(),
+            "eval-cloud",
+            "--cloud",
+            cloud_path.to_str().unwrap(),
+            "--gt",
+            gt_path.to_str().unwrap(),
+            "--downsample",
+            &format!("{}", footprint / 10.0),
+            "--out",
+            out.to_str().unwrap(),
         ]);
         assert!(table.contains("| overall (mm) |") || table.contains("overall (mm)"), "{table}");
         let j = json(&out);
@@ -125,7 +143,17 @@ fn depth_metrics_of_exact_and_offset_predictions() {
         let out_dir = tmp.0.join(format!("pred{offset}"));
         predictions_from_gt(&root, &scan, &out_dir, offset);
         let out = tmp.0.join(format!("depth{offset}.json"));
-        m2depth(&["eval-depth", "--depths", out_dir.to_str().unwrap(), "--dataset", "dtu-test", "--root", root_s, "--out", out.to_str().unwrap()]);
+        m2depth(&[
+            "eval-depth",
+            "--depths",
+            out_dir.to_str().unwrap(),
+            "--dataset",
+            "dtu-test",
+            "--root",
+            root_s,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
         let m = &json(&out)["metrics"]["final"];
         let close = |key: &str, want: f64, tol: f64| {
             let got = m[key].as_f64().unwrap();
@@ -155,7 +183,17 @@ fn dtu_batch_mode_reads_the_official_layout() {
     let clouds = tmp.0.join("clouds");
     std::fs::create_dir_all(&clouds).unwrap();
     let cloud_path = clouds.join(format!("{scan}.ply"));
-    m2depth(&["fuse", "--depths", pred.root.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(), "--out", cloud_path.to_str().unwrap()]);
+    m2depth(&[
+        "fuse",
+        "--depths",
+        pred.root.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        cloud_path.to_str().unwrap(),
+    ]);
     // The official evaluation folder: the GT as stl{NNN}_total.ply, an observation mask over the cloud's box
     // that observes only the half x < (min + max) / 2, and a ground plane below everything.
     let n: u32 = scan.trim_start_matches(|c: char| !c.is_ascii_digit()).parse().unwrap();
@@ -195,7 +233,15 @@ fn dtu_batch_mode_reads_the_official_layout() {
         .write(&eval_root.join(format!("ObsMask/Plane{n}.mat")), true)
         .unwrap();
     let out = tmp.0.join("dtu.json");
-    m2depth(&["eval-cloud", "--clouds", clouds.to_str().unwrap(), "--dtu-root", eval_root.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    m2depth(&[
+        "eval-cloud",
+        "--clouds",
+        clouds.to_str().unwrap(),
+        "--dtu-root",
+        eval_root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     let row = &json(&out)["scans"][0];
     assert_eq!(row["scan"].as_str(), Some(scan.as_str()));
     let (points, in_mask) = (row["points_downsampled"].as_u64().unwrap(), row["points_in_mask"].as_u64().unwrap());

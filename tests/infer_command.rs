@@ -23,7 +23,8 @@ const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
 
 fn m2depth(args: &[&str]) -> (String, String) {
     let out = Command::new(BIN).args(args).output().expect("run m2depth");
-    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
+    let (stdout, stderr) =
+        (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
     assert!(out.status.success(), "m2depth {args:?} failed:\n{stderr}");
     (stdout, stderr)
 }
@@ -47,12 +48,30 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
     let out = tmp.0.join("pred");
     let (stdout, _) = m2depth(&[
-        "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
-        "--out", out.to_str().unwrap(), "--views", "3", "--size", "64x128", "--mono-prior", "precomputed",
-        "--iters", "2,2,1,1", "--max-views", "2", "--save-stages",
+        "infer",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--views",
+        "3",
+        "--size",
+        "64x128",
+        "--mono-prior",
+        "precomputed",
+        "--iters",
+        "2,2,1,1",
+        "--max-views",
+        "2",
+        "--save-stages",
     ]);
     assert!(stdout.contains("s/view") && stdout.contains("peak memory"), "{stdout}");
-    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
     assert_eq!(run["views"].as_u64(), Some(2));
     assert!(run["seconds_per_view"].as_f64().unwrap() > 0.0);
     assert!(run["peak_memory_bytes"].as_u64().unwrap() > 1 << 20);
@@ -94,10 +113,32 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
 
     // The outputs feed the other commands.
     let cloud = tmp.0.join("cloud.ply");
-    m2depth(&["fuse", "--depths", pred.root.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(), "--out", cloud.to_str().unwrap(), "--conf", "0"]);
+    m2depth(&[
+        "fuse",
+        "--depths",
+        pred.root.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        cloud.to_str().unwrap(),
+        "--conf",
+        "0",
+    ]);
     assert!(cloud.is_file());
     let metrics = tmp.0.join("depth.json");
-    m2depth(&["eval-depth", "--depths", out.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(), "--out", metrics.to_str().unwrap()]);
+    m2depth(&[
+        "eval-depth",
+        "--depths",
+        out.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        metrics.to_str().unwrap(),
+    ]);
     let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&metrics).unwrap()).unwrap();
     for row in ["final", "stage1", "stage4", "mono_before", "mono_after"] {
         assert_eq!(m["views"][row].as_u64(), Some(2), "{row}: {m}");
@@ -134,11 +175,27 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
     // export holds its (random) weights.
     let fixtures = support::manifest_dir().join("../model/tests/fixtures/dav2");
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
-    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
+    let checkpoint =
+        export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
     let run = |out: &Path, extra: &[&str]| {
         let mut args = vec![
-            "infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap(),
-            "--out", out.to_str().unwrap(), "--views", "3", "--size", "64x128", "--iters", "1,1,1,1", "--max-views", "1",
+            "infer",
+            "--checkpoint",
+            checkpoint.to_str().unwrap(),
+            "--dataset",
+            "dtu-test",
+            "--root",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--views",
+            "3",
+            "--size",
+            "64x128",
+            "--iters",
+            "1,1,1,1",
+            "--max-views",
+            "1",
             "--no-png",
         ];
         args.extend_from_slice(extra);
@@ -158,7 +215,11 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
     let (cli_replaced, lib_replaced) = cli_and_library_depth(&replaced, &root, &network, view);
     assert_close(&cli_replaced, &lib_replaced);
     let moved = cli.iter().zip(&cli_replaced).filter(|(a, b)| a != b).count();
-    assert!(moved > cli.len() / 2, "other DFM weights change D_mono and so the depth ({moved} of {} pixels)", cli.len());
+    assert!(
+        moved > cli.len() / 2,
+        "other DFM weights change D_mono and so the depth ({moved} of {} pixels)",
+        cli.len()
+    );
 }
 
 #[test]
@@ -168,10 +229,21 @@ fn infer_without_a_dfm_needs_precomputed_priors() {
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(None));
     let out = Command::new(BIN)
-        .args(["infer", "--checkpoint", checkpoint.to_str().unwrap(), "--dataset", "dtu-test", "--root", root.to_str().unwrap()])
+        .args([
+            "infer",
+            "--checkpoint",
+            checkpoint.to_str().unwrap(),
+            "--dataset",
+            "dtu-test",
+            "--root",
+            root.to_str().unwrap(),
+        ])
         .args(["--out", tmp.0.join("pred").to_str().unwrap(), "--size", "64x64", "--views", "3"])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains("has no DFM") && stderr.contains("--mono-prior precomputed"), "{stderr}");
+    assert!(
+        !out.status.success() && stderr.contains("has no DFM") && stderr.contains("--mono-prior precomputed"),
+        "{stderr}"
+    );
 }

@@ -31,7 +31,21 @@ fn json_lines(o: &Output) -> Vec<Value> {
 }
 
 fn synth(layout: &str, out: &Path, views: &str, size: &str) {
-    let o = trainer(&["synth", "--layout", layout, "--out", out.to_str().unwrap(), "--scenes", "2", "--views", views, "--size", size, "--seed", "3"]);
+    let o = trainer(&[
+        "synth",
+        "--layout",
+        layout,
+        "--out",
+        out.to_str().unwrap(),
+        "--scenes",
+        "2",
+        "--views",
+        views,
+        "--size",
+        size,
+        "--seed",
+        "3",
+    ]);
     assert!(o.status.success(), "synth {layout}: {}", stderr(&o));
     assert!(stdout(&o).contains("wrote 2 scene(s)"), "{}", stdout(&o));
 }
@@ -40,10 +54,32 @@ fn synth(layout: &str, out: &Path, views: &str, size: &str) {
 fn synthetic_dtu_training_layout_inspects() {
     let dir = scratch("dtu");
     synth("dtu", &dir, "5", "64x80");
-    for f in ["Cameras/pair.txt", "Cameras/train/00000004_cam.txt", "Cameras/00000004_cam.txt", "Rectified/scan2_train/rect_005_6_r5000.png", "Depths/scan1_train/depth_map_0004.pfm", "Depths_raw/scan2/depth_map_0004.pfm", "Depths_raw/scan2/depth_visual_0004.png", "mono_priors/scan1/00000004.pfm", "scans.txt", "synth.json"] {
+    for f in [
+        "Cameras/pair.txt",
+        "Cameras/train/00000004_cam.txt",
+        "Cameras/00000004_cam.txt",
+        "Rectified/scan2_train/rect_005_6_r5000.png",
+        "Depths/scan1_train/depth_map_0004.pfm",
+        "Depths_raw/scan2/depth_map_0004.pfm",
+        "Depths_raw/scan2/depth_visual_0004.png",
+        "mono_priors/scan1/00000004.pfm",
+        "scans.txt",
+        "synth.json",
+    ] {
         assert!(dir.join(f).is_file(), "{f}");
     }
-    let o = trainer(&["inspect", "--dataset", "dtu", "--root", dir.to_str().unwrap(), "--list", dir.join("scans.txt").to_str().unwrap(), "--views", "3", "--json"]);
+    let o = trainer(&[
+        "inspect",
+        "--dataset",
+        "dtu",
+        "--root",
+        dir.to_str().unwrap(),
+        "--list",
+        dir.join("scans.txt").to_str().unwrap(),
+        "--views",
+        "3",
+        "--json",
+    ]);
     let samples = json_lines(&o);
     assert_eq!(samples.len(), 2 * 5 * 7, "2 scans × 5 references × 7 lights");
     let s = &samples[0];
@@ -113,7 +149,16 @@ fn inspect_reads_the_real_dtu_cams() {
     assert_eq!((s["depth_min"].as_f64(), s["depth_max"].as_f64()), (Some(425.0), Some(935.0)));
     assert!(s["depth_path"].is_null());
     // The per-dataset override: reading the same line as (min, interval).
-    let o = trainer(&["inspect", "--dataset", "dtu-test", "--root", dir.to_str().unwrap(), "--json", "--depth-line", "min-interval"]);
+    let o = trainer(&[
+        "inspect",
+        "--dataset",
+        "dtu-test",
+        "--root",
+        dir.to_str().unwrap(),
+        "--json",
+        "--depth-line",
+        "min-interval",
+    ]);
     let max = json_lines(&o)[0]["depth_max"].as_f64().unwrap();
     assert!((max - (425.0 + 935.0 * 1.06 * 192.0)).abs() < 1e-6, "{max}");
     // Human-readable listing.

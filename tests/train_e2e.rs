@@ -21,10 +21,12 @@ fn scenes_root() -> PathBuf {
             let root = std::env::temp_dir().join(format!("m2depth-e2e-scenes-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&root);
             let dir = scratch("scenes-recipe");
-            let text = RECIPE.replace("{out}", &dir.display().to_string()).replace("{root}", &root.display().to_string());
+            let text =
+                RECIPE.replace("{out}", &dir.display().to_string()).replace("{root}", &root.display().to_string());
             let config = trainer::TrainConfig::from_toml(&text.replace("{name}", "scenes"), "e2e recipe").unwrap();
             for validation in [false, true] {
-                data::synth::generate(&config.data.synth_config(validation), &config.data.split_root(validation)).unwrap();
+                data::synth::generate(&config.data.synth_config(validation), &config.data.split_root(validation))
+                    .unwrap();
             }
             root
         })
@@ -102,7 +104,11 @@ fn set(table: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
 fn trainer(args: &[&str]) -> Output {
     let out = Command::new(TRAINER).args(args).output().expect("the trainer binary runs");
     if !out.status.success() {
-        eprintln!("--- trainer {args:?} failed:\n{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        eprintln!(
+            "--- trainer {args:?} failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     out
 }
@@ -174,7 +180,8 @@ fn wrong_configs_fail_fast_naming_the_field() {
         assert!(!dir.join(format!("bad{i}")).exists(), "a refused recipe creates no run directory");
     }
     let missing = dir.join("dtu.toml");
-    std::fs::write(&missing, std::fs::read_to_string(support::manifest_dir().join("../../configs/dtu.toml")).unwrap()).unwrap();
+    std::fs::write(&missing, std::fs::read_to_string(support::manifest_dir().join("../../configs/dtu.toml")).unwrap())
+        .unwrap();
     let out = trainer(&["--config", missing.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -209,12 +216,29 @@ fn a_short_run_reduces_the_validation_error_and_writes_its_files() {
     let tags: std::collections::BTreeSet<String> = events
         .iter()
         .filter_map(|e| match &e.what {
-            trainer::tensorboard::proto::What::Summary(v) => Some(v.iter().map(|v| v.tag().to_string()).collect::<Vec<_>>()),
+            trainer::tensorboard::proto::What::Summary(v) => {
+                Some(v.iter().map(|v| v.tag().to_string()).collect::<Vec<_>>())
+            }
             _ => None,
         })
         .flatten()
         .collect();
-    for tag in ["train/loss", "train/stage1/ce", "train/stage4/mutual", "train/stage2/ordinal", "train/lr", "train/samples_per_sec", "val/absrel", "val/inlier_1.03", "val/stage1/absrel", "val/reference", "val/depth_gt", "val/depth_pred", "val/confidence", "preview/depth_pred"] {
+    for tag in [
+        "train/loss",
+        "train/stage1/ce",
+        "train/stage4/mutual",
+        "train/stage2/ordinal",
+        "train/lr",
+        "train/samples_per_sec",
+        "val/absrel",
+        "val/inlier_1.03",
+        "val/stage1/absrel",
+        "val/reference",
+        "val/depth_gt",
+        "val/depth_pred",
+        "val/confidence",
+        "preview/depth_pred",
+    ] {
         assert!(tags.contains(tag), "missing TensorBoard tag {tag}: {tags:?}");
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -243,8 +267,9 @@ fn resume_and_fine_tuning_restore_the_exact_state() {
     // The export holds the frozen DFM too (side-view attention's tokens come from it), and the inference side
     // loads it (weights and the network configuration beside them) without a missing tensor.
     assert!(tensors(&dir.join("parts.safetensors")).iter().any(|(name, _)| name.starts_with("dfm.")));
-    let loaded = eval::infer::network::Network::load(&dir.join("parts.safetensors"), None, None, &burn::tensor::Device::flex())
-        .expect("eval loads the export");
+    let loaded =
+        eval::infer::network::Network::load(&dir.join("parts.safetensors"), None, None, &burn::tensor::Device::flex())
+            .expect("eval loads the export");
     assert!(loaded.net.dfm.is_some() && loaded.config.mdr.is_some());
     // Fine-tuning (`run.init_from`, as the BlendedMVS recipe starts from DTU): a new run from the finished run's
     // weights validates, before its first step, exactly as that run did after its last.
@@ -255,7 +280,8 @@ fn resume_and_fine_tuning_restore_the_exact_state() {
         set(t, "optim", "max_steps", toml::Value::Integer(1));
     });
     assert!(trainer(&["--config", tuned.to_str().unwrap()]).status.success());
-    let (before, after) = (summary(&dir.join("tuned"))["initial_val"].clone(), summary(&whole_dir)["final_val"].clone());
+    let (before, after) =
+        (summary(&dir.join("tuned"))["initial_val"].clone(), summary(&whole_dir)["final_val"].clone());
     assert_eq!(before["absrel"], after["absrel"]);
     assert_eq!(before["stages"], after["stages"]);
     let _ = std::fs::remove_dir_all(&dir);
@@ -281,7 +307,11 @@ fn two_devices_train_like_gradient_accumulation_over_the_same_batches() {
     for name in ["multi", "accum", "single"] {
         export(&dir.join(name), &dir.join(format!("{name}.safetensors")));
     }
-    let (m, a, s) = (tensors(&dir.join("multi.safetensors")), tensors(&dir.join("accum.safetensors")), tensors(&dir.join("single.safetensors")));
+    let (m, a, s) = (
+        tensors(&dir.join("multi.safetensors")),
+        tensors(&dir.join("accum.safetensors")),
+        tensors(&dir.join("single.safetensors")),
+    );
     let trainable = |name: &str| !is_running_stat(name);
     let same = max_abs_diff_where(&m, &a, trainable);
     let other = max_abs_diff_where(&m, &s, trainable);
@@ -301,7 +331,12 @@ fn ctrl_c_saves_a_checkpoint_and_exits() {
         set(t, "checkpoint", "every_steps", toml::Value::Integer(1000));
         set(t, "validation", "at_start", toml::Value::Boolean(false));
     });
-    let mut child = Command::new(TRAINER).args(["--config", path.to_str().unwrap()]).stderr(Stdio::piped()).stdout(Stdio::piped()).spawn().unwrap();
+    let mut child = Command::new(TRAINER)
+        .args(["--config", path.to_str().unwrap()])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
     let stderr = child.stderr.take().unwrap();
     let mut lines = BufReader::new(stderr).lines();
     // Wait for the first training step to be reported, then interrupt.
@@ -371,6 +406,8 @@ fn dtu_layout_trains_and_blendedmvs_fine_tunes_from_it() {
     let s = summary(&dir.join("blendedmvs"));
     assert_eq!(s["steps"].as_u64(), Some(2));
     // BlendedMVS depths are rescaled per scan to depth_min = 100 (spec §7): errors in those units are finite.
-    assert!(s["initial_val"]["mae"].as_f64().unwrap().is_finite() && s["final_val"]["absrel"].as_f64().unwrap().is_finite());
+    assert!(
+        s["initial_val"]["mae"].as_f64().unwrap().is_finite() && s["final_val"]["absrel"].as_f64().unwrap().is_finite()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -187,10 +187,7 @@ pub fn view_map(stored_w: usize, stored_h: usize, out_w: usize, out_h: usize, zo
     let spare_y = (s * stored_h as f64 - out_h as f64 + 1e-6).floor().max(0.0);
     let (ox, oy) = match crop {
         Crop::Centre => ((spare_x / 2.0).floor(), (spare_y / 2.0).floor()),
-        Crop::Random(rng) => (
-            rng.random_range(0..=spare_x as u64) as f64,
-            rng.random_range(0..=spare_y as u64) as f64,
-        ),
+        Crop::Random(rng) => (rng.random_range(0..=spare_x as u64) as f64, rng.random_range(0..=spare_y as u64) as f64),
     };
     PixelMap::resize(s, s).then(PixelMap::crop(ox, oy))
 }

@@ -5,7 +5,7 @@ use burn::data::dataloader::batcher::Batcher;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::error::{DataError, Result};
-use crate::sample::{MvsSample, SampleMeta, STAGE_FACTORS};
+use crate::sample::{MvsSample, STAGE_FACTORS, SampleMeta};
 
 /// One batch of B samples with V views at H × W.
 #[derive(Clone, Debug)]
@@ -110,7 +110,8 @@ impl MvsBatcher {
             (None, None)
         };
         let mono_prior = (with_prior == b).then(|| {
-            let data: Vec<f32> = items.iter().flat_map(|s| s.mono_prior.iter().flat_map(|p| p.data.iter().copied())).collect();
+            let data: Vec<f32> =
+                items.iter().flat_map(|s| s.mono_prior.iter().flat_map(|p| p.data.iter().copied())).collect();
             Tensor::<4>::from_data(TensorData::new(data, [b, 1, h / 8, w / 8]), device)
         });
         Ok(MvsBatch {

@@ -253,7 +253,13 @@ pub fn normalise_imagenet(img: &ImageF32) -> ImageF32 {
 pub fn parse_hw(s: &str) -> Result<[usize; 2], DataError> {
     let bad = |why: String| DataError::Options(format!("size {s:?}: {why}"));
     let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| bad("is not HxW (e.g. 128x160)".into()))?;
-    let num = |v: &str| v.trim().parse::<usize>().ok().filter(|&n| n > 0).ok_or_else(|| bad(format!("{v:?} is not a positive whole number")));
+    let num = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| bad(format!("{v:?} is not a positive whole number")))
+    };
     Ok([num(h)?, num(w)?])
 }
 

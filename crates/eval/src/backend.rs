@@ -38,11 +38,9 @@ impl Backend {
         match self {
             Backend::Flex => Ok(Device::flex()),
             Backend::Ndarray => Ok(Device::ndarray()),
-            Backend::Wgpu => Ok(Device::wgpu(if index == 0 {
-                DeviceKind::DefaultDevice
-            } else {
-                DeviceKind::DiscreteGpu(index)
-            })),
+            Backend::Wgpu => {
+                Ok(Device::wgpu(if index == 0 { DeviceKind::DefaultDevice } else { DeviceKind::DiscreteGpu(index) }))
+            }
             Backend::Cuda => cuda_device(index),
         }
     }

@@ -42,7 +42,6 @@ pub enum EvalError {
     /// Inputs that disagree with each other (sizes, counts, missing views).
     #[error("{what}: {reason}")]
     Invalid { what: String, reason: String },
-
 }
 
 impl EvalError {

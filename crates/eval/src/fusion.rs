@@ -103,7 +103,9 @@ struct PairMaps {
 
 fn pair_maps(reference: &Camera, src: &Camera) -> Result<PairMaps, EvalError> {
     let inv = |k: &Matrix3<f64>| k.try_inverse().ok_or_else(|| EvalError::invalid("camera", "singular intrinsics"));
-    let rt = |c: &Camera| (c.extrinsics.fixed_view::<3, 3>(0, 0).into_owned(), c.extrinsics.fixed_view::<3, 1>(0, 3).into_owned());
+    let rt = |c: &Camera| {
+        (c.extrinsics.fixed_view::<3, 3>(0, 0).into_owned(), c.extrinsics.fixed_view::<3, 1>(0, 3).into_owned())
+    };
     let (r_ref, t_ref) = rt(reference);
     let (r_src, t_src) = rt(src);
     let (k_ref_inv, k_src_inv) = (inv(&reference.intrinsics)?, inv(&src.intrinsics)?);
@@ -189,7 +191,10 @@ pub fn fuse_with_progress(
     for (i, v) in views.iter().enumerate() {
         let n = v.width * v.height;
         if v.depth.len() != n || v.confidence.is_some_and(|c| c.len() != n) || v.rgb.is_some_and(|c| c.len() != n) {
-            return Err(EvalError::invalid(format!("view {i}"), format!("depth, confidence or colour is not {}×{}", v.width, v.height)));
+            return Err(EvalError::invalid(
+                format!("view {i}"),
+                format!("depth, confidence or colour is not {}×{}", v.width, v.height),
+            ));
         }
     }
     for (r, srcs) in pairs {
@@ -207,7 +212,11 @@ pub fn fuse_with_progress(
         })
         .collect::<Result<_, _>>()?;
     let total: usize = per_view.iter().map(|(p, _, _)| p.len()).sum();
-    let mut cloud = PointCloud { points: Vec::with_capacity(total), colors: colored.then(|| Vec::with_capacity(total)), normals: None };
+    let mut cloud = PointCloud {
+        points: Vec::with_capacity(total),
+        colors: colored.then(|| Vec::with_capacity(total)),
+        normals: None,
+    };
     let mut stats = Vec::with_capacity(per_view.len());
     for (points, colors, s) in per_view {
         cloud.points.extend(points);
@@ -221,9 +230,15 @@ pub fn fuse_with_progress(
 
 type ViewPoints = (Vec<[f32; 3]>, Vec<[u8; 3]>, ViewFusionStats);
 
-fn fuse_reference(views: &[FusionView], r: usize, srcs: &[usize], opts: &FusionOptions) -> Result<ViewPoints, EvalError> {
+fn fuse_reference(
+    views: &[FusionView],
+    r: usize,
+    srcs: &[usize],
+    opts: &FusionOptions,
+) -> Result<ViewPoints, EvalError> {
     let reference = &views[r];
-    let maps: Vec<PairMaps> = srcs.iter().map(|&s| pair_maps(reference.camera, views[s].camera)).collect::<Result<_, _>>()?;
+    let maps: Vec<PairMaps> =
+        srcs.iter().map(|&s| pair_maps(reference.camera, views[s].camera)).collect::<Result<_, _>>()?;
     let k_ref = reference.camera.intrinsics;
     let n_src = srcs.len();
     // Dynamic levels with enough sources to be satisfiable (count ≥ level needs level ≤ n_src).
@@ -268,7 +283,8 @@ fn fuse_reference(views: &[FusionView], r: usize, srcs: &[usize], opts: &FusionO
                         let Some((dist, rel, back)) = check(m, &views[s], x as f64, y as f64, d, &k_ref) else {
                             continue;
                         };
-                        let first = (dist / opts.dynamic_pixel_step).floor().max((rel / opts.dynamic_depth_step).floor()) + 1.0;
+                        let first =
+                            (dist / opts.dynamic_pixel_step).floor().max((rel / opts.dynamic_depth_step).floor()) + 1.0;
                         if first <= opts.dynamic_max_level as f64 {
                             hist[first as usize] += 1;
                             // The mean takes the sources consistent at the loosest level (MVSFormer++'s average).

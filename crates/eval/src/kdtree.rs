@@ -22,8 +22,9 @@ impl PointIndex {
         if points.is_empty() {
             return Ok(Self { tree: None, len: 0 });
         }
-        let tree = ImmutableKdTree::new_from_slice(points)
-            .map_err(|e| EvalError::invalid("k-d tree", format!("cannot be built over {} points: {e}", points.len())))?;
+        let tree = ImmutableKdTree::new_from_slice(points).map_err(|e| {
+            EvalError::invalid("k-d tree", format!("cannot be built over {} points: {e}", points.len()))
+        })?;
         Ok(Self { tree: Some(tree), len: points.len() })
     }
 

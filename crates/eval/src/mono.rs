@@ -42,13 +42,11 @@ pub struct MonoArgs {
 /// Runs the command and prints one summary line.
 pub fn run(args: &MonoArgs) -> Result<()> {
     let device = args.backend.device(0).map_err(|e| anyhow!(e))?;
-    let image = image::open(&args.image)
-        .with_context(|| format!("cannot read image {}", args.image.display()))?
-        .to_rgb8();
+    let image =
+        image::open(&args.image).with_context(|| format!("cannot read image {}", args.image.display()))?.to_rgb8();
     let (width, height) = (image.width() as usize, image.height() as usize);
     let config = match &args.model_config {
-        Some(path) => DepthAnythingConfig::load(path)
-            .map_err(|e| anyhow!("model config {}: {e}", path.display()))?,
+        Some(path) => DepthAnythingConfig::load(path).map_err(|e| anyhow!("model config {}: {e}", path.display()))?,
         None => DepthAnythingConfig::vits(),
     };
     let (model, report) = load_weights(config.init(&device), &args.weights)?;

@@ -31,7 +31,9 @@ impl PointCloud {
 /// Writes `cloud` as a binary little-endian PLY.
 pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), EvalError> {
     let n = cloud.points.len();
-    for (what, len) in [("colors", cloud.colors.as_ref().map(Vec::len)), ("normals", cloud.normals.as_ref().map(Vec::len))] {
+    for (what, len) in
+        [("colors", cloud.colors.as_ref().map(Vec::len)), ("normals", cloud.normals.as_ref().map(Vec::len))]
+    {
         if let Some(len) = len
             && len != n
         {
@@ -254,7 +256,8 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, EvalError> {
                 let row = rows.next().ok_or_else(|| data_err(format!("{n} vertices declared, {i} found")))?;
                 let mut it = row.split_whitespace();
                 for (k, v) in values.iter_mut().enumerate() {
-                    let word = it.next().ok_or_else(|| data_err(format!("vertex {i} has fewer than {} values", k + 1)))?;
+                    let word =
+                        it.next().ok_or_else(|| data_err(format!("vertex {i} has fewer than {} values", k + 1)))?;
                     *v = word.parse().map_err(|_| data_err(format!("vertex {i}: `{word}` is not a number")))?;
                 }
                 push(&values, &mut cloud);

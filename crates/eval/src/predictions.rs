@@ -96,7 +96,8 @@ impl PredictionDir {
     pub fn write_record(&self, record: &ScanRecord) -> Result<(), EvalError> {
         let path = self.record_path();
         std::fs::create_dir_all(&self.root).map_err(|e| EvalError::io(&self.root, e))?;
-        let text = serde_json::to_string_pretty(record).map_err(|e| EvalError::Json { path: path.clone(), reason: e.to_string() })?;
+        let text = serde_json::to_string_pretty(record)
+            .map_err(|e| EvalError::Json { path: path.clone(), reason: e.to_string() })?;
         std::fs::write(&path, text + "\n").map_err(|e| EvalError::io(&path, e))
     }
 

@@ -43,7 +43,8 @@ pub fn write_results(json: &Path, value: &impl Serialize, table: &Table) -> Resu
     if let Some(parent) = json.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| EvalError::io(parent, e))?;
     }
-    let text = serde_json::to_string_pretty(value).map_err(|e| EvalError::Json { path: json.into(), reason: e.to_string() })?;
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| EvalError::Json { path: json.into(), reason: e.to_string() })?;
     std::fs::write(json, text + "\n").map_err(|e| EvalError::io(json, e))?;
     let md = json.with_extension("md");
     std::fs::write(&md, table.to_markdown()).map_err(|e| EvalError::io(&md, e))?;

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn fixtures() -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into())).join("../model/tests/fixtures/dav2")
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into()))
+        .join("../model/tests/fixtures/dav2")
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -29,7 +30,8 @@ fn read_pfm(path: &Path) -> (usize, usize, Vec<f32>) {
     let (w, h): (usize, usize) = (w.parse().unwrap(), h.parse().unwrap());
     let scale: f32 = String::from_utf8(lines.next().unwrap().to_vec()).unwrap().trim().parse().unwrap();
     assert!(scale < 0.0, "little-endian");
-    let data: Vec<f32> = lines.next().unwrap().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+    let data: Vec<f32> =
+        lines.next().unwrap().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
     assert_eq!(data.len(), w * h);
     let rows: Vec<f32> = data.chunks_exact(w).rev().flatten().copied().collect();
     (w, h, rows)
@@ -48,8 +50,18 @@ fn mono_reproduces_the_official_infer_image() {
         let weights = fixtures().join(weights);
         let image = fixtures().join("infer_raw.png");
         let o = mono(&[
-            "--weights", path_str(&weights), "--image", path_str(&image), "--out", path_str(&out),
-            "--png", path_str(&png), "--backend", backend, "--model-config", path_str(&config),
+            "--weights",
+            path_str(&weights),
+            "--image",
+            path_str(&image),
+            "--out",
+            path_str(&out),
+            "--png",
+            path_str(&png),
+            "--backend",
+            backend,
+            "--model-config",
+            path_str(&config),
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         assert!(String::from_utf8_lossy(&o.stdout).contains("57×40"));
@@ -93,8 +105,14 @@ fn mono_fails_clearly_on_bad_inputs() {
     let bad_image = dir.join("broken.png");
     std::fs::write(&bad_image, b"not a png").unwrap();
     let o = mono(&[
-        "--weights", path_str(&weights), "--image", path_str(&bad_image), "--out", path_str(&out),
-        "--model-config", path_str(&config),
+        "--weights",
+        path_str(&weights),
+        "--image",
+        path_str(&bad_image),
+        "--out",
+        path_str(&out),
+        "--model-config",
+        path_str(&config),
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("broken.png"), "{err}");

@@ -2,8 +2,8 @@
 //! pixel (u, v) at integer coordinates is the ray K⁻¹[u, v, 1]ᵀ, the extrinsic maps world to camera,
 //! depth is the camera-frame z, resizing by s scales the first two rows of K, cropping shifts (cx, cy).
 
-use nalgebra::{Matrix3, Matrix4, Point3, Vector2, Vector3, Vector4};
 use crate::GeometryError;
+use nalgebra::{Matrix3, Matrix4, Point3, Vector2, Vector3, Vector4};
 
 /// A calibrated view: intrinsics K (3×3) and world→camera extrinsics E (4×4, last row 0 0 0 1).
 #[derive(Clone, Debug, PartialEq)]
@@ -148,13 +148,7 @@ pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up: &Vector3<f64>) -> Op
 }
 
 /// Reprojects reference pixel (u, v) at depth `depth` into `src`: source pixel and source-frame depth.
-pub fn reproject(
-    reference: &Camera,
-    src: &Camera,
-    u: f64,
-    v: f64,
-    depth: f64,
-) -> Option<(Vector2<f64>, f64)> {
+pub fn reproject(reference: &Camera, src: &Camera, u: f64, v: f64, depth: f64) -> Option<(Vector2<f64>, f64)> {
     src.project(&reference.unproject(u, v, depth))
 }
 

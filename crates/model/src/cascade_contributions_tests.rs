@@ -303,14 +303,16 @@ fn the_full_network_gives_the_same_outputs_and_learns_on_wgpu() {
     assert_network_learns(&model, &loss(&out, &s.depth).backward(), "row H on wgpu");
 }
 
-
 #[test]
 fn gradient_checkpointing_gives_the_same_gradients() {
     // The trainer's `run.gradient_checkpointing` recomputes activations in the backward pass: the network must
     // come out with the same gradient for every parameter.
     let plain = Device::flex().autodiff();
     let checkpointed = Device::flex().autodiff().gradient_checkpointing();
-    assert_eq!(checkpointed.gradient_checkpointing_strategy(), Some(burn::tensor::GradientCheckpointingStrategy::Balanced));
+    assert_eq!(
+        checkpointed.gradient_checkpointing_strategy(),
+        Some(burn::tensor::GradientCheckpointingStrategy::Balanced)
+    );
     // One set of weights for both, through a file: a device's autodiff tensors keep its strategy, so the weights
     // are loaded onto each device rather than moved.
     let config = row(Some(CostCrafterConfig::new()), Some(small_mdr()));
@@ -327,6 +329,9 @@ fn gradient_checkpointing_gives_the_same_gradients() {
     assert_eq!(a.len(), b.len());
     for ((path, ga), (_, gb)) in a.iter().zip(&b) {
         let (ga, gb) = (ga.unwrap_or(0.0), gb.unwrap_or(0.0));
-        assert!((ga - gb).abs() <= 1e-4 * ga.abs().max(1e-6), "{path}: largest |gradient| {ga} without, {gb} with checkpointing");
+        assert!(
+            (ga - gb).abs() <= 1e-4 * ga.abs().max(1e-6),
+            "{path}: largest |gradient| {ga} without, {gb} with checkpointing"
+        );
     }
 }

@@ -106,7 +106,8 @@ pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTok
     let n = grid.0 * grid.1 * dim;
     let layers = (0..4u32)
         .map(|l| {
-            let values: Vec<f32> = (0..n as u32).map(|i| ((i * 7919 + l * 104_729) % 1000) as f32 / 500.0 - 1.0).collect();
+            let values: Vec<f32> =
+                (0..n as u32).map(|i| ((i * 7919 + l * 104_729) % 1000) as f32 / 500.0 - 1.0).collect();
             Tensor::from_data(TensorData::new(values, [1, grid.0 * grid.1, dim]), device)
         })
         .collect();
@@ -238,7 +239,8 @@ fn later_stages_bracket_the_previous_depth() {
         let dims = hyp.dims();
         let near = hyp.clone().narrow(1, 0, 1).reshape([b, dims[2], dims[3]]);
         let far = hyp.clone().narrow(1, dims[1] - 1, 1).reshape([b, dims[2], dims[3]]);
-        let corner = |t: &Tensor<3>, y: usize, x: usize| t.clone().slice([0..1, y..y + 1, x..x + 1]).into_scalar::<f32>();
+        let corner =
+            |t: &Tensor<3>, y: usize, x: usize| t.clone().slice([0..1, y..y + 1, x..x + 1]).into_scalar::<f32>();
         for (y, x) in [(0, 0), (h - 1, w - 1), (0, w - 1), (h - 1, 0)] {
             let d = corner(prev, y, x);
             let (fy, fx) = (2 * y + (y > 0) as usize, 2 * x + (x > 0) as usize);
@@ -398,7 +400,8 @@ fn a_precomputed_prior_is_used_as_given_with_the_dfm_tokens() {
     let given = s.input.mono_prior.clone().unwrap().reshape([1, 8, 8]);
     assert!(mean_abs_error(out.mono_prior.as_ref().unwrap(), &given) < 1e-6);
     // The same as feeding the DFM's tokens by hand.
-    let reference = crate::dfm::preprocess::resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
+    let reference =
+        crate::dfm::preprocess::resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
     let tokens = model.dfm.as_ref().unwrap().model.forward_tokens(reference.unwrap());
     let by_hand = model.forward_with_tokens(s.input, Some(&tokens)).unwrap();
     assert!(mean_abs_error(&out.depth, &by_hand.depth) < 1e-6);

@@ -92,7 +92,10 @@ impl M2DepthConfig {
         let c = &self.cascade;
         for l in 0..4 {
             if c.hypotheses[l] < 2 {
-                return bad("cascade.hypotheses", format!("stage {} has {} planes; at least 2", l + 1, c.hypotheses[l]));
+                return bad(
+                    "cascade.hypotheses",
+                    format!("stage {} has {} planes; at least 2", l + 1, c.hypotheses[l]),
+                );
             }
             if c.groups[l] == 0 || channels[l] % c.groups[l] != 0 {
                 return bad(
@@ -127,7 +130,10 @@ impl M2DepthConfig {
         if let Some(dfm) = &self.dfm {
             let (enc, head) = (&dfm.encoder, &dfm.head);
             if enc.num_heads == 0 || enc.embed_dim % enc.num_heads != 0 {
-                return bad("dfm.encoder", format!("{} heads do not divide the width {}", enc.num_heads, enc.embed_dim));
+                return bad(
+                    "dfm.encoder",
+                    format!("{} heads do not divide the width {}", enc.num_heads, enc.embed_dim),
+                );
             }
             if head.in_channels != enc.embed_dim || head.patch_size != enc.patch_size {
                 return bad(
@@ -139,7 +145,10 @@ impl M2DepthConfig {
                 );
             }
             if dfm.intermediate_layers.iter().any(|&i| i >= enc.depth) {
-                return bad("dfm.intermediate_layers", format!("{:?} exceed the depth {}", dfm.intermediate_layers, enc.depth));
+                return bad(
+                    "dfm.intermediate_layers",
+                    format!("{:?} exceed the depth {}", dfm.intermediate_layers, enc.depth),
+                );
             }
             if let Some(sva) = &self.side_view_attention
                 && sva.token_dim != enc.embed_dim
@@ -153,7 +162,10 @@ impl M2DepthConfig {
             return bad("dfm", "side-view attention needs the DFM's tokens: set dfm or switch it off".into());
         }
         if self.side_view_attention.as_ref().is_some_and(|s| s.token_layers.iter().any(|&i| i > 3)) {
-            return bad("side_view_attention.token_layers", "indices into the DFM's four token levels are 0..=3".into());
+            return bad(
+                "side_view_attention.token_layers",
+                "indices into the DFM's four token levels are 0..=3".into(),
+            );
         }
         if self.mono_prior.downsample != 8 {
             return bad("mono_prior.downsample", format!("{}: stage 1 is at 1/8", self.mono_prior.downsample));

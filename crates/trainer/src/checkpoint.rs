@@ -255,9 +255,9 @@ pub fn resolve(path: &Path) -> Result<PathBuf, TrainerError> {
             return Ok(found);
         }
     }
-    CheckpointDir::new(path)
-        .latest()
-        .ok_or_else(|| TrainerError::checkpoint(path, "is neither a checkpoint folder nor a run directory with checkpoints"))
+    CheckpointDir::new(path).latest().ok_or_else(|| {
+        TrainerError::checkpoint(path, "is neither a checkpoint folder nor a run directory with checkpoints")
+    })
 }
 
 #[cfg(test)]

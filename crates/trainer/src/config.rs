@@ -240,7 +240,8 @@ impl TrainConfig {
 
     /// The embedded quickstart recipe.
     pub fn quickstart() -> Self {
-        Self::from_toml(QUICKSTART_TOML, "configs/quickstart.toml (embedded)").expect("the embedded quickstart config is valid")
+        Self::from_toml(QUICKSTART_TOML, "configs/quickstart.toml (embedded)")
+            .expect("the embedded quickstart config is valid")
     }
 
     /// `<out_dir>/<name>`.
@@ -258,7 +259,10 @@ impl TrainConfig {
             return Err(FieldError::new("run.devices", "must list at least one device index"));
         }
         if !r.backend.is_compiled() {
-            return Err(FieldError::new("run.backend", format!("`{}` is not compiled into this build (rebuild with `--features cuda`)", r.backend)));
+            return Err(FieldError::new(
+                "run.backend",
+                format!("`{}` is not compiled into this build (rebuild with `--features cuda`)", r.backend),
+            ));
         }
         if r.parallel == ParallelMode::Ddp {
             return Err(FieldError::new(
@@ -278,7 +282,10 @@ impl TrainConfig {
         self.optim.validate()?;
         let c = &self.checkpoint;
         if c.keep_last == 0 {
-            return Err(FieldError::new("checkpoint.keep_last", "must be ≥ 1 (the latest checkpoint is what --resume continues from)"));
+            return Err(FieldError::new(
+                "checkpoint.keep_last",
+                "must be ≥ 1 (the latest checkpoint is what --resume continues from)",
+            ));
         }
         if c.max_nonfinite == 0 {
             return Err(FieldError::new("checkpoint.max_nonfinite", "must be ≥ 1"));
@@ -298,14 +305,23 @@ fn load_table(text: &str, file: &str, base_dir: &Path, depth: usize) -> Result<t
         return Ok(table);
     };
     let Some(parent) = parent.as_str() else {
-        return Err(TrainerError::InvalidField { file: file.into(), field: "extends".into(), message: "must be a file name".into() });
+        return Err(TrainerError::InvalidField {
+            file: file.into(),
+            field: "extends".into(),
+            message: "must be a file name".into(),
+        });
     };
     if depth >= 8 {
-        return Err(TrainerError::InvalidField { file: file.into(), field: "extends".into(), message: "chains more than 8 recipes (a cycle?)".into() });
+        return Err(TrainerError::InvalidField {
+            file: file.into(),
+            field: "extends".into(),
+            message: "chains more than 8 recipes (a cycle?)".into(),
+        });
     }
     let path = base_dir.join(parent);
     let parent_text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
-    let mut base = load_table(&parent_text, &path.display().to_string(), path.parent().unwrap_or(Path::new(".")), depth + 1)?;
+    let mut base =
+        load_table(&parent_text, &path.display().to_string(), path.parent().unwrap_or(Path::new(".")), depth + 1)?;
     merge(&mut base, table);
     Ok(base)
 }

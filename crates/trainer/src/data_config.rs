@@ -81,7 +81,14 @@ pub struct SyntheticConfig {
 
 impl Default for SyntheticConfig {
     fn default() -> Self {
-        Self { generate_if_missing: true, train_scenes: 4, val_scenes: 1, views_per_scene: 8, seed: 0, supersampling: 2 }
+        Self {
+            generate_if_missing: true,
+            train_scenes: 4,
+            val_scenes: 1,
+            views_per_scene: 8,
+            seed: 0,
+            supersampling: 2,
+        }
     }
 }
 
@@ -102,22 +109,34 @@ impl DataConfig {
     /// Checks sizes and that the dataset exists (synthetic scenes may be generated instead).
     pub fn validate(&self) -> Result<(), FieldError> {
         if !(2..=11).contains(&self.views) {
-            return Err(FieldError::new("data.views", format!("must be 2 … 11 (the reference and its sources), got {}", self.views)));
+            return Err(FieldError::new(
+                "data.views",
+                format!("must be 2 … 11 (the reference and its sources), got {}", self.views),
+            ));
         }
         for (name, v) in [("height", self.height), ("width", self.width)] {
             if v == 0 || v % 64 != 0 {
-                return Err(FieldError::new(format!("data.{name}"), format!("must be a positive multiple of 64 (spec: three stride-2 levels at 1/8), got {v}")));
+                return Err(FieldError::new(
+                    format!("data.{name}"),
+                    format!("must be a positive multiple of 64 (spec: three stride-2 levels at 1/8), got {v}"),
+                ));
             }
         }
         for (name, lights) in [("lights", &self.lights), ("val_lights", &self.val_lights)] {
             if lights.is_empty() || lights.iter().any(|&l| l > 6) {
-                return Err(FieldError::new(format!("data.{name}"), format!("must be a non-empty subset of 0 … 6, got {lights:?}")));
+                return Err(FieldError::new(
+                    format!("data.{name}"),
+                    format!("must be a non-empty subset of 0 … 6, got {lights:?}"),
+                ));
             }
         }
         if self.kind == DatasetKind::Synthetic {
             let s = &self.synthetic;
             if s.train_scenes == 0 || s.val_scenes == 0 {
-                return Err(FieldError::new("data.synthetic.train_scenes", "and `data.synthetic.val_scenes` must be ≥ 1"));
+                return Err(FieldError::new(
+                    "data.synthetic.train_scenes",
+                    "and `data.synthetic.val_scenes` must be ≥ 1",
+                ));
             }
             if s.views_per_scene < self.views {
                 return Err(FieldError::new(
@@ -126,13 +145,28 @@ impl DataConfig {
                 ));
             }
             if !(1..=4).contains(&s.supersampling) {
-                return Err(FieldError::new("data.synthetic.supersampling", format!("must be 1 … 4, got {}", s.supersampling)));
+                return Err(FieldError::new(
+                    "data.synthetic.supersampling",
+                    format!("must be 1 … 4, got {}", s.supersampling),
+                ));
             }
             if !s.generate_if_missing && !self.split_root(false).is_dir() {
-                return Err(FieldError::new("data.root", format!("{} holds no generated scenes (run `trainer synth` or set data.synthetic.generate_if_missing)", self.root.display())));
+                return Err(FieldError::new(
+                    "data.root",
+                    format!(
+                        "{} holds no generated scenes (run `trainer synth` or set data.synthetic.generate_if_missing)",
+                        self.root.display()
+                    ),
+                ));
             }
         } else if !self.root.is_dir() {
-            return Err(FieldError::new("data.root", format!("{} is not a folder (download the dataset there or point `data.root` at it)", self.root.display())));
+            return Err(FieldError::new(
+                "data.root",
+                format!(
+                    "{} is not a folder (download the dataset there or point `data.root` at it)",
+                    self.root.display()
+                ),
+            ));
         }
         for (name, list) in [("train_list", &self.train_list), ("val_list", &self.val_list)] {
             if let Some(p) = list

@@ -21,7 +21,9 @@ pub enum TrainerError {
     #[error("data: {0}")]
     Data(String),
     /// Too many batches in a row gave a NaN/inf loss or gradient.
-    #[error("training aborted at step {step}: {count} non-finite losses or gradients (limit `checkpoint.max_nonfinite` = {limit})")]
+    #[error(
+        "training aborted at step {step}: {count} non-finite losses or gradients (limit `checkpoint.max_nonfinite` = {limit})"
+    )]
     NonFinite { step: u64, count: usize, limit: usize },
     /// Anything else that is invalid (the message says what).
     #[error("{0}")]

@@ -89,7 +89,12 @@ impl Executor {
 
     /// Runs `batches` (each a batch's samples, `devices × accumulation` of them, ordered round by round with one
     /// batch per device in a round) with one L_ord seed each, and sums their gradients on the main device.
-    pub fn run(&self, model: &TrainingModel, batches: Vec<Vec<MvsSample>>, seeds: &[u64]) -> Result<StepGradients, TrainerError> {
+    pub fn run(
+        &self,
+        model: &TrainingModel,
+        batches: Vec<Vec<MvsSample>>,
+        seeds: &[u64],
+    ) -> Result<StepGradients, TrainerError> {
         let n = self.devices.len();
         let loss_scale = 1.0 / batches.len() as f64;
         let mut accumulator = GradientsAccumulator::<TrainingModel>::new();
@@ -100,14 +105,17 @@ impl Executor {
             let mut inputs = Vec::with_capacity(n);
             for k in 0..n {
                 let Some((_, (samples, seed))) = rounds.next() else { break };
-                let batch = MvsBatcher.try_batch(samples, &self.devices[k]).map_err(|e| TrainerError::Data(e.to_string()))?;
+                let batch =
+                    MvsBatcher.try_batch(samples, &self.devices[k]).map_err(|e| TrainerError::Data(e.to_string()))?;
                 inputs.push(TrainInput { batch, pair_seed: seed, loss_scale });
             }
             let outputs: Vec<TrainOutput<StepReport>> = match &self.multi {
                 None => inputs.into_iter().map(|item| TrainStep::step(model, item)).collect(),
                 Some(multi) => {
-                    let mut iters: Vec<Box<dyn DataLoaderIterator<TrainInput>>> =
-                        inputs.into_iter().map(|i| Box::new(OneItem(Some(i))) as Box<dyn DataLoaderIterator<TrainInput>>).collect();
+                    let mut iters: Vec<Box<dyn DataLoaderIterator<TrainInput>>> = inputs
+                        .into_iter()
+                        .map(|i| Box::new(OneItem(Some(i))) as Box<dyn DataLoaderIterator<TrainInput>>)
+                        .collect();
                     let (items, _) = multi.step(&mut iters, model).map_err(|e| TrainerError::Invalid(e.to_string()))?;
                     items.into_iter().map(|o| o.output).collect()
                 }

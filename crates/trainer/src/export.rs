@@ -34,7 +34,6 @@ pub fn config_path_for(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
-
 /// The run directory a checkpoint folder belongs to (`RUN_DIR/checkpoints/<name>`).
 fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
     let run = checkpoint.parent()?.parent()?;
@@ -45,12 +44,15 @@ fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
 /// to `out`.
 pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     let ckpt = checkpoint::resolve(source)?;
-    let run = run_dir_of(&ckpt).ok_or_else(|| TrainerError::checkpoint(&ckpt, format!("is not inside a run directory with a {RUN_CONFIG}")))?;
+    let run = run_dir_of(&ckpt)
+        .ok_or_else(|| TrainerError::checkpoint(&ckpt, format!("is not inside a run directory with a {RUN_CONFIG}")))?;
     let config = TrainConfig::load(&run.join(RUN_CONFIG)).or_else(|_| {
         // A run directory moved to another machine may name dataset paths that do not exist there: the network
         // settings are all an export needs, so parse without the dataset checks.
-        let text = std::fs::read_to_string(run.join(RUN_CONFIG)).map_err(|e| TrainerError::io(&run.join(RUN_CONFIG), e))?;
-        toml::from_str::<TrainConfig>(&text).map_err(|e| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), message: e.to_string() })
+        let text =
+            std::fs::read_to_string(run.join(RUN_CONFIG)).map_err(|e| TrainerError::io(&run.join(RUN_CONFIG), e))?;
+        toml::from_str::<TrainConfig>(&text)
+            .map_err(|e| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), message: e.to_string() })
     })?;
     let device = Device::flex();
     let net = checkpoint::load_model(&ckpt.join(checkpoint::MODEL_FILE), build_network(&config, &device)?)?;
@@ -76,7 +78,10 @@ pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> 
         let mut store = SafetensorsStore::from_file(path);
         let result = net.load_from(&mut store).map_err(|e| TrainerError::checkpoint(path, e.to_string()))?;
         if !result.missing.is_empty() {
-            return Err(TrainerError::checkpoint(path, format!("lacks {} tensors of the network, e.g. {}", result.missing.len(), result.missing[0].0)));
+            return Err(TrainerError::checkpoint(
+                path,
+                format!("lacks {} tensors of the network, e.g. {}", result.missing.len(), result.missing[0].0),
+            ));
         }
         return Ok(net);
     }

@@ -13,7 +13,11 @@ use crate::model_config::{CostCrafterMode, PriorSource};
 use crate::train_step::TrainingModel;
 
 fn model_error(e: model::ModelError) -> TrainerError {
-    TrainerError::InvalidField { file: "config".into(), field: "model".into(), message: format!("gives an invalid network: {e}") }
+    TrainerError::InvalidField {
+        file: "config".into(),
+        field: "model".into(),
+        message: format!("gives an invalid network: {e}"),
+    }
 }
 
 /// The network configuration of a recipe: Cost-Crafter per Table V's MV/BM switches, MDR with the recipe's K.
@@ -25,7 +29,8 @@ pub fn network_config(config: &TrainConfig) -> Result<M2DepthConfig, TrainerErro
         CostCrafterMode::BinAttention => Some(CostCrafterConfig::new().with_mono_volume(false)),
         CostCrafterMode::Off => None,
     };
-    let mdr = m.mdr.then(|| MdrConfig::new().with_iterations(m.mdr_iterations).with_test_iterations(m.mdr_test_iterations));
+    let mdr =
+        m.mdr.then(|| MdrConfig::new().with_iterations(m.mdr_iterations).with_test_iterations(m.mdr_test_iterations));
     let mut net = M2DepthConfig::new().with_cost_crafter(cost_crafter).with_mdr(mdr);
     if !m.side_view_attention {
         net.side_view_attention = None;

@@ -71,10 +71,16 @@ impl ModelConfig {
     /// Checks K and the weights path.
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.mdr && self.mdr_iterations.contains(&0) {
-            return Err(FieldError::new("model.mdr_iterations", format!("must be ≥ 1 at every stage while MDR is on, got {:?}", self.mdr_iterations)));
+            return Err(FieldError::new(
+                "model.mdr_iterations",
+                format!("must be ≥ 1 at every stage while MDR is on, got {:?}", self.mdr_iterations),
+            ));
         }
         if self.mdr && self.mdr_test_iterations.is_some_and(|k| k.contains(&0)) {
-            return Err(FieldError::new("model.mdr_test_iterations", format!("must be ≥ 1 at every stage, got {:?}", self.mdr_test_iterations)));
+            return Err(FieldError::new(
+                "model.mdr_test_iterations",
+                format!("must be ≥ 1 at every stage, got {:?}", self.mdr_test_iterations),
+            ));
         }
         if let Some(p) = &self.dfm_weights
             && !p.is_file()

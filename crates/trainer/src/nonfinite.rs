@@ -85,7 +85,8 @@ mod tests {
         // …the restored module has the statistics of before, and trains on.
         let bn = snapshot.restore();
         assert_eq!(running_mean(&bn), good);
-        let x = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 3.0, 5.0, 7.0], [1, 2, 2, 1]), &device).require_grad();
+        let x =
+            Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 3.0, 5.0, 7.0], [1, 2, 2, 1]), &device).require_grad();
         let y = bn.forward(x.clone()).sum();
         assert!(x.grad(&y.backward()).is_some());
         assert!(bn.gamma.val().is_require_grad(), "restored parameters still train");

@@ -154,30 +154,48 @@ impl OptimConfig {
         if let Some(c) = self.grad_clip_norm
             && !(c.is_finite() && c > 0.0)
         {
-            return Err(FieldError::new("optim.grad_clip_norm", format!("must be > 0 (remove the key to switch clipping off), got {c}")));
+            return Err(FieldError::new(
+                "optim.grad_clip_norm",
+                format!("must be > 0 (remove the key to switch clipping off), got {c}"),
+            ));
         }
         if self.max_steps == Some(0) {
             return Err(FieldError::new("optim.max_steps", "must be ≥ 1 (remove the key for no limit)"));
         }
         let s = &self.schedule;
         if !(s.warmup_start_factor > 0.0 && s.warmup_start_factor <= 1.0) {
-            return Err(FieldError::new("optim.schedule.warmup_start_factor", format!("must lie in (0, 1], got {}", s.warmup_start_factor)));
+            return Err(FieldError::new(
+                "optim.schedule.warmup_start_factor",
+                format!("must lie in (0, 1], got {}", s.warmup_start_factor),
+            ));
         }
         match s.kind {
             ScheduleKind::Multistep => {
                 if s.milestones.is_empty() {
-                    return Err(FieldError::new("optim.schedule.milestones", "must list at least one epoch for `multistep`"));
+                    return Err(FieldError::new(
+                        "optim.schedule.milestones",
+                        "must list at least one epoch for `multistep`",
+                    ));
                 }
                 if s.milestones.windows(2).any(|w| w[0] >= w[1]) || s.milestones[0] == 0 {
-                    return Err(FieldError::new("optim.schedule.milestones", format!("must be increasing epochs ≥ 1, got {:?}", s.milestones)));
+                    return Err(FieldError::new(
+                        "optim.schedule.milestones",
+                        format!("must be increasing epochs ≥ 1, got {:?}", s.milestones),
+                    ));
                 }
                 if !(s.gamma > 0.0 && s.gamma <= 1.0) {
-                    return Err(FieldError::new("optim.schedule.gamma", format!("must lie in (0, 1], got {}", s.gamma)));
+                    return Err(FieldError::new(
+                        "optim.schedule.gamma",
+                        format!("must lie in (0, 1], got {}", s.gamma),
+                    ));
                 }
             }
             ScheduleKind::Cosine => {
                 if !(s.min_lr >= 0.0 && s.min_lr < self.lr) {
-                    return Err(FieldError::new("optim.schedule.min_lr", format!("must lie in [0, optim.lr), got {}", s.min_lr)));
+                    return Err(FieldError::new(
+                        "optim.schedule.min_lr",
+                        format!("must lie in [0, optim.lr), got {}", s.min_lr),
+                    ));
                 }
             }
             ScheduleKind::Constant => {}

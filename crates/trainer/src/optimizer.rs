@@ -148,14 +148,20 @@ mod tests {
     fn frozen_parameters_get_no_optimizer_state() {
         for kind in [OptimizerKind::Adam, OptimizerKind::Adamw] {
             let device = Device::flex().autodiff();
-            let m = WithFrozen { trained: pair(&device, [1.0, 2.0], [0.0; 4]), frozen: pair(&device, [1.0, 2.0], [0.0; 4]).no_grad() };
+            let m = WithFrozen {
+                trained: pair(&device, [1.0, 2.0], [0.0; 4]),
+                frozen: pair(&device, [1.0, 2.0], [0.0; 4]).no_grad(),
+            };
             let l = loss(&m.trained) + loss(&m.frozen);
             let grads = GradientsParams::from_grads(l.backward(), &m);
             assert_eq!(grads.len(), 2);
-            let config: OptimConfig = toml::from_str(&format!("optimizer = \"{}\"\nlr = 0.1\nepochs = 1\nbatch_size = 1", match kind {
-                OptimizerKind::Adam => "adam",
-                OptimizerKind::Adamw => "adamw",
-            }))
+            let config: OptimConfig = toml::from_str(&format!(
+                "optimizer = \"{}\"\nlr = 0.1\nepochs = 1\nbatch_size = 1",
+                match kind {
+                    OptimizerKind::Adam => "adam",
+                    OptimizerKind::Adamw => "adamw",
+                }
+            ))
             .unwrap();
             let mut optim = build_optimizer(&config);
             let before: Vec<f32> = m.frozen.a.val().to_data().try_to_vec::<f32>().unwrap();

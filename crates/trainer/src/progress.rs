@@ -47,16 +47,26 @@ impl Progress {
             let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
             let epoch_bar = multi.add(ProgressBar::new(epochs as u64));
             epoch_bar.set_style(
-                ProgressStyle::with_template("epoch {pos}/{len} [{bar:30}] {msg}").expect("valid template").progress_chars("=> "),
+                ProgressStyle::with_template("epoch {pos}/{len} [{bar:30}] {msg}")
+                    .expect("valid template")
+                    .progress_chars("=> "),
             );
             let step_bar = multi.add(ProgressBar::new(total_steps).with_position(start_step));
             step_bar.set_style(
-                ProgressStyle::with_template("step {pos}/{len} [{bar:30}] {msg} eta {eta}").expect("valid template").progress_chars("=> "),
+                ProgressStyle::with_template("step {pos}/{len} [{bar:30}] {msg} eta {eta}")
+                    .expect("valid template")
+                    .progress_chars("=> "),
             );
             step_bar.reset_eta();
             (multi, epoch_bar, step_bar)
         });
-        Self { bars, total_steps, epochs, last_line: Instant::now() - Duration::from_secs(3600), line_every: Duration::from_secs(10) }
+        Self {
+            bars,
+            total_steps,
+            epochs,
+            last_line: Instant::now() - Duration::from_secs(3600),
+            line_every: Duration::from_secs(10),
+        }
     }
 
     /// Shows a step's numbers (a plain line at most every 10 s).

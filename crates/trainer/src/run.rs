@@ -176,7 +176,8 @@ impl Run {
     fn evaluate(&self, limit: usize) -> Result<Option<(ValMetrics, Option<ValPictures>)>, TrainerError> {
         let Some(val) = self.splits.val.clone() else { return Ok(None) };
         let batch = self.config.optim.batch_size;
-        validate(&self.model, &val, self.main_device(), batch, limit, self.config.data.workers, &self.config.loss).map(Some)
+        validate(&self.model, &val, self.main_device(), batch, limit, self.config.data.workers, &self.config.loss)
+            .map(Some)
     }
 
     /// Logs the pictures of the first held-out sample under `preview/` (between validations).
@@ -201,7 +202,14 @@ impl Run {
             started.elapsed().as_secs_f64()
         ));
         let m = metrics.clone();
-        for (name, value) in [("absrel", m.final_stage.absrel), ("inlier_1.03", m.final_stage.inlier_1_03), ("mae", m.final_stage.mae), ("e2", m.final_stage.e2), ("e4", m.final_stage.e4), ("loss", m.loss)] {
+        for (name, value) in [
+            ("absrel", m.final_stage.absrel),
+            ("inlier_1.03", m.final_stage.inlier_1_03),
+            ("mae", m.final_stage.mae),
+            ("e2", m.final_stage.e2),
+            ("e4", m.final_stage.e4),
+            ("loss", m.loss),
+        ] {
             self.scalar(&format!("val/{name}"), value)?;
         }
         for (l, s) in m.stages.iter().enumerate() {
@@ -220,7 +228,11 @@ impl Run {
         self.state.last_val = serde_json::to_value(&metrics).ok();
         let metric = self.config.validation.best_metric;
         if self.state.step > 0 && better(metric, &metrics, self.state.best.as_ref()) {
-            self.state.best = Some(BestRecord { metric: metric_name(metric).into(), value: metric_value(metric, &metrics), step: self.state.step });
+            self.state.best = Some(BestRecord {
+                metric: metric_name(metric).into(),
+                value: metric_value(metric, &metrics),
+                step: self.state.step,
+            });
             self.save(BEST)?;
         }
         Ok(Some(metrics))
@@ -272,7 +284,11 @@ impl Run {
     /// Drops the batch: the module goes back to its state before it (BatchNorm statistics included).
     fn skip(&mut self, what: &str, value: f64, before: Snapshot<TrainingModel>) -> Result<bool, TrainerError> {
         self.model = before.restore();
-        let mut guard = NonFiniteGuard::new(self.config.checkpoint.max_nonfinite, self.state.consecutive_nonfinite, self.state.skipped_total);
+        let mut guard = NonFiniteGuard::new(
+            self.config.checkpoint.max_nonfinite,
+            self.state.consecutive_nonfinite,
+            self.state.skipped_total,
+        );
         let verdict = guard.skipped(self.state.step);
         (self.state.consecutive_nonfinite, self.state.skipped_total) = (guard.consecutive, guard.total);
         self.log(&format!(

@@ -3,11 +3,11 @@
 //! burn's `SequentialLrScheduler`) or cosine annealing. The scheduler's state is saved in checkpoints with
 //! burn's own `LrSchedulerRecord`, so a resumed run continues with the same learning rate.
 
+use burn::optim::lr_scheduler::LrSchedulerConfig;
 use burn::optim::lr_scheduler::cosine::CosineAnnealingLrSchedulerConfig;
 use burn::optim::lr_scheduler::linear::LinearLrSchedulerConfig;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::optim::lr_scheduler::sequential::SequentialLrSchedulerConfig;
-use burn::optim::lr_scheduler::LrSchedulerConfig;
 
 use crate::config::{FieldError, OptimConfig, ScheduleKind};
 
@@ -17,7 +17,10 @@ pub fn build_schedule(optim: &OptimConfig, steps_per_epoch: u64) -> Result<Modul
     let s = &optim.schedule;
     let lr = optim.lr;
     if lr > 1.0 {
-        return Err(FieldError::new("optim.lr", format!("must be ≤ 1 (burn's schedulers reject larger rates), got {lr}")));
+        return Err(FieldError::new(
+            "optim.lr",
+            format!("must be ≤ 1 (burn's schedulers reject larger rates), got {lr}"),
+        ));
     }
     let total = total_steps(optim, steps_per_epoch);
     let mut schedulers: Vec<LrSchedulerConfig> = Vec::new();
@@ -72,7 +75,9 @@ mod tests {
     use crate::config::ScheduleConfig;
 
     fn optim(schedule: ScheduleConfig) -> OptimConfig {
-        toml::from_str::<OptimConfig>("lr = 0.001\nepochs = 10\nbatch_size = 1").map(|o| OptimConfig { schedule, ..o }).unwrap()
+        toml::from_str::<OptimConfig>("lr = 0.001\nepochs = 10\nbatch_size = 1")
+            .map(|o| OptimConfig { schedule, ..o })
+            .unwrap()
     }
 
     fn lrs(mut s: ModuleLrScheduler, n: usize) -> Vec<f64> {
@@ -109,7 +114,12 @@ mod tests {
 
     #[test]
     fn saved_state_continues_the_same_sequence() {
-        let s = ScheduleConfig { kind: ScheduleKind::Multistep, warmup_steps: 3, milestones: vec![1, 2], ..Default::default() };
+        let s = ScheduleConfig {
+            kind: ScheduleKind::Multistep,
+            warmup_steps: 3,
+            milestones: vec![1, 2],
+            ..Default::default()
+        };
         let o = optim(s);
         let full = lrs(build_schedule(&o, 4).unwrap(), 12);
         let mut first = build_schedule(&o, 4).unwrap();
@@ -125,7 +135,12 @@ mod tests {
 
     #[test]
     fn milestone_inside_warmup_names_the_field() {
-        let s = ScheduleConfig { kind: ScheduleKind::Multistep, warmup_steps: 10, milestones: vec![1], ..Default::default() };
+        let s = ScheduleConfig {
+            kind: ScheduleKind::Multistep,
+            warmup_steps: 10,
+            milestones: vec![1],
+            ..Default::default()
+        };
         assert_eq!(build_schedule(&optim(s), 4).err().map(|e| e.field).as_deref(), Some("optim.schedule.milestones"));
         let s = ScheduleConfig { warmup_steps: 100, ..Default::default() };
         assert_eq!(build_schedule(&optim(s), 4).err().map(|e| e.field).as_deref(), Some("optim.schedule.warmup_steps"));

@@ -35,7 +35,9 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     };
     if let Some(b) = options.backend {
         if !b.is_compiled() {
-            return Err(TrainerError::Invalid(format!("--backend {b}: not compiled into this build (rebuild with --features cuda)")));
+            return Err(TrainerError::Invalid(format!(
+                "--backend {b}: not compiled into this build (rebuild with --features cuda)"
+            )));
         }
         config.run.backend = b;
     }
@@ -223,7 +225,10 @@ impl Run {
                     lr: self.last_lr,
                 });
                 if self.state.step % self.config.logging.scalar_every == 0 {
-                    self.scalar("train/samples_per_sec", (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9))?;
+                    self.scalar(
+                        "train/samples_per_sec",
+                        (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
+                    )?;
                     self.scalar("train/steps_per_sec", done as f64 / seconds.max(1e-9))?;
                 }
                 let every = self.config.validation.every_steps;

@@ -131,9 +131,9 @@ pub fn validate(
             pictures = Some(sample_pictures(&out, &batch));
         }
     }
-    let metrics = acc
-        .finish()
-        .ok_or_else(|| TrainerError::Data(format!("no validation sample among the first {n} has valid ground truth")))?;
+    let metrics = acc.finish().ok_or_else(|| {
+        TrainerError::Data(format!("no validation sample among the first {n} has valid ground truth"))
+    })?;
     Ok((metrics, pictures))
 }
 

@@ -29,7 +29,10 @@ pub fn rgb_picture(chw: &[f32], height: usize, width: usize) -> Picture {
 pub fn depth_picture(depth: &[f32], height: usize, width: usize, (lo, hi): (f32, f32)) -> Picture {
     assert_eq!(depth.len(), height * width, "depth_picture: {} values for {height}×{width}", depth.len());
     let span = (hi - lo).max(f32::EPSILON);
-    let rgb = depth.iter().flat_map(|&d| if d.is_finite() && d > 0.0 { turbo_u8((d - lo) / span) } else { [0, 0, 0] }).collect();
+    let rgb = depth
+        .iter()
+        .flat_map(|&d| if d.is_finite() && d > 0.0 { turbo_u8((d - lo) / span) } else { [0, 0, 0] })
+        .collect();
     Picture { width: width as u32, height: height as u32, rgb }
 }
 

@@ -63,7 +63,14 @@ impl Layout for BlendedMvs {
         Some(self.rendered_depth_path(scan, view))
     }
 
-    fn load_depth(&self, scan: &str, view: usize, w: usize, h: usize, range: &DepthRange) -> Result<Option<(DepthMap, MaskMap)>> {
+    fn load_depth(
+        &self,
+        scan: &str,
+        view: usize,
+        w: usize,
+        h: usize,
+        range: &DepthRange,
+    ) -> Result<Option<(DepthMap, MaskMap)>> {
         let path = self.rendered_depth_path(scan, view);
         let depth = pfm::read_depth(&path)?;
         if (depth.width, depth.height) != (w, h) {

@@ -62,7 +62,8 @@ pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescripti
         image_paths.push(img);
         cam_paths.push(cam_path);
     }
-    let (cam_file, range, (w, h)) = reference.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
+    let (cam_file, range, (w, h)) =
+        reference.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
     let depth_path = layout.depth_path(&scan.name, entry.ref_view).filter(|p| p.is_file());
     if let Some(p) = &depth_path {
         let head = pfm::read_header(p)?;

@@ -22,7 +22,8 @@ pub(crate) fn subfolders(dir: &Path, keep: impl Fn(&Path) -> bool) -> Result<Vec
     for entry in rd {
         let entry = entry.map_err(|e| DataError::io(dir, e))?;
         let path = entry.path();
-        if path.is_dir() && keep(&path)
+        if path.is_dir()
+            && keep(&path)
             && let Some(name) = path.file_name().and_then(|n| n.to_str())
         {
             out.push(name.to_string());

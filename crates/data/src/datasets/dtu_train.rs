@@ -49,9 +49,14 @@ impl Layout for DtuTrain {
     fn discover_scans(&self) -> Result<Vec<String>> {
         let dir = self.root.join("Rectified");
         if !dir.is_dir() {
-            return Err(DataError::Missing { path: dir, why: "the DTU training images (Rectified/scan{N}_train/)".into() });
+            return Err(DataError::Missing {
+                path: dir,
+                why: "the DTU training images (Rectified/scan{N}_train/)".into(),
+            });
         }
-        let mut names = subfolders(&dir, |p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("scan") && n.ends_with("_train")))?;
+        let mut names = subfolders(&dir, |p| {
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with("scan") && n.ends_with("_train"))
+        })?;
         for n in &mut names {
             n.truncate(n.len() - "_train".len());
         }
@@ -72,7 +77,11 @@ impl Layout for DtuTrain {
 
     fn image_path(&self, scan: &str, view: usize, light: Option<usize>) -> Result<PathBuf> {
         let light = light.unwrap_or(3);
-        let p = self.root.join("Rectified").join(format!("{scan}_train")).join(format!("rect_{:03}_{light}_r5000.png", view + 1));
+        let p = self
+            .root
+            .join("Rectified")
+            .join(format!("{scan}_train"))
+            .join(format!("rect_{:03}_{light}_r5000.png", view + 1));
         if p.is_file() { Ok(p) } else { Err(DataError::Missing { path: p, why: "a DTU training image".into() }) }
     }
 
@@ -84,10 +93,20 @@ impl Layout for DtuTrain {
         Some(self.raw_depth_path(scan, view))
     }
 
-    fn load_depth(&self, scan: &str, view: usize, w: usize, h: usize, _range: &DepthRange) -> Result<Option<(DepthMap, MaskMap)>> {
+    fn load_depth(
+        &self,
+        scan: &str,
+        view: usize,
+        w: usize,
+        h: usize,
+        _range: &DepthRange,
+    ) -> Result<Option<(DepthMap, MaskMap)>> {
         let path = self.raw_depth_path(scan, view);
         if !path.is_file() {
-            return Err(DataError::Missing { path, why: "the full-resolution ground truth of this view (Depths_raw)".into() });
+            return Err(DataError::Missing {
+                path,
+                why: "the full-resolution ground truth of this view (Depths_raw)".into(),
+            });
         }
         let raw = pfm::read_depth(&path)?;
         let half = raw.downsample_nearest(2);

@@ -34,7 +34,12 @@ pub(super) fn load(ds: &MvsDataset, entry: &Entry, index: usize) -> Result<MvsSa
 
 /// The sample of `entry`'s reference with exactly `sources` (V = 1 + their number), the remaining draws from
 /// `rng`.
-pub(super) fn load_sources(ds: &MvsDataset, entry: &Entry, sources: Vec<usize>, mut rng: ChaCha8Rng) -> Result<MvsSample> {
+pub(super) fn load_sources(
+    ds: &MvsDataset,
+    entry: &Entry,
+    sources: Vec<usize>,
+    mut rng: ChaCha8Rng,
+) -> Result<MvsSample> {
     let cfg = &ds.config;
     let layout = ds.layout.as_ref();
     let scan = &ds.scans[entry.scan];
@@ -139,7 +144,15 @@ pub(super) fn load_sources(ds: &MvsDataset, entry: &Entry, sources: Vec<usize>, 
 /// Samples a precomputed prior (any resolution with the stored image's aspect ratio) at the stage-1 pixels of
 /// the reference: stage-1 pixel (x, y) is output pixel (8x, 8y), mapped back to the stored image and then to the
 /// prior's grid (u_prior = u · W_prior / W_image, the MVSNet resize convention); bilinear; times `scale`.
-fn load_prior(path: &std::path::Path, w: usize, h: usize, map: &PixelMap, ow: usize, oh: usize, scale: f32) -> Result<DepthMap> {
+fn load_prior(
+    path: &std::path::Path,
+    w: usize,
+    h: usize,
+    map: &PixelMap,
+    ow: usize,
+    oh: usize,
+    scale: f32,
+) -> Result<DepthMap> {
     if !path.is_file() {
         return Err(DataError::Missing {
             path: path.to_path_buf(),
@@ -178,7 +191,10 @@ impl burn::data::dataset::Dataset<MvsSample> for MvsDataset {
         if sample.size() != (h, w) {
             let entry = &self.entries[index];
             let scan = &self.scans[entry.scan].name;
-            let path = self.layout.image_path(scan, entry.ref_view, entry.light).map_err(burn::data::dataset::DatasetError::new)?;
+            let path = self
+                .layout
+                .image_path(scan, entry.ref_view, entry.light)
+                .map_err(burn::data::dataset::DatasetError::new)?;
             return Err(burn::data::dataset::DatasetError::new(DataError::WrongSize {
                 path,
                 found_w: sample.size().1,

@@ -67,8 +67,9 @@ impl std::str::FromStr for DatasetKind {
     type Err = DataError;
 
     fn from_str(name: &str) -> Result<Self> {
-        Self::from_name(name)
-            .ok_or_else(|| DataError::Options(format!("unknown dataset `{name}`: use one of {}", Self::NAMES.join(", "))))
+        Self::from_name(name).ok_or_else(|| {
+            DataError::Options(format!("unknown dataset `{name}`: use one of {}", Self::NAMES.join(", ")))
+        })
     }
 }
 
@@ -194,8 +195,14 @@ pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
     /// Where the layout keeps a view's ground-truth depth (the file may be absent in the scene layout).
     fn depth_path(&self, scan: &str, view: usize) -> Option<PathBuf>;
     /// Ground truth in the stored image's frame (`w`×`h`), in file units, with its mask.
-    fn load_depth(&self, scan: &str, view: usize, w: usize, h: usize, range: &DepthRange)
-    -> Result<Option<(DepthMap, MaskMap)>>;
+    fn load_depth(
+        &self,
+        scan: &str,
+        view: usize,
+        w: usize,
+        h: usize,
+        range: &DepthRange,
+    ) -> Result<Option<(DepthMap, MaskMap)>>;
     /// Checks at open that ground truth exists (for training).
     fn check_ground_truth(&self) -> Result<()>;
 }
@@ -237,12 +244,17 @@ impl MvsDataset {
     /// image files. Fails with the file's name on anything missing or malformed.
     pub fn open(config: DatasetConfig) -> Result<Self> {
         if !(2..=11).contains(&config.views) {
-            return Err(DataError::Options(format!("views = {} (counting the reference) must be 2 … 11", config.views)));
+            return Err(DataError::Options(format!(
+                "views = {} (counting the reference) must be 2 … 11",
+                config.views
+            )));
         }
         if let Some([h, w]) = config.size
             && (h == 0 || w == 0 || h % 8 != 0 || w % 8 != 0)
         {
-            return Err(DataError::Options(format!("size {h}×{w} must be positive multiples of 8 (stage 1 is H/8 × W/8)")));
+            return Err(DataError::Options(format!(
+                "size {h}×{w} must be positive multiples of 8 (stage 1 is H/8 × W/8)"
+            )));
         }
         if !config.root.is_dir() {
             return Err(DataError::Missing { path: config.root.clone(), why: "the dataset root folder".into() });
@@ -250,11 +262,16 @@ impl MvsDataset {
         let layout: Box<dyn Layout> = match config.kind {
             DatasetKind::Dtu => {
                 if config.lights.is_empty() || config.lights.iter().any(|&l| l > 6) {
-                    return Err(DataError::Options(format!("DTU lights {:?} must be a non-empty subset of 0 … 6", config.lights)));
+                    return Err(DataError::Options(format!(
+                        "DTU lights {:?} must be a non-empty subset of 0 … 6",
+                        config.lights
+                    )));
                 }
                 Box::new(dtu_train::DtuTrain::new(&config.root, &config.lights))
             }
-            DatasetKind::DtuTest | DatasetKind::Tnt | DatasetKind::Scene => Box::new(scene::SceneLayout::new(&config.root)),
+            DatasetKind::DtuTest | DatasetKind::Tnt | DatasetKind::Scene => {
+                Box::new(scene::SceneLayout::new(&config.root))
+            }
             DatasetKind::BlendedMvs => Box::new(blendedmvs::BlendedMvs::new(&config.root)),
         };
         if config.require_depth || config.kind == DatasetKind::Dtu {
@@ -267,7 +284,10 @@ impl MvsDataset {
                 if found.is_empty() {
                     return Err(DataError::Missing {
                         path: config.root.clone(),
-                        why: format!("no scan in the {:?} layout under this folder (see datasets/README.md)", config.kind),
+                        why: format!(
+                            "no scan in the {:?} layout under this folder (see datasets/README.md)",
+                            config.kind
+                        ),
                     });
                 }
                 found
@@ -286,14 +306,17 @@ impl MvsDataset {
                 }
                 for light in layout.lights() {
                     layout.image_path(&name, view, light).map_err(|e| match e {
-                        DataError::Missing { path, .. } => DataError::MissingView { pair: pair_path.clone(), view, missing: path },
+                        DataError::Missing { path, .. } => {
+                            DataError::MissingView { pair: pair_path.clone(), view, missing: path }
+                        }
                         other => other,
                     })?;
                 }
             }
             let depth_scale = match config.kind {
                 DatasetKind::BlendedMvs => {
-                    let first = pair.entries.first().ok_or_else(|| DataError::malformed(&pair_path, "no reference view"))?;
+                    let first =
+                        pair.entries.first().ok_or_else(|| DataError::malformed(&pair_path, "no reference view"))?;
                     blendedmvs::depth_scale(&layout.cam_path(&name, first.ref_view), &config.depth_range)?
                 }
                 _ => 1.0,
@@ -323,7 +346,8 @@ impl MvsDataset {
             Some([h, w]) => (h, w),
             None => {
                 let first = &entries[0];
-                let (w, h) = image::dimensions(&layout.image_path(&scans[first.scan].name, first.ref_view, first.light)?)?;
+                let (w, h) =
+                    image::dimensions(&layout.image_path(&scans[first.scan].name, first.ref_view, first.light)?)?;
                 (h, w)
             }
         };
@@ -373,19 +397,17 @@ impl MvsDataset {
 
     /// Loads sample `index` (see `load.rs`).
     pub fn load(&self, index: usize) -> Result<MvsSample> {
-        let entry = self
-            .entries
-            .get(index)
-            .ok_or_else(|| DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len())))?;
+        let entry = self.entries.get(index).ok_or_else(|| {
+            DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len()))
+        })?;
         load::load(self, entry, index)
     }
 
     /// Describes sample `index` from its files (for `trainer inspect`), checking every file it names.
     pub fn describe(&self, index: usize) -> Result<SampleDescription> {
-        let entry = self
-            .entries
-            .get(index)
-            .ok_or_else(|| DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len())))?;
+        let entry = self.entries.get(index).ok_or_else(|| {
+            DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len()))
+        })?;
         describe::describe(self, entry)
     }
 }

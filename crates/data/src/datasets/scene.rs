@@ -47,14 +47,24 @@ impl Layout for SceneLayout {
                 return Ok(p);
             }
         }
-        Err(DataError::Missing { path: dir.join(format!("{view:08}.jpg")), why: "the view's image (.jpg or .png)".into() })
+        Err(DataError::Missing {
+            path: dir.join(format!("{view:08}.jpg")),
+            why: "the view's image (.jpg or .png)".into(),
+        })
     }
 
     fn depth_path(&self, scan: &str, view: usize) -> Option<PathBuf> {
         Some(self.root.join(scan).join("depths").join(format!("{view:08}.pfm")))
     }
 
-    fn load_depth(&self, scan: &str, view: usize, w: usize, h: usize, _range: &DepthRange) -> Result<Option<(DepthMap, MaskMap)>> {
+    fn load_depth(
+        &self,
+        scan: &str,
+        view: usize,
+        w: usize,
+        h: usize,
+        _range: &DepthRange,
+    ) -> Result<Option<(DepthMap, MaskMap)>> {
         let Some(path) = self.depth_path(scan, view).filter(|p| p.is_file()) else { return Ok(None) };
         let depth = pfm::read_depth(&path)?;
         if (depth.width, depth.height) != (w, h) {

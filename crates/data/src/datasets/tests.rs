@@ -5,10 +5,10 @@ use std::path::PathBuf;
 
 use geometry::{Camera, reproject};
 
-use super::*;
 use super::discover::natural_sort;
-use crate::formats::{cam, pfm};
+use super::*;
 use crate::formats::pair;
+use crate::formats::{cam, pfm};
 use crate::raster::{IMAGENET_MEAN, IMAGENET_STD, ImageF32};
 use crate::synth::{PriorErrors, SynthConfig, SynthLayout, generate};
 use crate::test_support::TempDir;
@@ -31,7 +31,12 @@ fn sample_with_ref(ds: &MvsDataset, view: usize, light: Option<usize>) -> MvsSam
 
 /// Reprojects every valid reference pixel into `src` and compares with `src_depth` (bilinear where its four
 /// neighbours agree, i.e. away from depth edges) where the point is not occluded. Returns (checked, within 0.5%).
-fn reprojection_agreement(ref_cam: &Camera, ref_depth: &DepthMap, src_cam: &Camera, src_depth: &DepthMap) -> (usize, usize) {
+fn reprojection_agreement(
+    ref_cam: &Camera,
+    ref_depth: &DepthMap,
+    src_cam: &Camera,
+    src_depth: &DepthMap,
+) -> (usize, usize) {
     let (mut checked, mut good) = (0, 0);
     for y in 0..ref_depth.height {
         for x in 0..ref_depth.width {
@@ -45,7 +50,12 @@ fn reprojection_agreement(ref_cam: &Camera, ref_depth: &DepthMap, src_cam: &Came
                 continue;
             }
             let (xi, yi) = (x0 as usize, y0 as usize);
-            let n = [src_depth.at(xi, yi), src_depth.at(xi + 1, yi), src_depth.at(xi, yi + 1), src_depth.at(xi + 1, yi + 1)];
+            let n = [
+                src_depth.at(xi, yi),
+                src_depth.at(xi + 1, yi),
+                src_depth.at(xi, yi + 1),
+                src_depth.at(xi + 1, yi + 1),
+            ];
             let (lo, hi) = n.iter().fold((f32::INFINITY, 0.0f32), |(a, b), &v| (a.min(v), b.max(v)));
             if lo <= 0.0 || hi / lo > 1.02 {
                 continue;
@@ -94,7 +104,10 @@ fn synthetic_dtu_round_trips_through_the_training_loader() {
     // K = the 1/4 cam file ×4: the crop's K.
     let file = cam::read(&root.join("Cameras/train/00000000_cam.txt")).unwrap();
     let k = s.cameras[0].intrinsics;
-    assert!((k[(0, 0)] - 4.0 * file.intrinsics[(0, 0)]).abs() < 1e-9 && (k[(1, 2)] - 4.0 * file.intrinsics[(1, 2)]).abs() < 1e-9);
+    assert!(
+        (k[(0, 0)] - 4.0 * file.intrinsics[(0, 0)]).abs() < 1e-9
+            && (k[(1, 2)] - 4.0 * file.intrinsics[(1, 2)]).abs() < 1e-9
+    );
     // Ground truth = Depths_raw ×0.5 nearest, centre-cropped to the image (offsets (10, 6) here, (80, 44) for DTU).
     let raw = pfm::read_depth(&root.join("Depths_raw/scan1/depth_map_0000.pfm")).unwrap();
     assert_eq!((raw.width, raw.height), (200, 152));
@@ -188,7 +201,9 @@ fn blendedmvs_is_rescaled_by_100_over_depth_min() {
     assert!(gt.at(32, 24) > 0.0);
     assert!((gt.at(32, 24) as f64 - raw.at(32, 24) as f64 * scale).abs() <= 1e-5 * gt.at(32, 24) as f64);
     let t = |c: &Camera| c.extrinsics.fixed_view::<3, 1>(0, 3).into_owned();
-    assert!((t(&s.cameras[0]) - t(&file.camera(Path::new("c")).unwrap()) * scale).norm() < 1e-6 * t(&s.cameras[0]).norm());
+    assert!(
+        (t(&s.cameras[0]) - t(&file.camera(Path::new("c")).unwrap()) * scale).norm() < 1e-6 * t(&s.cameras[0]).norm()
+    );
     assert_reprojection(&ds, None, 0.99);
 }
 
@@ -213,7 +228,8 @@ fn augmented_samples_are_reproducible_and_photo_consistent() {
     // jitter draw for all views) after every view's own random resize-and-crop and the scene scale.
     for s in [&a, &c] {
         let gt = &s.depth_gt.as_ref().unwrap()[3];
-        let unnorm = |img: &ImageF32, ch: usize, u: f64, v: f64| img.bilinear(ch, u, v) * IMAGENET_STD[ch] + IMAGENET_MEAN[ch];
+        let unnorm =
+            |img: &ImageF32, ch: usize, u: f64, v: f64| img.bilinear(ch, u, v) * IMAGENET_STD[ch] + IMAGENET_MEAN[ch];
         for k in 1..s.views() {
             let mut diffs = Vec::new();
             for y in (0..48).step_by(2) {
@@ -222,7 +238,9 @@ fn augmented_samples_are_reproducible_and_photo_consistent() {
                     if d <= 0.0 {
                         continue;
                     }
-                    let Some((uv, _)) = reproject(&s.cameras[0], &s.cameras[k], x as f64, y as f64, d) else { continue };
+                    let Some((uv, _)) = reproject(&s.cameras[0], &s.cameras[k], x as f64, y as f64, d) else {
+                        continue;
+                    };
                     if uv.x < 0.0 || uv.y < 0.0 || uv.x > 63.0 || uv.y > 47.0 {
                         continue;
                     }
@@ -322,7 +340,10 @@ fn scene_layout_errors_name_the_file() {
     // A pair file naming a view that has no cam.
     std::fs::remove_file(root.join("scan1/cams/00000003_cam.txt")).unwrap();
     let msg = MvsDataset::open(cfg).map(|_| ()).unwrap_err().to_string();
-    assert!(msg.contains("scan1/pair.txt: view 3 is listed but") && msg.contains("00000003_cam.txt does not exist"), "{msg}");
+    assert!(
+        msg.contains("scan1/pair.txt: view 3 is listed but") && msg.contains("00000003_cam.txt does not exist"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -338,7 +359,8 @@ fn burn_dataloader_batches_on_worker_threads() {
     let ds = std::sync::Arc::new(MvsDataset::open(cfg).unwrap());
     let n = ds.len();
     let device = burn::tensor::Device::flex();
-    let loader = DataLoaderBuilder::new(crate::MvsBatcher).batch_size(3).num_workers(2).set_device(device).build(ds.clone());
+    let loader =
+        DataLoaderBuilder::new(crate::MvsBatcher).batch_size(3).num_workers(2).set_device(device).build(ds.clone());
     let mut seen = Vec::new();
     for batch in loader.iter() {
         let batch = batch.unwrap();
@@ -348,7 +370,10 @@ fn burn_dataloader_batches_on_worker_threads() {
         assert_eq!(batch.extrinsics.dims(), [b, 3, 4, 4]);
         assert_eq!(batch.depth_min.dims(), [b]);
         let gt = batch.depth_gt.as_ref().unwrap();
-        assert_eq!(gt.iter().map(|t| t.dims()).collect::<Vec<_>>(), vec![[b, 8, 10], [b, 16, 20], [b, 32, 40], [b, 64, 80]]);
+        assert_eq!(
+            gt.iter().map(|t| t.dims()).collect::<Vec<_>>(),
+            vec![[b, 8, 10], [b, 16, 20], [b, 32, 40], [b, 64, 80]]
+        );
         assert_eq!(batch.mono_prior.as_ref().unwrap().dims(), [b, 1, 8, 10]);
         assert_eq!(batch.ref_rgb.dims(), [b, 3, 64, 80]);
         // Row-major K: fx at [0,0], cx at [0,2], 1 at [2,2].

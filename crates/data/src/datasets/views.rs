@@ -36,9 +36,13 @@ impl MvsDataset {
         let index = self.entries.iter().position(|e| e.scan == si && e.ref_view == ref_view).ok_or_else(|| {
             DataError::Options(format!("{}: view {ref_view} is not a reference with a source view", pair.display()))
         })?;
-        let in_scan = |v: usize| self.entries.iter().any(|e| e.scan == si && (e.ref_view == v || e.sources.contains(&v)));
+        let in_scan =
+            |v: usize| self.entries.iter().any(|e| e.scan == si && (e.ref_view == v || e.sources.contains(&v)));
         if let Some(&v) = src_views.iter().find(|&&v| !in_scan(v)) {
-            return Err(DataError::Options(format!("{}: lists no view {v} (asked for as a source of {ref_view})", pair.display())));
+            return Err(DataError::Options(format!(
+                "{}: lists no view {v} (asked for as a source of {ref_view})",
+                pair.display()
+            )));
         }
         let rng = sample_rng(self.config.seed, self.epoch(), index);
         load_sources(self, &self.entries[index], src_views.to_vec(), rng)

@@ -113,7 +113,12 @@ impl CamFile {
         }
         let num = match num {
             Some(n) if n.is_finite() && n >= 1.0 && n.fract() == 0.0 => Some(n as usize),
-            Some(n) => return Err(DataError::malformed(path, format!("depth line: number of depths {n} is not a positive integer"))),
+            Some(n) => {
+                return Err(DataError::malformed(
+                    path,
+                    format!("depth line: number of depths {n} is not a positive integer"),
+                ));
+            }
             None => None,
         };
         Ok(DepthRange { min, max, num })
@@ -145,7 +150,12 @@ fn expect_word<'a>(lines: &mut impl Iterator<Item = (usize, &'a str)>, word: &st
 }
 
 /// `rows` lines of `rows` numbers each (a square matrix).
-fn matrix<'a>(lines: &mut impl Iterator<Item = (usize, &'a str)>, name: &str, rows: usize, path: &Path) -> Result<Vec<f64>> {
+fn matrix<'a>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+    name: &str,
+    rows: usize,
+    path: &Path,
+) -> Result<Vec<f64>> {
     let mut out = Vec::with_capacity(rows * rows);
     for r in 1..=rows {
         let missing = |at: String| DataError::malformed(path, format!("{name} row {r} of {rows} missing ({at})"));
@@ -183,11 +193,7 @@ pub fn parse(text: &str, path: &Path) -> Result<CamFile> {
     if let Some((n, l)) = lines.next() {
         return Err(DataError::malformed(path, format!("line {n}: unexpected content after the depth line: {l:?}")));
     }
-    Ok(CamFile {
-        extrinsics: Matrix4::from_row_slice(&e),
-        intrinsics: Matrix3::from_row_slice(&k),
-        depth_line,
-    })
+    Ok(CamFile { extrinsics: Matrix4::from_row_slice(&e), intrinsics: Matrix3::from_row_slice(&k), depth_line })
 }
 
 /// Formats a cam file in the MVSNet layout (shortest round-trip number formatting).

@@ -10,7 +10,9 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<String>> {
     if names.is_empty() {
         return Err(DataError::EmptyList { path: path.to_path_buf() });
     }
-    if let Some(bad) = names.iter().find(|n| n.contains(char::is_whitespace) || n.contains('/') || n.contains('\\') || *n == "..") {
+    if let Some(bad) =
+        names.iter().find(|n| n.contains(char::is_whitespace) || n.contains('/') || n.contains('\\') || *n == "..")
+    {
         return Err(DataError::malformed(path, format!("{bad:?} is not a scan or scene name")));
     }
     Ok(names)

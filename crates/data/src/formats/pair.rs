@@ -35,7 +35,11 @@ pub struct PairFile {
 impl PairFile {
     /// Every view id the file mentions, sorted, without repeats.
     pub fn views(&self) -> Vec<usize> {
-        let mut v: Vec<usize> = self.entries.iter().flat_map(|e| std::iter::once(e.ref_view).chain(e.sources.iter().map(|s| s.0))).collect();
+        let mut v: Vec<usize> = self
+            .entries
+            .iter()
+            .flat_map(|e| std::iter::once(e.ref_view).chain(e.sources.iter().map(|s| s.0)))
+            .collect();
         v.sort_unstable();
         v.dedup();
         v
@@ -43,7 +47,9 @@ impl PairFile {
 }
 
 fn int(token: &str, lineno: usize, what: &str, path: &Path) -> Result<usize> {
-    token.parse::<usize>().map_err(|_| DataError::malformed(path, format!("line {lineno}: {what} {token:?} is not a non-negative integer")))
+    token.parse::<usize>().map_err(|_| {
+        DataError::malformed(path, format!("line {lineno}: {what} {token:?} is not a non-negative integer"))
+    })
 }
 
 pub fn parse(text: &str, path: &Path) -> Result<PairFile> {
@@ -64,17 +70,18 @@ pub fn parse(text: &str, path: &Path) -> Result<PairFile> {
         if tokens.len() != 1 + 2 * num {
             return Err(DataError::malformed(
                 path,
-                format!("line {n}: view {ref_view} declares {num} sources, so 2·{num} values should follow, found {}", tokens.len() - 1),
+                format!(
+                    "line {n}: view {ref_view} declares {num} sources, so 2·{num} values should follow, found {}",
+                    tokens.len() - 1
+                ),
             ));
         }
         let mut sources = Vec::with_capacity(num);
         for pair in tokens[1..].chunks_exact(2) {
             let id = int(pair[0], n, "source view id", path)?;
-            let score = pair[1]
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| DataError::malformed(path, format!("line {n}: score {:?} is not a finite number", pair[1])))?;
+            let score = pair[1].parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| {
+                DataError::malformed(path, format!("line {n}: score {:?} is not a finite number", pair[1]))
+            })?;
             sources.push((id, score));
         }
         entries.push(PairEntry { ref_view, sources });

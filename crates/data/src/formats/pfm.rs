@@ -180,7 +180,13 @@ pub fn read_header(path: &Path) -> Result<PfmHeader> {
     if len.saturating_sub(h.data_offset) != need {
         return Err(DataError::malformed(
             path,
-            format!("PFM {}×{}×{} needs {need} data bytes, the file has {}", h.width, h.height, h.channels, len - h.data_offset),
+            format!(
+                "PFM {}×{}×{} needs {need} data bytes, the file has {}",
+                h.width,
+                h.height,
+                h.channels,
+                len - h.data_offset
+            ),
         ));
     }
     Ok(h)

@@ -40,7 +40,8 @@ pub fn dtu_arc(views: usize, radius: f64, target: Point3<f64>, k: Matrix3<f64>, 
             let dist = radius * (1.0 + jitter(rng, 0.03));
             let eye = target + direction(az + jitter(rng, 0.5), el + jitter(rng, 0.5)) * dist;
             let aim = target + Vector3::new(jitter(rng, 0.01), jitter(rng, 0.01), jitter(rng, 0.01)) * radius;
-            let e = look_at(&eye, &aim, &Vector3::z()).expect("elevations are below 90°: up is never the viewing direction");
+            let e = look_at(&eye, &aim, &Vector3::z())
+                .expect("elevations are below 90°: up is never the viewing direction");
             cams.push(Camera::new(k, e).expect("look_at gives a rotation and K is non-singular"));
         }
     }

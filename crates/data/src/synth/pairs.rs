@@ -77,11 +77,15 @@ pub fn pair_file(scores: &[Vec<f64>], max_sources: usize) -> PairFile {
         .iter()
         .enumerate()
         .map(|(i, row)| {
-            let mut cand: Vec<(usize, f64)> = row.iter().copied().enumerate().filter(|&(j, s)| j != i && s > 0.0).collect();
+            let mut cand: Vec<(usize, f64)> =
+                row.iter().copied().enumerate().filter(|&(j, s)| j != i && s > 0.0).collect();
             cand.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
             cand.truncate(max_sources);
             // Two decimals, as the published pair files.
-            PairEntry { ref_view: i, sources: cand.into_iter().map(|(j, s)| (j, (s * 100.0).round() / 100.0)).collect() }
+            PairEntry {
+                ref_view: i,
+                sources: cand.into_iter().map(|(j, s)| (j, (s * 100.0).round() / 100.0)).collect(),
+            }
         })
         .collect();
     PairFile { entries }
@@ -98,9 +102,25 @@ mod tests {
 
     #[test]
     fn closer_baselines_near_theta0_score_higher() {
-        let texture = Texture { pattern: Pattern::Noise, colour_a: [0.5; 3], colour_b: [0.5; 3], fine: 1.0, coarse: 8.0, seed: 0 };
+        let texture = Texture {
+            pattern: Pattern::Noise,
+            colour_a: [0.5; 3],
+            colour_b: [0.5; 3],
+            fine: 1.0,
+            coarse: 8.0,
+            seed: 0,
+        };
         let scene = Scene {
-            objects: vec![Object::new(Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [400.0, 400.0] }, texture)],
+            objects: vec![Object::new(
+                Shape::Rect {
+                    centre: Point3::origin(),
+                    normal: Vector3::z(),
+                    u: Vector3::x(),
+                    v: Vector3::y(),
+                    half: [400.0, 400.0],
+                },
+                texture,
+            )],
             unit: 1.0,
             ambient: 0.3,
             background: [0.0; 3],

@@ -36,14 +36,30 @@ pub struct PriorErrors {
 
 impl Default for PriorErrors {
     fn default() -> Self {
-        Self { global_scale: 0.1, global_shift: 0.05, scale_field: 0.05, shift_field: 0.02, noise: 0.005, blobs: 3, blob_error: 0.08 }
+        Self {
+            global_scale: 0.1,
+            global_shift: 0.05,
+            scale_field: 0.05,
+            shift_field: 0.02,
+            noise: 0.005,
+            blobs: 3,
+            blob_error: 0.08,
+        }
     }
 }
 
 impl PriorErrors {
     /// No error at all: the prior is the depth (tests, upper bounds).
     pub fn exact() -> Self {
-        Self { global_scale: 0.0, global_shift: 0.0, scale_field: 0.0, shift_field: 0.0, noise: 0.0, blobs: 0, blob_error: 0.0 }
+        Self {
+            global_scale: 0.0,
+            global_shift: 0.0,
+            scale_field: 0.0,
+            shift_field: 0.0,
+            noise: 0.0,
+            blobs: 0,
+            blob_error: 0.0,
+        }
     }
 }
 
@@ -72,7 +88,8 @@ pub fn make_prior(depth: &DepthMap, errors: &PriorErrors, rng: &mut ChaCha8Rng) 
     let b0 = uniform(rng, errors.global_shift);
     let (seed1, seed2, seed3): (u32, u32, u32) = (rng.random(), rng.random(), rng.random());
     let cells = 3.0 / w.max(h) as f64;
-    let field = |x: usize, y: usize, seed: u32| 2.0 * value_noise([x as f64 * cells, y as f64 * cells, 0.5], seed) - 1.0;
+    let field =
+        |x: usize, y: usize, seed: u32| 2.0 * value_noise([x as f64 * cells, y as f64 * cells, 0.5], seed) - 1.0;
     let mut out = DepthMap::new(w, h, 0.0);
     for y in 0..h {
         for x in 0..w {
@@ -156,7 +173,9 @@ mod tests {
         });
         let s = (n * sxy - sx * sy) / (n * sxx - sx * sx);
         let t = (sy - s * sx) / n;
-        let good = (1..depth.data.len()).filter(|&i| ((s * prior.data[i] as f64 + t) / depth.data[i] as f64 - 1.0).abs() < 0.03).count();
+        let good = (1..depth.data.len())
+            .filter(|&i| ((s * prior.data[i] as f64 + t) / depth.data[i] as f64 - 1.0).abs() < 0.03)
+            .count();
         assert!(good as f64 / n > 0.8, "{}", good as f64 / n);
         // Reproducible from the seed.
         assert_eq!(prior, make_prior(&depth, &PriorErrors::default(), &mut ChaCha8Rng::seed_from_u64(3)));

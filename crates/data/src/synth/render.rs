@@ -43,7 +43,14 @@ pub fn render_depth(scene: &Scene, cam: &Camera, w: usize, h: usize) -> DepthMap
 
 /// One image per light (unit directions towards the lights), `ss`×`ss` samples per pixel spread over the pixel's
 /// footprint around its centre. Values in [0, 1].
-pub fn render_images(scene: &Scene, cam: &Camera, w: usize, h: usize, lights: &[Vector3<f64>], ss: usize) -> Vec<ImageF32> {
+pub fn render_images(
+    scene: &Scene,
+    cam: &Camera,
+    w: usize,
+    h: usize,
+    lights: &[Vector3<f64>],
+    ss: usize,
+) -> Vec<ImageF32> {
     let rays = RayGen::new(cam);
     let nl = lights.len();
     // Row-major [y][x][light][rgb], gathered per row in parallel.
@@ -109,10 +116,23 @@ mod tests {
     use nalgebra::Matrix3;
 
     fn plane_scene() -> Scene {
-        let texture = Texture { pattern: Pattern::Checker, colour_a: [0.2; 3], colour_b: [0.8; 3], fine: 1.0, coarse: 8.0, seed: 1 };
+        let texture = Texture {
+            pattern: Pattern::Checker,
+            colour_a: [0.2; 3],
+            colour_b: [0.8; 3],
+            fine: 1.0,
+            coarse: 8.0,
+            seed: 1,
+        };
         Scene {
             objects: vec![Object::new(
-                Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [100.0, 100.0] },
+                Shape::Rect {
+                    centre: Point3::origin(),
+                    normal: Vector3::z(),
+                    u: Vector3::x(),
+                    v: Vector3::y(),
+                    half: [100.0, 100.0],
+                },
                 texture,
             )],
             unit: 1.0,

@@ -10,10 +10,23 @@ use super::texture::{Pattern, Texture};
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
     /// A finite rectangle: centre, unit normal, unit in-plane axes and half extents along them.
-    Rect { centre: Point3<f64>, normal: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64>, half: [f64; 2] },
-    Sphere { centre: Point3<f64>, radius: f64 },
+    Rect {
+        centre: Point3<f64>,
+        normal: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        half: [f64; 2],
+    },
+    Sphere {
+        centre: Point3<f64>,
+        radius: f64,
+    },
     /// An oriented box: `rot`'s columns are its axes in the world, `half` its half sizes along them.
-    Cuboid { centre: Point3<f64>, rot: Matrix3<f64>, half: Vector3<f64> },
+    Cuboid {
+        centre: Point3<f64>,
+        rot: Matrix3<f64>,
+        half: Vector3<f64>,
+    },
 }
 
 /// Smallest ray parameter accepted (world units), so a shadow ray does not hit its own surface.
@@ -77,7 +90,13 @@ impl Shape {
                 if t0 > t1 {
                     return None;
                 }
-                let (t, axis) = if t0 > t_min { (t0, axis0) } else if t1 > t_min { (t1, axis1) } else { return None };
+                let (t, axis) = if t0 > t_min {
+                    (t0, axis0)
+                } else if t1 > t_min {
+                    (t1, axis1)
+                } else {
+                    return None;
+                };
                 let p = ol + dl * t;
                 let mut n = Vector3::zeros();
                 n[axis] = p[axis].signum();
@@ -172,7 +191,11 @@ impl Scene {
     /// ambient + (1 − ambient) · max(0, n·l) · visible: the factor a light applies to the albedo at a hit.
     pub fn light_factor(&self, p: &Point3<f64>, hit: &Hit, to_light: &Vector3<f64>) -> f32 {
         let lambert = hit.normal.dot(to_light).max(0.0) as f32;
-        let lit = if lambert > 0.0 && !self.shadowed(&(p + hit.normal * (1e-3 * self.unit)), to_light) { lambert } else { 0.0 };
+        let lit = if lambert > 0.0 && !self.shadowed(&(p + hit.normal * (1e-3 * self.unit)), to_light) {
+            lambert
+        } else {
+            0.0
+        };
         self.ambient + (1.0 - self.ambient) * lit
     }
 
@@ -184,9 +207,18 @@ impl Scene {
         let texture = |rng: &mut ChaCha8Rng, coarse_mm: f64| {
             let pattern = [Pattern::Noise, Pattern::Checker, Pattern::Stripes][rng.random_range(0..3)];
             let colour = |rng: &mut ChaCha8Rng| std::array::from_fn(|_| rng.random_range(0.15f32..0.85));
-            Texture { pattern, colour_a: colour(rng), colour_b: colour(rng), fine, coarse: mm(coarse_mm).max(4.0 * fine), seed: rng.random() }
+            Texture {
+                pattern,
+                colour_a: colour(rng),
+                colour_b: colour(rng),
+                fine,
+                coarse: mm(coarse_mm).max(4.0 * fine),
+                seed: rng.random(),
+            }
         };
-        let yaw = |rng: &mut ChaCha8Rng| Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU));
+        let yaw = |rng: &mut ChaCha8Rng| {
+            Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(0.0..std::f64::consts::TAU))
+        };
 
         let ground_rot = yaw(rng);
         let ground = Shape::Rect {
@@ -203,7 +235,10 @@ impl Scene {
             for _ in 0..50 {
                 let (r, phi) = (rng.random_range(0.0..110.0), rng.random_range(0.0..std::f64::consts::TAU));
                 let (x, y) = (r * phi.cos(), r * phi.sin());
-                if footprints.iter().all(|&(fx, fy, fr)| ((fx - x).powi(2) + (fy - y).powi(2)).sqrt() > 0.8 * (fr + radius)) {
+                if footprints
+                    .iter()
+                    .all(|&(fx, fy, fr)| ((fx - x).powi(2) + (fy - y).powi(2)).sqrt() > 0.8 * (fr + radius))
+                {
                     footprints.push((x, y, radius));
                     return Some((x, y));
                 }
@@ -211,9 +246,14 @@ impl Scene {
             None
         };
         for _ in 0..rng.random_range(2..=4) {
-            let half: Vector3<f64> = Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0));
+            let half: Vector3<f64> =
+                Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0));
             if let Some((x, y)) = place(rng, half.x.max(half.y) * 1.2) {
-                let cuboid = Shape::Cuboid { centre: Point3::new(mm(x), mm(y), mm(half.z)), rot: *yaw(rng).matrix(), half: half * unit };
+                let cuboid = Shape::Cuboid {
+                    centre: Point3::new(mm(x), mm(y), mm(half.z)),
+                    rot: *yaw(rng).matrix(),
+                    half: half * unit,
+                };
                 objects.push(Object::new(cuboid, texture(rng, 25.0)));
             }
         }
@@ -228,7 +268,8 @@ impl Scene {
         for _ in 0..rng.random_range(1..=2) {
             let half: [f64; 2] = [rng.random_range(30.0..60.0), rng.random_range(20.0..45.0)];
             if let Some((x, y)) = place(rng, half[0]) {
-                let rot = yaw(rng) * Rotation3::from_axis_angle(&Vector3::x_axis(), rng.random_range(25f64..65.0).to_radians());
+                let rot = yaw(rng)
+                    * Rotation3::from_axis_angle(&Vector3::x_axis(), rng.random_range(25f64..65.0).to_radians());
                 let z = rng.random_range(30.0f64..80.0).max(half[1] + 5.0);
                 let slanted = Shape::Rect {
                     centre: Point3::new(mm(x), mm(y), mm(z)),
@@ -267,7 +308,13 @@ mod tests {
         let (t, n) = cuboid.intersect(&o, &d, 0.0).unwrap();
         assert_relative_eq!(t, 4.0, epsilon = 1e-12);
         assert_relative_eq!(n, Vector3::z(), epsilon = 1e-12);
-        let rect = Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [1.0, 1.0] };
+        let rect = Shape::Rect {
+            centre: Point3::origin(),
+            normal: Vector3::z(),
+            u: Vector3::x(),
+            v: Vector3::y(),
+            half: [1.0, 1.0],
+        };
         assert_relative_eq!(rect.intersect(&o, &d, 0.0).unwrap().0, 5.0, epsilon = 1e-12);
         // Outside the rectangle's extent: no hit.
         assert!(rect.intersect(&Point3::new(1.5, 0.0, 10.0), &d, 0.0).is_none());
@@ -283,8 +330,13 @@ mod tests {
         let scene = Scene::random(&mut rng, 1.0, 0.6);
         let mut hits = 0;
         for _ in 0..20_000 {
-            let o = Point3::new(rng.random_range(-400.0..400.0), rng.random_range(-400.0..400.0), rng.random_range(-50.0..400.0));
-            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 3.0;
+            let o = Point3::new(
+                rng.random_range(-400.0..400.0),
+                rng.random_range(-400.0..400.0),
+                rng.random_range(-50.0..400.0),
+            );
+            let d = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                * 3.0;
             for obj in &scene.objects {
                 let direct = obj.shape.intersect(&o, &d, 0.0);
                 assert_eq!(obj.intersect(&o, &d, d.norm_squared(), 0.0), direct);
@@ -298,7 +350,16 @@ mod tests {
     fn nearest_object_wins_and_normals_face_the_ray() {
         let scene = Scene {
             objects: vec![
-                Object::new(Shape::Rect { centre: Point3::origin(), normal: Vector3::z(), u: Vector3::x(), v: Vector3::y(), half: [9.0, 9.0] }, tex()),
+                Object::new(
+                    Shape::Rect {
+                        centre: Point3::origin(),
+                        normal: Vector3::z(),
+                        u: Vector3::x(),
+                        v: Vector3::y(),
+                        half: [9.0, 9.0],
+                    },
+                    tex(),
+                ),
                 Object::new(Shape::Sphere { centre: Point3::new(0.0, 0.0, 1.0), radius: 1.0 }, tex()),
             ],
             unit: 1.0,

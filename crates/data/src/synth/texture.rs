@@ -93,7 +93,8 @@ impl Texture {
             }
         } as f32;
         // Fine speckle keeps every pixel distinctive even inside a checker square.
-        let speckle = (value_noise([p.x / self.fine, p.y / self.fine, p.z / self.fine], self.seed ^ 0xABCD) as f32 - 0.5) * 0.25;
+        let speckle =
+            (value_noise([p.x / self.fine, p.y / self.fine, p.z / self.fine], self.seed ^ 0xABCD) as f32 - 0.5) * 0.25;
         std::array::from_fn(|c| ((1.0 - t) * self.colour_a[c] + t * self.colour_b[c] + speckle).clamp(0.1, 0.9))
     }
 }

@@ -89,7 +89,10 @@ pub fn generate(cfg: &SynthConfig, out: &Path) -> Result<SynthSummary> {
 pub fn generate_with_progress(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<SynthSummary> {
     let [h, w] = cfg.size;
     if cfg.scenes == 0 || cfg.views < 2 {
-        return Err(DataError::Options(format!("synth needs at least 1 scene and 2 views (got {} and {})", cfg.scenes, cfg.views)));
+        return Err(DataError::Options(format!(
+            "synth needs at least 1 scene and 2 views (got {} and {})",
+            cfg.scenes, cfg.views
+        )));
     }
     if h < 16 || w < 16 || h % 8 != 0 || w % 8 != 0 {
         return Err(DataError::Options(format!("synth size {h}×{w} must be multiples of 8, at least 16")));
@@ -105,7 +108,8 @@ pub fn generate_with_progress(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn
     };
     let list = out.join("scans.txt");
     lists::write(&list, &scans)?;
-    let manifest = serde_json::to_string_pretty(cfg).map_err(|e| DataError::malformed(&out.join(SYNTH_MANIFEST), e.to_string()))?;
+    let manifest = serde_json::to_string_pretty(cfg)
+        .map_err(|e| DataError::malformed(&out.join(SYNTH_MANIFEST), e.to_string()))?;
     write_bytes(&out.join(SYNTH_MANIFEST), manifest.as_bytes())?;
     Ok(SynthSummary { root: out.to_path_buf(), scans, list, depth_min: range.0, depth_max: range.1 })
 }
@@ -150,10 +154,16 @@ fn write_dtu(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Re
                 // Exactly what the loader derives: ×0.5 nearest, then the images' crop.
                 let gt = raw.downsample_nearest(2).crop(mw, mh, w, h);
                 let low = gt.downsample_nearest(4);
-                pfm::write_depth(&out.join("Depths").join(format!("{name}_train")).join(format!("depth_map_{v:04}.pfm")), &low)?;
+                pfm::write_depth(
+                    &out.join("Depths").join(format!("{name}_train")).join(format!("depth_map_{v:04}.pfm")),
+                    &low,
+                )?;
                 let images = render::render_images(&scene, &crop_cams[v], w, h, &lights, cfg.supersampling);
                 for (l, img) in images.iter().enumerate() {
-                    let p = out.join("Rectified").join(format!("{name}_train")).join(format!("rect_{:03}_{l}_r5000.png", v + 1));
+                    let p = out
+                        .join("Rectified")
+                        .join(format!("{name}_train"))
+                        .join(format!("rect_{:03}_{l}_r5000.png", v + 1));
                     image::write_rgb(&p, img)?;
                 }
                 let prior = priors::make_prior(&gt, &cfg.prior_errors, &mut sample_rng(cfg.seed, 2 + s as u64, v));
@@ -175,7 +185,10 @@ fn write_dtu(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Re
     let (lo, hi) = padded(range.ok_or_else(|| no_depth("DTU"))?);
     let interval = (hi - lo) / (DTU_NDEPTHS * DTU_INTERVAL_SCALE);
     for v in 0..n {
-        cam::write(&out.join("Cameras/train").join(format!("{v:08}_cam.txt")), &cam_file(&train_cams[v], vec![lo, interval]))?;
+        cam::write(
+            &out.join("Cameras/train").join(format!("{v:08}_cam.txt")),
+            &cam_file(&train_cams[v], vec![lo, interval]),
+        )?;
         cam::write(&out.join("Cameras").join(format!("{v:08}_cam.txt")), &cam_file(&raw_cams[v], vec![lo, interval]))?;
     }
     pair::write(&out.join("Cameras/pair.txt"), &pairs::pair_file(&scores, MAX_SOURCES))?;
@@ -221,11 +234,21 @@ fn score_factor(w: usize) -> usize {
     (w / 160).max(1)
 }
 
-fn write_scene_layout(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
+fn write_scene_layout(
+    cfg: &SynthConfig,
+    out: &Path,
+    view_done: &(dyn Fn() + Sync),
+) -> Result<(Vec<String>, (f64, f64))> {
     let [h, w] = cfg.size;
     let f = DTU_F_OVER_W * w as f64;
     let radius = 2.0 * FRAMED_HALF_MM * DTU_F_OVER_W;
-    let cams = cameras::dtu_arc(cfg.views, radius, Point3::new(0.0, 0.0, TARGET_Z_MM), intrinsics(f, w, h), &mut sample_rng(cfg.seed, 0, 0));
+    let cams = cameras::dtu_arc(
+        cfg.views,
+        radius,
+        Point3::new(0.0, 0.0, TARGET_Z_MM),
+        intrinsics(f, w, h),
+        &mut sample_rng(cfg.seed, 0, 0),
+    );
     let q = score_factor(w);
     let low_cams: Vec<Camera> = cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
     let mut all = None;
@@ -247,7 +270,10 @@ fn write_scene_layout(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Syn
         for (v, c) in cams.iter().enumerate() {
             cam::write(&dir.join("cams").join(format!("{v:08}_cam.txt")), &cam_file(c, vec![lo, interval]))?;
         }
-        pair::write(&dir.join("pair.txt"), &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES))?;
+        pair::write(
+            &dir.join("pair.txt"),
+            &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES),
+        )?;
         scans.push(name);
     }
     Ok((scans, all.ok_or_else(|| no_depth("dtu-test"))?))
@@ -265,7 +291,13 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)
         let unit = 10f64.powf(rng.random_range(-3.0..0.0));
         let pid: String = (0..24).map(|_| char::from_digit(rng.random_range(0..16), 16).unwrap_or('0')).collect();
         let radius = 2.0 * FRAMED_HALF_MM * BMVS_F_OVER_W * unit * rng.random_range(0.9..1.1);
-        let cams = cameras::dtu_arc(cfg.views, radius, Point3::new(0.0, 0.0, TARGET_Z_MM * unit), intrinsics(f, w, h), &mut rng);
+        let cams = cameras::dtu_arc(
+            cfg.views,
+            radius,
+            Point3::new(0.0, 0.0, TARGET_Z_MM * unit),
+            intrinsics(f, w, h),
+            &mut rng,
+        );
         let scene = Scene::random(&mut rng, unit, 1.5 * radius / f);
         let dir = out.join(&pid);
         let files = ViewFiles {
@@ -283,7 +315,10 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)
             all = merge(all, Some((lo, hi)));
         }
         let low_cams: Vec<Camera> = cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
-        pair::write(&dir.join("cams/pair.txt"), &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES))?;
+        pair::write(
+            &dir.join("cams/pair.txt"),
+            &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES),
+        )?;
         scans.push(pid);
     }
     Ok((scans, all.ok_or_else(|| no_depth("blendedmvs"))?))
@@ -344,6 +379,8 @@ mod tests {
         assert!(bad(SynthConfig::new(SynthLayout::Dtu, 0, 3, [32, 40], 0)).contains("at least 1 scene"));
         assert!(bad(SynthConfig::new(SynthLayout::Dtu, 1, 1, [32, 40], 0)).contains("2 views"));
         assert!(bad(SynthConfig::new(SynthLayout::Dtu, 1, 3, [30, 40], 0)).contains("multiples of 8"));
-        assert!(bad(SynthConfig { lights: 8, ..SynthConfig::new(SynthLayout::Dtu, 1, 3, [32, 40], 0) }).contains("lights"));
+        assert!(
+            bad(SynthConfig { lights: 8, ..SynthConfig::new(SynthLayout::Dtu, 1, 3, [32, 40], 0) }).contains("lights")
+        );
     }
 }

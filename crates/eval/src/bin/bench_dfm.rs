@@ -52,7 +52,10 @@ fn main() -> Result<()> {
         model = loaded;
     }
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "default".into());
-    println!("backend {}, RAYON_NUM_THREADS={threads}, {} warm-up + {} timed runs", args.backend, args.warmup, args.iters);
+    println!(
+        "backend {}, RAYON_NUM_THREADS={threads}, {} warm-up + {} timed runs",
+        args.backend, args.warmup, args.iters
+    );
     for size in args.sizes.split(',') {
         let (h, w) = parse_size(size)?;
         // A deterministic, image-like input (smooth ramps per channel, roughly ImageNet-normalised).

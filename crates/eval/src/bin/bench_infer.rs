@@ -75,7 +75,8 @@ fn main() -> Result<()> {
     if args.precomputed_prior {
         cfg.mono_prior = MonoPriorSource::Precomputed;
     }
-    let out = args.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("bench_infer-{}", std::process::id())));
+    let out =
+        args.out.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("bench_infer-{}", std::process::id())));
     let opts = InferOptions { max_views: Some(args.refs), ..Default::default() };
     let summary = run_dataset(cfg, &opts, &out, &device, &mut |input| network.forward(input))?;
     if args.out.is_none() {

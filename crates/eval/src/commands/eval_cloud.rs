@@ -162,7 +162,8 @@ fn stem(p: &Path) -> String {
 
 /// The number of a DTU scan name (`scan24` → 24).
 fn scan_number(name: &str) -> Option<u32> {
-    let digits: String = name.chars().rev().take_while(|c| c.is_ascii_digit()).collect::<Vec<_>>().into_iter().rev().collect();
+    let digits: String =
+        name.chars().rev().take_while(|c| c.is_ascii_digit()).collect::<Vec<_>>().into_iter().rev().collect();
     digits.parse().ok()
 }
 
@@ -211,7 +212,8 @@ fn dtu(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde
         (v.len() == rows.len() && !v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
     let (acc, comp, overall) = (mean_of(|m| m.accuracy), mean_of(|m| m.completeness), mean_of(|m| m.overall));
-    let mut table = Table::new(["scan", "acc. (mm)", "comp. (mm)", "overall (mm)", "points", "points in mask", "culled"]);
+    let mut table =
+        Table::new(["scan", "acc. (mm)", "comp. (mm)", "overall (mm)", "points", "points in mask", "culled"]);
     for r in &rows {
         let m = &r.metrics;
         table.push([
@@ -225,7 +227,15 @@ fn dtu(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde
         ]);
     }
     if rows.len() > 1 {
-        table.push(["mean".into(), fmt_opt(acc, 4), fmt_opt(comp, 4), fmt_opt(overall, 4), String::new(), String::new(), String::new()]);
+        table.push([
+            "mean".into(),
+            fmt_opt(acc, 4),
+            fmt_opt(comp, 4),
+            fmt_opt(overall, 4),
+            String::new(),
+            String::new(),
+            String::new(),
+        ]);
     }
     let mean = serde_json::json!({ "accuracy": acc, "completeness": comp, "overall": overall });
     let json = serde_json::to_value(Report { protocol: Protocol::Dtu, scans: rows, mean })?;
@@ -239,7 +249,11 @@ fn tnt(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde
             let root = args.tnt_root.as_ref().context("--clouds with the TNT protocol needs --tnt-root")?;
             let dir = root.join(scene);
             let opt = |p: PathBuf| p.is_file().then_some(p);
-            (dir.join(format!("{scene}.ply")), opt(dir.join(format!("{scene}.json"))), opt(dir.join(format!("{scene}_trans.txt"))))
+            (
+                dir.join(format!("{scene}.ply")),
+                opt(dir.join(format!("{scene}.json"))),
+                opt(dir.join(format!("{scene}_trans.txt"))),
+            )
         } else {
             (args.gt.clone().context("--cloud needs --gt")?, args.crop.clone(), args.transform.clone())
         };
@@ -277,7 +291,15 @@ fn tnt(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde
         ]);
     }
     if rows.len() > 1 {
-        table.push(["mean".into(), String::new(), format!("{p:.2}"), format!("{r:.2}"), format!("{f:.2}"), String::new(), String::new()]);
+        table.push([
+            "mean".into(),
+            String::new(),
+            format!("{p:.2}"),
+            format!("{r:.2}"),
+            format!("{f:.2}"),
+            String::new(),
+            String::new(),
+        ]);
     }
     let mean = serde_json::json!({ "precision": p, "recall": r, "fscore": f });
     let json = serde_json::to_value(Report { protocol: Protocol::Tnt, scans: rows, mean })?;

@@ -108,7 +108,11 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
                     "final" => (MapKind::Depth, None, 3),
                     "mono_before" => (MapKind::MonoBefore, None, 0),
                     "mono_after" => (MapKind::MonoAfter, None, 3),
-                    s => (MapKind::Depth, Some(s[5..].parse::<usize>().expect("stage row")), s[5..].parse::<usize>().expect("stage row") - 1),
+                    s => (
+                        MapKind::Depth,
+                        Some(s[5..].parse::<usize>().expect("stage row")),
+                        s[5..].parse::<usize>().expect("stage row") - 1,
+                    ),
                 };
                 let path = pred.map(kind, stage, view);
                 if !path.is_file() {
@@ -117,7 +121,14 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
                 let map = pfm::read_depth(&path)?;
                 let g = &gt[gt_level];
                 if (map.width, map.height) != (g.width, g.height) {
-                    bail!("{}: {}×{}, its ground truth is {}×{}", path.display(), map.width, map.height, g.width, g.height);
+                    bail!(
+                        "{}: {}×{}, its ground truth is {}×{}",
+                        path.display(),
+                        map.width,
+                        map.height,
+                        g.width,
+                        g.height
+                    );
                 }
                 if let Some(m) = depth_metrics(&map.data, &g.data, None, &opts) {
                     means.entry(row).or_default().add(&m);
@@ -129,7 +140,12 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         bail!("no predicted view had ground truth to compare with ({without_gt} views without)");
     }
     let mut table = Table::new(["output", "abs-rel (%)", "τ<1.03 (%)", "MAE", "e2 (%)", "e4 (%)", "views"]);
-    let mut report = Report { median_align: args.median_align, metrics: BTreeMap::new(), views: BTreeMap::new(), views_without_gt: without_gt };
+    let mut report = Report {
+        median_align: args.median_align,
+        metrics: BTreeMap::new(),
+        views: BTreeMap::new(),
+        views_without_gt: without_gt,
+    };
     for row in ROWS {
         let Some(mean) = means.get(row) else { continue };
         let m = mean.mean().expect("non-empty");

@@ -86,7 +86,9 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let scan = match (&args.scan, &record) {
         (Some(s), _) => s.clone(),
         (None, Some(r)) => r.scan.clone(),
-        (None, None) => args.depths.file_name().map(|n| n.to_string_lossy().into_owned()).context("--depths has no folder name")?,
+        (None, None) => {
+            args.depths.file_name().map(|n| n.to_string_lossy().into_owned()).context("--depths has no folder name")?
+        }
     };
     let views = pred.views()?;
     if views.is_empty() {
@@ -98,7 +100,11 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     cfg.views = 2;
     let ds = MvsDataset::open(cfg)?;
     let scan_index = ds.scans().iter().position(|s| s.name == scan).with_context(|| {
-        format!("scan `{scan}` is not in {} (found {:?})", args.root.display(), ds.scans().iter().map(|s| &s.name).collect::<Vec<_>>())
+        format!(
+            "scan `{scan}` is not in {} (found {:?})",
+            args.root.display(),
+            ds.scans().iter().map(|s| &s.name).collect::<Vec<_>>()
+        )
     })?;
     let entries: BTreeMap<usize, usize> =
         ds.entries().iter().enumerate().filter(|(_, e)| e.scan == scan_index).map(|(i, e)| (e.ref_view, i)).collect();
@@ -112,7 +118,14 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         let confidence = if conf_path.is_file() {
             let c = pfm::read_depth(&conf_path)?;
             if (c.width, c.height) != (depth.width, depth.height) {
-                bail!("{}: {}×{}, the depth map is {}×{}", conf_path.display(), c.width, c.height, depth.width, depth.height);
+                bail!(
+                    "{}: {}×{}, the depth map is {}×{}",
+                    conf_path.display(),
+                    c.width,
+                    c.height,
+                    depth.width,
+                    depth.height
+                );
             }
             Some(c.data)
         } else {
@@ -120,7 +133,10 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         };
         let cam_path = pred.cam(v);
         let camera = cam::read(&cam_path)?.camera(&cam_path)?;
-        loaded.insert(v, Loaded { camera, width: depth.width, height: depth.height, depth: depth.data, confidence, rgb: None });
+        loaded.insert(
+            v,
+            Loaded { camera, width: depth.width, height: depth.height, depth: depth.data, confidence, rgb: None },
+        );
     }
     if loaded.values().all(|l| l.confidence.is_none()) {
         eprintln!("note: no confidence maps in {}: the photometric mask is off", args.depths.display());
@@ -147,7 +163,8 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         next_phase(&bar, views.len(), "colouring");
         for &v in &views {
             bar.inc(1);
-            let &i = entries.get(&v).with_context(|| format!("view {v}: no image entry in the dataset to colour it"))?;
+            let &i =
+                entries.get(&v).with_context(|| format!("view {v}: no image entry in the dataset to colour it"))?;
             let desc = ds.describe(i)?;
             let img = image::read_rgb(&desc.image_paths[0])?;
             let k_img = nalgebra::Matrix3::from_fn(|r, c| desc.intrinsics[r][c]);

@@ -155,8 +155,11 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let used_size = eval::predictions::PredictionDir::new(args.out.join(&first)).record()?.map_or([0, 0], |r| r.size);
     let record = RunRecord { args, size: used_size, device: format!("{:?}", device), summary: &summary };
     let path = args.out.join("infer.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&record)? + "\n").with_context(|| format!("writing {}", path.display()))?;
-    let gib = summary.peak_memory_bytes.map_or_else(|| "n/a".into(), |b| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64));
+    std::fs::write(&path, serde_json::to_string_pretty(&record)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
+    let gib = summary
+        .peak_memory_bytes
+        .map_or_else(|| "n/a".into(), |b| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64));
     println!(
         "{} views at {}x{} on {}: {:.2} s/view (first view excluded), {:.1} s total, peak memory (VmHWM) {gib}; wrote {}",
         summary.views,

@@ -147,15 +147,17 @@ fn a_known_depth_offset_gives_that_error() {
     let count = || {
         done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     };
-    let (cloud, _) = fuse_with_progress(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default(), &count).unwrap();
+    let (cloud, _) =
+        fuse_with_progress(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default(), &count).unwrap();
     assert_eq!(done.into_inner(), 5, "one progress call per reference view");
     let (plain, _) = fuse(&views(&cams, &shifted, &conf), &all_pairs(5), &FusionOptions::default()).unwrap();
     assert_eq!(plain.points, cloud.points);
     assert!(!cloud.is_empty());
     // Dense GT samples (0.25 apart) on the central 60 × 60 of the plane, and an observation mask of that
     // square, so accuracy measures the offset and not the sampling: √(δ² + 0.18²) at most.
-    let gt: Vec<[f32; 3]> =
-        (0..=240).flat_map(|i| (0..=240).map(move |j| [-30.0 + 0.25 * i as f32, -30.0 + 0.25 * j as f32, 0.0])).collect();
+    let gt: Vec<[f32; 3]> = (0..=240)
+        .flat_map(|i| (0..=240).map(move |j| [-30.0 + 0.25 * i as f32, -30.0 + 0.25 * j as f32, 0.0]))
+        .collect();
     let mask = ObsMask { mask: vec![true; 6 * 6 * 2], dims: [6, 6, 2], bb_min: [-25.0, -25.0, -5.0], res: 10.0 };
     let m = evaluate_dtu(&cloud.points, &gt, Some(&mask), None, &DtuOptions::default()).unwrap();
     assert!(m.points_in_mask > 100, "{m:?}");
@@ -182,7 +184,14 @@ fn inconsistent_views_and_low_confidence_are_filtered() {
         .iter()
         .zip(&depths)
         .zip(&confs)
-        .map(|((camera, depth), conf)| FusionView { camera, width: W, height: H, depth, confidence: Some(conf), rgb: None })
+        .map(|((camera, depth), conf)| FusionView {
+            camera,
+            width: W,
+            height: H,
+            depth,
+            confidence: Some(conf),
+            rgb: None,
+        })
         .collect();
     let (cloud, stats) = fuse(&vs, &all_pairs(5), &FusionOptions::default()).unwrap();
     assert_eq!(stats[2].kept, 0, "{:?}", stats[2]);
@@ -199,7 +208,14 @@ fn two_views_fuse_and_colours_follow_the_reference() {
     let depths: Vec<Vec<f32>> = cams.iter().map(|cam| plane_depth(cam, Vector3::z(), 0.0)).collect();
     let rgb: Vec<Vec<[u8; 3]>> = vec![vec![[200, 10, 10]; W * H], vec![[10, 10, 200]; W * H]];
     let vs: Vec<FusionView> = (0..2)
-        .map(|i| FusionView { camera: &cams[i], width: W, height: H, depth: &depths[i], confidence: None, rgb: Some(&rgb[i]) })
+        .map(|i| FusionView {
+            camera: &cams[i],
+            width: W,
+            height: H,
+            depth: &depths[i],
+            confidence: None,
+            rgb: Some(&rgb[i]),
+        })
         .collect();
     let (cloud, stats) = fuse(&vs, &all_pairs(2), &FusionOptions::default()).unwrap();
     assert!(stats[0].kept > W * H / 2 && stats[1].kept > W * H / 2, "{stats:?}");

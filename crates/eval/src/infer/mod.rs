@@ -106,7 +106,11 @@ pub fn run_dataset(
         let mut scan_jobs: Vec<Job> = match &opts.view_ids {
             Some(ids) => ids
                 .iter()
-                .map(|&r| Job::Explicit { scan: scan.name.clone(), reference: r, sources: ids.iter().copied().filter(|&s| s != r).collect() })
+                .map(|&r| Job::Explicit {
+                    scan: scan.name.clone(),
+                    reference: r,
+                    sources: ids.iter().copied().filter(|&s| s != r).collect(),
+                })
                 .collect(),
             None => ds.entries().iter().enumerate().filter(|(_, e)| e.scan == si).map(|(i, _)| Job::Entry(i)).collect(),
         };
@@ -134,7 +138,8 @@ pub fn run_dataset(
             Job::Explicit { scan, reference, sources } => ds.load_views(scan, *reference, sources)?,
         };
         bar.set_message(format!("{} view {}", sample.scan, sample.ref_view));
-        let (scan, reference, sources, scale) = (sample.scan.clone(), sample.ref_view, sample.src_views.clone(), sample.depth_scale);
+        let (scan, reference, sources, scale) =
+            (sample.scan.clone(), sample.ref_view, sample.src_views.clone(), sample.depth_scale);
         let camera = sample.cameras[0].with_scene_scale(1.0 / scale as f64);
         let range = (sample.depth_min as f64 / scale as f64, sample.depth_max as f64 / scale as f64);
         let (h, w) = sample.size();

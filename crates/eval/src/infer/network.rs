@@ -36,16 +36,29 @@ impl Network {
     /// Loads `checkpoint` (+ its `.json`), with test-time MDR iterations `iters` when given. `dfm_weights`
     /// (official Depth Anything V2 `.pth` or Hugging Face safetensors) replace the DFM weights of the export; a
     /// checkpoint without a DFM (a precomputed-prior recipe without side-view attention) gains a DAv2-Small one.
-    pub fn load(checkpoint: &Path, iters: Option<[usize; 4]>, dfm_weights: Option<&Path>, device: &Device) -> Result<Self, EvalError> {
+    pub fn load(
+        checkpoint: &Path,
+        iters: Option<[usize; 4]>,
+        dfm_weights: Option<&Path>,
+        device: &Device,
+    ) -> Result<Self, EvalError> {
         let cfg_path = config_path(checkpoint);
         let mut config = M2DepthConfig::load(&cfg_path).map_err(|e| EvalError::Json {
             path: cfg_path.clone(),
-            reason: format!("not the network configuration `trainer export` writes beside {}: {e}", checkpoint.display()),
+            reason: format!(
+                "not the network configuration `trainer export` writes beside {}: {e}",
+                checkpoint.display()
+            ),
         })?;
         if let Some(k) = iters {
             match config.mdr.take() {
                 Some(mdr) => config.mdr = Some(mdr.with_test_iterations(Some(k))),
-                None => return Err(EvalError::invalid("--iters", "the checkpoint has no MDR (ablation rows A–D): K does not apply")),
+                None => {
+                    return Err(EvalError::invalid(
+                        "--iters",
+                        "the checkpoint has no MDR (ablation rows A–D): K does not apply",
+                    ));
+                }
             }
         }
         if dfm_weights.is_some() && config.dfm.is_none() {
@@ -53,12 +66,15 @@ impl Network {
         }
         let mut net = config.init(device)?;
         if !checkpoint.is_file() {
-            return Err(EvalError::io(checkpoint, std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint")));
+            return Err(EvalError::io(
+                checkpoint,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
+            ));
         }
         let mut store = SafetensorsStore::from_file(checkpoint);
-        let applied = net
-            .load_from(&mut store)
-            .map_err(|e| EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")))?;
+        let applied = net.load_from(&mut store).map_err(|e| {
+            EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}"))
+        })?;
         if let Some(e) = applied.errors.first() {
             return Err(EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")));
         }

@@ -122,8 +122,14 @@ fn explicit_view_sets_make_each_view_the_reference_in_turn() {
     assert_eq!(PredictionDir::new(out.join("scan1")).views().unwrap(), vec![1, 2, 4]);
     // Errors name what is wrong.
     let bad = InferOptions { view_ids: Some(vec![1, 99]), ..Default::default() };
-    let msg = run_dataset(DatasetConfig::new(DatasetKind::DtuTest, &root), &bad, &out, &Device::flex(), &mut constant_forward)
-        .unwrap_err()
-        .to_string();
+    let msg = run_dataset(
+        DatasetConfig::new(DatasetKind::DtuTest, &root),
+        &bad,
+        &out,
+        &Device::flex(),
+        &mut constant_forward,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(msg.contains("view 99"), "{msg}");
 }

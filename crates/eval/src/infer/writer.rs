@@ -32,12 +32,9 @@ pub struct ViewMaps {
 /// `[B, h, w]` → item `b` as a map, times `scale`.
 fn host_map(t: &Tensor<3>, b: usize, scale: f32) -> Result<DepthMap, EvalError> {
     let [_, h, w] = t.dims();
-    let data: Vec<f32> = t
-        .clone()
-        .narrow(0, b, 1)
-        .into_data()
-        .try_into_vec_as::<f32>()
-        .map_err(|e| EvalError::Readback { what: format!("a [{}, {h}, {w}] output", t.dims()[0]), reason: format!("{e:?}") })?;
+    let data: Vec<f32> = t.clone().narrow(0, b, 1).into_data().try_into_vec_as::<f32>().map_err(|e| {
+        EvalError::Readback { what: format!("a [{}, {h}, {w}] output", t.dims()[0]), reason: format!("{e:?}") }
+    })?;
     Ok(DepthMap { width: w, height: h, data: data.into_iter().map(|v| v * scale).collect() })
 }
 
@@ -205,7 +202,10 @@ mod tests {
         write_view(&pred, 3, &maps, &camera, (500.0, 900.0), WriteOptions { stages: true, pngs: true }).unwrap();
         assert_eq!(pfm::read_depth(&pred.map(MapKind::Depth, None, 3)).unwrap(), maps.depth);
         assert_eq!(pfm::read_depth(&pred.map(MapKind::Depth, Some(2), 3)).unwrap(), maps.stages[1].0);
-        assert_eq!(pfm::read_depth(&pred.map(MapKind::MonoAfter, None, 3)).unwrap(), *maps.mono_after.as_ref().unwrap());
+        assert_eq!(
+            pfm::read_depth(&pred.map(MapKind::MonoAfter, None, 3)).unwrap(),
+            *maps.mono_after.as_ref().unwrap()
+        );
         let cam_back = cam::read(&pred.cam(3)).unwrap();
         assert_eq!(cam_back.intrinsics, k);
         assert_eq!(cam_back.depth_line, vec![500.0, 900.0]);

@@ -246,7 +246,12 @@ fn parse_matrix(body: &[u8], little: bool, path: &Path) -> Result<MatArray, Eval
     let mut cur = Cursor { bytes: body, pos: 0, little, path };
     if body.is_empty() {
         // An empty matrix element (only inside cells); nothing to name it by.
-        return Ok(MatArray { name: String::new(), dims: vec![0, 0], class: MatClass::Double, data: MatData::Unsupported });
+        return Ok(MatArray {
+            name: String::new(),
+            dims: vec![0, 0],
+            class: MatClass::Double,
+            data: MatData::Unsupported,
+        });
     }
     let (_, flags) = cur.element()?;
     if flags.len() < 8 {

@@ -4,7 +4,10 @@
 use std::io::Write;
 use std::path::Path;
 
-use super::{FLAG_LOGICAL, MI_COMPRESSED, MI_DOUBLE, MI_INT8, MI_INT32, MI_MATRIX, MI_UINT8, MI_UINT32, MatArray, MatData, MatFile};
+use super::{
+    FLAG_LOGICAL, MI_COMPRESSED, MI_DOUBLE, MI_INT8, MI_INT32, MI_MATRIX, MI_UINT8, MI_UINT32, MatArray, MatData,
+    MatFile,
+};
 use crate::error::EvalError;
 
 impl MatFile {
@@ -73,4 +76,3 @@ fn encode_matrix(a: &MatArray) -> Result<Vec<u8>, String> {
     out.extend_from_slice(&body);
     Ok(out)
 }
-

@@ -57,10 +57,7 @@ pub fn depth_metrics(pred: &[f32], gt: &[f32], mask: Option<&[bool]>, opts: &Dep
     }
     let valid = |i: usize| -> bool {
         let d = gt[i] as f64;
-        d.is_finite()
-            && d > 0.0
-            && mask.is_none_or(|m| m[i])
-            && opts.gt_range.is_none_or(|(lo, hi)| d >= lo && d <= hi)
+        d.is_finite() && d > 0.0 && mask.is_none_or(|m| m[i]) && opts.gt_range.is_none_or(|(lo, hi)| d >= lo && d <= hi)
     };
     let pred_of = |i: usize| -> f64 {
         let p = pred[i] as f64;

@@ -121,7 +121,8 @@ mod tests {
             let b: Vec<f32> = c2.to_data().try_to_vec().unwrap();
             let idx = |gi: usize, di: usize, p: usize| (gi * d + di) * 4 + p;
             let weights = |v: &[f32], p: usize| -> Vec<f64> {
-                let s: Vec<f64> = (0..d).map(|di| (0..g).map(|gi| v[idx(gi, di, p)] as f64).sum::<f64>() / 2.0).collect();
+                let s: Vec<f64> =
+                    (0..d).map(|di| (0..g).map(|gi| v[idx(gi, di, p)] as f64).sum::<f64>() / 2.0).collect();
                 let z: f64 = s.iter().map(|x| x.exp()).sum();
                 s.iter().map(|x| x.exp() / z / 4.0).collect()
             };
@@ -190,10 +191,19 @@ mod tests {
             let ref_feat = Tensor::<4>::from_data(TensorData::new(render(&reference), [1, c, h, w]), &device);
             let src_feat = Tensor::<4>::from_data(TensorData::new(render(&source), [1, c, h, w]), &device);
             let to_t = |m: Vec<f64>, shape: [usize; 4]| {
-                Tensor::<4>::from_data(TensorData::new(m.into_iter().map(|x| x as f32).collect::<Vec<_>>(), shape), &device)
+                Tensor::<4>::from_data(
+                    TensorData::new(m.into_iter().map(|x| x as f32).collect::<Vec<_>>(), shape),
+                    &device,
+                )
             };
-            let ks: Vec<f64> = [&reference, &source].iter().flat_map(|c| c.intrinsics.transpose().iter().copied().collect::<Vec<_>>()).collect();
-            let es: Vec<f64> = [&reference, &source].iter().flat_map(|c| c.extrinsics.transpose().iter().copied().collect::<Vec<_>>()).collect();
+            let ks: Vec<f64> = [&reference, &source]
+                .iter()
+                .flat_map(|c| c.intrinsics.transpose().iter().copied().collect::<Vec<_>>())
+                .collect();
+            let es: Vec<f64> = [&reference, &source]
+                .iter()
+                .flat_map(|c| c.extrinsics.transpose().iter().copied().collect::<Vec<_>>())
+                .collect();
             let cams = BatchCameras::from_tensors(&to_t(ks, [1, 2, 3, 3]), &to_t(es, [1, 2, 4, 4])).unwrap();
             let m = cams.warp_matrices(1.0, &device);
             let hyp = initial_hypotheses(
@@ -203,7 +213,8 @@ mod tests {
                 h,
                 w,
             );
-            let visible: Vec<bool> = warp_grid(m[0].clone(), hyp.clone(), h, w).in_bounds.to_data().try_to_vec().unwrap();
+            let visible: Vec<bool> =
+                warp_grid(m[0].clone(), hyp.clone(), h, w).in_bounds.to_data().try_to_vec().unwrap();
             let cv = cost_volume(ref_feat, &[src_feat], &m, hyp, 4, 2.0);
             let score: Vec<f32> = cv.sum_dim(1).reshape([d, h, w]).to_data().try_to_vec().unwrap();
             let mut interior = 0;

@@ -130,7 +130,13 @@ mod tests {
                 [(RangeSchedule::HalfWidth, 8, 0.5 * s1), (RangeSchedule::Spacing, 4, 0.5 * s1 * 1.5)]
             {
                 let hyp = refined_hypotheses(
-                    prev.clone(), prev_hyp.clone(), dmin.clone(), dmax.clone(), planes, 0.5, schedule,
+                    prev.clone(),
+                    prev_hyp.clone(),
+                    dmin.clone(),
+                    dmax.clone(),
+                    planes,
+                    0.5,
+                    schedule,
                 );
                 assert_eq!(hyp.dims(), [1, planes, 4, 4]);
                 let v: Vec<f32> = hyp.to_data().try_to_vec().unwrap();

@@ -140,9 +140,15 @@ mod tests {
         let reg = RegularizerConfig::new(8).init(&Device::ndarray());
         let bn = |c: usize| 2 * c;
         let expect = (8 * 8 * 9 + bn(8))
-            + (8 * 16 * 9 + bn(16)) + (16 * 32 * 9 + bn(32)) + (32 * 64 * 9 + bn(64))
-            + (16 * 16 * 27 + bn(16)) + (32 * 32 * 27 + bn(32)) + (64 * 64 * 27 + bn(64))
-            + (64 * 32 * 9 + bn(32)) + (32 * 16 * 9 + bn(16)) + (16 * 8 * 9 + bn(8))
+            + (8 * 16 * 9 + bn(16))
+            + (16 * 32 * 9 + bn(32))
+            + (32 * 64 * 9 + bn(64))
+            + (16 * 16 * 27 + bn(16))
+            + (32 * 32 * 27 + bn(32))
+            + (64 * 64 * 27 + bn(64))
+            + (64 * 32 * 9 + bn(32))
+            + (32 * 16 * 9 + bn(16))
+            + (16 * 8 * 9 + bn(8))
             + 8;
         assert_eq!(crate::layers::trainable_parameter_count(&reg), expect);
     }

@@ -91,7 +91,9 @@ pub fn sample_rows(rows: Tensor<2>, grid: &WarpGrid, src_h: usize, src_w: usize)
         let yi = y0.clone().add_scalar(dy);
         let wx = if dx == 0.0 { fx.clone().neg().add_scalar(1.0) } else { fx.clone() };
         let wy = if dy == 0.0 { fy.clone().neg().add_scalar(1.0) } else { fy.clone() };
-        let valid = xi.clone().greater_equal_elem(0.0)
+        let valid = xi
+            .clone()
+            .greater_equal_elem(0.0)
             .bool_and(xi.clone().lower_equal_elem(src_w as f64 - 1.0))
             .bool_and(yi.clone().greater_equal_elem(0.0))
             .bool_and(yi.clone().lower_equal_elem(src_h as f64 - 1.0));
@@ -146,8 +148,10 @@ mod tests {
 
     fn camera_tensors(cams: &[Camera], device: &Device) -> (Tensor<4>, Tensor<4>) {
         let v = cams.len();
-        let k: Vec<f32> = cams.iter().flat_map(|c| c.intrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
-        let e: Vec<f32> = cams.iter().flat_map(|c| c.extrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
+        let k: Vec<f32> =
+            cams.iter().flat_map(|c| c.intrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
+        let e: Vec<f32> =
+            cams.iter().flat_map(|c| c.extrinsics.transpose().iter().map(|x| *x as f32).collect::<Vec<_>>()).collect();
         (
             Tensor::from_data(TensorData::new(k, [1, v, 3, 3]), device),
             Tensor::from_data(TensorData::new(e, [1, v, 4, 4]), device),
@@ -166,13 +170,8 @@ mod tests {
             let cams = BatchCameras::from_tensors(&ki, &ei).unwrap();
             let m = cams.warp_matrices(1.0, &device).remove(0);
             let src = Tensor::<4>::random([1, 3, 12, 16], Distribution::Default, &device);
-            let hyp = initial_hypotheses(
-                Tensor::from_floats([2.0], &device),
-                Tensor::from_floats([9.0], &device),
-                4,
-                12,
-                16,
-            );
+            let hyp =
+                initial_hypotheses(Tensor::from_floats([2.0], &device), Tensor::from_floats([9.0], &device), 4, 12, 16);
             let (warped, mask) = warp_features(src.clone(), m, hyp);
             let expect = src.unsqueeze_dim::<5>(2).repeat_dim(2, 4);
             warped.to_data().assert_approx_eq::<f32>(&expect.to_data(), burn::tensor::Tolerance::absolute(1e-4));
@@ -189,11 +188,21 @@ mod tests {
                 let mut cams = Vec::new();
                 for _ in 0..2 {
                     let k = Matrix3::new(
-                        rng.range(12.0, 20.0), rng.range(-0.5, 0.5), rng.range(5.0, 8.0),
-                        0.0, rng.range(12.0, 20.0), rng.range(4.0, 6.0),
-                        0.0, 0.0, 1.0,
+                        rng.range(12.0, 20.0),
+                        rng.range(-0.5, 0.5),
+                        rng.range(5.0, 8.0),
+                        0.0,
+                        rng.range(12.0, 20.0),
+                        rng.range(4.0, 6.0),
+                        0.0,
+                        0.0,
+                        1.0,
                     );
-                    let r = Rotation3::from_euler_angles(rng.range(-0.08, 0.08), rng.range(-0.08, 0.08), rng.range(-0.08, 0.08));
+                    let r = Rotation3::from_euler_angles(
+                        rng.range(-0.08, 0.08),
+                        rng.range(-0.08, 0.08),
+                        rng.range(-0.08, 0.08),
+                    );
                     let t = Vector3::new(rng.range(-0.3, 0.3), rng.range(-0.3, 0.3), rng.range(-0.2, 0.2));
                     let mut e = Matrix4::identity();
                     e.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
@@ -201,7 +210,8 @@ mod tests {
                     cams.push(Camera::new(k, e).unwrap());
                 }
                 // A source whose value is an affine function of the pixel, so bilinear sampling is exact.
-                let src: Vec<f32> = (0..h).flat_map(|y| (0..w).map(move |x| 1.0 + 0.5 * x as f32 + 2.0 * y as f32)).collect();
+                let src: Vec<f32> =
+                    (0..h).flat_map(|y| (0..w).map(move |x| 1.0 + 0.5 * x as f32 + 2.0 * y as f32)).collect();
                 let src = Tensor::<4>::from_data(TensorData::new(src, [1, 1, h, w]), &device);
                 // Random per-pixel hypotheses.
                 let d = 3;
@@ -219,9 +229,15 @@ mod tests {
                         for x in 0..w {
                             let i = (k * h + y) * w + x;
                             let (p, z) = reproject(&cams[0], &cams[1], x as f64, y as f64, depths[i] as f64).unwrap();
-                            let ok = z > 0.0 && (0.0..=(w - 1) as f64).contains(&p.x) && (0.0..=(h - 1) as f64).contains(&p.y);
+                            let ok = z > 0.0
+                                && (0.0..=(w - 1) as f64).contains(&p.x)
+                                && (0.0..=(h - 1) as f64).contains(&p.y);
                             // f32 rounding may flip the mask within a hair of the image border.
-                            let margin = p.x.abs().min((p.x - (w - 1) as f64).abs()).min(p.y.abs()).min((p.y - (h - 1) as f64).abs());
+                            let margin =
+                                p.x.abs()
+                                    .min((p.x - (w - 1) as f64).abs())
+                                    .min(p.y.abs())
+                                    .min((p.y - (h - 1) as f64).abs());
                             if margin > 1e-3 {
                                 assert_eq!(inside[i], ok, "trial {trial}: mask at plane {k}, ({x}, {y}) → {p:?}");
                             }

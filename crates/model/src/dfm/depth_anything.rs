@@ -35,7 +35,12 @@ impl DepthAnythingConfig {
     pub fn small(embed_dim: usize, num_heads: usize, features: usize, out_channels: [usize; 4]) -> Self {
         Self::new()
             .with_encoder(DinoVisionTransformerConfig::new().with_embed_dim(embed_dim).with_num_heads(num_heads))
-            .with_head(DptHeadConfig::new().with_in_channels(embed_dim).with_features(features).with_out_channels(out_channels))
+            .with_head(
+                DptHeadConfig::new()
+                    .with_in_channels(embed_dim)
+                    .with_features(features)
+                    .with_out_channels(out_channels),
+            )
     }
 
     /// Builds the model (random weights; load real ones with `dfm::weights`).
@@ -174,7 +179,10 @@ mod tests {
             assert_eq!(tokens.layers.len(), 4);
             assert!(tokens.layers.iter().all(|t| t.dims() == [2, 6, 8]));
             assert_eq!(depth.dims(), [2, 1, 42, 28]);
-            assert!(depth.to_data().try_to_vec::<f32>().unwrap().iter().all(|v| *v >= 0.0), "relative inverse depth ≥ 0");
+            assert!(
+                depth.to_data().try_to_vec::<f32>().unwrap().iter().all(|v| *v >= 0.0),
+                "relative inverse depth ≥ 0"
+            );
         }
     }
 
@@ -200,14 +208,16 @@ mod tests {
             assert!(holder.head.weight.val().grad(&grads).is_some(), "the trainable head has a gradient");
             assert!(img.grad(&grads).is_none(), "nothing flows back through the DFM");
 
-            let before: Vec<f32> = holder.dfm.model.depth_head.scratch.output_conv1.weight.val().to_data().try_to_vec().unwrap();
+            let before: Vec<f32> =
+                holder.dfm.model.depth_head.scratch.output_conv1.weight.val().to_data().try_to_vec().unwrap();
             let grads = GradientsParams::from_grads(grads, &holder);
             assert_eq!(grads.len(), 2, "only the head's weight and bias");
             let mut optim = AdamConfig::new().init();
             let holder = optim.step(1e-2, holder, grads);
             // Adam keeps two moments per parameter it updated: the head's two, none for the DFM.
             assert_eq!(optim.to_record().len(), 4);
-            let after: Vec<f32> = holder.dfm.model.depth_head.scratch.output_conv1.weight.val().to_data().try_to_vec().unwrap();
+            let after: Vec<f32> =
+                holder.dfm.model.depth_head.scratch.output_conv1.weight.val().to_data().try_to_vec().unwrap();
             assert_eq!(before, after);
         }
     }

@@ -148,8 +148,14 @@ impl DptHeadConfig {
         let c = self.out_channels;
         let fusion = || FeatureFusionBlock {
             out_conv: conv(f, f, 1, 1, true, device),
-            res_conf_unit1: ResidualConvUnit { conv1: conv(f, f, 3, 1, true, device), conv2: conv(f, f, 3, 1, true, device) },
-            res_conf_unit2: ResidualConvUnit { conv1: conv(f, f, 3, 1, true, device), conv2: conv(f, f, 3, 1, true, device) },
+            res_conf_unit1: ResidualConvUnit {
+                conv1: conv(f, f, 3, 1, true, device),
+                conv2: conv(f, f, 3, 1, true, device),
+            },
+            res_conf_unit2: ResidualConvUnit {
+                conv1: conv(f, f, 3, 1, true, device),
+                conv2: conv(f, f, 3, 1, true, device),
+            },
         };
         DptHead {
             projects: c.iter().map(|&ci| conv(self.in_channels, ci, 1, 1, true, device)).collect(),

@@ -91,7 +91,13 @@ pub fn resize_cubic_cv2(src: &[f64], h: usize, w: usize, c: usize, out_h: usize,
 
 /// The official `image2tensor`: RGB bytes `[h, w, 3]` (row-major, interleaved) → `[1, 3, h', w']` f32,
 /// resized with `official_input_size` by cv2 INTER_CUBIC in f64, then ImageNet-normalised.
-pub fn official_input(rgb: &[u8], height: usize, width: usize, input_size: usize, device: &Device) -> Result<Tensor<4>, DfmError> {
+pub fn official_input(
+    rgb: &[u8],
+    height: usize,
+    width: usize,
+    input_size: usize,
+    device: &Device,
+) -> Result<Tensor<4>, DfmError> {
     if height == 0 || width == 0 || rgb.len() != height * width * 3 {
         return Err(DfmError::InputSize {
             field: "image",
@@ -114,7 +120,13 @@ pub fn official_input(rgb: &[u8], height: usize, width: usize, input_size: usize
 
 /// The official `infer_image`: relative inverse depth at the image's own size, `[h, w]`.
 /// `rgb` as for `official_input`; `input_size` is 518 in the official code.
-pub fn infer_image(model: &DepthAnything, rgb: &[u8], height: usize, width: usize, input_size: usize) -> Result<Tensor<2>, DfmError> {
+pub fn infer_image(
+    model: &DepthAnything,
+    rgb: &[u8],
+    height: usize,
+    width: usize,
+    input_size: usize,
+) -> Result<Tensor<2>, DfmError> {
     let device = model.pretrained.pos_embed.val().device();
     let input = official_input(rgb, height, width, input_size, &device)?;
     let depth = model.forward(input); // [1, 1, h', w']

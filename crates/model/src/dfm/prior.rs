@@ -130,7 +130,10 @@ impl MonoPriorConfig {
                 return Err(DfmError::Prior {
                     field: "mono_prior",
                     batch: i,
-                    reason: format!("value {} at pixel {bad} of the {ph}×{pw} prior is not a positive depth", image[bad]),
+                    reason: format!(
+                        "value {} at pixel {bad} of the {ph}×{pw} prior is not a positive depth",
+                        image[bad]
+                    ),
                 });
             }
         }

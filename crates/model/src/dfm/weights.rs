@@ -77,8 +77,7 @@ fn is_layer_norm(path: &str) -> bool {
 
 /// Linear weights are `[out, in]` in PyTorch files and `[in, out]` in burn.
 fn is_linear_weight(path: &str) -> bool {
-    path.ends_with(".weight")
-        && ["attn.qkv.", "attn.proj.", "mlp.fc1.", "mlp.fc2."].iter().any(|m| path.contains(m))
+    path.ends_with(".weight") && ["attn.qkv.", "attn.proj.", "mlp.fc1.", "mlp.fc2."].iter().any(|m| path.contains(m))
 }
 
 /// Where an HF tensor goes in the official layout.
@@ -100,7 +99,9 @@ fn hf_to_official(key: &str) -> Option<HfTarget> {
         ["backbone", "embeddings", "cls_token"] => plain("pretrained.cls_token".into()),
         ["backbone", "embeddings", "mask_token"] => plain("pretrained.mask_token".into()),
         ["backbone", "embeddings", "position_embeddings"] => plain("pretrained.pos_embed".into()),
-        ["backbone", "embeddings", "patch_embeddings", "projection", p] => plain(format!("pretrained.patch_embed.proj.{p}")),
+        ["backbone", "embeddings", "patch_embeddings", "projection", p] => {
+            plain(format!("pretrained.patch_embed.proj.{p}"))
+        }
         ["backbone", "layernorm", p] => plain(format!("pretrained.norm.{p}")),
         ["backbone", "encoder", "layer", i, rest @ ..] => {
             let pre = format!("pretrained.blocks.{i}");
@@ -109,7 +110,9 @@ fn hf_to_official(key: &str) -> Option<HfTarget> {
                 ["attention", "attention", "query", p] | ["attention", "q_proj", p] => qkv(0, p),
                 ["attention", "attention", "key", p] | ["attention", "k_proj", p] => qkv(1, p),
                 ["attention", "attention", "value", p] | ["attention", "v_proj", p] => qkv(2, p),
-                ["attention", "output", "dense", p] | ["attention", "o_proj", p] => plain(format!("{pre}.attn.proj.{p}")),
+                ["attention", "output", "dense", p] | ["attention", "o_proj", p] => {
+                    plain(format!("{pre}.attn.proj.{p}"))
+                }
                 ["layer_scale1", "lambda1"] => plain(format!("{pre}.ls1.gamma")),
                 ["layer_scale2", "lambda1"] => plain(format!("{pre}.ls2.gamma")),
                 [n @ ("norm1" | "norm2"), p] => plain(format!("{pre}.{n}.{p}")),
@@ -173,10 +176,8 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, TensorData>, DfmError> {
 
 fn layout_of(keys: &[&String]) -> Option<WeightsLayout> {
     let official = keys.iter().filter(|k| k.starts_with("pretrained.") || k.starts_with("depth_head.")).count();
-    let hf = keys
-        .iter()
-        .filter(|k| k.starts_with("backbone.") || k.starts_with("neck.") || k.starts_with("head."))
-        .count();
+    let hf =
+        keys.iter().filter(|k| k.starts_with("backbone.") || k.starts_with("neck.") || k.starts_with("head.")).count();
     match (official, hf) {
         (0, 0) => None,
         (o, h) if o >= h => Some(WeightsLayout::Official),
@@ -281,10 +282,8 @@ pub fn load_weights(mut model: DepthAnything, path: impl AsRef<Path>) -> Result<
     }
 
     // The model's own parameter paths, by official key.
-    let params: HashMap<String, (String, Vec<usize>)> = parameter_paths(&model)
-        .into_iter()
-        .map(|(name, shape)| (official_key(&name), (name, shape)))
-        .collect();
+    let params: HashMap<String, (String, Vec<usize>)> =
+        parameter_paths(&model).into_iter().map(|(name, shape)| (official_key(&name), (name, shape))).collect();
 
     let mut tensors = Vec::new();
     let mut file_key_of: HashMap<String, (String, bool)> = HashMap::new();
@@ -295,7 +294,8 @@ pub fn load_weights(mut model: DepthAnything, path: impl AsRef<Path>) -> Result<
         };
         let data = to_f32(path, &file_key, data)?;
         let linear = is_linear_weight(param);
-        let file_expected: Vec<usize> = if linear { expected.iter().rev().copied().collect() } else { expected.clone() };
+        let file_expected: Vec<usize> =
+            if linear { expected.iter().rev().copied().collect() } else { expected.clone() };
         if data.shape().to_vec() != file_expected {
             return Err(DfmError::ShapeMismatch {
                 path: path.to_path_buf(),
@@ -316,7 +316,9 @@ pub fn load_weights(mut model: DepthAnything, path: impl AsRef<Path>) -> Result<
             ApplyError::ShapeMismatch { path: p, expected, found } => {
                 (p.clone(), format!("shape {:?}, expected {:?}", found.to_vec(), expected.to_vec()))
             }
-            ApplyError::DTypeMismatch { path: p, expected, found } => (p.clone(), format!("dtype {found:?}, expected {expected:?}")),
+            ApplyError::DTypeMismatch { path: p, expected, found } => {
+                (p.clone(), format!("dtype {found:?}, expected {expected:?}"))
+            }
             ApplyError::AdapterError { path: p, message } | ApplyError::LoadError { path: p, message } => {
                 (p.clone(), message.clone())
             }

@@ -103,8 +103,8 @@ impl FrustoconicalEncoding {
             Some(z) => z.clamp(0.0, 1.0).reshape([batch, 1, h * w]),
             None => Tensor::zeros([batch, 1, h * w], &device),
         };
-        let depth = Tensor::cat(vec![ref_z, Tensor::zeros([batch, views - 1, h * w], &device)], 1)
-            .reshape([n, 1, h * w]);
+        let depth =
+            Tensor::cat(vec![ref_z, Tensor::zeros([batch, views - 1, h * w], &device)], 1).reshape([n, 1, h * w]);
         let coords = Tensor::cat(vec![xy, depth], 1);
         let codes = sinusoidal_codes(coords, self.frequencies).reshape([n, 6 * self.frequencies, h, w]);
         self.projection.forward(codes)
@@ -181,7 +181,8 @@ mod tests {
             let a = fpe.encode_views(k_inv.clone(), Some(z0), 3, h, w);
             let b = fpe.encode_views(k_inv, Some(z1), 3, h, w);
             assert_eq!(a.dims(), [6, 64, h, w]);
-            let diff: Vec<f32> = (a - b).abs().sum_dim(3).sum_dim(2).sum_dim(1).reshape([6]).to_data().try_to_vec().unwrap();
+            let diff: Vec<f32> =
+                (a - b).abs().sum_dim(3).sum_dim(2).sum_dim(1).reshape([6]).to_data().try_to_vec().unwrap();
             // Views 0 (item 0) and 3 (item 1) are references; the sources ignore the prior.
             for (i, d) in diff.iter().enumerate() {
                 assert_eq!(*d > 1e-4, i % 3 == 0, "{diff:?}");

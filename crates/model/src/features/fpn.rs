@@ -158,7 +158,12 @@ mod tests {
             assert_eq!(dims, vec![[2, 64, 8, 16], [2, 32, 16, 32], [2, 16, 32, 64], [2, 8, 64, 128]]);
             assert_eq!(config.stage_channels(), [64, 32, 16, 8]);
             // Hand count: encoder convs (no bias) + BN (γ, β), decoder convs (bias) + BN.
-            let enc = 3 * 8 * 49 + 8 * 8 * 25 + 8 * 16 * 25 + 2 * 16 * 16 * 9 + 16 * 32 * 25 + 2 * 32 * 32 * 9
+            let enc = 3 * 8 * 49
+                + 8 * 8 * 25
+                + 8 * 16 * 25
+                + 2 * 16 * 16 * 9
+                + 16 * 32 * 25
+                + 2 * 32 * 32 * 9
                 + 32 * 64 * 9
                 + 2 * 64 * 64 * 9;
             let enc_bn = 2 * (8 * 2 + 16 * 3 + 32 * 3 + 64 * 3);

@@ -146,8 +146,9 @@ mod tests {
     use burn::tensor::Distribution;
 
     fn random_tokens(batch: usize, grid: (usize, usize), dim: usize, device: &Device) -> DinoTokens {
-        let layers =
-            (0..4).map(|_| Tensor::random([batch, grid.0 * grid.1, dim], Distribution::Normal(0., 1.), device)).collect();
+        let layers = (0..4)
+            .map(|_| Tensor::random([batch, grid.0 * grid.1, dim], Distribution::Normal(0., 1.), device))
+            .collect();
         DinoTokens { layers, grid }
     }
 

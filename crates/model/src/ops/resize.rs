@@ -140,7 +140,9 @@ mod tests {
     fn two_tap_resize_equals_the_dense_interpolation_matrices() {
         // Reference: y = A_h · x · A_wᵀ on the host, for up- and down-sizing, both corner conventions.
         for device in devices() {
-            for &(h, w, oh, ow, ac) in &[(5, 7, 10, 14, true), (9, 6, 4, 11, false), (8, 8, 3, 3, true), (4, 6, 4, 9, false)] {
+            for &(h, w, oh, ow, ac) in
+                &[(5, 7, 10, 14, true), (9, 6, 4, 11, false), (8, 8, 3, 3, true), (4, 6, 4, 9, false)]
+            {
                 let x: Vec<f32> = (0..2 * h * w).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
                 let got: Vec<f32> = bilinear_resize(
                     Tensor::<4>::from_data(TensorData::new(x.clone(), [1, 2, h, w]), &device),

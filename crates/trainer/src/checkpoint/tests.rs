@@ -30,7 +30,8 @@ fn values(m: &Toy) -> Vec<f32> {
 }
 
 fn config() -> OptimConfig {
-    toml::from_str("lr = 0.05\nepochs = 4\nbatch_size = 1\n[schedule]\nkind = \"multistep\"\nmilestones = [1, 2]").unwrap()
+    toml::from_str("lr = 0.05\nepochs = 4\nbatch_size = 1\n[schedule]\nkind = \"multistep\"\nmilestones = [1, 2]")
+        .unwrap()
 }
 
 fn state(step: u64, rng: &ChaCha8Rng) -> TrainState {
@@ -110,7 +111,11 @@ fn prune_keeps_the_newest_and_resolve_finds_them() {
     assert_eq!(read_state(&resolve(&run.join("20")).unwrap()).unwrap().step, 20);
     assert!(resolve(&run.join("10")).is_err());
     // No temporary folder is left behind.
-    let leftovers: Vec<_> = fs::read_dir(run.join("checkpoints")).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with('.')).collect();
+    let leftovers: Vec<_> = fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
     assert!(leftovers.is_empty());
     fs::remove_dir_all(&run).unwrap();
 }

@@ -82,6 +82,12 @@ pub fn run(args: InspectArgs) -> Result<()> {
         }
     }
     out.flush().ok();
-    eprintln!("{} samples in {} scan(s); {} reference view(s) left out for having fewer than {} sources", ds.len(), ds.scans().len(), ds.skipped(), args.views - 1);
+    eprintln!(
+        "{} samples in {} scan(s); {} reference view(s) left out for having fewer than {} sources",
+        ds.len(),
+        ds.scans().len(),
+        ds.skipped(),
+        args.views - 1
+    );
     Ok(())
 }

@@ -49,12 +49,18 @@ pub fn run(args: TrainArgs) -> Result<()> {
         eprintln!("\nCtrl-C: finishing the current step and saving a checkpoint (press again to abort)");
     })
     .context("installing the Ctrl-C handler")?;
-    let options = RunOptions { resume: args.resume.clone(), backend: args.backend, interrupt: Some(interrupt), interrupt_after: args.interrupt_after };
+    let options = RunOptions {
+        resume: args.resume.clone(),
+        backend: args.backend,
+        interrupt: Some(interrupt),
+        interrupt_after: args.interrupt_after,
+    };
     let config = match config {
         Some(c) => c,
         None => {
             let dir = args.resume.as_ref().expect("resume is set");
-            TrainConfig::load(&dir.join(trainer::run::RUN_CONFIG)).with_context(|| format!("resuming {}", dir.display()))?
+            TrainConfig::load(&dir.join(trainer::run::RUN_CONFIG))
+                .with_context(|| format!("resuming {}", dir.display()))?
         }
     };
     let summary = train(config, &options)?;

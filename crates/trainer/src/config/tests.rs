@@ -100,7 +100,8 @@ fn multistep_needs_increasing_milestones() {
     let text = quickstart_with(|t| {
         let optim = section(t, "optim");
         let schedule = optim.get_mut("schedule").and_then(|v| v.as_table_mut()).unwrap();
-        schedule.insert("milestones".into(), toml::Value::Array(vec![toml::Value::Integer(3), toml::Value::Integer(2)]));
+        schedule
+            .insert("milestones".into(), toml::Value::Array(vec![toml::Value::Integer(3), toml::Value::Integer(2)]));
     });
     assert_eq!(field_error(&text).0, "optim.schedule.milestones");
 }
@@ -128,8 +129,14 @@ fn every_shipped_recipe_parses() {
 #[test]
 fn bare_config_names_resolve_into_configs() {
     let root = repo();
-    assert_eq!(resolve_config_in(&root, Path::new("configs/quickstart.toml")).unwrap(), PathBuf::from("configs/quickstart.toml"));
-    assert_eq!(resolve_config_in(&root, Path::new("quickstart.toml")).unwrap(), PathBuf::from("configs/quickstart.toml"));
+    assert_eq!(
+        resolve_config_in(&root, Path::new("configs/quickstart.toml")).unwrap(),
+        PathBuf::from("configs/quickstart.toml")
+    );
+    assert_eq!(
+        resolve_config_in(&root, Path::new("quickstart.toml")).unwrap(),
+        PathBuf::from("configs/quickstart.toml")
+    );
     assert_eq!(resolve_config_in(&root, Path::new("quickstart")).unwrap(), PathBuf::from("configs/quickstart.toml"));
     let missing = resolve_config_in(&root, Path::new("no-such-recipe.toml")).unwrap_err().to_string();
     assert!(missing.contains("configs/no-such-recipe.toml"), "{missing}");
@@ -143,19 +150,26 @@ fn ablation_rows_inherit_the_dtu_recipe() {
         toml::Value::Table(table).try_into::<TrainConfig>().unwrap()
     };
     let a = row("table5-A.toml");
-    assert_eq!((a.model.cost_crafter, a.model.mdr, a.loss.lambda_ord), (crate::model_config::CostCrafterMode::Off, false, 0.0));
+    assert_eq!(
+        (a.model.cost_crafter, a.model.mdr, a.loss.lambda_ord),
+        (crate::model_config::CostCrafterMode::Off, false, 0.0)
+    );
     assert_eq!(a.optim.schedule.milestones, vec![4, 6, 8]);
     assert_eq!((a.data.views, a.data.height, a.run.name.as_str()), (5, 512, "table5-A"));
     let e = row("table5-E.toml");
     assert_eq!(e.loss.mutual_form, crate::losses::MutualForm::FinalIterate);
     let h = row("table5-H.toml");
     let text = std::fs::read_to_string(repo().join("configs/dtu.toml")).unwrap();
-    let dtu = toml::Value::Table(load_table(&text, "dtu", &repo().join("configs"), 0).unwrap()).try_into::<TrainConfig>().unwrap();
+    let dtu = toml::Value::Table(load_table(&text, "dtu", &repo().join("configs"), 0).unwrap())
+        .try_into::<TrainConfig>()
+        .unwrap();
     assert_eq!(TrainConfig { run: dtu.run.clone(), ..h.clone() }, dtu);
     let k = row("table7-k3333.toml");
     assert_eq!(k.model.mdr_iterations, [3, 3, 3, 3]);
     let text = std::fs::read_to_string(repo().join("configs/blendedmvs.toml")).unwrap();
-    let b = toml::Value::Table(load_table(&text, "b", &repo().join("configs"), 0).unwrap()).try_into::<TrainConfig>().unwrap();
+    let b = toml::Value::Table(load_table(&text, "b", &repo().join("configs"), 0).unwrap())
+        .try_into::<TrainConfig>()
+        .unwrap();
     assert_eq!((b.data.views, b.data.height, b.data.width, b.optim.epochs, b.optim.batch_size), (11, 576, 768, 15, 2));
     assert_eq!(b.optim.schedule.milestones, vec![6, 8, 10, 12]);
     assert_eq!(b.model.mdr_iterations, [12, 8, 5, 3]);

@@ -53,7 +53,9 @@ impl Default for LossConfig {
 impl LossConfig {
     /// Checks every number; errors name the field as `loss.<field>`.
     pub fn validate(&self) -> Result<(), FieldError> {
-        for (name, v) in [("lambda_mut", self.lambda_mut), ("lambda_ord", self.lambda_ord), ("lambda_mono", self.lambda_mono)] {
+        for (name, v) in
+            [("lambda_mut", self.lambda_mut), ("lambda_ord", self.lambda_ord), ("lambda_mono", self.lambda_mono)]
+        {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(FieldError::new(format!("loss.{name}"), format!("must be a finite number ≥ 0, got {v}")));
             }
@@ -148,11 +150,18 @@ pub fn cascade_loss(
 }
 
 /// The loss terms of one stage (unweighted).
-pub fn stage_loss(stage: &StageOutput, depth_gt: Tensor<3>, mask: Tensor<3>, config: &LossConfig, rng: &mut impl Rng) -> StageLosses {
+pub fn stage_loss(
+    stage: &StageOutput,
+    depth_gt: Tensor<3>,
+    mask: Tensor<3>,
+    config: &LossConfig,
+    rng: &mut impl Rng,
+) -> StageLosses {
     let ce = cross_entropy_loss(stage.logits.clone(), stage.hypotheses.clone(), depth_gt.clone(), mask.clone());
     let (mutual, mono) = match &stage.mdr {
         Some(trace) if !trace.mvs.is_empty() => {
-            let mutual = mutual_loss(&trace.mvs, depth_gt.clone(), mask.clone(), config.mutual_decay, config.mutual_form);
+            let mutual =
+                mutual_loss(&trace.mvs, depth_gt.clone(), mask.clone(), config.mutual_decay, config.mutual_form);
             let mono = if trace.mono.is_empty() {
                 zeros_like_loss(&ce)
             } else {

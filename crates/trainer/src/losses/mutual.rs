@@ -22,7 +22,13 @@ pub enum MutualForm {
 ///
 /// `iterates`: K × `[B, H_l, W_l]` (D_1 … D_K), `depth_gt`/`mask` `[B, H_l, W_l]`, `decay` = r; `-> [1]`.
 /// Each iterate's L1 is the mean over valid pixels (0 without one). Panics on an empty `iterates`.
-pub fn mutual_loss(iterates: &[Tensor<3>], depth_gt: Tensor<3>, mask: Tensor<3>, decay: f64, form: MutualForm) -> Tensor<1> {
+pub fn mutual_loss(
+    iterates: &[Tensor<3>],
+    depth_gt: Tensor<3>,
+    mask: Tensor<3>,
+    decay: f64,
+    form: MutualForm,
+) -> Tensor<1> {
     let k = iterates.len();
     assert!(k > 0, "mutual_loss needs at least one iterate");
     match form {

@@ -20,7 +20,13 @@ pub struct PixelPairs {
 /// replacement); images without a valid pixel get none.
 ///
 /// `depth_gt` and `mask` are host copies of `[B, H_l, W_l]` in row-major order (mask > 0.5 is valid).
-pub fn sample_pairs(depth_gt: &[f32], mask: &[f32], batch: usize, pairs_per_image: usize, rng: &mut impl Rng) -> PixelPairs {
+pub fn sample_pairs(
+    depth_gt: &[f32],
+    mask: &[f32],
+    batch: usize,
+    pairs_per_image: usize,
+    rng: &mut impl Rng,
+) -> PixelPairs {
     let per_image = depth_gt.len() / batch.max(1);
     let mut pairs = PixelPairs { p: Vec::new(), q: Vec::new(), sign: Vec::new() };
     for b in 0..batch {
@@ -125,7 +131,8 @@ mod tests {
             // D(p) = 5 > D(q) = 3 while gt says q is farther: dL/dD(p) = +1, dL/dD(q) = −1 (one pair).
             let d = Tensor::<3>::from_data(TensorData::new(vec![5.0f32, 3.0], [1, 1, 2]), &device).require_grad();
             let pairs = PixelPairs { p: vec![0], q: vec![1], sign: vec![1.0] };
-            let g: Vec<f32> = d.grad(&ordinal_loss(d.clone(), &pairs).backward()).unwrap().to_data().try_to_vec::<f32>().unwrap();
+            let g: Vec<f32> =
+                d.grad(&ordinal_loss(d.clone(), &pairs).backward()).unwrap().to_data().try_to_vec::<f32>().unwrap();
             assert_eq!(g, vec![1.0, -1.0]);
         }
     }

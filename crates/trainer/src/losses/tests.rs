@@ -58,7 +58,12 @@ fn total_combines_hand_computed_terms() {
             stage(vec![15.0, 34.0], Some(vec![vec![13.0, 30.0], vec![15.0, 34.0]]), &device),
             stage(vec![31.0, 14.0], None, &device),
         ]);
-        let config = LossConfig { lambda_mono: 0.5, ordinal_pairs: 64, stage_weights: [1.0, 2.0, 1.0, 1.0], ..Default::default() };
+        let config = LossConfig {
+            lambda_mono: 0.5,
+            ordinal_pairs: 64,
+            stage_weights: [1.0, 2.0, 1.0, 1.0],
+            ..Default::default()
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let v = cascade_loss(&out, &gt, &mask, &config, &mut rng).values();
         let ln3 = 3f32.ln();

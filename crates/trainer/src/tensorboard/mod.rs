@@ -90,7 +90,8 @@ use image::ImageEncoder;
 /// Reads every event of a file (checking the framing CRCs).
 pub fn read_events(path: &Path) -> Result<Vec<Event>, TrainerError> {
     let bytes = fs::read(path).map_err(|e| TrainerError::io(path, e))?;
-    let records = record::read_records(&bytes).map_err(|e| TrainerError::Invalid(format!("{}: {e}", path.display())))?;
+    let records =
+        record::read_records(&bytes).map_err(|e| TrainerError::Invalid(format!("{}: {e}", path.display())))?;
     records
         .into_iter()
         .map(|r| proto::decode_event(r).map_err(|e| TrainerError::Invalid(format!("{}: {e}", path.display()))))

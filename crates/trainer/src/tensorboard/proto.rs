@@ -255,7 +255,11 @@ mod tests {
     fn events_round_trip() {
         let events = [
             Event { wall_time: 1.5, step: 0, what: What::FileVersion("brain.Event:2".into()) },
-            Event { wall_time: 2.0, step: 300, what: What::Summary(vec![Value::Scalar { tag: "a/b".into(), value: -0.25 }]) },
+            Event {
+                wall_time: 2.0,
+                step: 300,
+                what: What::Summary(vec![Value::Scalar { tag: "a/b".into(), value: -0.25 }]),
+            },
             Event {
                 wall_time: 3.0,
                 step: 1 << 40,
@@ -273,7 +277,8 @@ mod tests {
     #[test]
     fn scalar_encoding_matches_protobuf_bytes() {
         // What protobuf writes for Summary{value{tag:"x" simple_value:1.0}} inside an Event with step 1 (no time).
-        let e = Event { wall_time: 0.0, step: 1, what: What::Summary(vec![Value::Scalar { tag: "x".into(), value: 1.0 }]) };
+        let e =
+            Event { wall_time: 0.0, step: 1, what: What::Summary(vec![Value::Scalar { tag: "x".into(), value: 1.0 }]) };
         let expect = [0x10, 0x01, 0x2a, 0x0a, 0x0a, 0x08, 0x0a, 0x01, b'x', 0x15, 0x00, 0x00, 0x80, 0x3f];
         assert_eq!(encode_event(&e), expect);
     }

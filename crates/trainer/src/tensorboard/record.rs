@@ -61,7 +61,8 @@ pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>, String> {
             return Err(format!("bad length CRC in record {} at byte {at}", records.len()));
         }
         let payload = bytes.get(at + 12..at + 12 + len).ok_or_else(|| format!("truncated payload at byte {at}"))?;
-        let crc_bytes = bytes.get(at + 12 + len..at + 16 + len).ok_or_else(|| format!("missing payload CRC at byte {at}"))?;
+        let crc_bytes =
+            bytes.get(at + 12 + len..at + 16 + len).ok_or_else(|| format!("missing payload CRC at byte {at}"))?;
         if u32::from_le_bytes(crc_bytes.try_into().expect("4 bytes")) != masked_crc32c(payload) {
             return Err(format!("bad payload CRC in record {} at byte {at}", records.len()));
         }

@@ -18,7 +18,8 @@ fn first_record_is_byte_identical_to_the_fixture() {
     assert_eq!(event.what, What::FileVersion("brain.Event:2".into()));
     // Re-encode with the fixture's wall time: the same 40 bytes.
     let mut ours = Vec::new();
-    write_record(&mut ours, &proto::encode_event(&Event { wall_time: event.wall_time, step: 0, what: event.what })).unwrap();
+    write_record(&mut ours, &proto::encode_event(&Event { wall_time: event.wall_time, step: 0, what: event.what }))
+        .unwrap();
     assert_eq!(ours, bytes);
 }
 

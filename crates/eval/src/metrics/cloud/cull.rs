@@ -15,8 +15,10 @@ pub fn dilate(mask: &MaskMap, kernel: usize) -> MaskMap {
     if r == 0 {
         return mask.clone();
     }
-    let offsets: Vec<(i64, i64)> =
-        (-r..=r).flat_map(|dy| (-r..=r).map(move |dx| (dx, dy))).filter(|(dx, dy)| dx * dx + dy * dy <= r * r).collect();
+    let offsets: Vec<(i64, i64)> = (-r..=r)
+        .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
+        .filter(|(dx, dy)| dx * dx + dy * dy <= r * r)
+        .collect();
     let (w, h) = (mask.width as i64, mask.height as i64);
     let data = (0..mask.height * mask.width)
         .into_par_iter()
@@ -43,7 +45,10 @@ pub fn inside_masks(points: &[[f32; 3]], views: &[(Camera, MaskMap)], min_views:
         .par_iter()
         .map(|p| {
             let q = nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            let count = views.iter().filter(|(cam, mask)| cam.project(&q).is_some_and(|(uv, _)| holds(mask, uv.x, uv.y))).count();
+            let count = views
+                .iter()
+                .filter(|(cam, mask)| cam.project(&q).is_some_and(|(uv, _)| holds(mask, uv.x, uv.y)))
+                .count();
             count >= min_views
         })
         .collect()

@@ -39,7 +39,8 @@ impl ObsMask {
     }
 
     pub fn from_mat(file: &MatFile, path: &Path) -> Result<Self, EvalError> {
-        let var_err = |name: &str, reason: String| EvalError::MatVariable { path: path.into(), name: name.into(), reason };
+        let var_err =
+            |name: &str, reason: String| EvalError::MatVariable { path: path.into(), name: name.into(), reason };
         let get = |name: &str| file.get(name).ok_or_else(|| var_err(name, "missing".into()));
         let obs = get("ObsMask")?;
         let mask = match &obs.data {
@@ -197,7 +198,9 @@ mod tests {
         assert!(m.accuracy.unwrap() < 1e-6);
         // An observation mask of two voxels of 5 mm along x: only x < 7.5 is observed (voxel centres 0 and 5).
         let mask = ObsMask { mask: vec![true, true], dims: [2, 1, 1], bb_min: [0.0, 0.0, 0.0], res: 5.0 };
-        assert!(mask.contains(&[7.4, 2.4, 2.4]) && !mask.contains(&[7.6, 0.0, 0.0]) && !mask.contains(&[0.0, 2.6, 0.0]));
+        assert!(
+            mask.contains(&[7.4, 2.4, 2.4]) && !mask.contains(&[7.6, 0.0, 0.0]) && !mask.contains(&[0.0, 2.6, 0.0])
+        );
         // A plane that keeps the GT points with x > 5.05: P = [1 0 0 -5.05].
         let m = evaluate_dtu(&cloud, &gt, Some(&mask), Some([1.0, 0.0, 0.0, -5.05]), &DtuOptions::default()).unwrap();
         assert_eq!(m.gt_points, 50 * 101);

@@ -81,10 +81,7 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
 
 /// Mean of the distances below `cap` (the DTU protocol drops the rest as outliers); `None` when none is.
 pub(crate) fn mean_below(distances: impl IntoIterator<Item = f32>, cap: f32) -> Option<f64> {
-    let (sum, n) = distances
-        .into_iter()
-        .filter(|&d| d < cap)
-        .fold((0.0f64, 0usize), |(s, n), d| (s + d as f64, n + 1));
+    let (sum, n) = distances.into_iter().filter(|&d| d < cap).fold((0.0f64, 0usize), |(s, n), d| (s + d as f64, n + 1));
     (n > 0).then(|| sum / n as f64)
 }
 
