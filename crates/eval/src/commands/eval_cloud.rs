@@ -58,6 +58,9 @@ pub struct EvalCloudArgs {
     /// DTU: distances at or above this are dropped, mm.
     #[arg(long, default_value_t = 20.0)]
     pub max_dist: f32,
+    /// DTU with an observation mask: the reconstruction is cropped to BB_min − patch ≤ p < BB_max + 2·patch, mm.
+    #[arg(long, default_value_t = 60.0)]
+    pub patch: f32,
     /// TNT with `--clouds`: the training-set folder (`{scene}/{scene}.ply`, `{scene}.json`, `{scene}_trans.txt`).
     #[arg(long)]
     pub tnt_root: Option<PathBuf>,
@@ -163,7 +166,7 @@ fn stem(p: &Path) -> String {
 /// The number of a DTU scan name (`scan24` → 24).
 fn scan_number(name: &str) -> Option<u32> {
     let digits: String =
-        name.chars().rev().take_while(|c| c.is_ascii_digit()).collect::<Vec<_>>().into_iter().rev().collect();
+        name.chars().rev().take_while(char::is_ascii_digit).collect::<Vec<_>>().into_iter().rev().collect();
     digits.parse().ok()
 }
 
@@ -186,7 +189,7 @@ fn cull(args: &EvalCloudArgs, scan: &str, cloud: PointCloud) -> Result<(PointClo
 }
 
 fn dtu(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde_json::Value)> {
-    let opts = DtuOptions { downsample: args.downsample, max_dist: args.max_dist };
+    let opts = DtuOptions { downsample: args.downsample, max_dist: args.max_dist, patch: args.patch };
     let mut rows = Vec::new();
     for (scan, cloud_path) in jobs {
         let (gt, obs, plane) = if args.clouds.is_some() {
@@ -257,9 +260,8 @@ fn tnt(args: &EvalCloudArgs, jobs: &[(String, PathBuf)]) -> Result<(Table, serde
         } else {
             (args.gt.clone().context("--cloud needs --gt")?, args.crop.clone(), args.transform.clone())
         };
-        let tau = match args.threshold.or_else(|| scene_threshold(scene)) {
-            Some(t) => t,
-            None => bail!("scene `{scene}` has no official τ: give --threshold"),
+        let Some(tau) = args.threshold.or_else(|| scene_threshold(scene)) else {
+            bail!("scene `{scene}` has no official τ: give --threshold")
         };
         let voxel = match args.voxel {
             Some(v) if v <= 0.0 => None,

@@ -158,7 +158,13 @@ fn a_known_depth_offset_gives_that_error() {
     let gt: Vec<[f32; 3]> = (0..=240)
         .flat_map(|i| (0..=240).map(move |j| [-30.0 + 0.25 * i as f32, -30.0 + 0.25 * j as f32, 0.0]))
         .collect();
-    let mask = ObsMask { mask: vec![true; 6 * 6 * 2], dims: [6, 6, 2], bb_min: [-25.0, -25.0, -5.0], res: 10.0 };
+    let mask = ObsMask {
+        mask: vec![true; 6 * 6 * 2],
+        dims: [6, 6, 2],
+        bb_min: [-25.0, -25.0, -5.0],
+        bb_max: [25.0, 25.0, 5.0],
+        res: 10.0,
+    };
     let m = evaluate_dtu(&cloud.points, &gt, Some(&mask), None, &DtuOptions::default()).unwrap();
     assert!(m.points_in_mask > 100, "{m:?}");
     assert!((m.accuracy.unwrap() - delta as f64).abs() < 0.01, "{m:?}");

@@ -1,13 +1,20 @@
-//! The DTU point-cloud protocol (Aanæs et al. 2016, the official MATLAB `BaseEvalMain_web.m` /
-//! `PointCompareMain.m`, as also re-implemented by DTUeval-python):
-//! 1. thin the reconstruction to 0.2 mm ([`super::downsample_min_distance`]);
-//! 2. accuracy = mean distance from the reconstruction's points inside the observation mask
-//!    (`ObsMask{N}_10.mat`: voxel grid `ObsMask`, its bounding box `BB`, voxel size `Res`) to the GT points;
-//! 3. completeness = mean distance from the GT points above the ground plane (`Plane{N}.mat`: `P`, with
-//!    Pᵀ[x; y; z; 1] > 0 above) to the thinned reconstruction;
-//! 4. both means drop distances of 20 mm or more (the official `MaxDist` outlier cut); overall = their mean.
+//! The DTU point-cloud protocol (Aanæs et al. 2016), step by step as the official MATLAB code
+//! (`BaseEvalMain_web.m`, `PointCompareMain.m`, `MaxDistCP.m`, `ComputeStat_web.m`) and DTUeval-python's `eval.py`
+//! run it:
+//! 1. thin the reconstruction to 0.2 mm ([`super::downsample_min_distance`], `reducePts_haa`);
+//! 2. `data_in`: the thinned points inside the mask's bounding box `BB` grown by the 60 mm patch,
+//!    `BB_min − 60 ≤ p < BB_max + 120` per axis (DTUeval-python's `inbound`: the region `MaxDistCP.m` searches
+//!    with its 60 mm blocks);
+//! 3. `data_in_obs`: the `data_in` points whose voxel `round((p − BB_min) / Res + 1)` (MATLAB, 1-based) is set in
+//!    `ObsMask` (`ObsMask{N}_10.mat`; `DataInMask` of `PointCompareMain.m`);
+//! 4. accuracy = mean distance from `data_in_obs` to the nearest point of the *whole* STL cloud;
+//! 5. `stl_above`: the STL points above the ground plane, Pᵀ[x y z 1] > 0 (`Plane{N}.mat`, `StlAbovePlane`);
+//! 6. completeness = mean distance from `stl_above` to the nearest point of `data_in`;
+//! 7. both means keep only distances below 20 mm (`MaxDist`, `ComputeStat_web.m`); overall = their mean.
 //!
-//! Without the mask (or the plane) every point counts, which is what synthetic scenes use.
+//! The plane only picks the STL points that count for completeness: accuracy is measured against every STL point,
+//! the ground included. Without the mask there is no crop and every thinned point counts for accuracy; without the
+//! plane every STL point counts for completeness (what synthetic scenes use).
 
 use std::path::Path;
 
@@ -28,6 +35,8 @@ pub struct ObsMask {
     pub dims: [usize; 3],
     /// Minimum corner of the bounding box `BB(1, :)`, in mm.
     pub bb_min: [f64; 3],
+    /// Maximum corner of the bounding box `BB(2, :)`, in mm.
+    pub bb_max: [f64; 3],
     /// Voxel size `Res`, in mm.
     pub res: f64,
 }
@@ -64,20 +73,33 @@ impl ObsMask {
             _ => return Err(var_err("Res", "expected a positive scalar".into())),
         };
         // BB is 2×3, stored column-major: [min_x, max_x, min_y, max_y, min_z, max_z].
-        Ok(Self { mask, dims, bb_min: [bb[0], bb[2], bb[4]], res })
+        if obs.dims.iter().product::<usize>() != mask.len() {
+            return Err(var_err("ObsMask", format!("{} values for dimensions {:?}", mask.len(), obs.dims)));
+        }
+        Ok(Self { mask, dims, bb_min: [bb[0], bb[2], bb[4]], bb_max: [bb[1], bb[3], bb[5]], res })
     }
 
-    /// Whether the voxel holding `p` (nearest voxel centre, as MATLAB's `round`) was observed.
+    /// Whether the voxel holding `p` was observed. The voxel is MATLAB's `round((p − BB_min) / Res + 1)` (1-based;
+    /// `round` rounds halves away from zero, as `f64::round`), which must lie in `1..=dims` on every axis.
     pub fn contains(&self, p: &[f32; 3]) -> bool {
         let mut idx = [0usize; 3];
         for k in 0..3 {
-            let v = ((p[k] as f64 - self.bb_min[k]) / self.res).round();
-            if !(v >= 0.0 && v < self.dims[k] as f64) {
+            let v = ((p[k] as f64 - self.bb_min[k]) / self.res + 1.0).round();
+            if !(v >= 1.0 && v <= self.dims[k] as f64) {
                 return false;
             }
-            idx[k] = v as usize;
+            idx[k] = v as usize - 1;
         }
         self.mask[idx[0] + self.dims[0] * (idx[1] + self.dims[1] * idx[2])]
+    }
+
+    /// Whether `p` lies in the bounding box grown by `patch`: `BB_min − patch ≤ p < BB_max + 2·patch` on every
+    /// axis (DTUeval-python's `inbound`).
+    pub fn in_patch_box(&self, p: &[f32; 3], patch: f64) -> bool {
+        (0..3).all(|k| {
+            let v = p[k] as f64;
+            v >= self.bb_min[k] - patch && v < self.bb_max[k] + 2.0 * patch
+        })
     }
 }
 
@@ -97,11 +119,18 @@ pub struct DtuOptions {
     pub downsample: f32,
     /// Distances at or above this are dropped from both means, mm (official: 20).
     pub max_dist: f32,
+    /// With a mask: the reconstruction is cropped to `BB_min − patch ≤ p < BB_max + 2·patch`, mm (official: 60).
+    #[serde(default = "default_patch")]
+    pub patch: f32,
+}
+
+fn default_patch() -> f32 {
+    60.0
 }
 
 impl Default for DtuOptions {
     fn default() -> Self {
-        Self { downsample: 0.2, max_dist: 20.0 }
+        Self { downsample: 0.2, max_dist: 20.0, patch: default_patch() }
     }
 }
 
@@ -115,13 +144,21 @@ pub struct DtuMetrics {
     pub points: usize,
     /// After the 0.2 mm thinning.
     pub points_downsampled: usize,
-    /// Thinned points inside the observation mask (all of them without a mask).
+    /// Thinned points inside the bounding box grown by the patch (all of them without a mask): they count for
+    /// completeness.
+    #[serde(default)]
+    pub points_in_bbox: usize,
+    /// Of those, the points inside the observation mask (all of them without a mask): they count for accuracy.
     pub points_in_mask: usize,
-    /// GT points above the plane (all of them without a plane).
+    /// GT points above the plane (all of them without a plane): they count for completeness.
     pub gt_points: usize,
+    /// All GT points: accuracy is measured against every one of them.
+    #[serde(default)]
+    pub gt_points_total: usize,
 }
 
-/// Scores the reconstruction `cloud` against the GT points `gt` by the DTU protocol.
+/// Scores the reconstruction `cloud` against the GT (STL) points `gt` by the DTU protocol (the steps of the
+/// module documentation).
 pub fn evaluate_dtu(
     cloud: &[[f32; 3]],
     gt: &[[f32; 3]],
@@ -129,13 +166,25 @@ pub fn evaluate_dtu(
     plane: Option<[f64; 4]>,
     opts: &DtuOptions,
 ) -> Result<DtuMetrics, EvalError> {
+    // 1. Thinning.
     let kept = downsample_min_distance(cloud, opts.downsample)?;
     let data: Vec<[f32; 3]> = kept.iter().map(|&i| cloud[i]).collect();
-    let in_mask: Vec<[f32; 3]> = match obs_mask {
-        Some(m) => data.par_iter().copied().filter(|p| m.contains(p)).collect(),
-        None => data.clone(),
+    // 2. The crop to the bounding box and its patch, 3. the observation mask.
+    let (data_in, data_in_obs): (Vec<[f32; 3]>, Vec<[f32; 3]>) = match obs_mask {
+        Some(m) => {
+            let patch = opts.patch as f64;
+            let data_in: Vec<[f32; 3]> = data.par_iter().copied().filter(|p| m.in_patch_box(p, patch)).collect();
+            let data_in_obs = data_in.par_iter().copied().filter(|p| m.contains(p)).collect();
+            (data_in, data_in_obs)
+        }
+        None => (data.clone(), data),
     };
-    let gt_used: Vec<[f32; 3]> = match plane {
+    // 4. Accuracy: to the nearest point of the whole STL cloud.
+    let stl_index = PointIndex::new(gt)?;
+    let accuracy = mean_below(stl_index.nearest_distances(&data_in_obs), opts.max_dist);
+    drop(stl_index);
+    // 5. The STL points above the ground plane, 6. completeness: from them to the cropped reconstruction.
+    let stl_above: Vec<[f32; 3]> = match plane {
         Some(pl) => gt
             .par_iter()
             .copied()
@@ -143,10 +192,9 @@ pub fn evaluate_dtu(
             .collect(),
         None => gt.to_vec(),
     };
-    let gt_index = PointIndex::new(&gt_used)?;
-    let accuracy = mean_below(gt_index.nearest_distances(&in_mask), opts.max_dist);
-    let data_index = PointIndex::new(&data)?;
-    let completeness = mean_below(data_index.nearest_distances(&gt_used), opts.max_dist);
+    let data_index = PointIndex::new(&data_in)?;
+    let completeness = mean_below(data_index.nearest_distances(&stl_above), opts.max_dist);
+    // 7. Overall.
     let overall = match (accuracy, completeness) {
         (Some(a), Some(c)) => Some(0.5 * (a + c)),
         _ => None,
@@ -156,9 +204,11 @@ pub fn evaluate_dtu(
         completeness,
         overall,
         points: cloud.len(),
-        points_downsampled: data.len(),
-        points_in_mask: in_mask.len(),
-        gt_points: gt_used.len(),
+        points_downsampled: kept.len(),
+        points_in_bbox: data_in.len(),
+        points_in_mask: data_in_obs.len(),
+        gt_points: stl_above.len(),
+        gt_points_total: gt.len(),
     })
 }
 
@@ -197,14 +247,71 @@ mod tests {
         let m = evaluate_dtu(&cloud, &gt, None, None, &DtuOptions::default()).unwrap();
         assert!(m.accuracy.unwrap() < 1e-6);
         // An observation mask of two voxels of 5 mm along x: only x < 7.5 is observed (voxel centres 0 and 5).
-        let mask = ObsMask { mask: vec![true, true], dims: [2, 1, 1], bb_min: [0.0, 0.0, 0.0], res: 5.0 };
+        let mask = ObsMask {
+            mask: vec![true, true],
+            dims: [2, 1, 1],
+            bb_min: [0.0, 0.0, 0.0],
+            bb_max: [5.0, 0.0, 0.0],
+            res: 5.0,
+        };
         assert!(
             mask.contains(&[7.4, 2.4, 2.4]) && !mask.contains(&[7.6, 0.0, 0.0]) && !mask.contains(&[0.0, 2.6, 0.0])
         );
         // A plane that keeps the GT points with x > 5.05: P = [1 0 0 -5.05].
         let m = evaluate_dtu(&cloud, &gt, Some(&mask), Some([1.0, 0.0, 0.0, -5.05]), &DtuOptions::default()).unwrap();
-        assert_eq!(m.gt_points, 50 * 101);
+        assert_eq!((m.gt_points, m.gt_points_total), (50 * 101, 101 * 101));
         assert!(m.points_in_mask < m.points_downsampled);
+        // The outlier (z = 100) is inside the crop (z < 0 + 2 · 60) but outside the mask.
+        assert_eq!(m.points_in_bbox, m.points_downsampled);
+        // The plane does not select the GT for accuracy: the reconstruction is the GT grid itself, so every masked
+        // point, those with x < 5.05 included, is at distance 0 (against the GT above the plane, x > 5.05, the
+        // points at x < 5.05 would score their distance to the line x = 5.1).
+        assert!(m.accuracy.unwrap() < 1e-6, "{m:?}");
+    }
+
+    /// A table top (z = 5) standing over a ground (z = 0), both in the GT, the ground below the plane z = 1.
+    /// The reconstruction: the table top lifted by 0.3 and the ground lifted by 0.5, each a 0.5 mm grid on
+    /// [0, 10]² (no thinning at 0.2 mm), plus two points outside the crop.
+    #[test]
+    fn accuracy_is_measured_against_the_whole_stl_and_completeness_from_above_the_plane() {
+        let grid = |z: f32| -> Vec<[f32; 3]> {
+            (0..=20).flat_map(|i| (0..=20).map(move |j| [i as f32 * 0.5, j as f32 * 0.5, z])).collect()
+        };
+        let mut gt = grid(0.0);
+        gt.extend(grid(5.0));
+        let mut cloud = grid(5.3);
+        cloud.extend(grid(0.5));
+        // Outside BB_min − 60 ≤ x < BB_max + 120 = [−60, 130).
+        cloud.push([-65.0, 5.0, 5.0]);
+        cloud.push([200.0, 5.0, 5.0]);
+        // BB = [0, 10] × [0, 10] × [0, 5], 1 mm voxels (11 × 11 × 6), all observed but the column x = 10: the
+        // voxel of x is round(x + 1) (1-based), so x = 9.5 rounds (half away from zero) into it and is not observed
+        // either; x = 9 is.
+        let dims = [11, 11, 6];
+        let mask: Vec<bool> = (0..11 * 11 * 6).map(|i| i % 11 != 10).collect();
+        let obs = ObsMask { mask, dims, bb_min: [0.0; 3], bb_max: [10.0, 10.0, 5.0], res: 1.0 };
+        assert!(obs.contains(&[9.0, 5.0, 5.3]) && !obs.contains(&[9.5, 5.0, 5.3]) && obs.contains(&[-0.5, 0.0, 0.5]));
+        let plane = [0.0, 0.0, 1.0, -1.0];
+        let m = evaluate_dtu(&cloud, &gt, Some(&obs), Some(plane), &DtuOptions::default()).unwrap();
+        assert_eq!((m.points, m.points_downsampled, m.points_in_bbox), (884, 884, 882));
+        // 19 of the 21 columns of x are observed, on both layers.
+        assert_eq!(m.points_in_mask, 2 * 19 * 21);
+        assert_eq!((m.gt_points, m.gt_points_total), (441, 882));
+        // Accuracy: each table point is 0.3 from the GT table top, each ground point 0.5 from the GT ground, in
+        // equal numbers: 0.4. (Against the GT above the plane only, the ground points would score 4.5: 2.4.)
+        assert!((m.accuracy.unwrap() - 0.4).abs() < 1e-6, "{m:?}");
+        // Completeness: each GT table-top point is 0.3 from the reconstructed table top (the ground's GT does not
+        // count); the unobserved column still counts, only the mask's crop limits the reconstruction here.
+        assert!((m.completeness.unwrap() - 0.3).abs() < 1e-6, "{m:?}");
+        assert!((m.overall.unwrap() - 0.35).abs() < 1e-6, "{m:?}");
+        // A patch of 0 crops the reconstruction to [0, 10)² × [0, 5): the table top (z = 5.3) and the ground's rows x = 10
+        // and y = 10 leave it, so completeness is the distance from the GT table top to the reconstructed ground
+        // on [0, 9.5]²: 4.5 below it, √(0.5² + 4.5²) from its 40 edge points, √(2 · 0.5² + 4.5²) from its corner.
+        let opts = DtuOptions { patch: 0.0, ..DtuOptions::default() };
+        let m = evaluate_dtu(&cloud, &gt, Some(&obs), Some(plane), &opts).unwrap();
+        assert_eq!(m.points_in_bbox, 400);
+        let expected = (400.0 * 4.5 + 40.0 * 20.5f64.sqrt() + 20.75f64.sqrt()) / 441.0;
+        assert!((m.completeness.unwrap() - expected).abs() < 1e-5, "{m:?}");
     }
 
     #[test]
@@ -225,7 +332,7 @@ mod tests {
         obs.write(&path, true).unwrap();
         let mask = ObsMask::read(&path).unwrap();
         assert_eq!(mask.dims, [3, 2, 2]);
-        assert_eq!(mask.bb_min, [-1.0, -2.0, -3.0]);
+        assert_eq!((mask.bb_min, mask.bb_max), ([-1.0, -2.0, -3.0], [9.0, 9.0, 9.0]));
         assert!(mask.contains(&[0.0, -1.5, -2.5]));
         assert!(!mask.contains(&[-0.5, -1.5, -2.5]));
         let plane = MatFile { arrays: vec![MatArray::numeric("P", vec![4, 1], vec![0.0, 0.0, 1.0, -2.0])] };

@@ -13,8 +13,8 @@ use crate::ply::PointCloud;
 
 /// Greedy minimum-distance thinning, as the DTU evaluation's `reducePts_haa`: visit the points in order; keep a
 /// point unless an earlier kept point lies within `radius`, and drop every point within `radius` of it.
-/// Returns the kept indices in ascending order. (The MATLAB code visits in a random order; index order makes the
-/// result reproducible and matches DTUeval-python.)
+/// Returns the kept indices in ascending order. (The MATLAB code and DTUeval-python visit the points in a random
+/// order; index order makes the result reproducible.)
 pub fn downsample_min_distance(points: &[[f32; 3]], radius: f32) -> Result<Vec<usize>, EvalError> {
     if radius <= 0.0 {
         return Ok((0..points.len()).collect());

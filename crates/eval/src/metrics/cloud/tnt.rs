@@ -1,11 +1,21 @@
-//! Tanks and Temples precision / recall / F-score (Knapitsch et al. 2017; the official `evaluation/run.py`):
-//! the reconstruction is mapped into the GT frame by the scene's `{scene}_trans.txt` (4×4), both clouds are
-//! cropped by the scene's `{scene}.json` selection volume and voxel-down-sampled at τ/2, then
-//! precision = % of reconstructed points within τ of the GT, recall = % of GT points within τ of the
-//! reconstruction, F = 2PR / (P + R). τ is the scene's threshold ([`scene_threshold`]).
+//! Tanks and Temples precision / recall / F-score (Knapitsch et al. 2017), as the official toolbox's
+//! `python_toolbox/evaluation/run.py` and `evaluation.py` (`EvaluateHisto`) compute them: the reconstruction is
+//! mapped into the GT frame by a 4×4 transform, both clouds are cropped by the scene's `{scene}.json` selection
+//! volume (Open3D's `SelectionPolygonVolume`, [`CropVolume`]) and voxel-down-sampled at τ/2 (Open3D's
+//! `voxel_down_sample`, [`super::voxel_downsample`]); the distances from each point to the nearest point of the
+//! other cloud are taken both ways; precision = % of reconstructed points with distance < τ, recall = % of GT points
+//! with distance < τ, F = 2PR / (P + R) (all 0 when either cloud is empty). τ is the scene's threshold
+//! ([`scene_threshold`]).
 //!
-//! Deviation: the official script refines the given alignment by ICP before scoring; this does not, so the
-//! alignment must be right (it is, for reconstructions made in the frame of the published cameras).
+//! Deviations from the official script (docs/EVALUATION.md lists them too):
+//! - the transform is `{scene}_trans.txt` as given: the script instead registers the reconstruction's camera
+//!   trajectory (a `.log` file) to the COLMAP reference trajectory `{scene}_COLMAP_SfM.log` mapped by
+//!   `{scene}_trans.txt` (RANSAC on the camera centres), which comes to `{scene}_trans.txt` only for a
+//!   reconstruction in the frame of that COLMAP reference;
+//! - no ICP refinement: the script refines that alignment by three rounds of point-to-point ICP with scale (voxel
+//!   τ and threshold 80τ, voxel τ/2 and 20τ, then 2τ on the uniformly down-sampled clouds, 20 iterations each), so
+//!   the alignment must already be right;
+//! - coordinates are f32 after the transform (Open3D keeps f64), which moves points by ~1e-7 of their magnitude.
 
 use std::path::Path;
 
@@ -49,7 +59,8 @@ impl CropVolume {
         let text = std::fs::read_to_string(path).map_err(|e| EvalError::io(path, e))?;
         let err = |reason: String| EvalError::Json { path: path.into(), reason };
         let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
-        let num = |key: &str| v.get(key).and_then(|x| x.as_f64()).ok_or_else(|| err(format!("no number `{key}`")));
+        let num =
+            |key: &str| v.get(key).and_then(serde_json::Value::as_f64).ok_or_else(|| err(format!("no number `{key}`")));
         let axis = match v.get("orthogonal_axis").and_then(|x| x.as_str()).map(str::to_ascii_uppercase).as_deref() {
             Some("X") => 0,
             Some("Y") => 1,
@@ -64,7 +75,8 @@ impl CropVolume {
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let c: Option<Vec<f64>> = p.as_array().map(|a| a.iter().filter_map(|x| x.as_f64()).collect());
+                let c: Option<Vec<f64>> =
+                    p.as_array().map(|a| a.iter().filter_map(serde_json::Value::as_f64).collect());
                 match c {
                     Some(c) if c.len() == 3 => Ok([c[keep[0]], c[keep[1]]]),
                     _ => Err(err(format!("`bounding_polygon[{i}]` is not three numbers"))),
@@ -77,24 +89,31 @@ impl CropVolume {
         Ok(Self { axis, axis_min: num("axis_min")?, axis_max: num("axis_max")?, polygon })
     }
 
-    /// Whether `p` lies inside the volume (even-odd rule in the polygon's plane).
+    /// Whether `p` lies inside the volume, decided as Open3D's `SelectionPolygonVolume::CropInPolygon` does,
+    /// boundaries included: `axis_min ≤ a ≤ axis_max` along the axis; in the polygon's plane (coordinates u, v),
+    /// an edge counts when one end has v' < v and the other v' ≥ v, and the point is inside when an odd number of
+    /// those edges cross the line v = const strictly left of u (so the bottom and left edges of a square are
+    /// outside, its top and right edges inside).
     pub fn contains(&self, p: &[f32; 3]) -> bool {
         let a = p[self.axis] as f64;
         if a < self.axis_min || a > self.axis_max {
             return false;
         }
         let keep: Vec<usize> = (0..3).filter(|&k| k != self.axis).collect();
-        let (x, y) = (p[keep[0]] as f64, p[keep[1]] as f64);
-        let mut inside = false;
+        let (u, v) = (p[keep[0]] as f64, p[keep[1]] as f64);
         let n = self.polygon.len();
+        let mut left = 0usize;
         for i in 0..n {
-            let [xi, yi] = self.polygon[i];
-            let [xj, yj] = self.polygon[(i + n - 1) % n];
-            if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-                inside = !inside;
+            let [ui, vi] = self.polygon[i];
+            let [uj, vj] = self.polygon[(i + 1) % n];
+            if (vi < v && vj >= v) || (vj < v && vi >= v) {
+                let node = ui + (v - vi) / (vj - vi) * (uj - ui);
+                if node < u {
+                    left += 1;
+                }
             }
         }
-        inside
+        left % 2 == 1
     }
 }
 
@@ -103,7 +122,7 @@ pub fn read_transform(path: &Path) -> Result<Matrix4<f64>, EvalError> {
     let text = std::fs::read_to_string(path).map_err(|e| EvalError::io(path, e))?;
     let values: Vec<f64> = text
         .split_whitespace()
-        .map(|w| w.parse::<f64>())
+        .map(str::parse::<f64>)
         .collect::<Result<_, _>>()
         .map_err(|e| EvalError::invalid(path.display().to_string(), format!("not a number: {e}")))?;
     if values.len() != 16 {
@@ -212,6 +231,11 @@ mod tests {
         assert!(crop.contains(&[1.0, 1.0, 0.5]));
         assert!(!crop.contains(&[1.0, 1.0, 1.5]));
         assert!(!crop.contains(&[2.5, 1.0, 0.0]));
+        // Open3D's boundaries: the axis range is closed, the square's top and right edges are in, its bottom and
+        // left edges out.
+        assert!(crop.contains(&[1.0, 1.0, 1.0]) && crop.contains(&[1.0, 1.0, -1.0]));
+        assert!(crop.contains(&[1.0, 2.0, 0.0]) && crop.contains(&[2.0, 1.0, 0.0]));
+        assert!(!crop.contains(&[1.0, 0.0, 0.0]) && !crop.contains(&[0.0, 1.0, 0.0]));
         // Points outside the crop do not count against precision.
         let gt = cloud(vec![[1.0, 1.0, 0.0]]);
         let recon = cloud(vec![[1.0, 1.0, 0.0], [5.0, 5.0, 0.0]]);
