@@ -131,7 +131,7 @@ impl ColourJitter {
         // than the whole jitter.
         const N: usize = 1024;
         let table: Vec<f32> = (0..=N).map(|i| (i as f32 / N as f32).powf(self.gamma)).collect();
-        for v in img.data.iter_mut() {
+        for v in &mut img.data {
             let p = v.clamp(0.0, 1.0) * N as f32;
             let i = (p as usize).min(N - 1);
             *v = table[i] + (table[i + 1] - table[i]) * (p - i as f32);

@@ -151,7 +151,14 @@ fn sample_bilinear(map: &[f32], w: usize, h: usize, x: f64, y: f64) -> Option<f3
 
 /// Forward–backward reprojection of reference pixel (x, y) at depth `d` through `src`:
 /// (pixel distance, relative depth difference, back-projected depth), or `None` when it leaves the source.
-fn check(maps: &PairMaps, src: &FusionView, x: f64, y: f64, d: f64, k_ref: &Matrix3<f64>) -> Option<(f64, f64, f64)> {
+fn check(
+    maps: &PairMaps,
+    src: &FusionView<'_>,
+    x: f64,
+    y: f64,
+    d: f64,
+    k_ref: &Matrix3<f64>,
+) -> Option<(f64, f64, f64)> {
     let h = maps.a * Vector3::new(x, y, 1.0) * d + maps.b;
     if h.z <= 1e-9 {
         return None;
@@ -174,7 +181,7 @@ fn check(maps: &PairMaps, src: &FusionView, x: f64, y: f64, d: f64, k_ref: &Matr
 /// Fuses the depth maps of `views`: `pairs` lists, for each reference view (an index into `views`), its source
 /// views. Returns the cloud (coloured when every reference has `rgb`) and per-reference statistics.
 pub fn fuse(
-    views: &[FusionView],
+    views: &[FusionView<'_>],
     pairs: &[(usize, Vec<usize>)],
     opts: &FusionOptions,
 ) -> Result<(PointCloud, Vec<ViewFusionStats>), EvalError> {
@@ -183,7 +190,7 @@ pub fn fuse(
 
 /// [`fuse`], calling `reference_done` once per fused reference view (from the worker threads).
 pub fn fuse_with_progress(
-    views: &[FusionView],
+    views: &[FusionView<'_>],
     pairs: &[(usize, Vec<usize>)],
     opts: &FusionOptions,
     reference_done: &(dyn Fn() + Sync),
@@ -203,7 +210,7 @@ pub fn fuse_with_progress(
         }
     }
     let colored = pairs.iter().all(|(r, _)| views[*r].rgb.is_some());
-    let per_view: Vec<(Vec<[f32; 3]>, Vec<[u8; 3]>, ViewFusionStats)> = pairs
+    let per_view: Vec<ViewPoints> = pairs
         .par_iter()
         .map(|(r, srcs)| {
             let fused = fuse_reference(views, *r, srcs, opts);
@@ -231,7 +238,7 @@ pub fn fuse_with_progress(
 type ViewPoints = (Vec<[f32; 3]>, Vec<[u8; 3]>, ViewFusionStats);
 
 fn fuse_reference(
-    views: &[FusionView],
+    views: &[FusionView<'_>],
     r: usize,
     srcs: &[usize],
     opts: &FusionOptions,
@@ -255,7 +262,11 @@ fn fuse_reference(
                 continue;
             }
             stats.with_depth += 1;
-            if reference.confidence.is_some_and(|c| !(c[i] > opts.confidence_threshold)) {
+            // NaN confidences fail the test too.
+            if reference
+                .confidence
+                .is_some_and(|c| c[i].partial_cmp(&opts.confidence_threshold) != Some(std::cmp::Ordering::Greater))
+            {
                 continue;
             }
             stats.photometric += 1;

@@ -172,7 +172,7 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, EvalError> {
                     "binary_little_endian" => Format::BinaryLe,
                     "binary_big_endian" => Format::BinaryBe,
                     other => return Err(header_err(format!("unknown format `{other}`"))),
-                })
+                });
             }
             ["element", name, count] => {
                 if let Some((prev, n)) = current.take()
@@ -216,9 +216,8 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, EvalError> {
     let format = format.ok_or_else(|| header_err("no `format` line".into()))?;
     let n = vertex_count.ok_or_else(|| header_err("no `vertex` element".into()))?;
     let index = |name: &str| vertex_props.iter().position(|(p, _)| p == name);
-    let (ix, iy, iz) = match (index("x"), index("y"), index("z")) {
-        (Some(x), Some(y), Some(z)) => (x, y, z),
-        _ => return Err(header_err("vertex lacks one of the properties x, y, z".into())),
+    let (Some(ix), Some(iy), Some(iz)) = (index("x"), index("y"), index("z")) else {
+        return Err(header_err("vertex lacks one of the properties x, y, z".into()));
     };
     let color = match (index("red").or(index("r")), index("green").or(index("g")), index("blue").or(index("b"))) {
         (Some(r), Some(g), Some(b)) => Some([r, g, b]),

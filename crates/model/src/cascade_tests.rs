@@ -400,8 +400,7 @@ fn a_precomputed_prior_is_used_as_given_with_the_dfm_tokens() {
     let given = s.input.mono_prior.clone().unwrap().reshape([1, 8, 8]);
     assert!(mean_abs_error(out.mono_prior.as_ref().unwrap(), &given) < 1e-6);
     // The same as feeding the DFM's tokens by hand.
-    let reference =
-        crate::dfm::preprocess::resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
+    let reference = resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
     let tokens = model.dfm.as_ref().unwrap().model.forward_tokens(reference.unwrap());
     let by_hand = model.forward_with_tokens(s.input, Some(&tokens)).unwrap();
     assert!(mean_abs_error(&out.depth, &by_hand.depth) < 1e-6);

@@ -97,7 +97,7 @@ impl M2DepthConfig {
                     format!("stage {} has {} planes; at least 2", l + 1, c.hypotheses[l]),
                 );
             }
-            if c.groups[l] == 0 || channels[l] % c.groups[l] != 0 {
+            if c.groups[l] == 0 || !channels[l].is_multiple_of(c.groups[l]) {
                 return bad(
                     "cascade.groups",
                     format!("stage {}: {} groups do not divide {} channels", l + 1, c.groups[l], channels[l]),

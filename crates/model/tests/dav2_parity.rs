@@ -232,7 +232,7 @@ fn missing_and_unused_tensors_are_reported() {
     let bytes = std::fs::read(fixtures().join("small_hf.safetensors")).unwrap();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     let drop = ["head.conv3.bias", "backbone.encoder.layer.4.attention.attention.key.weight"];
-    let mut kept: Vec<(String, safetensors::tensor::TensorView)> =
+    let mut kept: Vec<(String, safetensors::tensor::TensorView<'_>)> =
         st.tensors().into_iter().filter(|(n, _)| !drop.contains(&n.as_str())).collect();
     let junk = [0u8; 8];
     kept.push(("junk.weight".into(), safetensors::tensor::TensorView::new(Dtype::F32, vec![2], &junk).unwrap()));

@@ -106,7 +106,7 @@ mod tests {
         std::fs::write(&path, b"not a weights file").unwrap();
         let mut c = TrainConfig::quickstart();
         c.model.dfm_weights = Some(path.clone());
-        let err = build_training_model(&c, &Device::flex()).err().expect("garbage weights are refused");
+        let err = build_training_model(&c, &Device::flex()).expect_err("garbage weights are refused");
         std::fs::remove_file(&path).unwrap();
         match err {
             TrainerError::InvalidField { field, message, .. } => {

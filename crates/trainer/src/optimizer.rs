@@ -173,7 +173,7 @@ mod tests {
             let alone_grads = GradientsParams::from_grads(loss(&alone).backward(), &alone);
             let mut alone_optim = build_optimizer(&config);
             let _ = alone_optim.step(0.1, alone, alone_grads);
-            assert!(optim.to_record().len() > 0);
+            assert!(!optim.to_record().is_empty());
             assert_eq!(optim.to_record().len(), alone_optim.to_record().len());
             let trained: Vec<f32> = m.trained.a.val().to_data().try_to_vec::<f32>().unwrap();
             assert!(trained[0] < 1.0);

@@ -246,9 +246,8 @@ impl Run {
         let samples = out.samples() as u64;
         self.state.samples_seen += samples;
         let losses = out.mean_losses();
-        let mut grads = match out.grads {
-            Some(g) => g,
-            None => return self.skip("loss", losses.total as f64, before),
+        let Some(mut grads) = out.grads else {
+            return self.skip("loss", losses.total as f64, before);
         };
         let norm = global_grad_norm(&self.model, &grads);
         if !norm.is_finite() {
@@ -264,7 +263,7 @@ impl Run {
         self.state.step += 1;
         self.state.consecutive_nonfinite = 0;
         drop(before);
-        if self.state.step % self.config.logging.scalar_every == 0 || self.state.step == 1 {
+        if self.state.step.is_multiple_of(self.config.logging.scalar_every) || self.state.step == 1 {
             self.scalar("train/loss", losses.total as f64)?;
             for (l, s) in losses.stages.iter().enumerate() {
                 for (k, name) in ["ce", "mutual", "ordinal", "mono"].iter().enumerate() {

@@ -138,10 +138,12 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         run.executor.devices().len(),
         run.config.run.backend
     ));
-    if run.config.validation.at_start && run.state.step == 0 && run.state.initial_val.is_none() {
-        if let Some(m) = run.validate()? {
-            run.state.initial_val = serde_json::to_value(&m).ok();
-        }
+    if run.config.validation.at_start
+        && run.state.step == 0
+        && run.state.initial_val.is_none()
+        && let Some(m) = run.validate()?
+    {
+        run.state.initial_val = serde_json::to_value(&m).ok();
     }
     let (interrupted, train_seconds, steps_done, samples_done) = run.train_steps(options)?;
     let mut final_val = None;
@@ -224,7 +226,7 @@ impl Run {
                     samples_per_sec: (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
                     lr: self.last_lr,
                 });
-                if self.state.step % self.config.logging.scalar_every == 0 {
+                if self.state.step.is_multiple_of(self.config.logging.scalar_every) {
                     self.scalar(
                         "train/samples_per_sec",
                         (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
@@ -232,15 +234,18 @@ impl Run {
                     self.scalar("train/steps_per_sec", done as f64 / seconds.max(1e-9))?;
                 }
                 let every = self.config.validation.every_steps;
-                if every > 0 && self.state.step % every == 0 && self.state.step < self.total_steps {
+                if every > 0 && self.state.step.is_multiple_of(every) && self.state.step < self.total_steps {
                     self.validate()?;
                 }
                 let images = self.config.logging.image_every;
-                if images > 0 && self.state.step % images == 0 && (every == 0 || self.state.step % every != 0) {
+                if images > 0
+                    && self.state.step.is_multiple_of(images)
+                    && (every == 0 || !self.state.step.is_multiple_of(every))
+                {
                     self.preview()?;
                 }
                 let ck = self.config.checkpoint.every_steps;
-                if ck > 0 && self.state.step % ck == 0 {
+                if ck > 0 && self.state.step.is_multiple_of(ck) {
                     self.save_step()?;
                 }
             }

@@ -86,7 +86,7 @@ impl Accumulator {
     }
 
     fn finish(self) -> Option<ValMetrics> {
-        let stages: Vec<DepthMetrics> = self.stages.iter().map(|s| s.mean()).collect::<Option<_>>()?;
+        let stages: Vec<DepthMetrics> = self.stages.iter().map(DepthMetricsMean::mean).collect::<Option<_>>()?;
         Some(ValMetrics {
             final_stage: stages[3],
             samples: self.stages[3].count(),

@@ -9,7 +9,7 @@ pub(crate) fn natural_sort(names: &mut [String]) {
     fn key(s: &str) -> (String, u64, String) {
         let digits = s.trim_start_matches(|c: char| !c.is_ascii_digit());
         let prefix = &s[..s.len() - digits.len()];
-        let n: String = digits.chars().take_while(|c| c.is_ascii_digit()).collect();
+        let n: String = digits.chars().take_while(char::is_ascii_digit).collect();
         (prefix.to_string(), n.parse().unwrap_or(0), s.to_string())
     }
     names.sort_by_cached_key(|s| key(s));

@@ -356,7 +356,7 @@ fn burn_dataloader_batches_on_worker_threads() {
     cfg.lights = vec![0, 3];
     cfg.size = Some([64, 80]);
     cfg.mono_prior = MonoPriorSource::Precomputed;
-    let ds = std::sync::Arc::new(MvsDataset::open(cfg).unwrap());
+    let ds = Arc::new(MvsDataset::open(cfg).unwrap());
     let n = ds.len();
     let device = burn::tensor::Device::flex();
     let loader =
@@ -371,7 +371,7 @@ fn burn_dataloader_batches_on_worker_threads() {
         assert_eq!(batch.depth_min.dims(), [b]);
         let gt = batch.depth_gt.as_ref().unwrap();
         assert_eq!(
-            gt.iter().map(|t| t.dims()).collect::<Vec<_>>(),
+            gt.iter().map(burn::Tensor::dims).collect::<Vec<_>>(),
             vec![[b, 8, 10], [b, 16, 20], [b, 32, 40], [b, 64, 80]]
         );
         assert_eq!(batch.mono_prior.as_ref().unwrap().dims(), [b, 1, 8, 10]);
@@ -415,7 +415,7 @@ fn burn_get_reports_a_sample_of_another_size_instead_of_a_batcher_panic() {
     std::fs::rename(b.join("scan1"), a.join("scan2")).unwrap();
     let mut cfg = DatasetConfig::new(DatasetKind::DtuTest, &a);
     cfg.views = 2;
-    let ds = std::sync::Arc::new(MvsDataset::open(cfg.clone()).unwrap());
+    let ds = Arc::new(MvsDataset::open(cfg.clone()).unwrap());
     assert_eq!(ds.sample_size(), (48, 64));
     let second = ds.entries().iter().position(|e| ds.scans()[e.scan].name == "scan2").unwrap();
     assert_eq!(ds.load(second).unwrap().size(), (32, 64), "load serves any stored size");
@@ -437,7 +437,7 @@ fn burn_get_reports_a_sample_of_another_size_instead_of_a_batcher_panic() {
     assert!(err.contains("size 64×32"), "{err}");
     // With a size, every sample has it and every batch loads.
     cfg.size = Some([32, 64]);
-    let ds = std::sync::Arc::new(MvsDataset::open(cfg).unwrap());
+    let ds = Arc::new(MvsDataset::open(cfg).unwrap());
     let loader = DataLoaderBuilder::new(crate::MvsBatcher).batch_size(2).build(ds);
     let shapes: Vec<[usize; 5]> = loader.iter().map(|r| r.unwrap().images.dims()).collect();
     assert_eq!(shapes, vec![[2, 2, 3, 32, 64]; 3]);

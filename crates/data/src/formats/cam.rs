@@ -208,7 +208,7 @@ pub fn format(cam: &CamFile) -> String {
         let row: Vec<String> = (0..3).map(|c| cam.intrinsics[(r, c)].to_string()).collect();
         s += &(row.join(" ") + "\n");
     }
-    let d: Vec<String> = cam.depth_line.iter().map(|v| v.to_string()).collect();
+    let d: Vec<String> = cam.depth_line.iter().map(ToString::to_string).collect();
     s += &format!("\n{}\n", d.join(" "));
     s
 }

@@ -176,7 +176,7 @@ mod tests {
 
         #[test]
         fn numeric_noise_never_panics(vals in proptest::collection::vec(0u32..12, 0..40)) {
-            let t: Vec<String> = vals.iter().map(|v| v.to_string()).collect();
+            let t: Vec<String> = vals.iter().map(ToString::to_string).collect();
             let _ = parse(&t.join("\n"), Path::new(P));
             let _ = parse(&t.join(" "), Path::new(P));
         }

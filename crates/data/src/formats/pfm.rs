@@ -230,7 +230,7 @@ mod tests {
         let max = pos.iter().copied().fold(0.0, f32::max);
         let mean = pos.iter().map(|v| *v as f64).sum::<f64>() / pos.len() as f64;
         assert!((min - 508.93243).abs() < 1e-3, "min {min}");
-        assert!((max - 760.02710).abs() < 1e-3, "max {max}");
+        assert!((max - 760.027_1).abs() < 1e-3, "max {max}");
         assert!((mean - 630.57192).abs() < 1e-3, "mean {mean}");
         // Rows are stored bottom to top: after the flip, row 64, column 80 holds 649.65607.
         assert!((d.at(80, 64) - 649.65607).abs() < 1e-4, "{}", d.at(80, 64));

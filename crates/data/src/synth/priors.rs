@@ -119,11 +119,11 @@ pub fn make_prior(depth: &DepthMap, errors: &PriorErrors, rng: &mut ChaCha8Rng) 
         }
     }
     if errors.noise > 0.0 {
-        for v in out.data.iter_mut() {
+        for v in &mut out.data {
             *v = (*v as f64 * (1.0 + errors.noise * normal(rng))) as f32;
         }
     }
-    for v in out.data.iter_mut() {
+    for v in &mut out.data {
         *v = v.max(1e-3 * median as f32);
     }
     out

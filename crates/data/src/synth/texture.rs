@@ -24,7 +24,7 @@ fn smooth(t: f64) -> f64 {
 
 /// Trilinear value noise in [0, 1] with smoothstep weights.
 pub fn value_noise(p: [f64; 3], seed: u32) -> f64 {
-    let i = p.map(|v| v.floor());
+    let i = p.map(f64::floor);
     let f = [smooth(p[0] - i[0]), smooth(p[1] - i[1]), smooth(p[2] - i[2])];
     let (x, y, z) = (i[0] as i64, i[1] as i64, i[2] as i64);
     let mut acc = 0.0;

@@ -204,6 +204,9 @@ struct ViewFiles<'a> {
 
 /// Renders one scene into its per-view files; returns low-resolution depths for the pair scores (nearest ×1/q,
 /// matching the cameras scaled by 1/q) and each view's depth range. `prior_stream` seeds the priors' errors.
+/// Per view: its depth map at 1/q and its depth range.
+type RenderedViews = Vec<(DepthMap, Option<(f64, f64)>)>;
+
 fn render_views(
     cfg: &SynthConfig,
     scene: &Scene,
@@ -212,7 +215,7 @@ fn render_views(
     prior_stream: u64,
     q: usize,
     view_done: &(dyn Fn() + Sync),
-) -> Result<Vec<(DepthMap, Option<(f64, f64)>)>> {
+) -> Result<RenderedViews> {
     let [h, w] = cfg.size;
     let lights = light_dirs(1);
     (0..cams.len())

@@ -184,7 +184,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     }
 
     let index: BTreeMap<usize, usize> = views.iter().enumerate().map(|(i, &v)| (v, i)).collect();
-    let fusion_views: Vec<FusionView> = views
+    let fusion_views: Vec<FusionView<'_>> = views
         .iter()
         .map(|v| {
             let l = &loaded[v];

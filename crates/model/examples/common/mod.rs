@@ -1,4 +1,6 @@
 //! What the benchmark examples share: the CPU device by name, the camera rig they time, and peak memory.
+//! (Each example includes this module and uses a part of it.)
+#![allow(dead_code)]
 
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use model::CascadeInput;

@@ -122,7 +122,7 @@ impl CostCrafterConfig {
         if !(self.mu_init.is_finite() && self.mu_init > 0.0) {
             return bad("cost_crafter.mu_init", format!("{} must be positive (μ = softplus(ρ) > 0)", self.mu_init));
         }
-        if self.kernel_size % 2 == 0 {
+        if self.kernel_size.is_multiple_of(2) {
             return bad("cost_crafter.kernel_size", format!("{} must be odd", self.kernel_size));
         }
         Ok(())

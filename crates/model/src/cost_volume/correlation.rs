@@ -168,7 +168,7 @@ mod tests {
             let angle = 0.3 + 0.8 * pair as f64;
             let freq = 2.0 * std::f64::consts::PI / (0.7 + 0.2 * pair as f64);
             let phase = freq * (angle.cos() * x + angle.sin() * y) + pair as f64;
-            if ch % 2 == 0 { phase.sin() } else { phase.cos() }
+            if ch.is_multiple_of(2) { phase.sin() } else { phase.cos() }
         };
         // Render a view: intersect each pixel's ray with the world plane z = z0.
         let render = |cam: &Camera| -> Vec<f32> {

@@ -155,11 +155,11 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, TensorData>, DfmError> {
     let (format, tensors) = match ext.as_str() {
         "pth" | "pt" => {
             let mut store = PytorchStore::from_file(path).map_indices_contiguous(false);
-            ("a PyTorch checkpoint", store.get_all_tensors().map(|t| t.clone()).map_err(|e| e.to_string()))
+            ("a PyTorch checkpoint", store.get_all_tensors().cloned().map_err(|e| e.to_string()))
         }
         "safetensors" => {
             let mut store = SafetensorsStore::from_file(path).map_indices_contiguous(false);
-            ("safetensors", store.get_all_tensors().map(|t| t.clone()).map_err(|e| e.to_string()))
+            ("safetensors", store.get_all_tensors().cloned().map_err(|e| e.to_string()))
         }
         _ => return Err(DfmError::WeightsFormat { path: path.to_path_buf() }),
     };
@@ -248,7 +248,7 @@ pub fn load_weights(mut model: DepthAnything, path: impl AsRef<Path>) -> Result<
     let keys: Vec<&String> = file.keys().collect();
     let layout = layout_of(&keys).ok_or_else(|| DfmError::WeightsLayout {
         path: path.to_path_buf(),
-        sample: keys.iter().take(5).map(|k| k.to_string()).collect(),
+        sample: keys.iter().take(5).map(ToString::to_string).collect(),
     })?;
 
     // Official key → (file key(s) it came from, data in the official layout).

@@ -51,7 +51,12 @@ pub struct MultiHeadAttention {
 impl MultiHeadAttentionConfig {
     /// Builds the attention on `device`.
     pub fn init(&self, device: &Device) -> MultiHeadAttention {
-        assert!(self.dim % self.heads == 0, "attention width {} not divisible by {} heads", self.dim, self.heads);
+        assert!(
+            self.dim.is_multiple_of(self.heads),
+            "attention width {} not divisible by {} heads",
+            self.dim,
+            self.heads
+        );
         let lin = || LinearConfig::new(self.dim, self.dim).init(device);
         MultiHeadAttention { query: lin(), key: lin(), value: lin(), output: lin(), heads: self.heads, kind: self.kind }
     }

@@ -154,7 +154,7 @@ mod tests {
             let config = FpnConfig::new();
             let fpn = config.init(&device);
             let out = fpn.forward(Tensor::random([2, 3, 64, 128], burn::tensor::Distribution::Default, &device));
-            let dims: Vec<[usize; 4]> = out.iter().map(|t| t.dims()).collect();
+            let dims: Vec<[usize; 4]> = out.iter().map(Tensor::dims).collect();
             assert_eq!(dims, vec![[2, 64, 8, 16], [2, 32, 16, 32], [2, 16, 32, 64], [2, 8, 64, 128]]);
             assert_eq!(config.stage_channels(), [64, 32, 16, 8]);
             // Hand count: encoder convs (no bias) + BN (γ, β), decoder convs (bias) + BN.

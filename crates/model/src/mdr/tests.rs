@@ -64,7 +64,7 @@ fn scene(rng: &mut Rng, b: usize, h: usize, w: usize, device: &Device) -> Scene 
                 let peak = (rng.next_u64() % d as u64) as usize;
                 (0..d).map(|i| rng.uniform(0.0, 0.4) + if i == peak { 0.5 } else { 0.0 }).collect()
             };
-            let max = logits.iter().cloned().fold(f32::MIN, f32::max);
+            let max = logits.iter().copied().fold(f32::MIN, f32::max);
             let z: f32 = logits.iter().map(|l| (l - max).exp()).sum();
             for i in 0..d {
                 let prob = (logits[i] - max).exp() / z;
