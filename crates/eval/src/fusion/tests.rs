@@ -186,7 +186,7 @@ fn inconsistent_views_and_low_confidence_are_filtered() {
             confs[4][y * W + x] = 0.3;
         }
     }
-    let vs: Vec<FusionView> = cams
+    let vs: Vec<FusionView<'_>> = cams
         .iter()
         .zip(&depths)
         .zip(&confs)
@@ -213,7 +213,7 @@ fn two_views_fuse_and_colours_follow_the_reference() {
     let cams: Vec<Camera> = ring().into_iter().take(2).collect();
     let depths: Vec<Vec<f32>> = cams.iter().map(|cam| plane_depth(cam, Vector3::z(), 0.0)).collect();
     let rgb: Vec<Vec<[u8; 3]>> = vec![vec![[200, 10, 10]; W * H], vec![[10, 10, 200]; W * H]];
-    let vs: Vec<FusionView> = (0..2)
+    let vs: Vec<FusionView<'_>> = (0..2)
         .map(|i| FusionView {
             camera: &cams[i],
             width: W,
