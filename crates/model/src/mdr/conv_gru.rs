@@ -4,7 +4,11 @@ use burn::config::Config;
 use burn::module::{Initializer, Module};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+use std::ops::Range;
+
 use burn::tensor::activation::{sigmoid, tanh};
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor};
 
 /// Configuration of a [`ConvGru`].
@@ -65,10 +69,54 @@ impl ConvGruConfig {
 }
 
 impl ConvGru {
+    /// Channels of the hidden state.
+    pub fn hidden(&self) -> usize {
+        self.hidden
+    }
+
     /// `h [B, hidden, H, W]`, `x [B, input, H, W]` -> h' `[B, hidden, H, W]`.
     pub fn forward(&self, h: Tensor<4>, x: Tensor<4>) -> Tensor<4> {
+        self.forward_gates(h, self.input_gates.forward(x))
+    }
+
+    /// The input gates' pre-activation from the input channels `channels` alone, with the bias: for the part of x
+    /// that stays the same over MDR's iterations, computed once per stage (a convolution is linear in its input
+    /// channels, so the parts add up to `input_gates(x)`).
+    ///
+    /// `x_static [B, channels.len(), H, W]` -> `[B, 3·hidden, H, W]`.
+    pub fn static_input(&self, x_static: Tensor<4>, channels: Range<usize>) -> Tensor<4> {
+        let weight = self.input_gates.weight.val().narrow(1, channels.start, channels.len());
+        conv2d(x_static, weight, self.input_gates.bias.as_ref().map(burn::module::Param::val), self.same_padding())
+    }
+
+    /// One step given the static part of the input (from [`ConvGru::static_input`]) and the varying channels
+    /// `x_dynamic`, which hold the input channel ranges `dynamic` one after the other; together with the static
+    /// channels they cover the input once. Equals [`ConvGru::forward`] on the whole input.
+    ///
+    /// `h [B, hidden, H, W]`, `x_dynamic [B, Σ len, H, W]`, `static_input [B, 3·hidden, H, W]` -> `[B, hidden, H, W]`.
+    pub fn forward_with_static(
+        &self,
+        h: Tensor<4>,
+        x_dynamic: Tensor<4>,
+        dynamic: &[Range<usize>],
+        static_input: Tensor<4>,
+    ) -> Tensor<4> {
+        let weight = self.input_gates.weight.val();
+        let parts: Vec<Tensor<4>> = dynamic.iter().map(|r| weight.clone().narrow(1, r.start, r.len())).collect();
+        let weight =
+            if parts.len() == 1 { parts.into_iter().next().expect("one range") } else { Tensor::cat(parts, 1) };
+        let from_x = conv2d(x_dynamic, weight, None, self.same_padding()) + static_input;
+        self.forward_gates(h, from_x)
+    }
+
+    fn same_padding(&self) -> ConvOptions<2> {
+        let [k, _] = self.input_gates.kernel_size;
+        ConvOptions::new([1, 1], [k / 2, k / 2], [1, 1], 1)
+    }
+
+    /// The GRU update from the input gates' pre-activation `from_x [B, 3·hidden, H, W]`.
+    fn forward_gates(&self, h: Tensor<4>, from_x: Tensor<4>) -> Tensor<4> {
         let n = self.hidden;
-        let from_x = self.input_gates.forward(x);
         let from_h = self.hidden_gates.forward(h.clone());
         let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
         let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
@@ -104,6 +152,38 @@ mod tests {
                 let expect = (1.0 - z) * h + z * cand;
                 assert!((g - expect).abs() < 1e-5, "{g} vs {expect}");
             }
+        }
+    }
+
+    #[test]
+    fn a_precomputed_static_part_gives_the_same_step_as_the_whole_input() {
+        for device in devices() {
+            // Input channels [a (2) | static (3) | b (1)], as Mono-GR's [encoders | features | encoder].
+            let gru = ConvGruConfig::new(2, 6).init(&device);
+            let mut rng = Rng::new(9);
+            let h = rng.tensor([2, 2, 5, 4], -1.0, 1.0, &device);
+            let (a, st, b) = (
+                rng.tensor([2, 2, 5, 4], -1.0, 1.0, &device),
+                rng.tensor([2, 3, 5, 4], -1.0, 1.0, &device),
+                rng.tensor([2, 1, 5, 4], -1.0, 1.0, &device),
+            );
+            let whole = gru.forward(h.clone(), Tensor::cat(vec![a.clone(), st.clone(), b.clone()], 1));
+            let split = gru.forward_with_static(
+                h.clone(),
+                Tensor::cat(vec![a, b], 1),
+                &[0..2, 5..6],
+                gru.static_input(st, 2..5),
+            );
+            let diff = to_vec(&(whole.clone() - split).abs()).into_iter().fold(0f32, f32::max);
+            assert!(diff < 1e-6, "{diff}");
+            // The static part matters: a different one changes the step.
+            let other = gru.forward_with_static(
+                h,
+                rng.tensor([2, 3, 5, 4], -1.0, 1.0, &device),
+                &[0..3],
+                gru.static_input(rng.tensor([2, 3, 5, 4], -1.0, 1.0, &device), 3..6),
+            );
+            assert!(to_vec(&(whole - other).abs()).into_iter().fold(0f32, f32::max) > 1e-3);
         }
     }
 

@@ -236,6 +236,9 @@ impl Mdr {
         let decode = |u: Tensor<4>| (u * range.clone() + offset.clone()).reshape([b, h, w]);
 
         let geometry = self.alignment.encode_geometry(geometry_volume(input.cost_volume_raw, input.probability_volume));
+        // The iteration-invariant inputs' share of both GRUs' input gates, once per stage instead of K times.
+        let geometry_gates = self.alignment.geometry_gates(geometry);
+        let feature_gates = self.refinement.feature_gates(input.features.clone());
         let context = tanh(self.context.forward(input.features.clone()));
         let mut h_mono = context.clone().narrow(1, 0, self.hidden);
         let mut h_mvs = context.narrow(1, self.hidden, self.hidden);
@@ -252,13 +255,13 @@ impl Mdr {
             }
             // MVS-GA: D_{k+1}^mono = D_k^mono + f_θ(h_mono).
             let (hidden, delta_mono) =
-                self.alignment.step(h_mono, geometry.clone(), mvs.clone(), confidence.clone(), mono.clone());
+                self.alignment.step(h_mono, geometry_gates.clone(), mvs.clone(), confidence.clone(), mono.clone());
             h_mono = hidden;
             let mono_next = mono.clone() + delta_mono;
             // Mono-GR: D_{k+1}^mvs = D_k^mvs + anchoring ⊙ f_φ(h_mvs).
             let guide = if self.refine_with_updated_mono { mono_next.clone() } else { mono.clone() };
             let (hidden, delta_mvs) =
-                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), input.features.clone());
+                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), feature_gates.clone());
             h_mvs = hidden;
             // Anchors (C_k ≥ τ) take only β of the update.
             let anchors = confidence.clone().greater_equal_elem(self.anchor_threshold).float();

@@ -41,6 +41,9 @@ pub struct MonoGuidedRefinement {
     pub gru: ConvGru,
     /// f_φ: h_mvs → ΔD^mvs (3×3, ReLU, 3×3).
     pub head: TwoLayerCnn,
+    /// C_l.
+    #[module(skip)]
+    feature_channels: usize,
 }
 
 impl MonoGuidedRefinementConfig {
@@ -53,33 +56,47 @@ impl MonoGuidedRefinementConfig {
             mvs_encoder: depth_encoder(1, h, device),
             gru: ConvGruConfig::new(h, 3 * h + self.feature_channels).init(device),
             head: head(h, h, 1, device),
+            feature_channels: self.feature_channels,
         }
     }
 }
 
 impl MonoGuidedRefinement {
+    /// The share of the GRU's input gates that comes from F_FPN^l (input channels `2·hidden..2·hidden + C_l`),
+    /// with their bias: the same at every iteration, so computed once per stage.
+    ///
+    /// `features [B, C_l, H, W] -> [B, 3·hidden, H, W]`.
+    pub fn feature_gates(&self, features: Tensor<4>) -> Tensor<4> {
+        let h = self.gru.hidden();
+        self.gru.static_input(features, 2 * h..2 * h + self.feature_channels)
+    }
+
     /// One Mono-GR step: the new h_mvs and ΔD^mvs (before anchoring).
     ///
+    /// The GRU's input is x = [Enc_mono, Enc_cross, F_FPN^l, Enc_mvs]; F_FPN^l is the same at every iteration and
+    /// arrives as its input-gate share ([`Self::feature_gates`]).
+    ///
     /// `hidden [B, hidden, H, W]`, `mono`, `mvs`, `confidence [B, 1, H, W]` (normalised depth),
-    /// `features [B, C_l, H, W]` -> (`[B, hidden, H, W]`, `[B, 1, H, W]`).
+    /// `feature_gates [B, 3·hidden, H, W]` -> (`[B, hidden, H, W]`, `[B, 1, H, W]`).
     pub fn step(
         &self,
         hidden: Tensor<4>,
         mono: Tensor<4>,
         mvs: Tensor<4>,
         confidence: Tensor<4>,
-        features: Tensor<4>,
+        feature_gates: Tensor<4>,
     ) -> (Tensor<4>, Tensor<4>) {
-        let x = Tensor::cat(
+        let h = self.gru.hidden();
+        let x_dynamic = Tensor::cat(
             vec![
                 self.mono_encoder.forward(mono.clone()),
                 self.cross_encoder.forward(cross_modal_inputs(mono, mvs.clone(), confidence)),
-                features,
                 self.mvs_encoder.forward(mvs),
             ],
             1,
         );
-        let hidden = self.gru.forward(hidden, x);
+        let c = self.feature_channels;
+        let hidden = self.gru.forward_with_static(hidden, x_dynamic, &[0..2 * h, 2 * h + c..3 * h + c], feature_gates);
         let delta = self.head.forward(hidden.clone());
         (hidden, delta)
     }

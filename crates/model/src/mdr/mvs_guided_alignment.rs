@@ -78,21 +78,31 @@ impl MvsGuidedAlignment {
         self.geometry_encoder.forward(geometry)
     }
 
-    /// One MVS-GA step: the new h_mono and ΔD^mono.
+    /// The share of the GRU's input gates that comes from Enc_g(G_mvs) (input channels `0..hidden`), with their
+    /// bias: the same at every iteration, so computed once per stage.
     ///
-    /// `hidden [B, hidden, H, W]`, `geometry` (Enc_g's output) `[B, hidden, H, W]`, `mvs`, `confidence`, `mono`
+    /// `geometry` (Enc_g's output) `[B, hidden, H, W] -> [B, 3·hidden, H, W]`.
+    pub fn geometry_gates(&self, geometry: Tensor<4>) -> Tensor<4> {
+        let h = self.gru.hidden();
+        self.gru.static_input(geometry, 0..h)
+    }
+
+    /// One MVS-GA step: the new h_mono and ΔD^mono. The GRU's input is x = [Enc_g(G_mvs), Enc_mvs(D^mvs, C),
+    /// Enc_mono(D^mono), D^mono]; the first part arrives as its input-gate share ([`Self::geometry_gates`]).
+    ///
+    /// `hidden [B, hidden, H, W]`, `geometry_gates [B, 3·hidden, H, W]`, `mvs`, `confidence`, `mono`
     /// `[B, 1, H, W]` (normalised depth) -> (`[B, hidden, H, W]`, `[B, 1, H, W]`).
     pub fn step(
         &self,
         hidden: Tensor<4>,
-        geometry: Tensor<4>,
+        geometry_gates: Tensor<4>,
         mvs: Tensor<4>,
         confidence: Tensor<4>,
         mono: Tensor<4>,
     ) -> (Tensor<4>, Tensor<4>) {
-        let x = Tensor::cat(
+        let h = self.gru.hidden();
+        let x_dynamic = Tensor::cat(
             vec![
-                geometry,
                 self.mvs_encoder.forward(Tensor::cat(vec![mvs, confidence], 1)),
                 self.mono_encoder.forward(mono.clone()),
                 // The raw D^mono bypass keeps detail the encoders would smooth (paper §III-B).
@@ -100,7 +110,7 @@ impl MvsGuidedAlignment {
             ],
             1,
         );
-        let hidden = self.gru.forward(hidden, x);
+        let hidden = self.gru.forward_with_static(hidden, x_dynamic, &[h..3 * h + 1], geometry_gates);
         let delta = self.head.forward(hidden.clone());
         (hidden, delta)
     }
@@ -128,7 +138,7 @@ mod tests {
 
     #[test]
     fn geometry_volume_stacks_cost_probability_and_curvature() {
-        let device = burn::tensor::Device::flex();
+        let device = Device::flex();
         let cv = Tensor::<5>::ones([2, 3, 4, 2, 2], &device);
         let pv = Tensor::<4>::full([2, 4, 2, 2], 0.25, &device);
         let g = geometry_volume(cv, pv);
