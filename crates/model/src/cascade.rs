@@ -154,7 +154,7 @@ impl M2Depth {
         if let Some(prior) = input.mono_prior.take() {
             input.mono_prior = Some(self.mono_prior.precomputed(prior, (h, w))?);
         }
-        self.forward_with_tokens(input, tokens.as_ref().filter(|_| needs_tokens))
+        self.cascade_validated(input, tokens.as_ref().filter(|_| needs_tokens))
     }
 
     /// The whole cascade for a batch whose monocular prior arrives in `input.mono_prior` and whose reference
@@ -165,6 +165,12 @@ impl M2Depth {
         tokens: Option<&DinoTokens>,
     ) -> Result<CascadeOutput, ModelError> {
         input.validate()?;
+        self.cascade_validated(input, tokens)
+    }
+
+    /// [`Self::forward_with_tokens`] for an input that [`CascadeInput::validate`] has accepted: the input is
+    /// checked (and its depth range read back to the host) once per forward pass, not once per entry point.
+    fn cascade_validated(&self, input: CascadeInput, tokens: Option<&DinoTokens>) -> Result<CascadeOutput, ModelError> {
         let cameras = BatchCameras::from_tensors(&input.intrinsics, &input.extrinsics)?;
         let [b, v, _, h, w] = input.images.dims();
         let device = input.images.device();

@@ -2,7 +2,7 @@
 //! Shapes use B batch, V views (reference first), D_l hypotheses, G_l groups, C_l channels, H_l × W_l the
 //! stage-l resolution (l = 1..4 at 1/8, 1/4, 1/2, 1 of H × W).
 
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor};
 
 use crate::error::ModelError;
 
@@ -25,6 +25,18 @@ pub struct CascadeInput {
 }
 
 impl CascadeInput {
+    /// The same input on `device` (e.g. a batch made on the CPU for a GPU model).
+    pub fn to_device(self, device: &Device) -> Self {
+        Self {
+            images: self.images.to_device(device),
+            intrinsics: self.intrinsics.to_device(device),
+            extrinsics: self.extrinsics.to_device(device),
+            depth_min: self.depth_min.to_device(device),
+            depth_max: self.depth_max.to_device(device),
+            mono_prior: self.mono_prior.map(|p| p.to_device(device)),
+        }
+    }
+
     /// Checks the batch against the network's input contract (DESIGN.md "Model"): shapes, V ≥ 2, H and W
     /// multiples of 64, 0 < dmin < dmax. Cameras are checked when they are read
     /// ([`crate::cameras::BatchCameras::from_tensors`]).
