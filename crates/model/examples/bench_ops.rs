@@ -1,0 +1,115 @@
+//! Achieved GMAC/s of the convolution shapes the network runs, next to burn's matmul: where the time goes and how
+//! far each kind of layer is from the machine's GEMM rate.
+//!
+//! ```text
+//! cargo run --release -p model --example bench_ops -- <flex|ndarray> [H W]    # the full-resolution input, default 512 640
+//! ```
+//! Each line: `op=… shape=… macs=… s=… gmacs=…` (median of 3 runs after a warm-up, forward only, batch as in
+//! the network at V = 5). The shapes are those of the network at the given input size: FPN convolutions on the
+//! five views, the regulariser's 3-D convolutions at stage 1 (D = 8, 1/8) and stage 4 (D = 4, full size), MDR's
+//! depth encoders, GRU gates and heads at stage 1 (hidden 64, 1/8) and stage 4 (hidden 16, full size).
+
+use std::time::Instant;
+
+use burn::tensor::module::{conv2d, conv3d};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Distribution, Tensor};
+
+mod common;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn time(f: impl Fn()) -> f64 {
+    f();
+    median(
+        (0..3)
+            .map(|_| {
+                let t = Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+fn report(op: &str, shape: String, macs: f64, s: f64) {
+    println!("op={op} shape={shape} macs={:.3}G s={s:.4} gmacs={:.2}", macs / 1e9, macs / 1e9 / s);
+}
+
+/// 2-D convolution, same padding, stride 1.
+fn conv2(name: &str, device: &Device, [b, ci, co, h, w, k]: [usize; 6]) {
+    let x = Tensor::<4>::random([b, ci, h, w], Distribution::Normal(0.0, 1.0), device);
+    let wt = Tensor::<4>::random([co, ci, k, k], Distribution::Normal(0.0, 0.1), device);
+    let opts = ConvOptions::new([1, 1], [k / 2, k / 2], [1, 1], 1);
+    let s = time(|| {
+        let y = conv2d(x.clone(), wt.clone(), None, opts.clone());
+        let _ = y.slice([0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+    });
+    report(&format!("conv2d:{name}"), format!("{b}x{ci}->{co}x{h}x{w}k{k}"), (b * co * h * w * ci * k * k) as f64, s);
+}
+
+/// 3-D convolution with kernel `[kd, 3, 3]`, same padding, stride 1.
+fn conv3(name: &str, device: &Device, [b, ci, co, d, h, w, kd]: [usize; 7]) {
+    let x = Tensor::<5>::random([b, ci, d, h, w], Distribution::Normal(0.0, 1.0), device);
+    let wt = Tensor::<5>::random([co, ci, kd, 3, 3], Distribution::Normal(0.0, 0.1), device);
+    let opts = ConvOptions::new([1, 1, 1], [kd / 2, 1, 1], [1, 1, 1], 1);
+    let s = time(|| {
+        let y = conv3d(x.clone(), wt.clone(), None, opts.clone());
+        let _ = y.slice([0..1, 0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+    });
+    report(
+        &format!("conv3d:{name}"),
+        format!("{b}x{ci}->{co}x{d}x{h}x{w}k{kd}x3x3"),
+        (b * co * d * h * w * ci * kd * 9) as f64,
+        s,
+    );
+}
+
+fn matmul(device: &Device, [m, k, n]: [usize; 3]) {
+    let a = Tensor::<2>::random([m, k], Distribution::Normal(0.0, 1.0), device);
+    let bm = Tensor::<2>::random([k, n], Distribution::Normal(0.0, 1.0), device);
+    let s = time(|| {
+        let _ = a.clone().matmul(bm.clone()).slice([0..1, 0..1]).into_scalar::<f32>();
+    });
+    report("matmul", format!("{m}x{k}x{n}"), (m * k * n) as f64, s);
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let Some(device) = args.get(1).and_then(|n| common::cpu_device(n)) else {
+        eprintln!("usage: bench_ops <flex|ndarray> [H W]");
+        std::process::exit(2);
+    };
+    let h: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(512);
+    let w: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(640);
+    let (h8, w8) = (h / 8, w / 8);
+
+    // The machine's GEMM rate, square and in the conv-like shapes (few rows, many columns).
+    matmul(&device, [1024, 1024, 1024]);
+    matmul(&device, [64, 576, h8 * w8 * 5]);
+    matmul(&device, [16, 144, h * w]);
+
+    // FPN on five views: 3x3 convs at full resolution (8 channels) and at 1/8 (64 channels).
+    conv2("fpn_full", &device, [5, 8, 8, h, w, 3]);
+    conv2("fpn_eighth", &device, [5, 64, 64, h8, w8, 3]);
+    // Regulariser: (1,3,3) and 3x3x3 convs, stage 1 (G = 8, D = 32, 1/8) and stage 4 (G = 4, D = 8, full size).
+    conv3("reg_s1_plane", &device, [1, 8, 8, 8, h8, w8, 1]);
+    conv3("reg_s1_mix", &device, [1, 16, 16, 8, h8 / 2, w8 / 2, 3]);
+    conv3("reg_s4_in", &device, [1, 4, 8, 4, h, w, 1]);
+    conv3("reg_s4_mix", &device, [1, 16, 16, 4, h / 2, w / 2, 3]);
+    // MDR stage 1 (hidden 64, C_l = 64 at 1/8) and stage 4 (hidden 16, C_l = 8, full size).
+    for (tag, hd, c, hh, ww) in [("s1", 64, 64, h8, w8), ("s4", 16, 8, h, w)] {
+        let geometry = if tag == "s1" { 80 } else { 24 };
+        conv2(&format!("mdr_{tag}_geometry_enc1"), &device, [1, geometry, hd, hh, ww, 1]);
+        conv2(&format!("mdr_{tag}_depth_enc7"), &device, [1, 1, hd, hh, ww, 7]);
+        conv2(&format!("mdr_{tag}_cross_enc7"), &device, [1, 4, hd, hh, ww, 7]);
+        conv2(&format!("mdr_{tag}_enc3"), &device, [1, hd, hd, hh, ww, 3]);
+        conv2(&format!("mdr_{tag}_gru_input"), &device, [1, 3 * hd + c, 3 * hd, hh, ww, 3]);
+        conv2(&format!("mdr_{tag}_gru_hidden"), &device, [1, hd, 2 * hd, hh, ww, 3]);
+        conv2(&format!("mdr_{tag}_head_out"), &device, [1, hd, 1, hh, ww, 3]);
+    }
+    println!("peak_rss_mib={:.0}", common::peak_rss_mib());
+}
