@@ -46,7 +46,7 @@ done
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp/xdg-runtime-$(id -u)}"; mkdir -p -m 700 "$XDG_RUNTIME_DIR"
 
 if [ $QUICK = 1 ]; then
-  PARITY=(64 64 3); INFER=(128 192 3 1); TRAIN=(64 64 3 1)
+  PARITY=(64 64 2); INFER=(64 64 2 1); TRAIN=(64 64 2 1)
 else
   PARITY=(128 192 3); INFER=(832 1152 5 5); TRAIN=(512 640 5 3)
 fi
