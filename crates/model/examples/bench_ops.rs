@@ -91,6 +91,10 @@ fn main() {
     matmul(&device, [1024, 1024, 1024]);
     matmul(&device, [64, 576, h8 * w8 * 5]);
     matmul(&device, [16, 144, h * w]);
+    // The same two products with the pixels as the rows (im2col^T x W^T): what a lowering with the large dimension
+    // first would get.
+    matmul(&device, [h8 * w8 * 5, 576, 64]);
+    matmul(&device, [h * w, 144, 16]);
 
     // FPN on five views: 3x3 convs at full resolution (8 channels) and at 1/8 (64 channels).
     conv2("fpn_full", &device, [5, 8, 8, h, w, 3]);
