@@ -405,7 +405,7 @@ fn dtu_layout_trains_and_blendedmvs_fine_tunes_from_it() {
     assert!(out.status.success());
     let s = summary(&dir.join("blendedmvs"));
     assert_eq!(s["steps"].as_u64(), Some(2));
-    // BlendedMVS depths are rescaled per scan to depth_min = 100 (spec §7): errors in those units are finite.
+    // BlendedMVS depths are rescaled per scan to depth_min = 100 (paper §III-C): errors in those units are finite.
     assert!(
         s["initial_val"]["mae"].as_f64().unwrap().is_finite() && s["final_val"]["absrel"].as_f64().unwrap().is_finite()
     );

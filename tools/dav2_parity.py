@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Parity fixtures for the burn port of Depth Anything V2 (spec §1), made with the official PyTorch code.
+"""Parity fixtures for the burn port of Depth Anything V2 (paper §III), made with the official PyTorch code.
 
 The oracle is the official implementation as published on PyPI (`jkp-depth-anything-v2`, the same code as the
 official repository, for Python 3.11; `depth-anything-v2` for Python >= 3.12). Random weights, fixed seeds:

@@ -1,4 +1,4 @@
-//! Training augmentation (spec §8, after MVSFormer++ / MonoMVSNet): colour jitter with brightness 0.2, contrast 0.1,
+//! Training augmentation (paper §IV-A, after MVSFormer++/MonoMVSNet): colour jitter with brightness 0.2, contrast 0.1,
 //! saturation 0.1, hue 0.05 in random order and with the same factors for every view; gamma U[0.9, 1.1]; random
 //! resize-and-crop with the intrinsics updated; scene scale U(0.8, 1.25) on translations and depths. Every draw
 //! comes from a generator seeded by (seed, epoch, sample index), so a sample is reproducible.
@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::raster::{ImageF32, PixelMap};
 
-/// Augmentation knobs; `Default` is spec §8.
+/// Augmentation knobs; `Default` is paper §IV-A.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AugmentConfig {
@@ -25,7 +25,7 @@ pub struct AugmentConfig {
     /// Gamma drawn from this range, applied after the jitter (then clipped to [0, 1]).
     pub gamma: [f32; 2],
     /// Extra zoom drawn per view from this range on top of the scale that makes the image cover H × W; the crop
-    /// offset is then uniform. **[choice]** [1.0, 1.2]. `None`: centre crop, no zoom.
+    /// offset is then uniform. [1.0, 1.2] (our choice). `None`: centre crop, no zoom.
     pub resize: Option<[f64; 2]>,
     /// Scene-scale factor range applied to translations, depths and the depth range. `None`: off.
     pub scene_scale: Option<[f64; 2]>,

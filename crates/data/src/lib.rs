@@ -1,4 +1,4 @@
-//! Data for M2Depth: the MVS file formats, the DTU / scene-layout / BlendedMVS loaders, spec §8 augmentation,
+//! Data for M2Depth: the MVS file formats, the DTU / scene-layout / BlendedMVS loaders, paper §IV-A augmentation,
 //! synthetic scenes with exact ground truth, and burn batching. Knows nothing of the model.
 //!
 //! - [`formats`]: PFM, `cam.txt`, `pair.txt`, scan lists, images — each with reader and writer.

@@ -1,6 +1,7 @@
 //! Host-side rasters (planar images, depth maps, masks) and the pixel-grid maps that resize and crop them in
-//! the MVSNet convention (spec "Conventions"): resizing by s sends pixel u to s·u (no half-pixel shift), cropping at
-//! x0 sends u to u − x0. The same [`PixelMap`] updates the camera, so image content and projection stay together.
+//! the MVSNet convention (DESIGN.md "Conventions"): resizing by s sends pixel u to s·u (no half-pixel shift),
+//! cropping at x0 sends u to u − x0. The same [`PixelMap`] updates the camera, so image content and projection
+//! stay together.
 
 use geometry::Camera;
 

@@ -32,8 +32,8 @@ pub struct MvsSample {
     pub mask: Option<[MaskMap; 4]>,
     /// Precomputed monocular prior at H/8 × W/8, in (scaled) depth units.
     pub mono_prior: Option<DepthMap>,
-    /// Factor applied to the dataset's depths and translations: BlendedMVS 100/depth_min (spec §7) times the
-    /// scene-scale augmentation (spec §8); 1 otherwise. Divide by it to return to the files' units.
+    /// Factor applied to the dataset's depths and translations: BlendedMVS 100/depth_min (paper §III-C) times the
+    /// scene-scale augmentation (paper §IV-A); 1 otherwise. Divide by it to return to the files' units.
     pub depth_scale: f32,
 }
 
@@ -69,7 +69,7 @@ impl MvsSample {
     }
 }
 
-/// Stage 1..4 ground truth from the full-resolution depth and mask by nearest down-sampling (spec §7); depth is
+/// Stage 1..4 ground truth from the full-resolution depth and mask by nearest down-sampling (paper §III-C); depth is
 /// zeroed where the mask is false so that both say the same.
 pub fn stage_pyramid(depth: &DepthMap, mask: &MaskMap) -> ([DepthMap; 4], [MaskMap; 4]) {
     let mut masked = depth.clone();

@@ -1,4 +1,4 @@
-//! Depth-map fusion into one coloured point cloud (spec §9).
+//! Depth-map fusion into one coloured point cloud (paper §IV-B).
 //!
 //! For every reference pixel with depth d and confidence above the photometric threshold, each source view is
 //! checked by forward–backward reprojection (MVSNet's `reproject_with_depth`): the pixel is lifted at d, projected
@@ -47,7 +47,7 @@ pub enum FusionMethod {
     Geometric,
 }
 
-/// Thresholds of both rules (defaults: spec §9, DTU).
+/// Thresholds of both rules (defaults: paper §IV-B, DTU).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FusionOptions {
     pub method: FusionMethod,

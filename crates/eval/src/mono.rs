@@ -1,5 +1,5 @@
 //! `m2depth mono`: relative inverse depth of one image with Depth Anything V2, through the official
-//! `infer_image` path (spec §1), written as PFM and optionally as a colourised PNG.
+//! `infer_image` path (paper §III), written as PFM and optionally as a colourised PNG.
 
 use std::path::PathBuf;
 use std::time::Instant;

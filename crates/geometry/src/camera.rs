@@ -1,4 +1,4 @@
-//! Pinhole camera in the MVSNet conventions (spec, "Conventions"):
+//! Pinhole camera in the MVSNet conventions (DESIGN.md "Conventions"):
 //! pixel (u, v) at integer coordinates is the ray K⁻¹[u, v, 1]ᵀ, the extrinsic maps world to camera,
 //! depth is the camera-frame z, resizing by s scales the first two rows of K, cropping shifts (cx, cy).
 

@@ -1,5 +1,5 @@
 //! The batch's cameras, read once per forward pass and turned into the small matrices the warping and the
-//! frustoconical encoding need at each stage (spec "Conventions", §4).
+//! frustoconical encoding need at each stage (DESIGN.md "Conventions"; paper §III).
 //!
 //! Cameras are tiny (`[B, V, 3, 3]`, `[B, V, 4, 4]`), so they are read to the host and composed in f64:
 //! inverting P_ref there is exact to double precision and keeps a 4×4 inverse out of the tensor graph
@@ -77,7 +77,7 @@ impl BatchCameras {
         self.views
     }
 
-    /// K of view `v` of item `b` for an image resized by `scale` (first two rows scaled, spec "Conventions").
+    /// K of view `v` of item `b` for an image resized by `scale` (first two rows scaled, DESIGN.md "Conventions").
     pub fn scaled_intrinsics(&self, b: usize, v: usize, scale: f64) -> Mat3 {
         let mut k = self.intrinsics[b * self.views + v];
         for row in k.iter_mut().take(2) {
@@ -102,7 +102,7 @@ impl BatchCameras {
     }
 
     /// The reference→source maps at `scale`: one `[B, 3, 4]` tensor per source view s = 1..V−1,
-    /// the top rows of P_s·P_ref⁻¹ with P = [K 0; 0 1]·E (spec §4). A reference pixel (u, v) at depth d lands at
+    /// the top rows of P_s·P_ref⁻¹ with P = [K 0; 0 1]·E (paper §III). A reference pixel (u, v) at depth d lands at
     /// `M[:, :3]·(u, v, 1)ᵀ·d + M[:, 3]` in homogeneous source pixels.
     pub fn warp_matrices(&self, scale: f64, device: &Device) -> Vec<Tensor<3>> {
         (1..self.views)

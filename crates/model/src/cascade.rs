@@ -1,4 +1,4 @@
-//! The four cascade stages and the top-level network, M2Depth (spec §0).
+//! The four cascade stages and the top-level network, M2Depth (paper §III, Fig. 2).
 //!
 //! Per forward pass: FPN on all views; FPE and side-view attention on the 1/8 map; then for l = 1..4:
 //! hypotheses → warping → group-wise correlation → visibility-weighted aggregation (CV_raw) → regulariser trunk
@@ -32,7 +32,7 @@ pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
 pub struct Stage {
     /// Trunk (CV_raw → CV_reg) and probability head (CV_reg → logits).
     pub regularizer: Regularizer,
-    /// Mutual Depth Refinement of the stage's read-out (spec §6), when on.
+    /// Mutual Depth Refinement of the stage's read-out (paper §III-B), when on.
     pub mdr: Option<Mdr>,
 }
 
@@ -47,7 +47,7 @@ pub struct M2Depth {
     pub side_view_attention: Option<SideViewAttention>,
     /// The four stages, coarse to fine.
     pub stages: Vec<Stage>,
-    /// Cost-Crafter, replacing stage 1's probability head (spec §5), when on.
+    /// Cost-Crafter, replacing stage 1's probability head (paper §III-A), when on.
     pub cost_crafter: Option<CostCrafter>,
     /// The frozen DFM on the reference view: DINOv2 tokens and, without a precomputed prior, D_mono.
     pub dfm: Option<FrozenDepthAnything>,
@@ -122,7 +122,7 @@ fn split_views(features: Tensor<4>, views: usize) -> (Tensor<4>, Vec<Tensor<4>>)
 }
 
 impl M2Depth {
-    /// The whole network for a batch (spec §0): the frozen DFM on the reference view gives the DINOv2 tokens
+    /// The whole network for a batch (paper Fig. 2): the frozen DFM on the reference view gives the DINOv2 tokens
     /// (when side-view attention is on) and D_mono (unless `input.mono_prior` brings a precomputed one, which
     /// is validated and used instead), then the cascade.
     pub fn forward(&self, mut input: CascadeInput) -> Result<CascadeOutput, ModelError> {
@@ -215,7 +215,7 @@ impl M2Depth {
         let levels = self.fpn.encode(input.images.clone().reshape([b * v, c, h, w]));
         let mut top = levels.eighth.clone();
         if let Some(fpe) = self.fpe.as_ref().filter(|f| f.placement == FpePlacement::Features) {
-            // z of the reference = (D_mono − dmin)/(dmax − dmin) (spec §3).
+            // z of the reference = (D_mono − dmin)/(dmax − dmin) (paper App. A-1).
             let reference_z = mono_prior.map(|m| {
                 let lo = input.depth_min.clone().reshape([b, 1, 1]);
                 let range = input.depth_max.clone().reshape([b, 1, 1]) - lo.clone();
@@ -299,7 +299,7 @@ impl M2Depth {
     }
 
     /// The logits of stage `l` from CV_reg `[B, C, D, H_l, W_l]`: the stage's probability head, or at stage 1
-    /// Cost-Crafter (spec §5) given the hypotheses and D_mono (the forward pass checked the prior is there).
+    /// Cost-Crafter (paper §III-A) given the hypotheses and D_mono (the forward pass checked the prior is there).
     fn stage_logits(
         &self,
         l: usize,
@@ -316,7 +316,7 @@ impl M2Depth {
         }
     }
 
-    /// MDR's place (spec §6): given the stage's read-out and the reference features `[B, C_l, H_l, W_l]`,
+    /// MDR's place (paper §III-B): given the stage's read-out and the reference features `[B, C_l, H_l, W_l]`,
     /// returns the stage with its final depth, confidence and D_mono. Without MDR the read-out is final.
     fn refine_stage(
         &self,
@@ -351,7 +351,7 @@ impl M2Depth {
         stage
     }
 
-    /// The returned confidence `[B, H, W]` (spec §4 **[choice]**).
+    /// The returned confidence `[B, H, W]` (our choice, DESIGN.md "Choices").
     fn final_confidence(&self, stages: &[StageOutput]) -> Tensor<3> {
         let n = stages.len();
         let upsampled = stages.iter().enumerate().map(|(l, s)| {

@@ -1,5 +1,5 @@
 //! The two contributions inside the cascade: row A is exactly the MVS baseline, Cost-Crafter and MDR are wired
-//! as spec §5–§6 say, and every parameter learns under every ablation row of the paper's Table V.
+//! as paper §III-A–§III-B say, and every parameter learns under every ablation row of the paper's Table V.
 
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
@@ -159,7 +159,7 @@ fn training_mode_uses_the_trained_k() {
 }
 
 /// CE on every stage's PV (target: the hypothesis nearest the GT) plus, with MDR, a decayed L1 on every D_k^mvs
-/// (the shape of L_mut, spec §7) and an L1 on D_K^mono — a test loss only (the real ones are the trainer's).
+/// (the shape of L_mut, paper §III-C) and an L1 on D_K^mono — a test loss only (the real ones are the trainer's).
 fn loss(out: &CascadeOutput, depth: &[Tensor<3>]) -> Tensor<1> {
     let mut total: Option<Tensor<1>> = None;
     for (stage, gt) in out.stages.iter().zip(depth) {

@@ -375,7 +375,7 @@ fn the_frozen_dfm_gives_tokens_and_prior_and_receives_no_gradient() {
         let mut s = scene(2, 64, 64, &device);
         s.input.mono_prior = None;
         let out = model.forward(s.input.clone()).unwrap();
-        // D_mono from the DFM lies in the scene range (spec §2 mapping).
+        // D_mono from the DFM lies in the scene range (the mapping of paper §III).
         let prior = out.mono_prior.clone().expect("the DFM's prior");
         assert_eq!(prior.dims(), [1, 8, 8]);
         let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();

@@ -1,4 +1,5 @@
-//! The network's knobs (spec §3–§4; each **[choice]** of the spec is a field here, defaulting to the spec).
+//! The network's knobs (paper §III, App. A-1; each detail the paper leaves
+//! open is a field here, defaulting to our choice, DESIGN.md "Choices").
 
 use burn::config::Config;
 
@@ -9,7 +10,7 @@ use crate::error::ModelError;
 use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
 use crate::mdr::MdrConfig;
 
-/// Which confidence map the cascade returns (the one fusion thresholds; spec §4 **[choice]**).
+/// Which confidence map the cascade returns (the one fusion thresholds; our choice, DESIGN.md "Choices").
 #[derive(Config, Debug, Copy, PartialEq)]
 pub enum FinalConfidence {
     /// Mean over the four stages of each stage's final confidence (C_K with MDR, C_0 without),
@@ -19,7 +20,7 @@ pub enum FinalConfidence {
     ProbabilityMaxMean,
 }
 
-/// The four cost-volume stages (spec §4).
+/// The four cost-volume stages (paper §III, App. A-1).
 #[derive(Config, Debug)]
 pub struct CascadeConfig {
     /// D_l: hypotheses per stage.
@@ -28,10 +29,10 @@ pub struct CascadeConfig {
     /// G_l: correlation groups per stage (each must divide the stage's feature channels 64/32/16/8).
     #[config(default = "[8, 8, 4, 4]")]
     pub groups: [usize; 4],
-    /// r of stages 2, 3, 4: the window from the previous stage's inverse-depth spacing (spec **[choice]** 0.5).
+    /// r of stages 2, 3, 4: the window from the previous stage's inverse-depth spacing (our choice: 0.5).
     #[config(default = "[0.5, 0.5, 0.5]")]
     pub interval_ratio: [f64; 3],
-    /// How r sizes the window (MonoMVSNet's half-width, or the spec's literal spacing).
+    /// How r sizes the window (MonoMVSNet's half-width, or literally the new spacing).
     #[config(default = "RangeSchedule::HalfWidth")]
     pub range_schedule: RangeSchedule,
     /// Temperature T of the visibility weights softmax_D(Σ_G corr / T).
@@ -66,19 +67,19 @@ pub struct M2DepthConfig {
     /// The cost-volume stages.
     #[config(default = "CascadeConfig::new()")]
     pub cascade: CascadeConfig,
-    /// The frozen depth foundation model run on the reference view (spec §1): the DINOv2 tokens of side-view
+    /// The frozen depth foundation model run on the reference view (paper §III): the DINOv2 tokens of side-view
     /// attention and, when a batch has no precomputed prior, D_mono. `None`: every batch must bring its prior and
     /// side-view attention must be off.
     #[config(default = "Some(DepthAnythingConfig::vits())")]
     pub dfm: Option<DepthAnythingConfig>,
-    /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (spec §2).
+    /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (paper §III).
     #[config(default = "MonoPriorConfig::new()")]
     pub mono_prior: MonoPriorConfig,
-    /// Cost-Crafter at stage 1 (spec §5); its `mono_volume` and `bin_attention` are the ablation's MV and BM
+    /// Cost-Crafter at stage 1 (paper §III-A); its `mono_volume` and `bin_attention` are the ablation's MV and BM
     /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
     #[config(default = "Some(CostCrafterConfig::new())")]
     pub cost_crafter: Option<CostCrafterConfig>,
-    /// Mutual Depth Refinement at every stage (spec §6; K per stage and the test-time K inside). `None`: the
+    /// Mutual Depth Refinement at every stage (paper §III-B; K per stage and the test-time K inside). `None`: the
     /// read-out is each stage's final depth (ablation rows A–D).
     #[config(default = "Some(MdrConfig::new())")]
     pub mdr: Option<MdrConfig>,

@@ -3,7 +3,7 @@
 /// Errors of the `model` crate. Each message names the offending input field.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ModelError {
-    /// H or W is not a positive multiple of 64 (spec "Notation").
+    /// H or W is not a positive multiple of 64 (DESIGN.md "Conventions").
     #[error(
         "CascadeInput.images: input size {height}×{width} is not allowed: H and W must be positive multiples of 64 \
          (the stage-1 regulariser halves the 1/8 map three times), e.g. 512×640 or 128×192"

@@ -1,4 +1,4 @@
-//! The M2Depth network (paper §III; spec `ARCHITECTURE.md`), as burn modules.
+//! The M2Depth network (paper §III; DESIGN.md), as burn modules.
 //! Device-agnostic: every tensor carries its runtime `Device`; nothing here names a backend.
 
 pub mod cameras;

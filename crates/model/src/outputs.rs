@@ -19,7 +19,7 @@ pub struct CascadeInput {
     pub depth_min: Tensor<1>,
     /// `[B]`, farthest plausible depth.
     pub depth_max: Tensor<1>,
-    /// `[B, 1, H/8, W/8]`, a precomputed monocular prior in depth units (spec §2, `precomputed` source);
+    /// `[B, 1, H/8, W/8]`, a precomputed monocular prior in depth units (paper §III, `precomputed` source);
     /// `None` makes the network run its own DFM on the reference image.
     pub mono_prior: Option<Tensor<4>>,
 }
@@ -127,7 +127,8 @@ pub struct CascadeOutput {
     pub stages: Vec<StageOutput>,
     /// `[B, H, W]`, the final depth (stage 4's D_K^mvs).
     pub depth: Tensor<3>,
-    /// `[B, H, W]`, the final confidence (spec §4: mean of the stages' final confidences, upsampled).
+    /// `[B, H, W]`, the final confidence (our choice, DESIGN.md "Choices": mean of the stages' final
+    /// confidences, upsampled).
     pub confidence: Tensor<3>,
     /// `[B, H/8, W/8]`, D_mono as it entered stage 1 (after the MAD filter and range mapping).
     pub mono_prior: Option<Tensor<3>>,

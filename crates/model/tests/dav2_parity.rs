@@ -1,4 +1,4 @@
-//! Parity of the burn Depth Anything V2 with the official PyTorch code (spec §1), on the fixtures that
+//! Parity of the burn Depth Anything V2 with the official PyTorch code (paper §III), on the fixtures that
 //! `tools/dav2_parity.py` makes with the official implementation and random weights:
 //! `tests/fixtures/dav2/` (small config, committed) and `tools/out/` (full `vits`, generated on demand).
 //! Acceptance bar: relative L2 error ≤ 1e-4 for the depth map and each intermediate block output.

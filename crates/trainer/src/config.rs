@@ -51,7 +51,7 @@ pub struct TrainConfig {
     /// The network's switches (Cost-Crafter, MDR, K, prior source).
     #[serde(default)]
     pub model: ModelConfig,
-    /// Loss weights and forms (spec §7).
+    /// Loss weights and forms (paper §III-C).
     #[serde(default)]
     pub loss: LossConfig,
     /// Optimizer, schedule, epochs, batch size.

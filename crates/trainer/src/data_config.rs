@@ -14,7 +14,7 @@ use crate::config::FieldError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DatasetKind {
-    /// DTU training set in the MVSNet layout (`Cameras/`, `Rectified/`, `Depths_raw/`), spec §7–§8.
+    /// DTU training set in the MVSNet layout (`Cameras/`, `Rectified/`, `Depths_raw/`), paper §III-C, §IV-A.
     Dtu,
     /// BlendedMVS low-res (`<scan>/{blended_images,cams,rendered_depth_maps}`), depths rescaled per scan.
     Blendedmvs,
@@ -37,17 +37,17 @@ pub struct DataConfig {
     /// Validation scan list; absent: no validation for `dtu`/`blendedmvs` (`synthetic` validates on `<root>/val`).
     #[serde(default)]
     pub val_list: Option<PathBuf>,
-    /// Views per sample including the reference (spec: DTU 5, BlendedMVS fine-tuning 11).
+    /// Views per sample including the reference (paper §IV-A: DTU 5, BlendedMVS fine-tuning 11).
     pub views: usize,
     /// Input height (a multiple of 64).
     pub height: usize,
     /// Input width (a multiple of 64).
     pub width: usize,
-    /// Training augmentation of spec §8 (colour jitter, gamma, resize-and-crop, scene scale) and random source
+    /// Training augmentation of paper §IV-A (colour jitter, gamma, resize-and-crop, scene scale) and random source
     /// views; validation never augments.
     #[serde(default = "yes")]
     pub augment: bool,
-    /// DTU lighting indices of the training samples (each light is its own sample; spec §8: all 7).
+    /// DTU lighting indices of the training samples (each light is its own sample; paper §IV-A: all 7).
     #[serde(default = "all_lights")]
     pub lights: Vec<usize>,
     /// DTU lighting indices of the validation samples (MVSNet validates on light 3).

@@ -1,4 +1,4 @@
-//! The network a recipe asks for: `[model]` mapped onto `model::M2DepthConfig` (spec defaults for everything
+//! The network a recipe asks for: `[model]` mapped onto `model::M2DepthConfig` (the model's defaults for everything
 //! a recipe does not set), with its frozen DAv2-Small loaded from `model.dfm_weights` when given.
 
 use burn::tensor::Device;
@@ -53,7 +53,7 @@ pub fn needs_dfm(config: &TrainConfig) -> bool {
 }
 
 /// Everything a training worker runs, on `device`: the network (drawn from the device RNG seeded by
-/// `run.seed`; a DFM without `model.dfm_weights` stays randomly initialised — spec §2: tests and the quickstart,
+/// `run.seed`; a DFM without `model.dfm_weights` stays randomly initialised — for tests and the quickstart,
 /// its tokens are then a fixed random feature extractor) and the loss settings.
 pub fn build_training_model(config: &TrainConfig, device: &Device) -> Result<TrainingModel, TrainerError> {
     device.seed(config.run.seed);

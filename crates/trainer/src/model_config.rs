@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::FieldError;
 
-/// Cost-Crafter variants of the paper's Table V (spec §5).
+/// Cost-Crafter variants of the paper's Table V (paper §III-A).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CostCrafterMode {
@@ -22,7 +22,7 @@ pub enum CostCrafterMode {
     Off,
 }
 
-/// Where D_mono comes from (spec §2).
+/// Where D_mono comes from (paper §III).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PriorSource {

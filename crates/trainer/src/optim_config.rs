@@ -1,5 +1,5 @@
 //! `[optim]` and `[optim.schedule]`: optimizer, epochs, batch size, accumulation, clipping and the learning-rate
-//! schedule (spec §8 recipes).
+//! schedule (the recipes of paper §IV-A).
 
 use serde::{Deserialize, Serialize};
 
@@ -61,7 +61,7 @@ fn one() -> usize {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OptimizerKind {
-    /// Adam (the paper's recipe, spec §8).
+    /// Adam (the paper's recipe, §IV-A).
     #[default]
     Adam,
     /// AdamW (decoupled weight decay).
@@ -81,10 +81,10 @@ pub struct ScheduleConfig {
     /// The warm-up's starting fraction of `lr`.
     #[serde(default = "default_warmup_start")]
     pub warmup_start_factor: f64,
-    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (spec §8 DTU: 4, 6, 8).
+    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (paper §IV-A DTU: 4, 6, 8).
     #[serde(default)]
     pub milestones: Vec<usize>,
-    /// `multistep`: the decay factor (spec §8: 0.5).
+    /// `multistep`: the decay factor (paper §IV-A: 0.5).
     #[serde(default = "default_gamma")]
     pub gamma: f64,
     /// `cosine`: the final learning rate.

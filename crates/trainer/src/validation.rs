@@ -1,4 +1,4 @@
-//! Held-out evaluation during training: RobustMVD depth metrics (spec §9, `eval::metrics::depth`) of every
+//! Held-out evaluation during training: RobustMVD depth metrics (paper §IV-B, `eval::metrics::depth`) of every
 //! stage, of D_mono as it enters the cascade and after the last MDR, and the validation loss.
 
 use std::sync::Arc;

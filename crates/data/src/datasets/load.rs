@@ -1,4 +1,4 @@
-//! Loading one sample: the same steps on every layout (spec §7–§8).
+//! Loading one sample: the same steps on every layout (paper §III-C, §IV-A).
 //!
 //! For each view: read the image and cam (DTU training K ×4 to the stored 640×512 frame), resize-and-crop to the
 //! output H × W ([`view_map`]: cover, optional random zoom and crop), update K by the same map, apply the scene

@@ -80,7 +80,7 @@ pub enum SourceChoice {
     /// The V − 1 best-scored (evaluation).
     #[default]
     Best,
-    /// V − 1 drawn at random among all paired sources (training, spec §8).
+    /// V − 1 drawn at random among all paired sources (training, paper §IV-A).
     Random,
 }
 
@@ -165,7 +165,7 @@ impl DatasetConfig {
         }
     }
 
-    /// Training defaults on top of `new`: random sources, spec §8 augmentation, ground truth required.
+    /// Training defaults on top of `new`: random sources, paper §IV-A augmentation, ground truth required.
     pub fn training(kind: DatasetKind, root: impl Into<PathBuf>) -> Self {
         Self {
             sources: SourceChoice::Random,
@@ -211,7 +211,7 @@ pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScanInfo {
     pub name: String,
-    /// BlendedMVS: 100 / depth_min of the scan's first reference view (spec §7); 1 elsewhere.
+    /// BlendedMVS: 100 / depth_min of the scan's first reference view (paper §III-C); 1 elsewhere.
     pub depth_scale: f64,
 }
 

@@ -141,7 +141,7 @@ fn stage_ground_truth_and_intrinsics_agree_at_every_stage() {
     let cam = &s.cameras[0];
     for (l, f) in crate::sample::STAGE_FACTORS.iter().enumerate() {
         assert_eq!((gt[l].width, gt[l].height), (80 / f, 64 / f));
-        // Stage-l K: first two rows scaled by 1/f (spec "Conventions").
+        // Stage-l K: first two rows scaled by 1/f (DESIGN.md "Conventions").
         let stage_cam = cam.scaled(1.0 / *f as f64, 1.0 / *f as f64);
         for y in 0..gt[l].height {
             for x in 0..gt[l].width {

@@ -1,4 +1,4 @@
-//! Monocular priors with controlled errors, standing in for a depth foundation model's output (spec §2) in the
+//! Monocular priors with controlled errors, standing in for a depth foundation model's output (paper §III) in the
 //! `precomputed` prior source. Starting from the exact depth D:
 //!
 //! prior = (a(x) · D + b(x)) · (1 + σ·n(x)), then `blobs` structural errors,

@@ -1,4 +1,4 @@
-//! Ray casting (rayon over rows). Pixel (u, v) is the ray K⁻¹[u, v, 1]ᵀ (spec "Conventions"); with that ray's
+//! Ray casting (rayon over rows). Pixel (u, v) is the ray K⁻¹[u, v, 1]ᵀ (DESIGN.md "Conventions"); with that ray's
 //! camera-frame z equal to 1, the ray parameter of a hit *is* its z-depth, so depth maps are exact.
 
 use geometry::Camera;

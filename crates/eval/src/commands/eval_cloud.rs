@@ -1,5 +1,5 @@
 //! `m2depth eval-cloud`: point-cloud scores by the DTU protocol or the Tanks and Temples F-score, as JSON and a
-//! Markdown table (spec §9; Tables I, II, IV–VII).
+//! Markdown table (paper §IV-B; Tables I, II, IV–VII).
 
 use std::path::{Path, PathBuf};
 

@@ -1,4 +1,4 @@
-//! `m2depth eval-depth`: depth metrics of `infer`'s maps against the dataset's ground truth (spec §9, the
+//! `m2depth eval-depth`: depth metrics of `infer`'s maps against the dataset's ground truth (paper §IV-B, the
 //! RobustMVD protocol: known poses and depth range, no alignment for MVS outputs), per stage and for D_mono
 //! before/after MDR, as JSON and a Markdown table (Tables III, V, VI).
 //!

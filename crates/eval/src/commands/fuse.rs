@@ -1,4 +1,4 @@
-//! `m2depth fuse`: one scan's predicted depth maps → one coloured PLY (spec §9).
+//! `m2depth fuse`: one scan's predicted depth maps → one coloured PLY (paper §IV-B).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -1,4 +1,4 @@
-//! `m2depth infer`: an exported checkpoint on every reference view of a test set (spec §9).
+//! `m2depth infer`: an exported checkpoint on every reference view of a test set (paper §IV-B).
 
 use std::path::PathBuf;
 
@@ -41,7 +41,7 @@ pub struct InferArgs {
     #[arg(long, default_value_t = 5)]
     pub views: usize,
     /// Input size HxW, multiples of 64 (default: dtu-test 832x1152, tnt 1088x1920, blendedmvs 576x768, else the
-    /// stored size). Images are resized to cover it and centre-cropped, K updated alike (spec §9).
+    /// stored size). Images are resized to cover it and centre-cropped, K updated alike (paper §IV-B).
     #[arg(long)]
     pub size: Option<String>,
     /// Sparse-view protocol: exactly these views, each the reference in turn with the others as sources

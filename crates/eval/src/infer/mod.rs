@@ -1,4 +1,4 @@
-//! Inference on test scenes (spec §9): samples from the loaders at the evaluation size (DTU: 1200×1600 resized
+//! Inference on test scenes (paper §IV-B): samples from the loaders at the evaluation size (DTU: 1200×1600 resized
 //! by 0.72 and centre-cropped to 832×1152, K adjusted by the same map), the network, and the per-view outputs in
 //! the layout of [`crate::predictions`].
 //!

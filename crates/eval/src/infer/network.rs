@@ -2,7 +2,7 @@
 //! M2Depth weights, its frozen DFM included — and the `model::M2DepthConfig` JSON beside it as `model.json`),
 //! the test-time K, and optionally other DAv2-Small weights for the DFM (`--dfm-weights`). The forward pass is
 //! [`M2Depth::forward`]: the DFM on the reference view gives the side-view tokens and, without a precomputed
-//! prior, D_mono (spec §1–§3).
+//! prior, D_mono (paper §III, App. A-1).
 
 use std::path::{Path, PathBuf};
 

@@ -1,4 +1,4 @@
-//! Depth-map metrics (spec §9): the RobustMVD pair — absolute relative error and the inlier ratio at τ = 1.03 —
+//! Depth-map metrics (paper §IV-B): the RobustMVD pair — absolute relative error and the inlier ratio at τ = 1.03 —
 //! plus the MAE and the e2/e4 outlier rates of the paper's Tables V and VI.
 //!
 //! Definitions, over the pixels with valid ground truth d > 0 (and inside the optional mask), with prediction d̂:

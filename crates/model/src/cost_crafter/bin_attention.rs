@@ -1,4 +1,4 @@
-//! Depth-bin tokenisation and the bidirectional pixel–bin attention of Cost-Crafter (paper §III-A; spec §5).
+//! Depth-bin tokenisation and the bidirectional pixel–bin attention of Cost-Crafter (paper §III-A).
 //!
 //! S = D·H1·W1 pixel features attend to M ≪ S bin tokens and back; every matrix is S × M, never S × S.
 //! The ordinal bias enters through augmented Q/K/V channels, so the attention itself stays a plain softmax.
@@ -12,7 +12,7 @@ use burn::tensor::{Int, Tensor};
 /// Score given to masked keys: far below any real score, and finite, so no inf − inf arises.
 const MASKED_SCORE: f64 = -1e9;
 
-/// How the ordinal bias between a pixel's bin m_p and bin j enters the attention scores (spec §5, [choice]).
+/// How the ordinal bias between a pixel's bin m_p and bin j enters the attention scores (our choice).
 #[derive(Config, Debug, PartialEq, Copy)]
 pub enum OrdinalBias {
     /// −μ(m_p − j)² (up to a per-row constant softmax cancels): favours bins near the pixel's own. One more
@@ -23,7 +23,7 @@ pub enum OrdinalBias {
     Product,
 }
 
-/// How pass 2's bin → pixel weights W [M, S] are broadcast back to the pixels (spec §5, [choice]).
+/// How pass 2's bin → pixel weights W [M, S] are broadcast back to the pixels (our choice, DESIGN.md "Choices").
 #[derive(Config, Debug, PartialEq, Copy)]
 pub enum Broadcast {
     /// Each pixel's column of W divided by its sum over the (non-empty) bins: a convex combination of the bin
@@ -67,7 +67,7 @@ pub struct Projections {
     pub value: Linear,
 }
 
-/// Pixel → bin and bin → pixel cross-attention with residual LayerNorms (spec §5 passes 1 and 2).
+/// Pixel → bin and bin → pixel cross-attention with residual LayerNorms (paper §III-A passes 1 and 2).
 #[derive(Module, Debug)]
 pub struct BinAttention {
     /// Projections of pass 1 (and of pass 2 when shared).
@@ -148,7 +148,7 @@ impl BinAttention {
         softplus(self.rho.val(), 1.0)
     }
 
-    /// F_attn from F and the pixels' bins (spec §5).
+    /// F_attn from F and the pixels' bins (paper §III-A).
     ///
     /// `features [B, S, C]`, `bins [B, S]` (0-based bin ids < `num_bins`) -> `[B, S, C]`.
     pub fn forward(&self, features: Tensor<3>, bins: Tensor<2, Int>, num_bins: usize) -> Tensor<3> {
@@ -205,7 +205,7 @@ impl BinAttention {
         }
     }
 
-    /// Attn(Q, K, V) with the ordinal bias in augmented channels (spec §5):
+    /// Attn(Q, K, V) with the ordinal bias in augmented channels (paper §III-A):
     /// Q̃ = [LP_Q(Q), b_q, (1)], K̃ = [LP_K(K), b_k, (−μ·k²)], Ṽ = [LP_V(V), 0, (0)],
     /// softmax(Q̃K̃ᵀ/√(C+1))Ṽ sliced to its first C channels. b = ordinal coordinate × √(2μ); the bracketed
     /// channel is the `Quadratic` form's. The scale stays √(C+1) in both forms, so μ means the same in each.

@@ -1,4 +1,4 @@
-//! Tests of the bin attention against explicit computations (spec §5).
+//! Tests of the bin attention against explicit computations (paper §III-A).
 
 use super::*;
 use crate::test_support::{Rng, devices, to_vec};

@@ -1,10 +1,10 @@
-//! Cost-Crafter: prior depth-guided cost volume refinement at stage 1 (paper §III-A, Fig. 4; spec §5).
+//! Cost-Crafter: prior depth-guided cost volume refinement at stage 1 (paper §III-A, Fig. 4).
 //!
 //! CV_multi (the stage-1 trunk's CV_reg) and CV_mono (the prior as a soft one-hot over the hypotheses) are
 //! projected by separate 3D convolutions (each followed by a ReLU; the paper names only the convolutions) and
 //! fused by a third; the fused volume attends to M depth-bin tokens and back; the head gives the logits of the
 //! refined probability volume. The head is 1×1×1 conv → LayerNorm over channels → 1×1×1 conv to one channel
-//! (spec [choice]): the paper's literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single
+//! (our choice): the paper's literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single
 //! channel to zero.
 //!
 //! The ablation rows of the paper's Table V: `mono_volume` (MV) and `bin_attention` (BM) switch the two halves.
@@ -25,7 +25,7 @@ use crate::error::ModelError;
 pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
 pub use mono_volume::{BinSpacing, bin_mask, mono_cost_volume};
 
-/// Which volume Cost-Crafter refines as CV_multi (spec §5 [choice]).
+/// Which volume Cost-Crafter refines as CV_multi (our choice, DESIGN.md "Choices").
 #[derive(Config, Debug, PartialEq, Copy)]
 pub enum MultiViewVolume {
     /// CV_reg: the stage-1 regulariser trunk's output before its probability head (C = 8).
@@ -55,13 +55,13 @@ pub struct CostCrafterConfig {
     /// BM: depth-bin tokenisation and the pixel ↔ bin attention (ablation rows C, D). Off: F_fused → head.
     #[config(default = true)]
     pub bin_attention: bool,
-    /// σ of CV_mono's Gaussian as a multiple of the mean adjacent hypothesis interval (spec: half).
+    /// σ of CV_mono's Gaussian as a multiple of the mean adjacent hypothesis interval (default: half).
     #[config(default = 0.5)]
     pub sigma_scale: f64,
-    /// Form of the ordinal bias (spec §5 [choice]).
+    /// Form of the ordinal bias (our choice, DESIGN.md "Choices").
     #[config(default = "OrdinalBias::Quadratic")]
     pub ordinal_bias: OrdinalBias,
-    /// Form of the bin → pixel broadcast (spec §5 [choice]).
+    /// Form of the bin → pixel broadcast (our choice, DESIGN.md "Choices").
     #[config(default = "Broadcast::Renormalised")]
     pub broadcast: Broadcast,
     /// Initial ordinal-bias strength μ = softplus(ρ).
@@ -75,7 +75,7 @@ pub struct CostCrafterConfig {
     pub kernel_size: usize,
 }
 
-/// The Cost-Crafter module (spec §5).
+/// The Cost-Crafter module (paper §III-A).
 #[derive(Module, Debug)]
 pub struct CostCrafter {
     /// CV_multi → F_multi (then ReLU), weight `[C, C, k, k, k]`.

@@ -1,11 +1,11 @@
-//! The two prior-derived inputs of Cost-Crafter (paper §III-A; spec §5): the monocular cost volume CV_mono, a
+//! The two prior-derived inputs of Cost-Crafter (paper §III-A): the monocular cost volume CV_mono, a
 //! Gaussian soft one-hot of D_mono over the stage's hypotheses, and the depth-bin mask M_bin.
 
 use burn::config::Config;
 use burn::tensor::activation::softmax;
 use burn::tensor::{Int, Tensor};
 
-/// In what the M bins of M_bin are uniform (spec §5 [choice]: depth).
+/// In what the M bins of M_bin are uniform (our choice: depth, DESIGN.md "Choices").
 #[derive(Config, Debug, PartialEq, Copy)]
 pub enum BinSpacing {
     /// Uniform in depth over the image's D_mono range.
@@ -19,8 +19,8 @@ const MIN_SIGMA: f64 = 1e-6;
 /// Smallest D_mono range of an image for the bin mask: a constant prior puts every pixel in bin 0.
 const MIN_RANGE: f64 = 1e-12;
 
-/// CV_mono = exp(−(D_mono − d_i)²/2σ²)/Z over the hypotheses d_i (spec §5), σ = `sigma_scale` × the mean adjacent
-/// hypothesis interval of the pixel (the spec's σ is half of it: `sigma_scale = 0.5`).
+/// CV_mono = exp(−(D_mono − d_i)²/2σ²)/Z over the hypotheses d_i (§III-A), σ = `sigma_scale` × the mean adjacent
+/// hypothesis interval of the pixel (by default half of it: `sigma_scale = 0.5`).
 ///
 /// Computed as a softmax over D (log-sum-exp), so a prior far outside the hypotheses gives a one-hot at the
 /// nearest end, never 0/0.
@@ -45,7 +45,7 @@ pub fn mono_cost_volume(hypotheses: Tensor<4>, d_mono: Tensor<3>, sigma_scale: f
 }
 
 /// M_bin: D_mono quantised into `num_bins` bins uniform in depth (or inverse depth) over the image's own D_mono
-/// range (spec §5, [choice]). Bin ids are 0-based (the paper's 1..M minus one) and grow with depth; the prior is
+/// range (our choice). Bin ids are 0-based (the paper's 1..M minus one) and grow with depth; the prior is
 /// detached (the mask is discrete).
 ///
 /// `d_mono [B, H1, W1]` -> `[B, H1, W1]` with values in `0..num_bins`.

@@ -1,4 +1,4 @@
-//! Depth hypotheses (spec §4): stage 1 samples D_1 planes uniformly in inverse depth over [dmin, dmax]; later
+//! Depth hypotheses (paper §III): stage 1 samples D_1 planes uniformly in inverse depth over [dmin, dmax]; later
 //! stages centre a per-pixel window on the previous stage's final depth (detached), in inverse depth.
 //!
 //! Hypotheses are always returned in ascending depth along D (`[B, D, H, W]`), so index 0 is the nearest plane.
@@ -13,7 +13,7 @@ use crate::ops::resize::upsample2x;
 pub enum RangeSchedule {
     /// The window spans 1/d ± r·s (MonoMVSNet `schedule_inverse_range`), D planes across it.
     HalfWidth,
-    /// The new spacing is r·s (the spec's literal wording), so the window is ±r·s·(D−1)/2.
+    /// The new spacing is r·s (the literal reading of r), so the window is ±r·s·(D−1)/2.
     Spacing,
 }
 

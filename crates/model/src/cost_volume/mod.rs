@@ -1,4 +1,4 @@
-//! Cascade cost volumes (spec §4): depth hypotheses, differentiable warping, group-wise correlation with
+//! Cascade cost volumes (paper §III, App. A-1): depth hypotheses, differentiable warping, group-wise correlation with
 //! visibility-weighted aggregation (CV_raw), the regulariser (trunk → CV_reg, head → logits) and the read-out.
 
 pub mod correlation;

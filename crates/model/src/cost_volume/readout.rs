@@ -1,4 +1,4 @@
-//! From logits to a depth map (spec §4): PV = softmax_D(logits); D_mvs = the hypothesis of highest probability
+//! From logits to a depth map (paper §III): PV = softmax_D(logits); D_mvs = the hypothesis of highest probability
 //! (the paper, training and test), or the MVSFormer++ temperature expectation Σ softmax(t·logits)·d as an
 //! option; the initial confidence C_0 = max_D PV.
 

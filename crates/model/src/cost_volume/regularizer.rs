@@ -1,5 +1,5 @@
-//! Cost-volume regularisation (spec §4; MonoMVSNet `reg2d`), split into a trunk that yields CV_reg
-//! (Cost-Crafter's CV_multi at stage 1, spec §5) and a probability head that turns it into logits.
+//! Cost-volume regularisation (paper §III, App. A-1; MonoMVSNet `reg2d`), split into a trunk that yields CV_reg
+//! (Cost-Crafter's CV_multi at stage 1, paper §III-A) and a probability head that turns it into logits.
 //!
 //! Trunk: (1,3,3) conv G→8; three levels of a (1,3,3) stride-(1,2,2) conv doubling the channels (8→16→32→64)
 //! each followed by a 3×3×3 conv; three (1,3,3) transposed convs back up with skip-adds. H_l and W_l must
@@ -52,9 +52,9 @@ pub struct ProbabilityHead {
 /// Trunk + head of one stage.
 #[derive(Module, Debug)]
 pub struct Regularizer {
-    /// CV_raw → CV_reg; `None` where Cost-Crafter takes CV_raw directly (spec §5 [choice]).
+    /// CV_raw → CV_reg; `None` where Cost-Crafter takes CV_raw directly (our choice, DESIGN.md "Choices").
     pub trunk: Option<RegularizerTrunk>,
-    /// CV_reg → logits; `None` where Cost-Crafter replaces it (stage 1, spec §5).
+    /// CV_reg → logits; `None` where Cost-Crafter replaces it (stage 1, paper §III-A).
     pub head: Option<ProbabilityHead>,
 }
 

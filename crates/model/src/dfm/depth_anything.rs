@@ -1,4 +1,4 @@
-//! Depth Anything V2 (spec §1): the DINOv2 encoder and the DPT head, as the official `DepthAnythingV2`, and
+//! Depth Anything V2 (paper §III): the DINOv2 encoder and the DPT head, as the official `DepthAnythingV2`, and
 //! the frozen form M2Depth holds it in.
 
 use burn::config::Config;
@@ -105,8 +105,8 @@ impl DepthAnything {
     }
 }
 
-/// The DFM as M2Depth holds it inside the trainable network (spec §1: "frozen in training — no gradients, no
-/// optimizer state, eval mode").
+/// The DFM as M2Depth holds it inside the trainable network (paper §III: frozen while training, so it has no
+/// gradients, no optimizer state, and runs in eval mode).
 ///
 /// Built with burn's `Module::freeze` (no parameter requires a gradient, training flags off; a later
 /// `train()` on the parent does not undo it), and its outputs are detached, so no gradient can reach these

@@ -1,4 +1,4 @@
-//! The DPT head of Depth Anything V2 (spec §1), as the official `DPTHead` with `use_bn = False`,
+//! The DPT head of Depth Anything V2 (paper §III), as the official `DPTHead` with `use_bn = False`,
 //! `use_clstoken = False`: reassemble four token maps at 4×, 2×, 1×, ½× the patch grid, fuse them coarse to fine
 //! with residual conv units, and decode to one channel of relative inverse depth at the input size.
 

@@ -1,4 +1,4 @@
-//! The depth foundation model: Depth Anything V2-Small (spec §1) and the monocular prior it yields (spec §2).
+//! The depth foundation model: Depth Anything V2-Small (paper §III) and the monocular prior it yields (paper §III).
 //!
 //! `vit` (DINOv2 encoder) and `dpt` (DPT head) make `depth_anything::DepthAnything`; `weights` loads the
 //! official and Hugging Face checkpoints; `preprocess` holds the official `infer_image` path and the M2Depth
@@ -20,7 +20,7 @@ pub use error::DfmError;
 pub use prior::MonoPriorConfig;
 pub use weights::{LoadReport, WeightsLayout, load_weights};
 
-/// The DINOv2 tokens the MVS network reuses (F_DINO, spec §3).
+/// The DINOv2 tokens the MVS network reuses (F_DINO, paper App. A-1).
 #[derive(Clone, Debug)]
 pub struct DinoTokens {
     /// Four × `[B, gh·gw, C]`: outputs of blocks 2, 5, 8, 11, each through the final norm, cls token dropped.

@@ -1,4 +1,4 @@
-//! Position-embedding interpolation of DINOv2 (spec §1), with PyTorch's bicubic semantics.
+//! Position-embedding interpolation of DINOv2 (paper §III), with PyTorch's bicubic semantics.
 //!
 //! The official `interpolate_pos_encoding` resizes the stored g×g grid with
 //! `F.interpolate(scale_factor=((gh + 0.1)/g, (gw + 0.1)/g), mode="bicubic")` (align_corners=False, no antialias).

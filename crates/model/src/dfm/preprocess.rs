@@ -1,4 +1,4 @@
-//! Pre-processing for the DFM (spec §1): the official `infer_image` path (cv2 bicubic resize to a multiple of
+//! Pre-processing for the DFM (paper §III): the official `infer_image` path (cv2 bicubic resize to a multiple of
 //! 14 with the short side ≥ 518, ImageNet normalisation, predict, bilinear resize back) and the M2Depth path
 //! (⌊H/14⌋·14 × ⌊W/14⌋·14, bilinear, align_corners = true, as MonoMVSNet).
 
@@ -133,7 +133,7 @@ pub fn infer_image(
     Ok(bilinear_resize(depth, height, width, true).reshape([height, width]))
 }
 
-/// The M2Depth input of the DFM (spec §1 choice, as MonoMVSNet): the ImageNet-normalised reference image
+/// The M2Depth input of the DFM (our choice, as MonoMVSNet): the ImageNet-normalised reference image
 /// resized to ⌊H/14⌋·14 × ⌊W/14⌋·14, bilinear with align_corners = true. `[B, 3, H, W] -> [B, 3, 14⌊H/14⌋, 14⌊W/14⌋]`.
 /// (Resizing after normalising equals normalising after resizing: bilinear weights sum to one.)
 pub fn resize_for_dfm(images: Tensor<4>) -> Result<Tensor<4>, DfmError> {

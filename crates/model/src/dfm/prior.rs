@@ -1,4 +1,4 @@
-//! The monocular prior D_mono at 1/8 of the input (spec §2), from the DFM or precomputed.
+//! The monocular prior D_mono at 1/8 of the input (paper §III), from the DFM or precomputed.
 //!
 //! From the DFM: relative inverse depth → bilinear resize to H/8 × W/8 → asymmetric MAD clamp → min–max
 //! normalise → map into the scene range in inverse depth, 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂.
@@ -11,7 +11,7 @@ use burn::tensor::{Tensor, TensorData};
 use super::error::DfmError;
 use crate::ops::resize::bilinear_resize;
 
-/// How the prior is formed (spec §2).
+/// How the prior is formed (paper §III).
 #[derive(Config, Debug)]
 pub struct MonoPriorConfig {
     /// k of the asymmetric MAD clamp [m − k·MAD_lo, m + k·MAD_hi].
@@ -36,7 +36,7 @@ pub fn lower_median(values: &[f32]) -> Option<f32> {
     Some(*m)
 }
 
-/// The asymmetric MAD clamp (spec §2): m = median(x), MAD_lo = median(m − x | x < m),
+/// The asymmetric MAD clamp (paper §III): m = median(x), MAD_lo = median(m − x | x < m),
 /// MAD_hi = median(x − m | x > m); x is clamped to [m − k·MAD_lo, m + k·MAD_hi]. A side without values
 /// (e.g. a constant map) has MAD 0 and clamps to m.
 pub fn asymmetric_mad_clamp(values: &mut [f32], k: f32) {
@@ -59,7 +59,7 @@ pub fn normalise_min_max(values: &mut [f32]) {
     }
 }
 
-/// m̂ ∈ [0, 1] (1 = nearest) → depth with 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂ (spec §2 choice).
+/// m̂ ∈ [0, 1] (1 = nearest) → depth with 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂ (our choice).
 pub fn inverse_depth_to_range(m_hat: f32, depth_min: f32, depth_max: f32) -> f32 {
     1.0 / (1.0 / depth_max + (1.0 / depth_min - 1.0 / depth_max) * m_hat)
 }
@@ -86,7 +86,7 @@ impl MonoPriorConfig {
         (input_hw.0 / self.downsample, input_hw.1 / self.downsample)
     }
 
-    /// D_mono from the DFM output (spec §2). `inv_depth [B, 1, h, w]` relative inverse depth,
+    /// D_mono from the DFM output (paper §III). `inv_depth [B, 1, h, w]` relative inverse depth,
     /// `depth_min`, `depth_max` `[B]`, input size H×W `-> [B, 1, H/8, W/8]` in depth units, within [dmin, dmax].
     pub fn from_dfm(
         &self,
@@ -119,7 +119,7 @@ impl MonoPriorConfig {
         Ok(Tensor::from_data(TensorData::new(values, [b, 1, ph, pw]), &device))
     }
 
-    /// The `precomputed` source (spec §2): a prior in depth units, `[B, 1, h, w]` at any size `->
+    /// The `precomputed` source (paper §III): a prior in depth units, `[B, 1, h, w]` at any size `->
     /// [B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite and positive.
     pub fn precomputed(&self, depth: Tensor<4>, input_hw: (usize, usize)) -> Result<Tensor<4>, DfmError> {
         let (ph, pw) = self.prior_size(input_hw);

@@ -1,4 +1,4 @@
-//! The DINOv2 ViT encoder of Depth Anything V2 (spec §1), layer for layer as the official `dinov2.py`:
+//! The DINOv2 ViT encoder of Depth Anything V2 (paper §III), layer for layer as the official `dinov2.py`:
 //! patch embedding, cls token, interpolated position embedding, pre-norm blocks with LayerScale, final norm.
 
 use burn::config::Config;

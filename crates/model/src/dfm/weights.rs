@@ -1,4 +1,4 @@
-//! Loading Depth Anything V2 weights (spec §1): the official `depth_anything_v2_vits.pth` layout and the
+//! Loading Depth Anything V2 weights (paper §III): the official `depth_anything_v2_vits.pth` layout and the
 //! Hugging Face `depth-anything/Depth-Anything-V2-Small-hf` `model.safetensors` layout, from either container.
 //!
 //! The model's parameter paths map 1:1 onto the official keys (`official_key`), so loading is: read every

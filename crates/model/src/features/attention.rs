@@ -1,5 +1,5 @@
 //! Multi-head attention (linear elu+1 as MVSFormer++, or softmax) and the pre-norm transformer block with
-//! LayerScale that side-view attention stacks (spec §3).
+//! LayerScale that side-view attention stacks (paper App. A-1).
 
 use burn::config::Config;
 use burn::module::{Module, Param};

@@ -1,6 +1,6 @@
-//! Frustoconical positional encoding, FPE (paper suppl. §A; spec §3).
+//! Frustoconical positional encoding, FPE (paper App. A-1).
 //!
-//! Default placement **[choice]** (`Features`): per view at 1/8, from that view's own K, the normalised ray
+//! Default placement, our choice (`Features`): per view at 1/8, from that view's own K, the normalised ray
 //! coordinates (x/z, y/z, min–max normalised over the image) and, for the reference view only,
 //! z = (D_mono − dmin)/(dmax − dmin) (zero for the sources); sin/cos codes per axis, a 1×1 conv to 64 channels,
 //! added to the 1/8 features before side-view attention. The MVSFormer++ placement (`CostVolume`) encodes the

@@ -1,8 +1,8 @@
-//! The feature pyramid of MVSFormer++ (spec §3): a four-level CNN encoder and a top-down decoder giving
+//! The feature pyramid of MVSFormer++ (paper App. A-1): a four-level CNN encoder and a top-down decoder giving
 //! F_FPN^l with C = [64, 32, 16, 8] channels at 1/8, 1/4, 1/2 and 1 of the input.
 //!
 //! The encoder and the decoder are separate calls because the 1/8 encoder output is where the frustoconical
-//! positional encoding and the side-view attention enter (spec §3) before the decoder runs.
+//! positional encoding and the side-view attention enter (paper App. A-1) before the decoder runs.
 
 use burn::config::Config;
 use burn::module::Module;

@@ -1,4 +1,4 @@
-//! Feature extraction (spec §3): the FPN on every view, the frustoconical positional encoding on the 1/8 map
+//! Feature extraction (paper App. A-1): the FPN on every view, the frustoconical positional encoding on the 1/8 map
 //! and the side-view attention that fuses the reference view's DINOv2 tokens into every view.
 
 pub mod attention;

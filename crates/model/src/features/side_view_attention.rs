@@ -1,4 +1,4 @@
-//! Side View Attention (paper suppl. §A; spec §3 **[choice]**): the reference view's DINOv2 tokens F_DINO
+//! Side View Attention (paper App. A-1; details our choice): the reference view's DINOv2 tokens F_DINO
 //! (blocks 5, 8, 11) are refined by two self-attention blocks with level-wise residual mixing, then every view's
 //! 1/8 FPN feature, projected to the token width, cross-attends to them (three blocks). The result is projected
 //! (3×3 conv + BN + SiLU) to 64 channels and bilinearly resized onto the 1/8 map, to be added there.

@@ -1,4 +1,4 @@
-//! The convolutional GRU of both MDR branches (paper §III-B, the z/r/h̃ equations; spec §6: 3×3).
+//! The convolutional GRU of both MDR branches (paper §III-B, the z/r/h̃ equations; 3×3 kernels).
 
 use burn::config::Config;
 use burn::module::{Initializer, Module};

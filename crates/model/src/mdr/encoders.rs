@@ -1,4 +1,4 @@
-//! The lightweight two-layer CNNs of MDR (paper §III-B, after MonSter; spec §6): the encoders Enc_g, Enc_mvs,
+//! The lightweight two-layer CNNs of MDR (paper §III-B, after MonSter): the encoders Enc_g, Enc_mvs,
 //! Enc_mono, Enc_cross and the residual and confidence heads f_θ, f_φ, g_ψ.
 
 use burn::config::Config;

@@ -1,4 +1,4 @@
-//! Mutual Depth Refinement (paper §III-B, Fig. 5; spec §6), run at every cascade stage.
+//! Mutual Depth Refinement (paper §III-B, Fig. 5), run at every cascade stage.
 //!
 //! Two ConvGRU branches update each other's depth K times: MVS-GA moves D^mono toward the multi-view geometry,
 //! Mono-GR moves D^mvs toward the aligned monocular structure; a persistent EMA confidence gates the discrepancy
@@ -24,7 +24,7 @@ use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
 use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
 use scale_shift::align_inverse_scale_shift;
 
-/// How D_0^mono is made from the incoming prior (spec §6 init [choice]).
+/// How D_0^mono is made from the incoming prior (the init is our choice, DESIGN.md "Choices").
 #[derive(Config, Debug, PartialEq, Copy)]
 pub enum MonoInit {
     /// A global least-squares scale–shift in inverse depth fitted to D_0^mvs on the most confident pixels.
@@ -33,7 +33,7 @@ pub enum MonoInit {
     Identity,
 }
 
-/// Configuration of MDR at every stage (spec §6). Each **[choice]** of the spec is a field.
+/// Configuration of MDR at every stage (paper §III-B). Each detail we chose (DESIGN.md "Choices") is a field.
 #[derive(Config, Debug)]
 pub struct MdrConfig {
     /// K_l: refinement iterations per stage in training (the paper: 12, 8, 5, 3).
@@ -43,10 +43,10 @@ pub struct MdrConfig {
     /// in training.
     #[config(default = "None")]
     pub test_iterations: Option<[usize; 4]>,
-    /// Width of both hidden states and of every encoder, per stage (spec [choice]).
+    /// Width of both hidden states and of every encoder, per stage (our choice, DESIGN.md "Choices").
     #[config(default = "[64, 48, 32, 16]")]
     pub hidden: [usize; 4],
-    /// D_0^mono from the incoming prior (spec [choice]: the least-squares scale–shift).
+    /// D_0^mono from the incoming prior (our choice: the least-squares scale–shift).
     #[config(default = "MonoInit::ScaleShift")]
     pub mono_init: MonoInit,
     /// Fraction of the most confident pixels the scale–shift fit uses.
@@ -55,16 +55,16 @@ pub struct MdrConfig {
     /// Initial EMA rate α = sigmoid(a) of the confidence update.
     #[config(default = 0.2)]
     pub alpha_init: f64,
-    /// τ_conf: pixels with C_k ≥ τ are anchors (spec [choice]).
+    /// τ_conf: pixels with C_k ≥ τ are anchors (our choice, DESIGN.md "Choices").
     #[config(default = 0.5)]
     pub anchor_threshold: f64,
-    /// β_anchor: factor on ΔD^mvs at anchors (spec [choice]).
+    /// β_anchor: factor on ΔD^mvs at anchors (our choice, DESIGN.md "Choices").
     #[config(default = 0.1)]
     pub anchor_factor: f64,
-    /// Mono-GR sees D_{k+1}^mono, the depth MVS-GA just updated (spec [choice]); off: D_k^mono.
+    /// Mono-GR sees D_{k+1}^mono, the depth MVS-GA just updated (our choice, DESIGN.md "Choices"); off: D_k^mono.
     #[config(default = true)]
     pub refine_with_updated_mono: bool,
-    /// Work in u = (d − dmin)/(dmax − dmin) (spec [choice]); off: in dataset units.
+    /// Work in u = (d − dmin)/(dmax − dmin) (our choice, DESIGN.md "Choices"); off: in dataset units.
     #[config(default = true)]
     pub normalise_depth: bool,
     /// Detach D^mvs and D^mono between iterations, so each update learns from its own residual (RAFT/MonSter
@@ -209,7 +209,7 @@ impl Mdr {
         sigmoid(self.alpha_logit.val())
     }
 
-    /// K refinement iterations; every iterate in dataset units (spec §6).
+    /// K refinement iterations; every iterate in dataset units (paper §III-B).
     pub fn forward(&self, input: MdrInput) -> MdrTrace {
         let [b, h, w] = input.depth.dims();
         let mono_initial = match self.mono_init {

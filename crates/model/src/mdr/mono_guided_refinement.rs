@@ -1,4 +1,4 @@
-//! Mono-Guided Refinement (Mono-GR, paper §III-B; spec §6): the scale-aligned monocular structure updates the
+//! Mono-Guided Refinement (Mono-GR, paper §III-B): the scale-aligned monocular structure updates the
 //! MVS depth.
 //!
 //! x_mono = [Enc_mono(D^mono), Enc_cross(D^mono, D^mvs, C), F_FPN^l, Enc_mvs(D^mvs)] → ConvGRU with h_mvs →

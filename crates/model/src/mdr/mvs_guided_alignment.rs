@@ -1,4 +1,4 @@
-//! MVS-Guided Alignment (MVS-GA, paper §III-B; spec §6): multi-view geometry updates the monocular depth.
+//! MVS-Guided Alignment (MVS-GA, paper §III-B): multi-view geometry updates the monocular depth.
 //!
 //! x_mvs = [Enc_g(G_mvs), Enc_mvs(D^mvs, C), Enc_mono(D^mono), D^mono] → ConvGRU with h_mono → ΔD^mono = f_θ(h_mono).
 
@@ -21,7 +21,7 @@ pub fn curvature_volume(pv: Tensor<4>) -> Tensor<4> {
     (next - pv.mul_scalar(2.0) + prev).abs()
 }
 
-/// G_mvs = [CV_raw, PV, PV_curve] flattened over D into channels (paper eq. 1; spec §6).
+/// G_mvs = [CV_raw, PV, PV_curve] flattened over D into channels (paper §III-B, eq. 1).
 ///
 /// `cv_raw [B, G, D, H, W]`, `pv [B, D, H, W]` -> `[B, (G + 2)·D, H, W]`.
 pub fn geometry_volume(cv_raw: Tensor<5>, pv: Tensor<4>) -> Tensor<4> {

@@ -1,5 +1,5 @@
 //! D_0^mono: the incoming prior with a global least-squares scale–shift fitted to D_mvs in inverse depth on the
-//! most confident pixels (spec §6 init [choice], after MonoMVSNet) — MVS-GA's coarse initialisation.
+//! most confident pixels (our choice after MonoMVSNet, DESIGN.md "Choices") — MVS-GA's coarse initialisation.
 
 use burn::tensor::Tensor;
 

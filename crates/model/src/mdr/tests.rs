@@ -38,7 +38,7 @@ fn smooth_field(rng: &mut Rng, h: usize, w: usize) -> Vec<f32> {
 /// Smooth GT depth; D = 8 hypotheses uniform in inverse depth; where the scene is "textured" (about 60%) a PV
 /// peaked at the GT with a sub-bin jitter, elsewhere a flat PV with a random peak; CV_raw = noisy log PV per group;
 /// a prior = GT × a smooth spatially varying scale error (±15%) × a global scale; features = the texture map and
-/// noise. Read-out = argmax PV, confidence = max PV (spec §4).
+/// noise. Read-out = argmax PV, confidence = max PV (paper §III, App. A-1).
 fn scene(rng: &mut Rng, b: usize, h: usize, w: usize, device: &Device) -> Scene {
     let (d, g, c) = (8usize, 4usize, 4usize);
     let n = h * w;
@@ -214,7 +214,7 @@ fn train_and_evaluate(mono_weight: f32) -> [f32; 4] {
         let s = scene(&mut rng, batch, size, size, &device);
         let trace = mdr.forward(s.input);
         let k = trace.mvs.len();
-        // L_mut-like decayed L1 (spec §7), in normalised depth, plus the optional auxiliary D_mono term.
+        // L_mut-like decayed L1 (paper §III-C), in normalised depth, plus the optional auxiliary D_mono term.
         let mut loss = Tensor::<1>::zeros([1], &device);
         for (i, (mvs, mono)) in trace.mvs.iter().zip(&trace.mono).enumerate() {
             let decay = 0.9f32.powi((k - 1 - i) as i32) / k as f32;

@@ -1,4 +1,4 @@
-//! Cross-entropy on the probability volume (paper §III-C, spec §7), with the MVSFormer++ target:
+//! Cross-entropy on the probability volume (paper §III-C), with the MVSFormer++ target:
 //! the ground truth picks the hypothesis whose half-gap cell contains it.
 
 use burn::tensor::activation::log_softmax;
@@ -13,7 +13,7 @@ pub struct CeTarget {
     pub valid: Tensor<3, Bool>,
 }
 
-/// The MVSFormer++ target (spec §7): with hypotheses `d_0 < … < d_{D−1}` and half-gaps
+/// The MVSFormer++ target (paper §III-C): with hypotheses `d_0 < … < d_{D−1}` and half-gaps
 /// `h_k = |d_{k+1} − d_k| / 2` (the last repeats `h_{D−2}`), the target bin is `#{k : d_k + h_k ≤ gt}` clamped to
 /// `D − 1`; a pixel counts when its mask is set and `d_0 − h_0 ≤ gt ≤ d_{D−1} + h_{D−1}`.
 ///

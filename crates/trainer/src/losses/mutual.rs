@@ -1,4 +1,4 @@
-//! The mutual refinement loss `L_mut` (paper §III-C eq. for L_mut, spec §7): a decayed L1 over the K MDR iterates,
+//! The mutual refinement loss `L_mut` (paper §III-C, the equation of L_mut): a decayed L1 over the K MDR iterates,
 //! and its ablation form "Mut off" = an L1 on the final iterate only.
 
 use burn::tensor::Tensor;
@@ -13,7 +13,7 @@ pub enum MutualForm {
     /// `(1/K) Σ_k r^(K−k) ‖D_k − D_gt‖₁` over all K iterates (the paper's loss).
     #[default]
     Decayed,
-    /// `‖D_K − D_gt‖₁` on the final iterate only: the ablation's "Mut off" (spec §7 **[choice]**: MDR would get no
+    /// `‖D_K − D_gt‖₁` on the final iterate only: the ablation's "Mut off" (our choice: MDR would get no
     /// gradient at all otherwise, since CE acts before it).
     FinalIterate,
 }

@@ -1,4 +1,4 @@
-//! The order-preserving loss `L_ord` (paper §III-C, spec §7): random pixel pairs from valid pixels, a hinge on
+//! The order-preserving loss `L_ord` (paper §III-C): random pixel pairs from valid pixels, a hinge on
 //! depth-order violations, in dataset units.
 
 use burn::tensor::activation::relu;

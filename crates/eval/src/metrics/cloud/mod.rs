@@ -1,4 +1,4 @@
-//! Point-cloud metrics (spec §9): the DTU protocol (accuracy, completeness, overall) and the Tanks and Temples
+//! Point-cloud metrics (paper §IV-B): the DTU protocol (accuracy, completeness, overall) and the Tanks and Temples
 //! precision / recall / F-score, with the down-sampling steps both protocols start with.
 
 pub mod cull;
