@@ -118,7 +118,9 @@ impl DataConfig {
             if v == 0 || v % 64 != 0 {
                 return Err(FieldError::new(
                     format!("data.{name}"),
-                    format!("must be a positive multiple of 64 (spec: three stride-2 levels at 1/8), got {v}"),
+                    format!(
+                        "must be a positive multiple of 64 (the FPN has three stride-2 levels down to 1/8), got {v}"
+                    ),
                 ));
             }
         }
