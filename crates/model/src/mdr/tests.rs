@@ -178,6 +178,9 @@ fn anchors_take_beta_of_the_mvs_update() {
 fn every_parameter_gets_a_gradient_with_and_without_the_mutual_loss() {
     for device in devices() {
         let device = device.autodiff();
+        // Seeded: with 4 channels on a 6×8 scene an unlucky random init can leave a ReLU dead on every pixel (then
+        // a layer gets an exact zero gradient although it is wired in); the test is about the wiring.
+        device.seed(4);
         let s = scene(&mut Rng::new(4), 2, 6, 8, &device);
         for (what, all_iterates, mono_loss) in [
             ("Mut: decayed L1 on every iterate", true, false),
