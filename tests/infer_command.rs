@@ -247,3 +247,37 @@ fn infer_without_a_dfm_needs_precomputed_priors() {
         "{stderr}"
     );
 }
+
+#[test]
+fn without_size_infer_keeps_the_stored_size_rounded_to_64_and_says_so() {
+    let tmp = TempDir::new("infer-size");
+    let root = tmp.0.join("synth");
+    // DTU-test layout, but 96×160 images: not DTU's 1200×1600, so not the 832×1152 protocol size.
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 160], 12), &root).unwrap();
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
+    let out = tmp.0.join("pred");
+    let (stdout, _) = m2depth(&[
+        "infer",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--views",
+        "2",
+        "--mono-prior",
+        "precomputed",
+        "--iters",
+        "1,1,1,1",
+        "--max-views",
+        "1",
+    ]);
+    let first = stdout.lines().next().unwrap_or_default();
+    assert!(first.starts_with("input 64x128 (stored 96x160, scale 0.800"), "{stdout}");
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
+    assert_eq!(run["size"], serde_json::json!([64, 128]));
+}

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
-use data::{DatasetConfig, DatasetKind, MonoPriorSource};
+use data::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset};
 use eval::backend::Backend;
 use eval::infer::network::Network;
 use eval::infer::writer::WriteOptions;
@@ -40,8 +40,10 @@ pub struct InferArgs {
     /// V, counting the reference.
     #[arg(long, default_value_t = 5)]
     pub views: usize,
-    /// Input size HxW, multiples of 64 (default: dtu-test 832x1152, tnt 1088x1920, blendedmvs 576x768, else the
-    /// stored size). Images are resized to cover it and centre-cropped, K updated alike (paper §IV-B).
+    /// Input size HxW, multiples of 64. Default: the protocol's size for images stored at the protocol's size
+    /// (DTU 1200x1600 -> 832x1152, Tanks and Temples 1080x1920 -> 1088x1920, BlendedMVS 576x768), otherwise the
+    /// stored size rounded down to multiples of 64 (never upscaled). Images are resized to cover it and
+    /// centre-cropped, K updated alike (paper §IV-B); the first line printed says which size and scale.
     #[arg(long)]
     pub size: Option<String>,
     /// Sparse-view protocol: exactly these views, each the reference in turn with the others as sources
@@ -103,17 +105,43 @@ fn parse_size(s: &str) -> Result<[usize; 2]> {
     Ok([h, w])
 }
 
+/// The input size without `--size`, from the stored image size `[H, W]`: a benchmark's evaluation size where the
+/// images are stored at that benchmark's size, else the stored size rounded down to multiples of 64 (at least 64).
+pub fn default_size(kind: DatasetKind, [h, w]: [usize; 2]) -> [usize; 2] {
+    match (kind, [h, w]) {
+        (DatasetKind::DtuTest | DatasetKind::Dtu, [1200, 1600]) => [832, 1152],
+        (DatasetKind::Tnt, [1080, 1920]) => [1088, 1920],
+        _ => [h, w].map(|x| (x / 64 * 64).max(64)),
+    }
+}
+
+/// The scale of the cover-resize to `size` from `stored` (both `[H, W]`), as the loaders apply it.
+fn cover_scale(size: [usize; 2], stored: [usize; 2]) -> f64 {
+    (size[0] as f64 / stored[0] as f64).max(size[1] as f64 / stored[1] as f64)
+}
+
 pub fn run(args: &InferArgs) -> Result<()> {
     let kind = args.dataset;
+    let mut probe = DatasetConfig::new(kind, &args.root);
+    probe.views = args.views;
+    probe.list = args.list.clone();
+    probe.lights = vec![3];
+    let first = MvsDataset::open(probe).and_then(|d| d.describe(0)).context("reading the first sample's image size")?;
+    let stored = [first.image_size[1], first.image_size[0]];
     let size = match &args.size {
-        Some(s) => Some(parse_size(s)?),
-        None => match kind {
-            DatasetKind::DtuTest => Some([832, 1152]),
-            DatasetKind::Tnt => Some([1088, 1920]),
-            DatasetKind::BlendedMvs => Some([576, 768]),
-            DatasetKind::Dtu | DatasetKind::Scene => None,
-        },
+        Some(s) => parse_size(s)?,
+        None => default_size(kind, stored),
     };
+    println!(
+        "input {}x{} (stored {}x{}, scale {:.3}{})",
+        size[0],
+        size[1],
+        stored[0],
+        stored[1],
+        cover_scale(size, stored),
+        if args.size.is_some() { "" } else { "; --size to change" }
+    );
+    let size = Some(size);
     let iters = match args.iters.as_slice() {
         [] => None,
         [a, b, c, d] => Some([*a, *b, *c, *d]),
@@ -171,4 +199,22 @@ pub fn run(args: &InferArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_size_keeps_the_protocols_and_never_upscales() {
+        assert_eq!(default_size(DatasetKind::DtuTest, [1200, 1600]), [832, 1152]);
+        assert_eq!(default_size(DatasetKind::Tnt, [1080, 1920]), [1088, 1920]);
+        assert_eq!(default_size(DatasetKind::BlendedMvs, [576, 768]), [576, 768]);
+        // Any other stored size: rounded down to multiples of 64, not the protocol's size.
+        assert_eq!(default_size(DatasetKind::DtuTest, [128, 192]), [128, 192]);
+        assert_eq!(default_size(DatasetKind::DtuTest, [96, 160]), [64, 128]);
+        assert_eq!(default_size(DatasetKind::Tnt, [720, 1280]), [704, 1280]);
+        assert_eq!(default_size(DatasetKind::Scene, [40, 700]), [64, 640]);
+        assert!((cover_scale([64, 128], [96, 160]) - 0.8).abs() < 1e-12);
+    }
 }
