@@ -39,15 +39,9 @@ fn export_checkpoint(dir: &Path, config: &M2DepthConfig) -> PathBuf {
     path
 }
 
-#[test]
-fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
-    let tmp = TempDir::new("infer-e2e");
-    let root = tmp.0.join("synth");
-    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 5, [96, 128], 11), &root).unwrap();
-    // Side-view attention off so that precomputed priors need no DFM; Cost-Crafter and MDR on.
-    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
-    let out = tmp.0.join("pred");
-    let (stdout, _) = m2depth(&[
+/// The arguments every `infer` run here starts with: the checkpoint on a dtu-test scene at `root`, written to `out`.
+fn infer_args<'a>(checkpoint: &'a Path, root: &'a Path, out: &'a Path) -> Vec<&'a str> {
+    vec![
         "infer",
         "--checkpoint",
         checkpoint.to_str().unwrap(),
@@ -57,6 +51,19 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
         root.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
+    ]
+}
+
+#[test]
+fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
+    let tmp = TempDir::new("infer-e2e");
+    let root = tmp.0.join("synth");
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 5, [96, 128], 11), &root).unwrap();
+    // Side-view attention off so that precomputed priors need no DFM; Cost-Crafter and MDR on.
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
+    let out = tmp.0.join("pred");
+    let mut args = infer_args(&checkpoint, &root, &out);
+    args.extend_from_slice(&[
         "--views",
         "3",
         "--size",
@@ -69,6 +76,7 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
         "2",
         "--save-stages",
     ]);
+    let (stdout, _) = m2depth(&args);
     assert!(stdout.contains("s/view") && stdout.contains("peak memory"), "{stdout}");
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
@@ -178,16 +186,8 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
     let checkpoint =
         export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
     let run = |out: &Path, extra: &[&str]| {
-        let mut args = vec![
-            "infer",
-            "--checkpoint",
-            checkpoint.to_str().unwrap(),
-            "--dataset",
-            "dtu-test",
-            "--root",
-            root.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
+        let mut args = infer_args(&checkpoint, &root, out);
+        args.extend_from_slice(&[
             "--views",
             "3",
             "--size",
@@ -197,7 +197,7 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
             "--max-views",
             "1",
             "--no-png",
-        ];
+        ]);
         args.extend_from_slice(extra);
         m2depth(&args);
     };
@@ -228,17 +228,10 @@ fn infer_without_a_dfm_needs_precomputed_priors() {
     let root = tmp.0.join("synth");
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(None));
+    let pred = tmp.0.join("pred");
     let out = Command::new(BIN)
-        .args([
-            "infer",
-            "--checkpoint",
-            checkpoint.to_str().unwrap(),
-            "--dataset",
-            "dtu-test",
-            "--root",
-            root.to_str().unwrap(),
-        ])
-        .args(["--out", tmp.0.join("pred").to_str().unwrap(), "--size", "64x64", "--views", "3"])
+        .args(infer_args(&checkpoint, &root, &pred))
+        .args(["--size", "64x64", "--views", "3"])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -256,25 +249,9 @@ fn without_size_infer_keeps_the_stored_size_rounded_to_64_and_says_so() {
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 160], 12), &root).unwrap();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
     let out = tmp.0.join("pred");
-    let (stdout, _) = m2depth(&[
-        "infer",
-        "--checkpoint",
-        checkpoint.to_str().unwrap(),
-        "--dataset",
-        "dtu-test",
-        "--root",
-        root.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--views",
-        "2",
-        "--mono-prior",
-        "precomputed",
-        "--iters",
-        "1,1,1,1",
-        "--max-views",
-        "1",
-    ]);
+    let mut args = infer_args(&checkpoint, &root, &out);
+    args.extend_from_slice(&["--views", "2", "--mono-prior", "precomputed", "--iters", "1,1,1,1", "--max-views", "1"]);
+    let (stdout, _) = m2depth(&args);
     let first = stdout.lines().next().unwrap_or_default();
     assert!(first.starts_with("input 64x128 (stored 96x160, scale 0.800"), "{stdout}");
     let run: serde_json::Value =

@@ -13,10 +13,7 @@
 //! `key=value` pairs and the trainable parameter count of each module. Run each configuration in its own process
 //! so VmHWM is its own peak.
 
-use std::time::Instant;
-
 use burn::module::Module;
-use burn::tensor::activation::log_softmax;
 use model::M2DepthConfig;
 
 mod common;
@@ -63,27 +60,14 @@ fn main() {
     let run = || {
         let out = model.forward(batch.clone()).expect("valid input");
         if backward {
-            let loss = out
-                .stages
-                .iter()
-                .map(|s| -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean())
-                .reduce(|a, b| a + b)
-                .unwrap();
-            let grads = loss.backward();
+            let grads = common::every_stage_loss(&out).backward();
             drop(grads);
         } else {
             // Reading the result forces the lazy backends to finish.
             let _ = out.depth.sum().into_scalar::<f32>();
         }
     };
-    let t0 = Instant::now();
-    run();
-    let warm = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    for _ in 0..iters {
-        run();
-    }
-    let mean = t1.elapsed().as_secs_f64() / iters as f64;
+    let (warm, mean) = common::time_runs(iters, run);
     println!(
         "backend={} size={h}x{w} views={v} mode={} variant={variant} first_s={warm:.3} mean_s={mean:.3} iters={iters} \
          peak_rss_mib={:.0}",

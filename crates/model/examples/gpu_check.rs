@@ -14,7 +14,6 @@
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, DeviceKind, Tensor};
 use model::M2DepthConfig;
 use model::cost_volume::DepthReadout;
@@ -152,29 +151,12 @@ fn timed(train: bool, h: usize, w: usize, v: usize, iters: usize) {
     let batch = common::ring_rig(v, h, w, &device);
     let run = || {
         let out = model.forward(batch.clone()).expect("valid input");
-        if train {
-            let loss = out
-                .stages
-                .iter()
-                .map(|s| -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean())
-                .reduce(|a, b| a + b)
-                .expect("four stages");
-            let grads = loss.backward();
-            // One read-back after the backward pass: the device's queue runs in order, so it has drained.
-            let _ = out.depth.sum().into_scalar::<f32>();
-            drop(grads);
-        } else {
-            let _ = out.depth.sum().into_scalar::<f32>();
-        }
+        let grads = train.then(|| common::every_stage_loss(&out).backward());
+        // One read-back (after the backward pass): the device's queue runs in order, so it has drained.
+        let _ = out.depth.sum().into_scalar::<f32>();
+        drop(grads);
     };
-    let t0 = Instant::now();
-    run();
-    let warm = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    for _ in 0..iters {
-        run();
-    }
-    let mean = t1.elapsed().as_secs_f64() / iters.max(1) as f64;
+    let (warm, mean) = common::time_runs(iters, run);
     let step = if train { "train" } else { "infer" };
     println!(
         "{{\"step\":\"{step}\",\"ok\":true,\"size\":\"{h}x{w}\",\"views\":{v},\"iters\":{iters},\

@@ -2,8 +2,11 @@
 //! (Each example includes this module and uses a part of it.)
 #![allow(dead_code)]
 
+use std::time::Instant;
+
+use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
-use model::CascadeInput;
+use model::{CascadeInput, CascadeOutput};
 
 /// `flex` or `ndarray`; `None` for any other name.
 pub fn cpu_device(name: &str) -> Option<Device> {
@@ -47,4 +50,25 @@ pub fn peak_rss_mib() -> f64 {
         .and_then(|kb| kb.parse::<f64>().ok())
         .map(|kb| kb / 1024.0)
         .unwrap_or(f64::NAN)
+}
+
+/// A cross-entropy-like loss on every stage's logits (the timing of a training step does not depend on which).
+pub fn every_stage_loss(out: &CascadeOutput) -> Tensor<1> {
+    out.stages
+        .iter()
+        .map(|s| -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean())
+        .reduce(|a, b| a + b)
+        .expect("four stages")
+}
+
+/// One warm-up run, then `iters` timed runs: (seconds of the warm-up, mean seconds of the timed runs).
+pub fn time_runs(iters: usize, run: impl Fn()) -> (f64, f64) {
+    let t0 = Instant::now();
+    run();
+    let warm = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    for _ in 0..iters {
+        run();
+    }
+    (warm, t1.elapsed().as_secs_f64() / iters.max(1) as f64)
 }
