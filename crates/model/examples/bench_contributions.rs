@@ -44,14 +44,6 @@ fn config(row: &str) -> M2DepthConfig {
     }
 }
 
-/// CPU time of this process so far (user + system, all threads), from /proc/self/stat.
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
-    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
-    (ticks(11) + ticks(12)) / 100.0
-}
-
 /// The timing rig with a prior tilted across the image, so all of Cost-Crafter's bins are used.
 fn input(v: usize, h: usize, w: usize, device: &Device) -> CascadeInput {
     let (h8, w8) = (h / 8, w / 8);
@@ -82,12 +74,12 @@ fn child(backend: &str, row: &str, h: usize, w: usize, v: usize, iters: usize) {
         let _ = out.depth.sum().into_scalar::<f32>();
     };
     run();
-    let (t, cpu) = (Instant::now(), cpu_seconds());
+    let (t, cpu) = (Instant::now(), common::cpu_seconds());
     for _ in 0..iters {
         run();
     }
     let mean = t.elapsed().as_secs_f64() / iters as f64;
-    let cpu = (cpu_seconds() - cpu) / iters as f64;
+    let cpu = (common::cpu_seconds() - cpu) / iters as f64;
     // Trainable parameters: the frozen DFM (when the network holds one) is the same in every row and not trained.
     let counts = model.parameter_counts();
     let trainable: usize = counts.iter().filter(|(n, _)| !n.starts_with("dfm")).map(|(_, c)| c).sum();

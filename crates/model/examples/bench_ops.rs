@@ -4,16 +4,21 @@
 //! ```text
 //! cargo run --release -p model --example bench_ops -- <flex|ndarray> [H W]    # the full-resolution input, default 512 640
 //! ```
-//! Each line: `op=… shape=… macs=… s=… gmacs=…` (median of 3 runs after a warm-up, forward only, batch as in
+//! Each convolution is timed twice: `conv2d:`/`conv3d:` is burn's kernel, `lowered:` the same weights through
+//! `model::ops::conv::Convolve`, the pixel-major GEMM lowering that inference uses on the CPU backends. Each line: `op=… shape=… macs=… s=… cpu_s=… gmacs=…` (median wall and mean CPU time of 5 runs after a warm-up, forward only, batch as in
 //! the network at V = 5). The shapes are those of the network at the given input size: FPN convolutions on the
 //! five views, the regulariser's 3-D convolutions at stage 1 (D = 8, 1/8) and stage 4 (D = 4, full size), MDR's
 //! depth encoders, GRU gates and heads at stage 1 (hidden 64, 1/8) and stage 4 (hidden 16, full size).
 
 use std::time::Instant;
 
+use burn::module::Param;
+use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig};
+use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::module::{conv2d, conv3d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
+use model::ops::conv::Convolve;
 
 mod common;
 
@@ -22,21 +27,26 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn time(f: impl Fn()) -> f64 {
+/// (median wall seconds, mean CPU seconds of all threads) of 5 runs after a warm-up. The CPU time is the figure to
+/// compare when other processes share the machine.
+fn time(f: impl Fn()) -> (f64, f64) {
     f();
-    median(
-        (0..3)
+    let cpu = common::cpu_seconds();
+    let runs = 5;
+    let wall = median(
+        (0..runs)
             .map(|_| {
                 let t = Instant::now();
                 f();
                 t.elapsed().as_secs_f64()
             })
             .collect(),
-    )
+    );
+    (wall, (common::cpu_seconds() - cpu) / runs as f64)
 }
 
-fn report(op: &str, shape: String, macs: f64, s: f64) {
-    println!("op={op} shape={shape} macs={:.3}G s={s:.4} gmacs={:.2}", macs / 1e9, macs / 1e9 / s);
+fn report(op: &str, shape: String, macs: f64, (s, cpu): (f64, f64)) {
+    println!("op={op} shape={shape} macs={:.3}G s={s:.4} cpu_s={cpu:.4} gmacs={:.2}", macs / 1e9, macs / 1e9 / s);
 }
 
 /// 2-D convolution, same padding, stride 1.
@@ -48,7 +58,18 @@ fn conv2(name: &str, device: &Device, [b, ci, co, h, w, k]: [usize; 6]) {
         let y = conv2d(x.clone(), wt.clone(), None, opts.clone());
         let _ = y.slice([0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
     });
-    report(&format!("conv2d:{name}"), format!("{b}x{ci}->{co}x{h}x{w}k{k}"), (b * co * h * w * ci * k * k) as f64, s);
+    let macs = (b * co * h * w * ci * k * k) as f64;
+    report(&format!("conv2d:{name}"), format!("{b}x{ci}->{co}x{h}x{w}k{k}"), macs, s);
+    let conv = Conv2dConfig::new([ci, co], [k, k])
+        .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
+        .with_bias(false)
+        .init(device);
+    let conv = Conv2d { weight: Param::from_tensor(wt), ..conv };
+    let s = time(|| {
+        let y = conv.convolve(x.clone());
+        let _ = y.slice([0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+    });
+    report(&format!("lowered:{name}"), format!("{b}x{ci}->{co}x{h}x{w}k{k}"), macs, s);
 }
 
 /// 3-D convolution with kernel `[kd, 3, 3]`, same padding, stride 1.
@@ -60,12 +81,18 @@ fn conv3(name: &str, device: &Device, [b, ci, co, d, h, w, kd]: [usize; 7]) {
         let y = conv3d(x.clone(), wt.clone(), None, opts.clone());
         let _ = y.slice([0..1, 0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
     });
-    report(
-        &format!("conv3d:{name}"),
-        format!("{b}x{ci}->{co}x{d}x{h}x{w}k{kd}x3x3"),
-        (b * co * d * h * w * ci * kd * 9) as f64,
-        s,
-    );
+    let (shape, macs) = (format!("{b}x{ci}->{co}x{d}x{h}x{w}k{kd}x3x3"), (b * co * d * h * w * ci * kd * 9) as f64);
+    report(&format!("conv3d:{name}"), shape.clone(), macs, s);
+    let conv = Conv3dConfig::new([ci, co], [kd, 3, 3])
+        .with_padding(PaddingConfig3d::Explicit(kd / 2, 1, 1))
+        .with_bias(false)
+        .init(device);
+    let conv = Conv3d { weight: Param::from_tensor(wt), ..conv };
+    let s = time(|| {
+        let y = conv.convolve(x.clone());
+        let _ = y.slice([0..1, 0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+    });
+    report(&format!("lowered:{name}"), shape, macs, s);
 }
 
 fn matmul(device: &Device, [m, k, n]: [usize; 3]) {

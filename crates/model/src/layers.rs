@@ -1,6 +1,7 @@
 //! Convolution + batch norm + activation blocks shared by the FPN (paper App. A-1), the side-view attention's
 //! projection and the cost-volume regulariser (paper §III, App. A-1).
 
+use crate::ops::conv::Convolve;
 use burn::config::Config;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
@@ -82,7 +83,7 @@ impl ConvBnAct2dConfig {
 impl ConvBnAct2d {
     /// `[N, C_in, H, W] -> [N, C_out, H/s, W/s]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.activation.forward(self.norm.forward(self.conv.forward(x)))
+        self.activation.forward(self.norm.forward(self.conv.convolve(x)))
     }
 }
 
@@ -132,7 +133,7 @@ impl ConvBnAct3dConfig {
 impl ConvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D/s_d, H/s_h, W/s_w]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(self.norm.forward(self.conv.forward(x)))
+        self.activation.forward(self.norm.forward(self.conv.convolve(x)))
     }
 }
 

@@ -40,6 +40,14 @@ pub fn ring_rig(v: usize, h: usize, w: usize, device: &Device) -> CascadeInput {
     }
 }
 
+/// CPU time of this process so far (user + system, all threads, 10 ms ticks), from /proc/self/stat; NaN off Linux.
+pub fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let fields: Vec<&str> = stat.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(f64::NAN);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
 /// Peak resident memory of this process so far (VmHWM), MiB; NaN off Linux.
 pub fn peak_rss_mib() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();

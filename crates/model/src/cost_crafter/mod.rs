@@ -21,6 +21,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::error::ModelError;
+use crate::ops::conv::Convolve;
 
 pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
 pub use mono_volume::{BinSpacing, bin_mask, mono_cost_volume};
@@ -166,12 +167,12 @@ impl CostCrafter {
     /// -> `[B, D, H1, W1]`.
     pub fn forward(&self, cv_reg: Tensor<5>, hypotheses: Tensor<4>, d_mono: Tensor<3>) -> Tensor<4> {
         let [b, c, d, h, w] = cv_reg.dims();
-        let f_multi = relu(self.multi_projection.forward(cv_reg));
+        let f_multi = relu(self.multi_projection.convolve(cv_reg));
         let fused = match (&self.mono_projection, &self.fusion) {
             (Some(mono_projection), Some(fusion)) => {
                 let cv_mono = mono_cost_volume(hypotheses, d_mono.clone(), self.sigma_scale);
-                let f_mono = relu(mono_projection.forward(cv_mono));
-                fusion.forward(Tensor::cat(vec![f_multi, f_mono], 1))
+                let f_mono = relu(mono_projection.convolve(cv_mono));
+                fusion.convolve(Tensor::cat(vec![f_multi, f_mono], 1))
             }
             _ => f_multi,
         };
@@ -188,9 +189,9 @@ impl CostCrafter {
             None => fused,
         };
         // Head: 1×1×1 conv → LayerNorm over channels (channels last) → 1×1×1 conv to one channel.
-        let x = self.head_in.forward(refined).permute([0, 2, 3, 4, 1]);
+        let x = self.head_in.convolve(refined).permute([0, 2, 3, 4, 1]);
         let x = self.head_norm.forward(x).permute([0, 4, 1, 2, 3]);
-        self.head_out.forward(x).reshape([b, d, h, w])
+        self.head_out.convolve(x).reshape([b, d, h, w])
     }
 }
 

@@ -11,6 +11,7 @@ use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::tensor::{Device, Tensor};
 
 use crate::layers::{ConvBnAct3d, ConvBnAct3dConfig, DeconvBnAct3d, DeconvBnAct3dConfig};
+use crate::ops::conv::Convolve;
 
 /// Configuration of a [`Regularizer`].
 #[derive(Config, Debug)]
@@ -97,7 +98,7 @@ impl ProbabilityHead {
     /// CV_reg `[B, C, D, H, W]` → logits `[B, D, H, W]`.
     pub fn forward(&self, cost_volume_reg: Tensor<5>) -> Tensor<4> {
         let [b, _, d, h, w] = cost_volume_reg.dims();
-        self.conv.forward(cost_volume_reg).reshape([b, d, h, w])
+        self.conv.convolve(cost_volume_reg).reshape([b, d, h, w])
     }
 }
 

@@ -10,6 +10,7 @@ use burn::tensor::Device;
 use burn::tensor::Tensor;
 use burn::tensor::activation::relu;
 
+use crate::ops::conv::Convolve;
 use crate::ops::resize::bilinear_resize;
 
 /// Sizes of the DPT head. The defaults are Depth Anything V2-Small's.
@@ -55,7 +56,7 @@ pub struct ResidualConvUnit {
 impl ResidualConvUnit {
     /// `[B, F, h, w] -> [B, F, h, w]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let out = self.conv2.forward(relu(self.conv1.forward(relu(x.clone()))));
+        let out = self.conv2.convolve(relu(self.conv1.convolve(relu(x.clone()))));
         out + x
     }
 }
@@ -81,7 +82,7 @@ impl FeatureFusionBlock {
         let x = self.res_conf_unit2.forward(x);
         let [_, _, h, w] = x.dims();
         let (oh, ow) = size.unwrap_or((2 * h, 2 * w));
-        self.out_conv.forward(bilinear_resize(x, oh, ow, true))
+        self.out_conv.convolve(bilinear_resize(x, oh, ow, true))
     }
 }
 
@@ -203,27 +204,27 @@ impl DptHead {
                 let [b, n, d] = tokens.dims();
                 assert_eq!(n, gh * gw, "token map {i} has {n} tokens for a {gh}×{gw} grid");
                 // [B, N, D] -> [B, D, gh, gw]
-                let x = project.forward(tokens.clone().swap_dims(1, 2).reshape([b, d, gh, gw]));
+                let x = project.convolve(tokens.clone().swap_dims(1, 2).reshape([b, d, gh, gw]));
                 match i {
                     0 => self.resize_layers.up4.forward(x),
                     1 => self.resize_layers.up2.forward(x),
                     2 => x,
-                    _ => self.resize_layers.down2.forward(x),
+                    _ => self.resize_layers.down2.convolve(x),
                 }
             })
             .collect();
         let s = &self.scratch;
         let [l1, l2, l3, l4]: [Tensor<4>; 4] = maps.try_into().expect("four maps");
-        let l1 = s.layer1_rn.forward(l1);
-        let l2 = s.layer2_rn.forward(l2);
-        let l3 = s.layer3_rn.forward(l3);
-        let l4 = s.layer4_rn.forward(l4);
+        let l1 = s.layer1_rn.convolve(l1);
+        let l2 = s.layer2_rn.convolve(l2);
+        let l3 = s.layer3_rn.convolve(l3);
+        let l4 = s.layer4_rn.convolve(l4);
         let path4 = s.refinenet4.forward(l4, None, Some(hw(&l3)));
         let path3 = s.refinenet3.forward(path4, Some(l3), Some(hw(&l2)));
         let path2 = s.refinenet2.forward(path3, Some(l2), Some(hw(&l1)));
         let path1 = s.refinenet1.forward(path2, Some(l1), None);
-        let out = s.output_conv1.forward(path1);
+        let out = s.output_conv1.convolve(path1);
         let out = bilinear_resize(out, self.patch_size * gh, self.patch_size * gw, true);
-        relu(s.output_conv2.conv1x1.forward(relu(s.output_conv2.conv3x3.forward(out))))
+        relu(s.output_conv2.conv1x1.convolve(relu(s.output_conv2.conv3x3.convolve(out))))
     }
 }

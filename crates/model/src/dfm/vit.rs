@@ -12,6 +12,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::DinoTokens;
 use super::pos_embed::interpolate_pos_embed;
+use crate::ops::conv::Convolve;
 
 /// Sizes of the DINOv2 encoder. The defaults are ViT-S/14 as Depth Anything V2-Small builds it.
 #[derive(Config, Debug)]
@@ -215,7 +216,7 @@ impl DinoVisionTransformer {
             h.is_multiple_of(p) && w.is_multiple_of(p) && h > 0 && w > 0,
             "DINOv2 input {h}×{w} is not a positive multiple of the patch size {p}"
         );
-        let tokens = self.patch_embed.proj.forward(x).flatten::<3>(2, 3).swap_dims(1, 2);
+        let tokens = self.patch_embed.proj.convolve(x).flatten::<3>(2, 3).swap_dims(1, 2);
         let d = self.embed_dim();
         let cls = self.cls_token.val().expand([b, 1, d]);
         let tokens = Tensor::cat(vec![cls, tokens], 1);

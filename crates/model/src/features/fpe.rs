@@ -6,6 +6,7 @@
 //! added to the 1/8 features before side-view attention. The MVSFormer++ placement (`CostVolume`) encodes the
 //! 3-D point of every stage-1 hypothesis instead and adds the projection to CV_raw of stage 1.
 
+use crate::ops::conv::Convolve;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -107,7 +108,7 @@ impl FrustoconicalEncoding {
             Tensor::cat(vec![ref_z, Tensor::zeros([batch, views - 1, h * w], &device)], 1).reshape([n, 1, h * w]);
         let coords = Tensor::cat(vec![xy, depth], 1);
         let codes = sinusoidal_codes(coords, self.frequencies).reshape([n, 6 * self.frequencies, h, w]);
-        self.projection.forward(codes)
+        self.projection.convolve(codes)
     }
 
     /// `CostVolume` placement: the encoding of every stage-1 hypothesis' 3-D point in the reference frame.
@@ -133,7 +134,7 @@ impl FrustoconicalEncoding {
         let z = (depth.reshape([b, 1, d * h * w]) - lo).div(range).clamp(0.0, 1.0);
         let codes = sinusoidal_codes(Tensor::cat(vec![xy, z], 1), self.frequencies);
         // A 1×1 conv is point-wise: run it on [B, 6F, D·h, w].
-        let out = self.projection.forward(codes.reshape([b, 6 * self.frequencies, d * h, w]));
+        let out = self.projection.convolve(codes.reshape([b, 6 * self.frequencies, d * h, w]));
         let c = out.dims()[1];
         out.reshape([b, c, d, h, w])
     }

@@ -12,6 +12,7 @@ use burn::tensor::activation::silu;
 use burn::tensor::{Device, Tensor};
 
 use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
+use crate::ops::conv::Convolve;
 use crate::ops::resize::upsample2x;
 
 /// Configuration of the [`Fpn`].
@@ -59,7 +60,7 @@ impl DecoderOut {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        silu(self.norm.forward(self.conv.forward(x)))
+        silu(self.norm.forward(self.conv.convolve(x)))
     }
 }
 
@@ -129,7 +130,7 @@ impl Fpn {
         let mut intra = top;
         for ((lateral, inner), out) in laterals.iter().zip(&self.inner).zip(&self.outs) {
             // ×2 bilinear, align_corners = true (MVSFormer++), as matmuls so it trains on every backend.
-            intra = upsample2x(intra) + inner.forward((*lateral).clone());
+            intra = upsample2x(intra) + inner.convolve((*lateral).clone());
             outputs.push(out.forward(intra.clone()));
         }
         outputs

@@ -6,6 +6,7 @@ use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use std::ops::Range;
 
+use crate::ops::conv::Convolve;
 use burn::tensor::activation::{sigmoid, tanh};
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::ConvOptions;
@@ -76,7 +77,7 @@ impl ConvGru {
 
     /// `h [B, hidden, H, W]`, `x [B, input, H, W]` -> h' `[B, hidden, H, W]`.
     pub fn forward(&self, h: Tensor<4>, x: Tensor<4>) -> Tensor<4> {
-        self.forward_gates(h, self.input_gates.forward(x))
+        self.forward_gates(h, self.input_gates.convolve(x))
     }
 
     /// The input gates' pre-activation from the input channels `channels` alone, with the bias: for the part of x
@@ -117,10 +118,10 @@ impl ConvGru {
     /// The GRU update from the input gates' pre-activation `from_x [B, 3·hidden, H, W]`.
     fn forward_gates(&self, h: Tensor<4>, from_x: Tensor<4>) -> Tensor<4> {
         let n = self.hidden;
-        let from_h = self.hidden_gates.forward(h.clone());
+        let from_h = self.hidden_gates.convolve(h.clone());
         let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
         let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
-        let candidate = tanh(self.hidden_candidate.forward(r * h.clone()) + from_x.narrow(1, 2 * n, n));
+        let candidate = tanh(self.hidden_candidate.convolve(r * h.clone()) + from_x.narrow(1, 2 * n, n));
         h.clone() - z.clone() * h + z * candidate
     }
 }

@@ -1,6 +1,7 @@
 //! The lightweight two-layer CNNs of MDR (paper §III-B, after MonSter): the encoders Enc_g, Enc_mvs,
 //! Enc_mono, Enc_cross and the residual and confidence heads f_θ, f_φ, g_ψ.
 
+use crate::ops::conv::Convolve;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
@@ -52,7 +53,7 @@ impl TwoLayerCnnConfig {
 impl TwoLayerCnn {
     /// `[B, C_in, H, W] -> [B, C_out, H, W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = self.second.forward(relu(self.first.forward(x)));
+        let y = self.second.convolve(relu(self.first.convolve(x)));
         if self.relu_output { relu(y) } else { y }
     }
 }

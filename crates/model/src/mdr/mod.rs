@@ -18,6 +18,7 @@ use burn::tensor::activation::{sigmoid, tanh};
 use burn::tensor::{Device, Tensor};
 
 use crate::error::ModelError;
+use crate::ops::conv::Convolve;
 use crate::outputs::MdrTrace;
 use encoders::{TwoLayerCnn, head};
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
@@ -239,7 +240,7 @@ impl Mdr {
         // The iteration-invariant inputs' share of both GRUs' input gates, once per stage instead of K times.
         let geometry_gates = self.alignment.geometry_gates(geometry);
         let feature_gates = self.refinement.feature_gates(input.features.clone());
-        let context = tanh(self.context.forward(input.features.clone()));
+        let context = tanh(self.context.convolve(input.features.clone()));
         let mut h_mono = context.clone().narrow(1, 0, self.hidden);
         let mut h_mvs = context.narrow(1, self.hidden, self.hidden);
         let mut mvs = encode(input.depth);

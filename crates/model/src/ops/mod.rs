@@ -1,1 +1,4 @@
+//! Tensor operations the modules share: resizing and the CPU lowering of convolutions.
+
+pub mod conv;
 pub mod resize;

@@ -1,0 +1,426 @@
+//! Convolutions as one pixel-major GEMM on the CPU backends, for inference.
+//!
+//! flex lowers a convolution to tiles of 512 output pixels, each an NHWC im2col followed by a GEMM with the
+//! *output channels* as its rows and a scattered write-back. With the few output channels of the network's
+//! full-resolution layers (MDR's fine stages, the FPN's first level, the regulariser's input) that GEMM is starved and
+//! the copies dominate: `docs/BENCHMARKS.md` measures 0.7–13 GMAC/s there against 36 for a square matmul.
+//!
+//! Here the column matrix of a band of output rows is gathered in NCHW order (each column is a shifted copy of one
+//! input row: plain memcpy) and multiplied with the *pixels* as the GEMM's rows,
+//! `cols [P, C·taps] × Wᵀ [C·taps, C_out]`, in bands of output rows that stay in cache, each band's product copied
+//! into the NCHW output as `C_out` contiguous runs. 1×1 convolutions stay with flex's own single GEMM.
+//!
+//! Only where it pays: on the flex and ndarray devices, f32, outside autodiff (burn's backward pass needs its own
+//! kernel; a tracked tensor goes through burn), `groups = 1`, no dilation, explicit or no padding. Everything else —
+//! the GPU backends, training — runs burn's own convolution, so results and gradients there are unchanged.
+#![allow(unsafe_code)] // one call to `gemm::gemm` (pointer + strides API); its bounds are checked in `gemm_into`.
+
+use burn::module::Param;
+use burn::nn::conv::{Conv2d, Conv3d};
+use burn::nn::{PaddingConfig2d, PaddingConfig3d};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+use rayon::prelude::*;
+
+/// Target size of one band's column matrix (1 MiB of f32, at least one output row): small enough to stay in cache
+/// between the gather and the GEMM, large enough for the GEMM's rows.
+const BAND_COLUMN_ELEMENTS: usize = 256 << 10;
+
+/// A convolution module that runs through the pixel-major lowering where it pays and through burn's kernel
+/// elsewhere.
+pub trait Convolve<const D: usize> {
+    /// Same result as the module's `forward`, up to float summation order.
+    fn convolve(&self, x: Tensor<D>) -> Tensor<D>;
+}
+
+impl Convolve<4> for Conv2d {
+    fn convolve(&self, x: Tensor<4>) -> Tensor<4> {
+        let padding = match self.padding {
+            PaddingConfig2d::Valid => [(0, 0); 2],
+            PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
+            PaddingConfig2d::Same => return self.forward(x),
+        };
+        let weight = self.weight.val();
+        if !lowering_pays(&x, &weight, self.groups, &self.dilation) || is_pointwise(&self.kernel_size, &self.stride) {
+            return self.forward(x);
+        }
+        let [n, c, h, w] = x.dims();
+        let [c_out, _, kh, kw] = weight.dims();
+        let geometry = ConvGeometry {
+            input: [n, c, 1, h, w],
+            kernel: [c_out, 1, kh, kw],
+            stride: [1, self.stride[0], self.stride[1]],
+            padding: [(0, 0), padding[0], padding[1]],
+        };
+        let device = x.device();
+        let (out, [_, _, _, oh, ow]) = run_lowered(x, weight, self.bias.as_ref().map(Param::val), &geometry);
+        Tensor::from_data(TensorData::new(out, [n, c_out, oh, ow]), &device)
+    }
+}
+
+impl Convolve<5> for Conv3d {
+    fn convolve(&self, x: Tensor<5>) -> Tensor<5> {
+        let padding = match self.padding {
+            PaddingConfig3d::Valid => [(0, 0); 3],
+            PaddingConfig3d::Explicit(d, h, w) => [(d, d), (h, h), (w, w)],
+            PaddingConfig3d::Same => return self.forward(x),
+        };
+        let weight = self.weight.val();
+        if !lowering_pays(&x, &weight, self.groups, &self.dilation) || is_pointwise(&self.kernel_size, &self.stride) {
+            return self.forward(x);
+        }
+        let [c_out, _, kd, kh, kw] = weight.dims();
+        let geometry = ConvGeometry { input: x.dims(), kernel: [c_out, kd, kh, kw], stride: self.stride, padding };
+        let device = x.device();
+        let (out, shape) = run_lowered(x, weight, self.bias.as_ref().map(Param::val), &geometry);
+        Tensor::from_data(TensorData::new(out, shape), &device)
+    }
+}
+
+fn lowering_pays<const D: usize, const K: usize>(
+    x: &Tensor<D>,
+    weight: &Tensor<D>,
+    groups: usize,
+    dilation: &[usize; K],
+) -> bool {
+    if groups != 1 || dilation.iter().any(|&d| d != 1) || x.is_autodiff() || weight.is_autodiff() {
+        return false;
+    }
+    if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
+        return false;
+    }
+    let device = x.device();
+    device == Device::flex() || is_ndarray(&device)
+}
+
+/// 1×1 stride-1 convolutions: flex runs them as one GEMM already (measured faster than the lowering's bands).
+fn is_pointwise<const K: usize>(kernel: &[usize; K], stride: &[usize; K]) -> bool {
+    kernel.iter().chain(stride).all(|&v| v == 1)
+}
+
+#[allow(deprecated)] // ndarray is still a supported CPU device here
+fn is_ndarray(device: &Device) -> bool {
+    *device == Device::ndarray()
+}
+
+/// Reads the operands as host slices (flex hands over a contiguous tensor nobody else holds without a copy), runs
+/// the lowering and returns the output and its shape.
+fn run_lowered<const D: usize>(
+    x: Tensor<D>,
+    weight: Tensor<D>,
+    bias: Option<Tensor<1>>,
+    geometry: &ConvGeometry,
+) -> (Vec<f32>, [usize; 5]) {
+    let (x, weight, bias) = (x.into_data(), weight.into_data(), bias.map(Tensor::into_data));
+    fn slice(d: &TensorData) -> &[f32] {
+        d.as_slice::<f32>().expect("f32, checked by lowering_pays")
+    }
+    conv3d_pixel_major(slice(&x), slice(&weight), bias.as_ref().map(slice), geometry)
+}
+
+/// Shapes of one convolution: `input` `[N, C_in, D, H, W]`, `kernel` `[C_out, kd, kh, kw]` (the weight is
+/// `[C_out, C_in, kd, kh, kw]`), and per spatial axis the stride and the `(before, after)` zero padding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// `[N, C_in, D, H, W]`.
+    pub input: [usize; 5],
+    /// `[C_out, kd, kh, kw]`.
+    pub kernel: [usize; 4],
+    /// Stride along D, H, W.
+    pub stride: [usize; 3],
+    /// Zero padding `(before, after)` along D, H, W.
+    pub padding: [(usize, usize); 3],
+}
+
+impl ConvGeometry {
+    /// `[D_out, H_out, W_out]`.
+    pub fn output(&self) -> [usize; 3] {
+        let [_, _, d, h, w] = self.input;
+        let [_, kd, kh, kw] = self.kernel;
+        let size = |len: usize, k: usize, (a, b): (usize, usize), s: usize| (len + a + b - k) / s + 1;
+        [
+            size(d, kd, self.padding[0], self.stride[0]),
+            size(h, kh, self.padding[1], self.stride[1]),
+            size(w, kw, self.padding[2], self.stride[2]),
+        ]
+    }
+
+    fn is_pointwise(&self) -> bool {
+        self.kernel[1..] == [1, 1, 1] && self.stride == [1, 1, 1] && self.padding == [(0, 0); 3]
+    }
+}
+
+/// The convolution of `x` (`[N, C_in, D, H, W]`, contiguous f32) with `weight` (`[C_out, C_in, kd, kh, kw]`) and
+/// `bias` (`[C_out]`) → the output `[N, C_out, D_out, H_out, W_out]` and its shape.
+///
+/// # Panics
+/// If the slices' lengths do not match `geometry` (a programming error: the modules pass their own shapes).
+pub fn conv3d_pixel_major(
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    geometry: &ConvGeometry,
+) -> (Vec<f32>, [usize; 5]) {
+    let [n, c_in, d, h, w] = geometry.input;
+    let [c_out, kd, kh, kw] = geometry.kernel;
+    let [od, oh, ow] = geometry.output();
+    let taps = kd * kh * kw;
+    let k = c_in * taps;
+    assert!(kd <= d + geometry.padding[0].0 + geometry.padding[0].1, "kernel deeper than the padded input");
+    assert_eq!(x.len(), n * c_in * d * h * w, "input length");
+    assert_eq!(weight.len(), c_out * k, "weight length");
+    let pixels = od * oh * ow;
+    if let Some(bias) = bias {
+        assert_eq!(bias.len(), c_out, "bias length");
+    }
+    let mut out = vec![0.0f32; n * c_out * pixels];
+    // Bands of whole output rows (one row = W_out pixels at one (z, y)), in parallel: each gathers its columns into
+    // a buffer that stays in cache, multiplies, and copies its `C_out` output runs into place.
+    let rows = od * oh;
+    let band_rows = (BAND_COLUMN_ELEMENTS / (k * ow).max(1)).clamp(1, rows);
+    let band_pixels = band_rows * ow;
+    let bands = rows.div_ceil(band_rows);
+    for (b, out_b) in out.chunks_exact_mut(c_out * pixels).enumerate() {
+        let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
+        // targets[band][co]: the band's run of output plane `co` (disjoint borrows, so the bands can run at once).
+        let mut targets: Vec<Vec<&mut [f32]>> = (0..bands).map(|_| Vec::with_capacity(c_out)).collect();
+        for plane in out_b.chunks_exact_mut(pixels) {
+            for (band, run) in plane.chunks_mut(band_pixels).enumerate() {
+                targets[band].push(run);
+            }
+        }
+        targets.into_par_iter().enumerate().for_each(|(band, mut planes)| {
+            let row0 = band * band_rows;
+            let m = band_rows.min(rows - row0) * ow;
+            let mut product = vec![0.0f32; c_out * m];
+            let parallel = bands == 1;
+            if geometry.is_pointwise() {
+                // The input itself is the column matrix: `[P, C_in]`, column-major.
+                gemm_into(&mut product, m, 0, m, &x_b[row0 * ow..], pixels, weight, k, c_out, parallel);
+            } else {
+                let mut columns = vec![0.0f32; k * m];
+                gather_columns(&mut columns, x_b, geometry, row0, m / ow);
+                gemm_into(&mut product, m, 0, m, &columns, m, weight, k, c_out, parallel);
+            }
+            for (co, (run, result)) in planes.iter_mut().zip(product.chunks_exact(m)).enumerate() {
+                match bias {
+                    Some(bias) => run.iter_mut().zip(result).for_each(|(o, &r)| *o = r + bias[co]),
+                    None => run.copy_from_slice(result),
+                }
+            }
+        });
+    }
+    (out, [n, c_out, od, oh, ow])
+}
+
+/// Fills `columns` `[C_in·taps, band·W_out]` (row-major: one row per (c, z, y, x) tap) for output rows
+/// `row0 .. row0 + band` of one batch element `x_b` `[C_in, D, H, W]`.
+fn gather_columns(columns: &mut [f32], x_b: &[f32], g: &ConvGeometry, row0: usize, band: usize) {
+    let [_, _, d, h, w] = g.input;
+    let [_, kd, kh, kw] = g.kernel;
+    let [_, oh, ow] = g.output();
+    let [sd, sh, sw] = g.stride;
+    let [(pd, _), (ph, _), (pw, _)] = g.padding;
+    let m = band * ow;
+    columns.chunks_mut(m).enumerate().for_each(|(tap, column)| {
+        let (c, rest) = (tap / (kd * kh * kw), tap % (kd * kh * kw));
+        let (dz, dy, dx) = (rest / (kh * kw), (rest / kw) % kh, rest % kw);
+        // Output x whose input x = x·sw + dx − pw lies inside [0, w).
+        let x_lo = pw.saturating_sub(dx).div_ceil(sw).min(ow);
+        let x_hi = if w + pw > dx { ((w + pw - dx - 1) / sw + 1).min(ow) } else { 0 };
+        for (r, out_row) in column.chunks_exact_mut(ow).enumerate() {
+            let (z, y) = ((row0 + r) / oh, (row0 + r) % oh);
+            let (iz, iy) = ((z * sd + dz) as isize - pd as isize, (y * sh + dy) as isize - ph as isize);
+            if iz < 0 || iy < 0 || iz as usize >= d || iy as usize >= h || x_lo >= x_hi {
+                out_row.fill(0.0);
+                continue;
+            }
+            let src = &x_b[((c * d + iz as usize) * h + iy as usize) * w..][..w];
+            out_row[..x_lo].fill(0.0);
+            out_row[x_hi..].fill(0.0);
+            let first = x_lo * sw + dx - pw;
+            if sw == 1 {
+                out_row[x_lo..x_hi].copy_from_slice(&src[first..first + (x_hi - x_lo)]);
+            } else {
+                for (o, i) in out_row[x_lo..x_hi].iter_mut().zip((first..).step_by(sw)) {
+                    *o = src[i];
+                }
+            }
+        }
+    });
+}
+
+/// `out[co·pixels + p0 + p] = Σ_k lhs[k·lhs_cs + p] · weight[co·k_len + k]` for `p < m`, `co < c_out`: the
+/// column-major `[m, k]` left operand times `Wᵀ`, into `c_out` planes of `pixels` values starting at pixel `p0`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_into(
+    out: &mut [f32],
+    pixels: usize,
+    p0: usize,
+    m: usize,
+    lhs: &[f32],
+    lhs_cs: usize,
+    weight: &[f32],
+    k_len: usize,
+    c_out: usize,
+    parallel: bool,
+) {
+    assert!(p0 + m <= pixels && out.len() == c_out * pixels, "output bounds");
+    assert!(k_len == 0 || (k_len - 1) * lhs_cs + m <= lhs.len(), "column bounds");
+    assert!(weight.len() == c_out * k_len, "weight bounds");
+    let parallelism =
+        if parallel && m * k_len * c_out >= 1 << 20 { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
+    // SAFETY: the asserts above keep every access in bounds: dst (p, co) at co·pixels + p0 + p < out.len(); lhs
+    // (p, k) at k·lhs_cs + p < lhs.len(); rhs (k, co) at co·k_len + k < weight.len(). dst does not alias lhs or rhs
+    // (distinct borrows), and `read_dst = false`, so `out` need not be initialised.
+    unsafe {
+        gemm::gemm(
+            m,
+            c_out,
+            k_len,
+            out.as_mut_ptr().add(p0),
+            pixels as isize,
+            1,
+            false,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            1,
+            weight.as_ptr(),
+            k_len as isize,
+            1,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
+    use burn::tensor::Distribution;
+
+    use crate::test_support::{Rng, devices, to_vec};
+
+    /// Direct float64 convolution, the definition written out: an independent reference.
+    fn reference(x: &[f32], weight: &[f32], bias: Option<&[f32]>, g: &ConvGeometry) -> Vec<f64> {
+        let [n, c, d, h, w] = g.input;
+        let [co, kd, kh, kw] = g.kernel;
+        let [od, oh, ow] = g.output();
+        let mut out = vec![0.0f64; n * co * od * oh * ow];
+        for b in 0..n {
+            for o in 0..co {
+                for (z, y, xo) in (0..od).flat_map(|z| (0..oh).flat_map(move |y| (0..ow).map(move |x| (z, y, x)))) {
+                    let mut acc = bias.map_or(0.0, |bv| f64::from(bv[o]));
+                    for (ci, dz, dy, dx) in (0..c).flat_map(|ci| {
+                        (0..kd).flat_map(move |dz| (0..kh).flat_map(move |dy| (0..kw).map(move |dx| (ci, dz, dy, dx))))
+                    }) {
+                        let iz = (z * g.stride[0] + dz) as isize - g.padding[0].0 as isize;
+                        let iy = (y * g.stride[1] + dy) as isize - g.padding[1].0 as isize;
+                        let ix = (xo * g.stride[2] + dx) as isize - g.padding[2].0 as isize;
+                        if iz < 0 || iy < 0 || ix < 0 || iz as usize >= d || iy as usize >= h || ix as usize >= w {
+                            continue;
+                        }
+                        let xv = x[(((b * c + ci) * d + iz as usize) * h + iy as usize) * w + ix as usize];
+                        let wv = weight[(((o * c + ci) * kd + dz) * kh + dy) * kw + dx];
+                        acc += f64::from(xv) * f64::from(wv);
+                    }
+                    out[(((b * co + o) * od + z) * oh + y) * ow + xo] = acc;
+                }
+            }
+        }
+        out
+    }
+
+    fn assert_close(got: &[f32], want: &[f64]) {
+        assert_eq!(got.len(), want.len());
+        for (i, (&g, &r)) in got.iter().zip(want).enumerate() {
+            assert!((f64::from(g) - r).abs() <= 1e-4 * (1.0 + r.abs()), "element {i}: {g} vs {r}");
+        }
+    }
+
+    #[test]
+    fn pixel_major_conv_matches_the_definition() {
+        let mut rng = Rng::new(7);
+        let cases = [
+            // 3x3x3 with padding, 2 batch elements; asymmetric padding; stride 2 on every axis; 1x1 (in place);
+            // a 7x7 2-D one whose padding exceeds a tap's reach (rows of zeros); depth kernel 1 with padding 0.
+            ConvGeometry { input: [2, 3, 4, 7, 6], kernel: [5, 3, 3, 3], stride: [1, 1, 1], padding: [(1, 1); 3] },
+            ConvGeometry {
+                input: [1, 2, 3, 5, 9],
+                kernel: [4, 1, 3, 2],
+                stride: [1, 2, 1],
+                padding: [(0, 0), (2, 0), (0, 1)],
+            },
+            ConvGeometry { input: [1, 3, 5, 8, 7], kernel: [2, 3, 3, 3], stride: [2, 2, 2], padding: [(1, 1); 3] },
+            ConvGeometry { input: [2, 6, 1, 5, 4], kernel: [3, 1, 1, 1], stride: [1, 1, 1], padding: [(0, 0); 3] },
+            ConvGeometry {
+                input: [1, 2, 1, 6, 5],
+                kernel: [3, 1, 7, 7],
+                stride: [1, 1, 1],
+                padding: [(0, 0), (3, 3), (3, 3)],
+            },
+        ];
+        for g in cases {
+            let [n, c, d, h, w] = g.input;
+            let [co, kd, kh, kw] = g.kernel;
+            let x = rng.uniform_vec(n * c * d * h * w, -1.0, 1.0);
+            let weight = rng.uniform_vec(co * c * kd * kh * kw, -1.0, 1.0);
+            let bias = rng.uniform_vec(co, -1.0, 1.0);
+            let (got, shape) = conv3d_pixel_major(&x, &weight, Some(&bias), &g);
+            let [od, oh, ow] = g.output();
+            assert_eq!(shape, [n, co, od, oh, ow], "{g:?}");
+            assert_close(&got, &reference(&x, &weight, Some(&bias), &g));
+        }
+    }
+
+    #[test]
+    fn bands_cover_every_output_row() {
+        // K·W_out = 2·9·300 = 5400 column elements per row: a band holds 48 of the 1000 rows, so 21 bands, the
+        // last one shorter.
+        let mut rng = Rng::new(8);
+        let g = ConvGeometry {
+            input: [1, 2, 1, 1000, 300],
+            kernel: [3, 1, 3, 3],
+            stride: [1; 3],
+            padding: [(0, 0), (1, 1), (1, 1)],
+        };
+        const { assert!(BAND_COLUMN_ELEMENTS / (18 * 300) < 1000, "the case must take more than one band") };
+        let x = rng.uniform_vec(2 * 1000 * 300, -1.0, 1.0);
+        let weight = rng.uniform_vec(3 * 18, -1.0, 1.0);
+        let (got, _) = conv3d_pixel_major(&x, &weight, None, &g);
+        assert_close(&got, &reference(&x, &weight, None, &g));
+    }
+
+    #[test]
+    fn conv_modules_give_burns_result_through_the_lowering() {
+        for device in devices() {
+            let conv = Conv2dConfig::new([4, 6], [3, 3])
+                .with_stride([2, 1])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(&device);
+            let x = Tensor::<4>::random([2, 4, 9, 10], Distribution::Normal(0.0, 1.0), &device);
+            let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
+            assert_close(&to_vec(&conv.convolve(x)), &want);
+
+            let conv =
+                Conv3dConfig::new([3, 5], [3, 3, 3]).with_padding(PaddingConfig3d::Explicit(1, 1, 1)).init(&device);
+            let x = Tensor::<5>::random([1, 3, 4, 6, 5], Distribution::Normal(0.0, 1.0), &device);
+            let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
+            assert_close(&to_vec(&conv.convolve(x)), &want);
+        }
+    }
+
+    #[test]
+    fn autodiff_tensors_keep_burns_kernel_and_gradients() {
+        let device = Device::flex().autodiff();
+        let conv = Conv2dConfig::new([2, 3], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&device);
+        let x = Tensor::<4>::random([1, 2, 5, 5], Distribution::Normal(0.0, 1.0), &device).require_grad();
+        let grads = conv.convolve(x.clone()).sum().backward();
+        let reference = conv.forward(x.clone()).sum().backward();
+        assert_eq!(to_vec(&x.grad(&grads).expect("a gradient")), to_vec(&x.grad(&reference).expect("a gradient")));
+    }
+}
