@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Forward time of the official Depth Anything V2-Small (`vits`, random weights) in PyTorch on the CPU, for
-comparison with `cargo run --release -p eval --bin bench_dfm`: same sizes, same input, same thread count.
+comparison with `cargo run --release -p eval --example bench_dfm`: same sizes, same input, same thread count.
 
 Run: `tools/.venv/bin/python tools/bench_dav2_torch.py --threads 2 --sizes 518x518,392x518`.
 """

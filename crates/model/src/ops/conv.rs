@@ -10,9 +10,10 @@
 //! `cols [P, C·taps] × Wᵀ [C·taps, C_out]`, in bands of output rows that stay in cache, each band's product copied
 //! into the NCHW output as `C_out` contiguous runs. 1×1 convolutions stay with flex's own single GEMM.
 //!
-//! Only where it pays: on the flex and ndarray devices, f32, outside autodiff (burn's backward pass needs its own
-//! kernel; a tracked tensor goes through burn), `groups = 1`, no dilation, explicit or no padding. Everything else —
-//! the GPU backends, training — runs burn's own convolution, so results and gradients there are unchanged.
+//! Only where it pays: on the flex and ndarray devices, f32, where no gradient is needed (inference, and the frozen
+//! DFM during training; a tensor tracked by autodiff goes through burn, whose backward pass needs its own kernel),
+//! `groups = 1`, no dilation, explicit or no padding. Everything else — the GPU backends, the trained layers in
+//! training — runs burn's own convolution, so results and gradients there are unchanged.
 #![allow(unsafe_code)] // one call to `gemm::gemm` (pointer + strides API); its bounds are checked in `gemm_into`.
 
 use burn::module::Param;
@@ -39,8 +40,10 @@ impl Convolve<4> for Conv2d {
             PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
             PaddingConfig2d::Same => return self.forward(x),
         };
-        let weight = self.weight.val();
-        if !lowering_pays(&x, &weight, self.groups, &self.dilation) || is_pointwise(&self.kernel_size, &self.stride) {
+        let (weight, bias) = (self.weight.val(), self.bias.as_ref().map(Param::val));
+        if !lowering_pays(&x, &weight, bias.as_ref(), self.groups, &self.dilation)
+            || is_pointwise(&self.kernel_size, &self.stride)
+        {
             return self.forward(x);
         }
         let [n, c, h, w] = x.dims();
@@ -52,7 +55,7 @@ impl Convolve<4> for Conv2d {
             padding: [(0, 0), padding[0], padding[1]],
         };
         let device = x.device();
-        let (out, [_, _, _, oh, ow]) = run_lowered(x, weight, self.bias.as_ref().map(Param::val), &geometry);
+        let (out, [_, _, _, oh, ow]) = run_lowered(x, weight, bias, &geometry);
         Tensor::from_data(TensorData::new(out, [n, c_out, oh, ow]), &device)
     }
 }
@@ -64,31 +67,40 @@ impl Convolve<5> for Conv3d {
             PaddingConfig3d::Explicit(d, h, w) => [(d, d), (h, h), (w, w)],
             PaddingConfig3d::Same => return self.forward(x),
         };
-        let weight = self.weight.val();
-        if !lowering_pays(&x, &weight, self.groups, &self.dilation) || is_pointwise(&self.kernel_size, &self.stride) {
+        let (weight, bias) = (self.weight.val(), self.bias.as_ref().map(Param::val));
+        if !lowering_pays(&x, &weight, bias.as_ref(), self.groups, &self.dilation)
+            || is_pointwise(&self.kernel_size, &self.stride)
+        {
             return self.forward(x);
         }
         let [c_out, _, kd, kh, kw] = weight.dims();
         let geometry = ConvGeometry { input: x.dims(), kernel: [c_out, kd, kh, kw], stride: self.stride, padding };
         let device = x.device();
-        let (out, shape) = run_lowered(x, weight, self.bias.as_ref().map(Param::val), &geometry);
+        let (out, shape) = run_lowered(x, weight, bias, &geometry);
         Tensor::from_data(TensorData::new(out, shape), &device)
     }
 }
 
+/// Whether to lower: a CPU device (flex or ndarray), f32, `groups = 1`, no dilation, and no gradient to keep: a
+/// tensor tracked by autodiff (a trained layer in training) goes through burn, whose backward pass needs its own
+/// kernel; an untracked one on an autodiff device (the frozen DFM during training) is lowered like inference.
 fn lowering_pays<const D: usize, const K: usize>(
     x: &Tensor<D>,
     weight: &Tensor<D>,
+    bias: Option<&Tensor<1>>,
     groups: usize,
     dilation: &[usize; K],
 ) -> bool {
-    if groups != 1 || dilation.iter().any(|&d| d != 1) || x.is_autodiff() || weight.is_autodiff() {
+    if groups != 1 || dilation.iter().any(|&d| d != 1) {
         return false;
     }
     if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
         return false;
     }
-    let device = x.device();
+    if x.is_tracked() || weight.is_tracked() || bias.is_some_and(Tensor::is_tracked) {
+        return false;
+    }
+    let device = x.device().inner();
     device == Device::flex() || is_ndarray(&device)
 }
 
@@ -188,18 +200,22 @@ pub fn conv3d_pixel_major(
                 targets[band].push(run);
             }
         }
-        targets.into_par_iter().enumerate().for_each(|(band, mut planes)| {
+        // Each worker reuses its two buffers across bands: both are overwritten whole (gather, `read_dst = false`).
+        let buffers = || (Vec::<f32>::new(), Vec::<f32>::new());
+        targets.into_par_iter().enumerate().for_each_init(buffers, |(columns, product), (band, mut planes)| {
             let row0 = band * band_rows;
             let m = band_rows.min(rows - row0) * ow;
-            let mut product = vec![0.0f32; c_out * m];
+            product.resize(c_out * m, 0.0);
+            let product = &mut product[..c_out * m];
             let parallel = bands == 1;
             if geometry.is_pointwise() {
                 // The input itself is the column matrix: `[P, C_in]`, column-major.
-                gemm_into(&mut product, m, 0, m, &x_b[row0 * ow..], pixels, weight, k, c_out, parallel);
+                gemm_into(product, m, 0, m, &x_b[row0 * ow..], pixels, weight, k, c_out, parallel);
             } else {
-                let mut columns = vec![0.0f32; k * m];
-                gather_columns(&mut columns, x_b, geometry, row0, m / ow);
-                gemm_into(&mut product, m, 0, m, &columns, m, weight, k, c_out, parallel);
+                columns.resize(k * m, 0.0);
+                let columns = &mut columns[..k * m];
+                gather_columns(columns, x_b, geometry, row0, m / ow);
+                gemm_into(product, m, 0, m, columns, m, weight, k, c_out, parallel);
             }
             for (co, (run, result)) in planes.iter_mut().zip(product.chunks_exact(m)).enumerate() {
                 match bias {
@@ -300,6 +316,7 @@ fn gemm_into(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::module::Module;
     use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
     use burn::tensor::Distribution;
 
@@ -415,10 +432,25 @@ mod tests {
     }
 
     #[test]
+    fn untracked_tensors_on_an_autodiff_device_are_lowered_and_stay_autodiff() {
+        // A frozen layer (weights without gradient) on an untracked input, as the DFM during training.
+        let device = Device::flex().autodiff();
+        let conv = Conv2dConfig::new([2, 3], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&device);
+        let conv = conv.no_grad();
+        let x = Tensor::<4>::random([1, 2, 6, 5], Distribution::Normal(0.0, 1.0), &device);
+        assert!(lowering_pays(&x, &conv.weight.val(), None, 1, &[1, 1]));
+        let got = conv.convolve(x.clone());
+        assert!(got.is_autodiff(), "the result stays on the autodiff device");
+        let want: Vec<f64> = to_vec(&conv.forward(x)).into_iter().map(f64::from).collect();
+        assert_close(&to_vec(&got), &want);
+    }
+
+    #[test]
     fn autodiff_tensors_keep_burns_kernel_and_gradients() {
         let device = Device::flex().autodiff();
         let conv = Conv2dConfig::new([2, 3], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&device);
         let x = Tensor::<4>::random([1, 2, 5, 5], Distribution::Normal(0.0, 1.0), &device).require_grad();
+        assert!(!lowering_pays(&x, &conv.weight.val(), None, 1, &[1, 1]), "a tracked tensor is not lowered");
         let grads = conv.convolve(x.clone()).sum().backward();
         let reference = conv.forward(x.clone()).sum().backward();
         assert_eq!(to_vec(&x.grad(&grads).expect("a gradient")), to_vec(&x.grad(&reference).expect("a gradient")));

@@ -2,7 +2,7 @@
 //! depth) on a fixed ImageNet-normalised input, per size, after warm-up. Threads: the CPU backends use rayon,
 //! so `RAYON_NUM_THREADS=N` fixes the count (compare with `torch.set_num_threads(N)`, `tools/bench_dav2_torch.py`).
 //!
-//! `cargo run --release -p eval --bin bench_dfm -- --backend flex --sizes 518x518,392x518`
+//! `cargo run --release -p eval --example bench_dfm -- --backend flex --sizes 518x518,392x518`
 
 use std::time::Instant;
 

@@ -5,8 +5,8 @@
 //!
 //! ```text
 //! cargo run --release -p trainer -- synth --layout dtu-test --out /tmp/bench --views 7 --size 832x1152
-//! cargo run --release -p eval --bin bench_infer -- --root /tmp/bench --size 512x640 --views 5 --refs 3
-//! cargo run --release -p eval --bin bench_infer -- --root /tmp/bench --size 832x1152 --views 5 --refs 3
+//! cargo run --release -p eval --example bench_infer -- --root /tmp/bench --size 512x640 --views 5 --refs 3
+//! cargo run --release -p eval --example bench_infer -- --root /tmp/bench --size 832x1152 --views 5 --refs 3
 //! ```
 
 use std::path::PathBuf;
