@@ -23,9 +23,13 @@ use crate::layers::trainable_parameter_count;
 use crate::mdr::{Mdr, MdrInput, MdrStageShape};
 use crate::ops::resize::upsample2x;
 use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
+use crate::profile::section;
 
 /// Resolution of stage l (0-based) relative to the input: 1/8, 1/4, 1/2, 1.
 pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
+
+/// The stages' names in [`crate::profile`] records.
+const STAGE_NAMES: [&str; 4] = ["stage1", "stage2", "stage3", "stage4"];
 
 /// One cascade stage's learnt parts.
 #[derive(Module, Debug)]
@@ -141,10 +145,10 @@ impl M2Depth {
                 let reference = resize_for_dfm(input.images.clone().narrow(1, 0, 1).reshape([b, c, h, w]))?;
                 if input.mono_prior.is_some() {
                     // Tokens only: the DPT head is not needed.
-                    let tokens = dfm.model.forward_tokens(reference.detach());
+                    let tokens = section("dfm", &reference.device(), || dfm.model.forward_tokens(reference.detach()));
                     Some(DinoTokens { layers: tokens.layers.into_iter().map(Tensor::detach).collect(), ..tokens })
                 } else {
-                    let (tokens, inverse_depth) = dfm.forward(reference);
+                    let (tokens, inverse_depth) = section("dfm", &reference.device(), || dfm.forward(reference));
                     let (lo, hi) = (input.depth_min.clone(), input.depth_max.clone());
                     input.mono_prior = Some(self.mono_prior.from_dfm(inverse_depth, (h, w), lo, hi)?);
                     Some(tokens)
@@ -185,11 +189,13 @@ impl M2Depth {
             });
         }
 
-        let features = self.features(&input, &cameras, mono_prior.clone(), tokens)?;
+        let features = section("features", &device, || self.features(&input, &cameras, mono_prior.clone(), tokens))?;
         let mut stages: Vec<StageOutput> = Vec::with_capacity(4);
         let mut mono = mono_prior.clone();
         for (l, feature) in features.into_iter().enumerate() {
-            let output = self.forward_stage(l, feature, v, &cameras, &input, stages.last(), mono.clone(), &device);
+            let output = section(STAGE_NAMES[l], &device, || {
+                self.forward_stage(l, feature, v, &cameras, &input, stages.last(), mono.clone(), &device)
+            });
             mono = output.mono.clone().map(|m| {
                 let [b, hl, wl] = m.dims();
                 upsample2x(m.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl])
@@ -212,7 +218,8 @@ impl M2Depth {
     ) -> Result<Vec<Tensor<4>>, ModelError> {
         let [b, v, c, h, w] = input.images.dims();
         let device = input.images.device();
-        let levels = self.fpn.encode(input.images.clone().reshape([b * v, c, h, w]));
+        let levels =
+            section("fpn_encoder", &device, || self.fpn.encode(input.images.clone().reshape([b * v, c, h, w])));
         let mut top = levels.eighth.clone();
         if let Some(fpe) = self.fpe.as_ref().filter(|f| f.placement == FpePlacement::Features) {
             // z of the reference = (D_mono − dmin)/(dmax − dmin) (paper App. A-1).
@@ -222,16 +229,16 @@ impl M2Depth {
                 (m - lo).div(range)
             });
             let inverse_k = cameras.inverse_intrinsics(STAGE_SCALES[0], &device);
-            top = top + fpe.encode_views(inverse_k, reference_z, v, h / 8, w / 8);
+            top = top + section("fpe", &device, || fpe.encode_views(inverse_k, reference_z, v, h / 8, w / 8));
         }
         if let Some(sva) = &self.side_view_attention {
             let tokens = tokens.ok_or(ModelError::Missing {
                 field: "DinoTokens",
                 reason: "side-view attention is on but no reference tokens were given",
             })?;
-            top = top.clone() + sva.forward(top, tokens, v);
+            top = top.clone() + section("side_view_attention", &device, || sva.forward(top, tokens, v));
         }
-        Ok(self.fpn.decode(&levels, top))
+        Ok(section("fpn_decoder", &device, || self.fpn.decode(&levels, top)))
     }
 
     /// One stage from its features `[B·V, C_l, H_l, W_l]`, the previous stage's output and the incoming D_mono.
@@ -263,14 +270,16 @@ impl M2Depth {
         };
         let (reference, sources) = split_views(features, views);
         let matrices = cameras.warp_matrices(STAGE_SCALES[l], device);
-        let mut cost_volume_raw = cost_volume(
-            reference.clone(),
-            &sources,
-            &matrices,
-            hypotheses.clone(),
-            cfg.groups[l],
-            cfg.aggregation_temperature,
-        );
+        let mut cost_volume_raw = section("cost_volume", device, || {
+            cost_volume(
+                reference.clone(),
+                &sources,
+                &matrices,
+                hypotheses.clone(),
+                cfg.groups[l],
+                cfg.aggregation_temperature,
+            )
+        });
         if let Some(fpe) = self.fpe.as_ref().filter(|f| l == 0 && f.placement == FpePlacement::CostVolume) {
             let inverse_k = cameras.inverse_intrinsics(STAGE_SCALES[0], device);
             let [n, _, _] = inverse_k.dims();
@@ -279,9 +288,13 @@ impl M2Depth {
                 + fpe.encode_volume(reference_k, hypotheses.clone(), input.depth_min.clone(), input.depth_max.clone());
         }
         let regularizer = &self.stages[l].regularizer;
-        let cost_volume_reg = regularizer.regularize(cost_volume_raw.clone());
-        let logits = self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref());
-        let readout = read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l]);
+        let cost_volume_reg = section("regularizer", device, || regularizer.regularize(cost_volume_raw.clone()));
+        let probability = if self.stages[l].regularizer.head.is_some() { "probability_head" } else { "cost_crafter" };
+        let logits =
+            section(probability, device, || self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref()));
+        let readout = section("readout", device, || {
+            read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l])
+        });
         let stage = StageOutput {
             hypotheses,
             cost_volume_raw,
@@ -332,16 +345,19 @@ impl M2Depth {
         if iterations == 0 {
             return stage;
         }
-        let trace = mdr.forward(MdrInput {
-            cost_volume_raw: stage.cost_volume_raw.clone(),
-            probability_volume: stage.probability_volume.clone(),
-            depth: stage.depth_readout.clone(),
-            confidence: stage.confidence_readout.clone(),
-            mono,
-            features: reference,
-            depth_min: input.depth_min.clone(),
-            depth_max: input.depth_max.clone(),
-            iterations,
+        let device = reference.device();
+        let trace = section("mdr", &device, || {
+            mdr.forward(MdrInput {
+                cost_volume_raw: stage.cost_volume_raw.clone(),
+                probability_volume: stage.probability_volume.clone(),
+                depth: stage.depth_readout.clone(),
+                confidence: stage.confidence_readout.clone(),
+                mono,
+                features: reference,
+                depth_min: input.depth_min.clone(),
+                depth_max: input.depth_max.clone(),
+                iterations,
+            })
         });
         // D_K^mvs sets the next hypotheses; D_K^mono is the next stage's prior (upsampled by the caller).
         stage.depth = trace.mvs.last().expect("K > 0").clone();

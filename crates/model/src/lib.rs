@@ -13,6 +13,7 @@ pub mod layers;
 pub mod mdr;
 pub mod ops;
 pub mod outputs;
+pub mod profile;
 #[cfg(test)]
 pub(crate) mod test_support;
 

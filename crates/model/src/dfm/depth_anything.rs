@@ -84,12 +84,16 @@ impl DepthAnything {
     /// The encoder tokens the head and the MVS network use (F_DINO).
     /// `[B, 3, h, w]` (ImageNet-normalised RGB, h and w multiples of 14) `-> DinoTokens { 4 × [B, gh·gw, D] }`.
     pub fn forward_tokens(&self, img: Tensor<4>) -> DinoTokens {
-        self.pretrained.intermediate_layers(img, &self.intermediate_layers)
+        let device = img.device();
+        crate::profile::section("vit_encoder", &device, || {
+            self.pretrained.intermediate_layers(img, &self.intermediate_layers)
+        })
     }
 
     /// The DPT head on tokens of `forward_tokens`: `-> [B, 1, 14·gh, 14·gw]` relative inverse depth.
     pub fn depth_from_tokens(&self, tokens: &DinoTokens) -> Tensor<4> {
-        relu(self.depth_head.forward(&tokens.layers, tokens.grid))
+        let device = tokens.layers[0].device();
+        crate::profile::section("dpt_head", &device, || relu(self.depth_head.forward(&tokens.layers, tokens.grid)))
     }
 
     /// Relative inverse depth, `[B, 3, h, w] -> [B, 1, h, w]` (the official `forward`, channel kept).

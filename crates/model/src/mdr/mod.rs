@@ -20,6 +20,7 @@ use burn::tensor::{Device, Tensor};
 use crate::error::ModelError;
 use crate::ops::conv::Convolve;
 use crate::outputs::MdrTrace;
+use crate::profile::section;
 use encoders::{TwoLayerCnn, head};
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
 use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
@@ -236,11 +237,17 @@ impl Mdr {
         let encode = |d: Tensor<3>| (d.reshape([b, 1, h, w]) - offset.clone()).div(range.clone());
         let decode = |u: Tensor<4>| (u * range.clone() + offset.clone()).reshape([b, h, w]);
 
-        let geometry = self.alignment.encode_geometry(geometry_volume(input.cost_volume_raw, input.probability_volume));
+        let device = input.features.device();
         // The iteration-invariant inputs' share of both GRUs' input gates, once per stage instead of K times.
-        let geometry_gates = self.alignment.geometry_gates(geometry);
-        let feature_gates = self.refinement.feature_gates(input.features.clone());
-        let context = tanh(self.context.convolve(input.features.clone()));
+        let (geometry_gates, feature_gates, context) = section("setup", &device, || {
+            let geometry =
+                self.alignment.encode_geometry(geometry_volume(input.cost_volume_raw, input.probability_volume));
+            (
+                self.alignment.geometry_gates(geometry),
+                self.refinement.feature_gates(input.features.clone()),
+                tanh(self.context.convolve(input.features.clone())),
+            )
+        });
         let mut h_mono = context.clone().narrow(1, 0, self.hidden);
         let mut h_mvs = context.narrow(1, self.hidden, self.hidden);
         let mut mvs = encode(input.depth);
@@ -255,14 +262,16 @@ impl Mdr {
                 mono = mono.detach();
             }
             // MVS-GA: D_{k+1}^mono = D_k^mono + f_θ(h_mono).
-            let (hidden, delta_mono) =
-                self.alignment.step(h_mono, geometry_gates.clone(), mvs.clone(), confidence.clone(), mono.clone());
+            let (hidden, delta_mono) = section("mvs_guided_alignment", &device, || {
+                self.alignment.step(h_mono, geometry_gates.clone(), mvs.clone(), confidence.clone(), mono.clone())
+            });
             h_mono = hidden;
             let mono_next = mono.clone() + delta_mono;
             // Mono-GR: D_{k+1}^mvs = D_k^mvs + anchoring ⊙ f_φ(h_mvs).
             let guide = if self.refine_with_updated_mono { mono_next.clone() } else { mono.clone() };
-            let (hidden, delta_mvs) =
-                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), feature_gates.clone());
+            let (hidden, delta_mvs) = section("mono_guided_refinement", &device, || {
+                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), feature_gates.clone())
+            });
             h_mvs = hidden;
             // Anchors (C_k ≥ τ) take only β of the update.
             let anchors = confidence.clone().greater_equal_elem(self.anchor_threshold).float();

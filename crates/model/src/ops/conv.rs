@@ -19,8 +19,10 @@
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
+
+use super::runs_on_host;
 
 /// Target size of one band's column matrix (1 MiB of f32, at least one output row): small enough to stay in cache
 /// between the gather and the GEMM, large enough for the GEMM's rows.
@@ -35,55 +37,74 @@ pub trait Convolve<const D: usize> {
 
 impl Convolve<4> for Conv2d {
     fn convolve(&self, x: Tensor<4>) -> Tensor<4> {
-        let padding = match self.padding {
-            PaddingConfig2d::Valid => [(0, 0); 2],
-            PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
-            PaddingConfig2d::Same => return self.forward(x),
-        };
-        let (weight, bias) = (self.weight.val(), self.bias.as_ref().map(Param::val));
-        if !lowering_pays(&x, &weight, bias.as_ref(), self.groups, &self.dilation)
-            || is_pointwise(&self.kernel_size, &self.stride)
-        {
-            return self.forward(x);
-        }
-        let [n, c, h, w] = x.dims();
-        let [c_out, _, kh, kw] = weight.dims();
-        let geometry = ConvGeometry {
-            input: [n, c, 1, h, w],
-            kernel: [c_out, 1, kh, kw],
-            stride: [1, self.stride[0], self.stride[1]],
-            padding: [(0, 0), padding[0], padding[1]],
-        };
-        let device = x.device();
-        let (out, [_, _, _, oh, ow]) = run_lowered(x, weight, bias, &geometry);
-        Tensor::from_data(TensorData::new(out, [n, c_out, oh, ow]), &device)
+        let y = conv2d(self, x);
+        count_macs(&y, &self.weight.dims());
+        y
     }
 }
 
 impl Convolve<5> for Conv3d {
     fn convolve(&self, x: Tensor<5>) -> Tensor<5> {
-        let padding = match self.padding {
-            PaddingConfig3d::Valid => [(0, 0); 3],
-            PaddingConfig3d::Explicit(d, h, w) => [(d, d), (h, h), (w, w)],
-            PaddingConfig3d::Same => return self.forward(x),
-        };
-        let (weight, bias) = (self.weight.val(), self.bias.as_ref().map(Param::val));
-        if !lowering_pays(&x, &weight, bias.as_ref(), self.groups, &self.dilation)
-            || is_pointwise(&self.kernel_size, &self.stride)
-        {
-            return self.forward(x);
-        }
-        let [c_out, _, kd, kh, kw] = weight.dims();
-        let geometry = ConvGeometry { input: x.dims(), kernel: [c_out, kd, kh, kw], stride: self.stride, padding };
-        let device = x.device();
-        let (out, shape) = run_lowered(x, weight, bias, &geometry);
-        Tensor::from_data(TensorData::new(out, shape), &device)
+        let y = conv3d(self, x);
+        count_macs(&y, &self.weight.dims());
+        y
     }
 }
 
-/// Whether to lower: a CPU device (flex or ndarray), f32, `groups = 1`, no dilation, and no gradient to keep: a
-/// tensor tracked by autodiff (a trained layer in training) goes through burn, whose backward pass needs its own
-/// kernel; an untracked one on an autodiff device (the frozen DFM during training) is lowered like inference.
+/// burn's kernel or the lowering, as `lowering_pays` decides.
+fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => [(0, 0); 2],
+        PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
+        PaddingConfig2d::Same => return conv.forward(x),
+    };
+    let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
+    if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
+        || is_pointwise(&conv.kernel_size, &conv.stride)
+    {
+        return conv.forward(x);
+    }
+    let [n, c, h, w] = x.dims();
+    let [c_out, _, kh, kw] = weight.dims();
+    let geometry = ConvGeometry {
+        input: [n, c, 1, h, w],
+        kernel: [c_out, 1, kh, kw],
+        stride: [1, conv.stride[0], conv.stride[1]],
+        padding: [(0, 0), padding[0], padding[1]],
+    };
+    let device = x.device();
+    let (out, [_, _, _, oh, ow]) = run_lowered(x, weight, bias, &geometry);
+    Tensor::from_data(TensorData::new(out, [n, c_out, oh, ow]), &device)
+}
+
+/// burn's kernel or the lowering, as `lowering_pays` decides.
+fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    let padding = match conv.padding {
+        PaddingConfig3d::Valid => [(0, 0); 3],
+        PaddingConfig3d::Explicit(d, h, w) => [(d, d), (h, h), (w, w)],
+        PaddingConfig3d::Same => return conv.forward(x),
+    };
+    let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
+    if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
+        || is_pointwise(&conv.kernel_size, &conv.stride)
+    {
+        return conv.forward(x);
+    }
+    let [c_out, _, kd, kh, kw] = weight.dims();
+    let geometry = ConvGeometry { input: x.dims(), kernel: [c_out, kd, kh, kw], stride: conv.stride, padding };
+    let device = x.device();
+    let (out, shape) = run_lowered(x, weight, bias, &geometry);
+    Tensor::from_data(TensorData::new(out, shape), &device)
+}
+
+/// MACs of a convolution for [`crate::profile`], from its output `y` and its weight `[C_out, C_in/groups, k…]`:
+/// every output value is `C_in/groups · taps` multiply–accumulates.
+fn count_macs<const D: usize>(y: &Tensor<D>, weight: &[usize; D]) {
+    let per_output: usize = weight[1..].iter().product();
+    crate::profile::count_conv((y.shape().num_elements() * per_output) as u64);
+}
+
+/// Whether to lower: [`super::runs_on_host`] for the input, the weight and the bias, `groups = 1`, no dilation.
 fn lowering_pays<const D: usize, const K: usize>(
     x: &Tensor<D>,
     weight: &Tensor<D>,
@@ -91,27 +112,16 @@ fn lowering_pays<const D: usize, const K: usize>(
     groups: usize,
     dilation: &[usize; K],
 ) -> bool {
-    if groups != 1 || dilation.iter().any(|&d| d != 1) {
-        return false;
-    }
-    if x.dtype() != DType::F32 || weight.dtype() != DType::F32 {
-        return false;
-    }
-    if x.is_tracked() || weight.is_tracked() || bias.is_some_and(Tensor::is_tracked) {
-        return false;
-    }
-    let device = x.device().inner();
-    device == Device::flex() || is_ndarray(&device)
+    groups == 1
+        && dilation.iter().all(|&d| d == 1)
+        && runs_on_host(x)
+        && runs_on_host(weight)
+        && bias.is_none_or(runs_on_host)
 }
 
 /// 1×1 stride-1 convolutions: flex runs them as one GEMM already (measured faster than the lowering's bands).
 fn is_pointwise<const K: usize>(kernel: &[usize; K], stride: &[usize; K]) -> bool {
     kernel.iter().chain(stride).all(|&v| v == 1)
-}
-
-#[allow(deprecated)] // ndarray is still a supported CPU device here
-fn is_ndarray(device: &Device) -> bool {
-    *device == Device::ndarray()
 }
 
 /// Reads the operands as host slices (flex hands over a contiguous tensor nobody else holds without a copy), runs
@@ -318,7 +328,7 @@ mod tests {
     use super::*;
     use burn::module::Module;
     use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
-    use burn::tensor::Distribution;
+    use burn::tensor::{Device, Distribution};
 
     use crate::test_support::{Rng, devices, to_vec};
 

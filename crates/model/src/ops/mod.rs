@@ -1,4 +1,19 @@
-//! Tensor operations the modules share: resizing and the CPU lowering of convolutions.
+//! Tensor operations the modules share: resizing, and host kernels for the CPU backends' inference.
 
 pub mod conv;
 pub mod resize;
+
+use burn::tensor::{DType, Device, Tensor};
+
+/// Whether a host kernel may replace burn's op for `x`: f32 on the flex or ndarray device, and no gradient to keep
+/// (a tensor tracked by autodiff goes through burn, whose backward pass needs its own op; an untracked one on an
+/// autodiff device, as the frozen DFM's in training, does not). The GPU backends always keep burn's kernels.
+pub(crate) fn runs_on_host<const D: usize>(x: &Tensor<D>) -> bool {
+    if x.dtype() != DType::F32 || x.is_tracked() {
+        return false;
+    }
+    let device = x.device().inner();
+    #[allow(deprecated)] // ndarray is still a supported CPU device here
+    let ndarray = Device::ndarray();
+    device == Device::flex() || device == ndarray
+}

@@ -4,9 +4,11 @@
 //! graph resizes in the FPN decoder, the side-view attention and MDR. Each axis is resized by its two taps:
 //! `y[i] = (1 − f_i)·x[i0] + f_i·x[i1]`, two `select`s (gathers, whose backward is a scatter-add on every
 //! backend) and a weighted sum, so the cost is linear in the output size. The taps are those of
-//! [`linear_weights`], the same values as PyTorch's `F.interpolate(mode="bilinear")`.
+//! [`linear_weights`], the same values as PyTorch's `F.interpolate(mode="bilinear")`. Where no gradient is
+//! needed on the CPU backends, one pass over the host data gives the same values faster.
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// The 1-D interpolation matrix `[out, in]` of PyTorch's linear resize along one axis.
 ///
@@ -66,6 +68,14 @@ fn resize_axis(x: Tensor<4>, dim: usize, output: usize, align_corners: bool, dev
 /// Bilinear resize of `[B, C, H, W]` to `[B, C, out_h, out_w]`, equal to PyTorch's
 /// `F.interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
 pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
+    if super::runs_on_host(&x) {
+        return bilinear_resize_on_host(x, out_h, out_w, align_corners);
+    }
+    bilinear_resize_with_gathers(x, out_h, out_w, align_corners)
+}
+
+/// The differentiable form: two gathers and a weighted sum per axis.
+fn bilinear_resize_with_gathers(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
     let device = x.device();
     // A shrinking H first keeps the intermediate small; otherwise W first, so its transposes touch the
     // smaller map.
@@ -77,6 +87,46 @@ pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: 
         let x = resize_axis(x, 3, out_w, align_corners, &device);
         resize_axis(x, 2, out_h, align_corners, &device)
     }
+}
+
+/// The same values in one pass over the host data (inference on the CPU backends: the gathers' four full-size
+/// temporaries per axis cost ~10× more at the FPN decoder's full-resolution, 64-channel maps). The taps are summed in
+/// the order of [`bilinear_resize_with_gathers`] (W then H, or H then W when H shrinks), so the results are equal.
+fn bilinear_resize_on_host(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
+    let [b, c, h, w] = x.dims();
+    let device = x.device();
+    let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align_corners);
+    let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align_corners);
+    let data = x.into_data();
+    let src = data.as_slice::<f32>().expect("f32, checked by runs_on_host");
+    let mut out = vec![0.0f32; b * c * out_h * out_w];
+    let rows_first = out_h < h;
+    out.par_chunks_mut(out_h * out_w).zip(src.par_chunks(h * w)).for_each(|(dst, plane)| {
+        for (i, row) in dst.chunks_exact_mut(out_w).enumerate() {
+            let (top, bottom) = (&plane[r0[i] * w..][..w], &plane[r1[i] * w..][..w]);
+            let (wt, wb) = (rw0[i], rw1[i]);
+            for (j, y) in row.iter_mut().enumerate() {
+                let (p, q, wp, wq) = (c0[j], c1[j], cw0[j], cw1[j]);
+                *y = if rows_first {
+                    wp * (wt * top[p] + wb * bottom[p]) + wq * (wt * top[q] + wb * bottom[q])
+                } else {
+                    wt * (wp * top[p] + wq * top[q]) + wb * (wp * bottom[p] + wq * bottom[q])
+                };
+            }
+        }
+    });
+    Tensor::from_data(TensorData::new(out, [b, c, out_h, out_w]), &device)
+}
+
+/// The taps of one axis as indices and weights; an axis that keeps its size is the identity (weights 1 and 0 on the
+/// same sample), as [`resize_axis`] skips it.
+fn axis_taps(input: usize, output: usize, align_corners: bool) -> (Vec<usize>, Vec<usize>, Vec<f32>, Vec<f32>) {
+    if input == output {
+        return ((0..input).collect(), (0..input).collect(), vec![1.0; input], vec![0.0; input]);
+    }
+    let (i0, i1, w0, w1) = linear_taps(input, output, align_corners);
+    let index = |v: Vec<i64>| v.into_iter().map(|i| i as usize).collect();
+    (index(i0), index(i1), w0, w1)
 }
 
 /// ×2 bilinear upsampling with `align_corners = true` (the FPN decoder, MDR's D_mono hand-over).
@@ -91,6 +141,30 @@ mod tests {
 
     fn devices() -> Vec<Device> {
         crate::test_support::devices()
+    }
+
+    #[test]
+    fn the_host_pass_equals_the_gathers() {
+        // Up, down, mixed, same size on one axis; both corner modes. Values equal to the last bit: same taps, same
+        // summation order.
+        let device = Device::flex();
+        let mut rng = crate::test_support::Rng::new(3);
+        let x = rng.tensor([2, 3, 7, 9], -2.0, 2.0, &device);
+        for (oh, ow) in [(14, 18), (3, 4), (13, 5), (7, 20), (4, 9)] {
+            for align in [true, false] {
+                let host = bilinear_resize_on_host(x.clone(), oh, ow, align);
+                let gathers = bilinear_resize_with_gathers(x.clone(), oh, ow, align);
+                assert_eq!(host.dims(), [2, 3, oh, ow]);
+                assert_eq!(
+                    crate::test_support::to_vec(&host),
+                    crate::test_support::to_vec(&gathers),
+                    "{oh}x{ow} {align}"
+                );
+            }
+        }
+        // The public function takes the host pass here and the gathers for a tracked tensor.
+        let tracked = x.clone().autodiff().require_grad();
+        assert!(!crate::ops::runs_on_host(&tracked) && crate::ops::runs_on_host(&x));
     }
 
     #[test]
