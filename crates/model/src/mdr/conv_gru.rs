@@ -6,9 +6,9 @@ use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use std::ops::Range;
 
-use crate::ops::conv::Convolve;
+use crate::ops::conv::{Convolve, conv2d};
 use burn::tensor::activation::{sigmoid, tanh};
-use burn::tensor::module::conv2d;
+
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor};
 

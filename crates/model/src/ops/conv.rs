@@ -19,6 +19,7 @@
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
+use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
@@ -37,7 +38,7 @@ pub trait Convolve<const D: usize> {
 
 impl Convolve<4> for Conv2d {
     fn convolve(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = conv2d(self, x);
+        let y = conv2d_module(self, x);
         count_macs(&y, &self.weight.dims());
         y
     }
@@ -52,24 +53,38 @@ impl Convolve<5> for Conv3d {
 }
 
 /// burn's kernel or the lowering, as `lowering_pays` decides.
-fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+fn conv2d_module(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let padding = match conv.padding {
         PaddingConfig2d::Valid => [(0, 0); 2],
         PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
         PaddingConfig2d::Same => return conv.forward(x),
     };
-    let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
-    if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
-        || is_pointwise(&conv.kernel_size, &conv.stride)
+    let options = ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups);
+    conv2d_uncounted(x, conv.weight.val(), conv.bias.as_ref().map(Param::val), options)
+}
+
+/// burn's functional `conv2d` through the lowering where it pays, its MACs counted for [`crate::profile`]:
+/// `x [N, C_in, H, W]`, `weight [C_out, C_in/groups, kh, kw]`, `bias [C_out]` → `[N, C_out, H_out, W_out]`.
+pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
+    let dims = weight.dims();
+    let y = conv2d_uncounted(x, weight, bias, options);
+    count_macs(&y, &dims);
+    y
+}
+
+fn conv2d_uncounted(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
+    let [c_out, _, kh, kw] = weight.dims();
+    let padding = options.padding;
+    if !lowering_pays(&x, &weight, bias.as_ref(), options.groups, &options.dilation)
+        || is_pointwise(&[kh, kw], &options.stride)
     {
-        return conv.forward(x);
+        return burn::tensor::module::conv2d(x, weight, bias, options);
     }
     let [n, c, h, w] = x.dims();
-    let [c_out, _, kh, kw] = weight.dims();
     let geometry = ConvGeometry {
         input: [n, c, 1, h, w],
         kernel: [c_out, 1, kh, kw],
-        stride: [1, conv.stride[0], conv.stride[1]],
+        stride: [1, options.stride[0], options.stride[1]],
         padding: [(0, 0), padding[0], padding[1]],
     };
     let device = x.device();
@@ -438,6 +453,20 @@ mod tests {
             let x = Tensor::<5>::random([1, 3, 4, 6, 5], Distribution::Normal(0.0, 1.0), &device);
             let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
             assert_close(&to_vec(&conv.convolve(x)), &want);
+        }
+    }
+
+    #[test]
+    fn functional_conv2d_gives_burns_result_with_asymmetric_padding_and_bias() {
+        for device in devices() {
+            let x = Tensor::<4>::random([1, 5, 8, 7], Distribution::Normal(0.0, 1.0), &device);
+            let weight = Tensor::<4>::random([4, 5, 3, 2], Distribution::Normal(0.0, 1.0), &device);
+            let bias = Tensor::<1>::random([4], Distribution::Normal(0.0, 1.0), &device);
+            let options = ConvOptions::new_with_padding([2, 1], [(2, 0), (1, 1)], [1, 1], 1);
+            let want = burn::tensor::module::conv2d(x.clone(), weight.clone(), Some(bias.clone()), options.clone());
+            let got = conv2d(x, weight, Some(bias), options);
+            assert_eq!(got.dims(), want.dims());
+            assert_close(&to_vec(&got), &to_vec(&want).into_iter().map(f64::from).collect::<Vec<_>>());
         }
     }
 
