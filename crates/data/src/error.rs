@@ -34,6 +34,15 @@ pub enum DataError {
     #[error("{path}: {source}")]
     Camera { path: PathBuf, source: geometry::GeometryError },
 
+    /// A COLMAP camera whose model has lens distortion: the scene layout holds pinhole cameras only.
+    #[error(
+        "{path}: camera {camera_id} uses COLMAP's {model} model, which has lens distortion; only PINHOLE and \
+         SIMPLE_PINHOLE cameras can be imported. Undistort the model first: `colmap image_undistorter --image_path \
+         IMAGES --input_path SPARSE --output_path DENSE --output_type COLMAP`, then import DENSE/sparse with \
+         --images DENSE/images"
+    )]
+    UnsupportedCamera { path: PathBuf, camera_id: u32, model: String },
+
     /// Options that cannot produce a sample (e.g. more views than any reference has sources).
     #[error("{0}")]
     Options(String),

@@ -2,6 +2,7 @@
 //! no input makes them panic (property-tested).
 
 pub mod cam;
+pub mod colmap;
 pub mod image;
 pub mod lists;
 pub mod pair;
