@@ -1,5 +1,6 @@
-//! `m2depth`: the inference-side commands (training stays in `trainer`). Each subcommand lives in its own
-//! module next to this file; the library (`eval`) holds what they share.
+//! `m2depth`: the inference-side commands (training stays in `trainer`), and `import-colmap`, which prepares a
+//! user's scene for them. Each subcommand lives in its own module next to this file; the library (`eval`) holds
+//! what they share.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -25,6 +26,8 @@ enum Command {
     Fuse(commands::fuse::FuseArgs),
     /// Point-cloud metrics: DTU accuracy/completeness/overall or Tanks and Temples precision/recall/F-score.
     EvalCloud(commands::eval_cloud::EvalCloudArgs),
+    /// Import a COLMAP sparse model and its undistorted images as a scene (`--dataset scene`) for infer and fuse.
+    ImportColmap(commands::import_colmap::ImportColmapArgs),
     /// Depth metrics (abs-rel, τ < 1.03, MAE, e2/e4) per stage and for D_mono before/after MDR.
     EvalDepth(commands::eval_depth::EvalDepthArgs),
 }
@@ -36,5 +39,6 @@ fn main() -> Result<()> {
         Command::Fuse(args) => commands::fuse::run(&args),
         Command::EvalCloud(args) => commands::eval_cloud::run(&args),
         Command::EvalDepth(args) => commands::eval_depth::run(&args),
+        Command::ImportColmap(args) => commands::import_colmap::run(&args),
     }
 }

@@ -3,4 +3,5 @@
 pub mod eval_cloud;
 pub mod eval_depth;
 pub mod fuse;
+pub mod import_colmap;
 pub mod infer;
