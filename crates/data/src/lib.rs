@@ -1,7 +1,8 @@
 //! Data for M2Depth: the MVS file formats, the DTU / scene-layout / BlendedMVS loaders, paper §IV-A augmentation,
 //! synthetic scenes with exact ground truth, and burn batching. Knows nothing of the model.
 //!
-//! - [`formats`]: PFM, `cam.txt`, `pair.txt`, scan lists, images — each with reader and writer.
+//! - [`formats`]: PFM, `cam.txt`, `pair.txt`, scan lists, images — each with reader and writer; COLMAP sparse
+//!   models (reader, and the import into the scene layout behind `m2depth import-colmap`).
 //! - [`datasets::MvsDataset`]: a burn `Dataset` of [`sample::MvsSample`] on any layout.
 //! - [`batch::MvsBatcher`]: samples → [`batch::MvsBatch`] tensors.
 //! - [`synth`]: the generator behind `trainer synth`.
