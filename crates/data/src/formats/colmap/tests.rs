@@ -13,7 +13,7 @@ use super::*;
 use crate::datasets::{DatasetConfig, DatasetKind, MvsDataset};
 use crate::formats::cam::{self, DepthRangeRule};
 use crate::raster::ImageF32;
-use crate::test_support::TempDir;
+use crate::test_support::{TempDir, fixture};
 
 const CAMERAS_TXT: &str = "\
 # Camera list with one line of data per camera:
@@ -184,6 +184,34 @@ fn text_and_binary_readers_give_the_hand_written_model() {
     write_binary_model(&t);
     std::fs::write(t.join("cameras.bin"), Bytes::default().u64(0).0).unwrap();
     assert!(read_model(&t).unwrap_err().to_string().contains("uses camera 1, which the cameras file does not have"));
+}
+
+#[test]
+fn a_real_colmap_model_reads_the_same_from_its_binary_and_its_text_form() {
+    // Written by COLMAP 3.8 (tests/fixtures/README.md): the .bin files and model_converter's .txt of them.
+    let dir = fixture("colmap/synthetic-4view");
+    let (b, t) = (read_model(&dir.join("bin")).unwrap(), read_model(&dir.join("txt")).unwrap());
+    assert_eq!(b, t);
+    // Facts read off the text files.
+    let c = &b.cameras[&1];
+    assert_eq!((c.model, c.width, c.height), (CameraModel::Pinhole, 162, 128));
+    assert_eq!(c.params, vec![232.61796783995342, 232.61796783995342, 81.0, 64.0]);
+    assert_eq!((b.images.len(), b.points.len()), (4, 153));
+    assert_eq!((b.images[&1].name.as_str(), b.images[&1].qvec[0]), ("00000000.jpg", 0.98343116649694806));
+    let p = &b.points[&101];
+    assert_eq!((p.xyz, p.rgb), ([15.968300090325565, 15.430390281884971, 54.310619765216359], [89, 184, 137]));
+    assert_eq!(p.track, vec![(3, 178), (2, 68), (4, 264)]);
+    // 4 × 126.5 observations = 153 × 3.30719 track elements = 506, and each track element is the image's 2-D
+    // point that names this 3-D point.
+    let observations: usize =
+        b.images.values().map(|im| im.points2d.iter().filter(|p| p.point3d_id.is_some()).count()).sum();
+    assert_eq!(observations, 506);
+    assert_eq!(b.points.values().map(|p| p.track.len()).sum::<usize>(), 506);
+    for p in b.points.values() {
+        for &(im, idx) in &p.track {
+            assert_eq!(b.images[&im].points2d[idx as usize].point3d_id, Some(p.id));
+        }
+    }
 }
 
 #[test]
