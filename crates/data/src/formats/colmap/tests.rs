@@ -192,14 +192,16 @@ fn a_real_colmap_model_reads_the_same_from_its_binary_and_its_text_form() {
     let dir = fixture("colmap/synthetic-4view");
     let (b, t) = (read_model(&dir.join("bin")).unwrap(), read_model(&dir.join("txt")).unwrap());
     assert_eq!(b, t);
-    // Facts read off the text files.
+    // Facts read off the text files (their 17-digit decimals, parsed).
+    let num = |s: &str| s.parse::<f64>().unwrap();
     let c = &b.cameras[&1];
     assert_eq!((c.model, c.width, c.height), (CameraModel::Pinhole, 162, 128));
     assert_eq!(c.params, vec![232.61796783995342, 232.61796783995342, 81.0, 64.0]);
     assert_eq!((b.images.len(), b.points.len()), (4, 153));
-    assert_eq!((b.images[&1].name.as_str(), b.images[&1].qvec[0]), ("00000000.jpg", 0.98343116649694806));
+    assert_eq!((b.images[&1].name.as_str(), b.images[&1].qvec[0]), ("00000000.jpg", num("0.98343116649694806")));
     let p = &b.points[&101];
-    assert_eq!((p.xyz, p.rgb), ([15.968300090325565, 15.430390281884971, 54.310619765216359], [89, 184, 137]));
+    let xyz = ["15.968300090325565", "15.430390281884971", "54.310619765216359"].map(num);
+    assert_eq!((p.xyz, p.rgb), (xyz, [89, 184, 137]));
     assert_eq!(p.track, vec![(3, 178), (2, 68), (4, 264)]);
     // 4 × 126.5 observations = 153 × 3.30719 track elements = 506, and each track element is the image's 2-D
     // point that names this 3-D point.
