@@ -11,7 +11,9 @@
 //!   same files.
 //!
 //! Needs `colmap` on the PATH (Debian's `colmap` package; `.ci/run` installs it when it can); without it the test
-//! prints a line starting with `SKIPPED:` and passes.
+//! prints a line starting with `SKIPPED:` and passes. The second test needs no COLMAP: it writes the generator's
+//! exact cameras and sampled surface points as a COLMAP text model, and checks that `import-colmap` gives back the
+//! exact cameras and that `infer` and `fuse` run on the result.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,7 +27,7 @@ use data::formats::{cam, pair, pfm};
 use data::synth::{SynthConfig, SynthLayout, generate};
 use geometry::Camera;
 use model::M2DepthConfig;
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 mod support;
 use support::TempDir;
@@ -158,6 +160,12 @@ fn readme_own_photos_commands_run_through_real_colmap_and_recover_the_synthetic_
         assert!(centre_err < 0.01, "view {v}: centre error {} % of the scene size", 100.0 * centre_err);
     }
 
+    // COLMAP's pixel convention, seen on the mapper's own camera (before undistortion): its principal point is
+    // the image centre W/2, H/2 (not refined by default), which is the generator's (W − 1)/2, (H − 1)/2 in ours.
+    let mapped = colmap::read_model(&work.join("sparse/0")).unwrap();
+    let c = mapped.cameras.values().next().unwrap();
+    assert_eq!((c.model.name(), c.params[1] - 0.5, c.params[2] - 0.5), ("SIMPLE_RADIAL", truth[0].cx(), truth[0].cy()));
+
     // Depth ranges, in the generator's units (× s), bracket the true depths.
     for v in 0..VIEWS {
         let line = cam::read(&scene.join(format!("cams/{v:08}_cam.txt"))).unwrap().depth_line;
@@ -247,4 +255,149 @@ fn readme_own_photos_commands_run_through_real_colmap_and_recover_the_synthetic_
     for f in ["pair.txt", "names.txt", "cams/00000000_cam.txt", &format!("cams/{:08}_cam.txt", VIEWS - 1)] {
         assert_eq!(std::fs::read(scene.join(f)).unwrap(), std::fs::read(from_text.join(f)).unwrap(), "{f}");
     }
+}
+
+fn m2depth(args: &[&str]) -> String {
+    let out = Command::new(BIN).args(args).output().expect("run m2depth");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "m2depth {args:?} failed:\n{stderr}");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The generator's scene `gt` as a COLMAP text model in `dir`: its exact cameras (COLMAP's pixel centres at
+/// +0.5), its images named `{id:08}.jpg`, and surface points sampled from each view's exact depth every `stride`
+/// pixels, observed by every view where the point is visible (inside the image, depth agreeing to 1 %).
+fn write_exact_model(gt: &Path, views: usize, stride: usize, dir: &Path) {
+    let cams: Vec<Camera> = (0..views).map(|v| camera(&gt.join(format!("cams/{v:08}_cam.txt")))).collect();
+    let depths: Vec<_> = (0..views).map(|v| pfm::read_depth(&gt.join(format!("depths/{v:08}.pfm"))).unwrap()).collect();
+    let (w, h) = (depths[0].width, depths[0].height);
+    let mut points = String::new();
+    let mut observations: Vec<Vec<String>> = vec![Vec::new(); views];
+    let mut id = 0;
+    for v in 0..views {
+        for y in (stride / 2..h).step_by(stride) {
+            for x in (stride / 2..w).step_by(stride) {
+                let d = f64::from(depths[v].at(x, y));
+                if d <= 0.0 {
+                    continue;
+                }
+                let p = cams[v].unproject(x as f64, y as f64, d);
+                let mut track = String::new();
+                for j in 0..views {
+                    let Some((uv, z)) = cams[j].project(&p) else { continue };
+                    let (px, py) = (uv.x.round(), uv.y.round());
+                    if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
+                        continue;
+                    }
+                    let dj = f64::from(depths[j].at(px as usize, py as usize));
+                    if ((dj - z) / z).abs() < 0.01 {
+                        track += &format!(" {} {}", j + 1, observations[j].len());
+                        observations[j].push(format!("{} {} {id}", uv.x + 0.5, uv.y + 0.5));
+                    }
+                }
+                points += &format!("{id} {} {} {} 128 128 128 0.5{track}\n", p.x, p.y, p.z);
+                id += 1;
+            }
+        }
+    }
+    let k = cams[0].intrinsics;
+    std::fs::create_dir_all(dir).unwrap();
+    let cameras = format!("1 PINHOLE {w} {h} {} {} {} {}\n", k[(0, 0)], k[(1, 1)], k[(0, 2)] + 0.5, k[(1, 2)] + 0.5);
+    std::fs::write(dir.join("cameras.txt"), cameras).unwrap();
+    let mut images = String::from("# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n");
+    for (v, c) in cams.iter().enumerate() {
+        let r = Rotation3::from_matrix_unchecked(c.extrinsics.fixed_view::<3, 3>(0, 0).into_owned());
+        let q = UnitQuaternion::from_rotation_matrix(&r);
+        let t = c.extrinsics.fixed_view::<3, 1>(0, 3);
+        images += &format!("{} {} {} {} {} {} {} {} 1 {v:08}.jpg\n", v + 1, q.w, q.i, q.j, q.k, t[0], t[1], t[2]);
+        images += &(observations[v].join(" ") + "\n");
+    }
+    std::fs::write(dir.join("images.txt"), images).unwrap();
+    std::fs::write(dir.join("points3D.txt"), points).unwrap();
+}
+
+#[test]
+fn import_colmap_of_an_exact_model_gives_back_the_exact_cameras_and_feeds_infer_and_fuse() {
+    const N: usize = 4;
+    let tmp = TempDir::new("colmap-exact");
+    let synth = tmp.path().join("synth");
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, N, [64, 128], 9), &synth).unwrap();
+    let gt = synth.join("scan1");
+    let sparse = tmp.path().join("sparse");
+    write_exact_model(&gt, N, 8, &sparse);
+    let root = tmp.path().join("scenes");
+    let scene = root.join("exact");
+    let stdout = m2depth(&[
+        "import-colmap",
+        "--sparse",
+        sparse.to_str().unwrap(),
+        "--images",
+        gt.join("images").to_str().unwrap(),
+        "--out",
+        scene.to_str().unwrap(),
+    ]);
+    assert!(stdout.starts_with(&format!("imported {N} of {N} registered images (text model")), "{stdout}");
+    for v in 0..N {
+        let (ours, truth) =
+            (camera(&scene.join(format!("cams/{v:08}_cam.txt"))), camera(&gt.join(format!("cams/{v:08}_cam.txt"))));
+        assert!((ours.extrinsics - truth.extrinsics).abs().max() < 1e-9, "view {v}: {ours:?} vs {truth:?}");
+        assert_eq!(ours.intrinsics, truth.intrinsics, "view {v}: K back in our pixel convention");
+        // The sampled points are on the surface: the range brackets every exact depth but a few at the edges.
+        let line = cam::read(&scene.join(format!("cams/{v:08}_cam.txt"))).unwrap().depth_line;
+        let depth = pfm::read_depth(&gt.join(format!("depths/{v:08}.pfm"))).unwrap();
+        let valid: Vec<f32> = depth.data.iter().copied().filter(|d| *d > 0.0).collect();
+        let inside = valid.iter().filter(|&&d| line[0] <= f64::from(d) && f64::from(d) <= line[3]).count();
+        assert!(inside as f64 >= 0.99 * valid.len() as f64, "view {v}: {line:?}");
+        assert_eq!(
+            std::fs::read(scene.join(format!("images/{v:08}.jpg"))).unwrap(),
+            std::fs::read(gt.join(format!("images/{v:08}.jpg"))).unwrap()
+        );
+    }
+    let pairs = pair::read(&scene.join("pair.txt")).unwrap();
+    assert!(pairs.entries.iter().all(|e| e.sources.len() == N - 1), "{pairs:?}");
+
+    // `--dataset scene` feeds infer and fuse.
+    let model = export_checkpoint(tmp.path());
+    let pred = tmp.path().join("pred");
+    let (m, r, p) = (model.to_str().unwrap(), root.to_str().unwrap(), pred.to_str().unwrap());
+    let stdout = m2depth(&[
+        "infer",
+        "--checkpoint",
+        m,
+        "--dataset",
+        "scene",
+        "--root",
+        r,
+        "--out",
+        p,
+        "--views",
+        "3",
+        "--iters",
+        "1,1,1,1",
+        "--max-views",
+        "2",
+        "--no-png",
+    ]);
+    assert!(stdout.starts_with("input 64x128 (stored 64x128, scale 1.000"), "{stdout}");
+    let ply = tmp.path().join("exact.ply");
+    let depths = pred.join("exact");
+    m2depth(&[
+        "fuse",
+        "--depths",
+        depths.to_str().unwrap(),
+        "--dataset",
+        "scene",
+        "--root",
+        r,
+        "--out",
+        ply.to_str().unwrap(),
+        "--conf",
+        "0",
+        "--method",
+        "geometric",
+        "--min-views",
+        "0",
+    ]);
+    let cloud = eval::ply::read_ply(&ply).unwrap();
+    assert!(!cloud.points.is_empty(), "with every check off, every predicted pixel is a point");
 }
