@@ -3,7 +3,8 @@
 //! import-colmap`).
 //!
 //! The files are those COLMAP's `mapper`, `image_undistorter --output_type COLMAP` and `model_converter` write
-//! (COLMAP's `src/base/reconstruction.cc`, unchanged in layout from 3.x to 3.12):
+//! (COLMAP 3.x's `src/base/reconstruction.cc`; checked against COLMAP 3.8's own output in
+//! `tests/fixtures/colmap/` and, where COLMAP is installed, in `tests/colmap_import.rs`):
 //!
 //! ```text
 //! cameras.txt   CAMERA_ID MODEL WIDTH HEIGHT PARAMS…                         one line per camera
