@@ -35,6 +35,11 @@ run "$R/examples/bench_cascade" flex 512 640 5 backward-checkpointed full 1
 # Issue 5: what Cost-Crafter and MDR (all stages, each stage) add to row A.
 run "$R/examples/bench_contributions" flex 128 192 512 640 --views 5 --iters 1
 
+# Issue 12: where the time goes (module by module, convolution GMAC/s) and the convolution shapes, burn's kernel
+# next to the CPU lowering.
+run "$R/examples/bench_modules" flex 512 640 5
+run "$R/examples/bench_ops" flex 512 640
+
 # Issue 7: inference per view (the `infer` loop) and fusion of 49 views.
 SCENE=/tmp/bench49
 [ -d $SCENE/scan1 ] || run "$R/trainer" synth --layout dtu-test --out $SCENE --views 49 --size 832x1152 --supersampling 1 --seed 3
