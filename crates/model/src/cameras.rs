@@ -199,7 +199,6 @@ pub(crate) fn invert4(m: &Mat4) -> Option<Mat4> {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
 
@@ -225,7 +224,7 @@ mod tests {
 
     #[test]
     fn singular_intrinsics_are_refused_naming_the_field() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let k = Tensor::<4>::zeros([1, 2, 3, 3], &device);
         let e = Tensor::<2>::eye(4, &device).reshape([1, 1, 4, 4]).repeat_dim(1, 2);
         let err = BatchCameras::from_tensors(&k, &e).unwrap_err();
@@ -234,7 +233,7 @@ mod tests {
 
     #[test]
     fn identical_cameras_give_the_identity_map_and_stage_scaling_scales_rows() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let k = Tensor::<2>::from_floats([[400.0, 0.0, 320.0], [0.0, 410.0, 250.0], [0.0, 0.0, 1.0]], &device);
         let k = k.reshape([1, 1, 3, 3]).repeat_dim(1, 3);
         let e = Tensor::<2>::from_floats(

@@ -406,7 +406,6 @@ impl M2Depth {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 #[path = "cascade_tests.rs"]
 mod tests;
 

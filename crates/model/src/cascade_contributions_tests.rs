@@ -222,8 +222,7 @@ fn every_parameter_learns_under_every_ablation_row() {
 #[test]
 fn the_full_network_learns_on_the_second_device_too() {
     let cc = CostCrafterConfig::new;
-    #[allow(deprecated)]
-    let ndarray = Device::ndarray().autodiff();
+    let ndarray = crate::test_support::ndarray().autodiff();
     let s = scene(2, 64, 64, &ndarray);
     // (K ≥ 2 at every stage: with K = 1 the updated confidence C_1, hence α and g_ψ, reaches no output.)
     let model = row(Some(cc()), Some(small_mdr())).init(&ndarray).unwrap();

@@ -144,7 +144,7 @@ fn mean_abs_error(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
 
 #[test]
 fn shapes_of_every_stage_output_for_any_view_count() {
-    for (device, views) in [(Device::ndarray(), vec![2, 5]), (Device::flex(), vec![2, 3, 5, 7, 10, 11])] {
+    for (device, views) in [(crate::test_support::ndarray(), vec![2, 5]), (Device::flex(), vec![2, 3, 5, 7, 10, 11])] {
         let model = small_config().init(&device).unwrap();
         for v in views {
             let (h, w) = (64, 128);
@@ -293,7 +293,7 @@ fn dead_parameters<M: Module>(module: &M, grads: &Gradients) -> Vec<String> {
 #[test]
 fn gradients_reach_every_trainable_parameter() {
     let placements = [FpePlacement::Features, FpePlacement::CostVolume];
-    for (device, placement) in [(Device::ndarray(), placements[0]), (Device::flex(), placements[1])] {
+    for (device, placement) in [(crate::test_support::ndarray(), placements[0]), (Device::flex(), placements[1])] {
         let device = device.autodiff();
         let config = small_config().with_fpe(Some(FpeConfig::new().with_placement(placement)));
         let model = config.init(&device).unwrap();
@@ -369,7 +369,7 @@ fn training_on_one_scene_reduces_the_stage_four_error() {
 
 #[test]
 fn the_frozen_dfm_gives_tokens_and_prior_and_receives_no_gradient() {
-    for device in [Device::ndarray(), Device::flex()] {
+    for device in crate::test_support::devices() {
         let device = device.autodiff();
         let model = small_config().init(&device).unwrap();
         let mut s = scene(2, 64, 64, &device);

@@ -192,7 +192,6 @@ impl M2DepthConfig {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
 

@@ -210,13 +210,12 @@ pub fn trainable_parameter_count<M: Module>(module: &M) -> usize {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
 
     #[test]
     fn blocks_keep_or_halve_or_double_the_size() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let c2 = ConvBnAct2dConfig::new([3, 4], 5).with_stride(2).init(&device);
             assert_eq!(c2.forward(Tensor::zeros([2, 3, 8, 12], &device)).dims(), [2, 4, 4, 6]);
             let c3 = ConvBnAct3dConfig::new([2, 4], [1, 3, 3]).with_stride([1, 2, 2]).init(&device);
@@ -229,7 +228,7 @@ mod tests {
 
     #[test]
     fn activations_match_their_definitions() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let x = Tensor::<1>::from_floats([-2.0, 0.0, 3.0], &device);
         let leaky: Vec<f32> = Activation::LeakyRelu(0.1).forward(x.clone()).to_data().try_to_vec().unwrap();
         assert_eq!(leaky, vec![-0.2, 0.0, 3.0]);

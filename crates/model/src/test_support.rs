@@ -4,10 +4,15 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Gradients, Tensor, TensorData};
 
-/// The CPU devices every model test runs on (ndarray is deprecated in burn 0.22 but still a target).
-#[allow(deprecated)]
+/// The CPU devices every model test runs on: ndarray, then flex.
 pub fn devices() -> Vec<Device> {
-    vec![Device::ndarray(), Device::flex()]
+    vec![ndarray(), Device::flex()]
+}
+
+/// The ndarray device: deprecated in burn 0.22 but a backend the project supports, so its tests name it here once.
+#[allow(deprecated)]
+pub fn ndarray() -> Device {
+    Device::ndarray()
 }
 
 /// A small deterministic generator (SplitMix64), so tests see the same numbers on every device.

@@ -90,14 +90,13 @@ pub fn cost_volume(
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
-    use burn::tensor::{Device, Distribution, TensorData, Tolerance};
+    use burn::tensor::{Distribution, TensorData, Tolerance};
 
     #[test]
     fn group_correlation_is_the_mean_product_per_group() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             // C = 4, G = 2, D = 1, one pixel: groups {0,1}, {2,3}.
             let r = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [1, 4, 1, 1]), &device);
             let s = Tensor::<5>::from_data(TensorData::new(vec![5.0f32, 6.0, 7.0, 8.0], [1, 4, 1, 1, 1]), &device);
@@ -108,7 +107,7 @@ mod tests {
 
     #[test]
     fn aggregation_follows_the_formula() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let (g, d) = (2, 3);
             let c1 = Tensor::<5>::random([1, g, d, 2, 2], Distribution::Normal(0.0, 1.0), &device);
             let c2 = Tensor::<5>::random([1, g, d, 2, 2], Distribution::Normal(0.0, 1.0), &device);
@@ -187,7 +186,7 @@ mod tests {
             }
             img
         };
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let ref_feat = Tensor::<4>::from_data(TensorData::new(render(&reference), [1, c, h, w]), &device);
             let src_feat = Tensor::<4>::from_data(TensorData::new(render(&source), [1, c, h, w]), &device);
             let to_t = |m: Vec<f64>, shape: [usize; 4]| {

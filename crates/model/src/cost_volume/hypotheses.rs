@@ -87,13 +87,12 @@ pub fn refined_hypotheses(
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
     use burn::tensor::{Device, TensorData};
 
     fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
+        crate::test_support::devices()
     }
 
     #[test]

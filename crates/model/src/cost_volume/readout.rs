@@ -45,14 +45,13 @@ pub fn read_out(logits: Tensor<4>, hypotheses: Tensor<4>, mode: DepthReadout, te
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
+    use burn::tensor::TensorData;
 
     #[test]
     fn argmax_and_expectation_on_a_hand_example() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             // One pixel, D = 3, hypotheses 1, 2, 4; logits favour plane 2.
             let logits = Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 1.0, 2.0], [1, 3, 1, 1]), &device);
             let hyp = Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 2.0, 4.0], [1, 3, 1, 1]), &device);

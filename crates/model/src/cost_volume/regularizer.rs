@@ -120,14 +120,13 @@ impl Regularizer {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
 
     #[test]
     fn trunk_keeps_the_volume_size_and_has_eight_channels() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let reg = RegularizerConfig::new(4).init(&device);
             let cv = Tensor::<5>::random([2, 4, 4, 16, 24], Distribution::Default, &device);
             let (cv_reg, logits) = reg.forward(cv);
@@ -138,7 +137,7 @@ mod tests {
 
     #[test]
     fn parameter_count_matches_the_layer_list() {
-        let reg = RegularizerConfig::new(8).init(&Device::ndarray());
+        let reg = RegularizerConfig::new(8).init(&crate::test_support::ndarray());
         let bn = |c: usize| 2 * c;
         let expect = (8 * 8 * 9 + bn(8))
             + (8 * 16 * 9 + bn(16))

@@ -118,7 +118,6 @@ pub fn warp_features(source: Tensor<4>, matrix: Tensor<3>, hypotheses: Tensor<4>
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
     use crate::cameras::BatchCameras;
@@ -128,7 +127,7 @@ mod tests {
     use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
 
     fn devices() -> Vec<Device> {
-        vec![Device::ndarray(), Device::flex()]
+        crate::test_support::devices()
     }
 
     /// splitmix64 → uniform [0, 1): deterministic test randomness without a dev-dependency.

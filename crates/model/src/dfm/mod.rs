@@ -29,9 +29,8 @@ pub struct DinoTokens {
     pub grid: (usize, usize),
 }
 
-/// The CPU devices the DFM's unit tests run on (ndarray is deprecated upstream; the project keeps testing it).
+/// The CPU devices the DFM's unit tests run on.
 #[cfg(test)]
-#[allow(deprecated)]
-pub(crate) fn test_devices() -> [burn::tensor::Device; 2] {
-    [burn::tensor::Device::ndarray(), burn::tensor::Device::flex()]
+pub(crate) fn test_devices() -> Vec<burn::tensor::Device> {
+    crate::test_support::devices()
 }

@@ -166,7 +166,6 @@ impl AttentionBlock {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
@@ -188,7 +187,7 @@ mod tests {
 
     #[test]
     fn linear_attention_matches_its_definition() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let mut attn = MultiHeadAttentionConfig::new(4, 1).init(&device);
             // Identity projections without bias expose the kernel itself.
             let eye = || Param::from_tensor(Tensor::<2>::eye(4, &device));
@@ -224,7 +223,7 @@ mod tests {
 
     #[test]
     fn block_with_zero_layer_scale_is_the_identity() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let block = AttentionBlockConfig::new(8, 2, true).with_layer_scale_init(0.0).init(&device);
         let x = Tensor::<3>::random([2, 5, 8], Distribution::Default, &device);
         let ctx = Tensor::<3>::random([2, 7, 8], Distribution::Default, &device);

@@ -141,13 +141,12 @@ impl FrustoconicalEncoding {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
 
     #[test]
     fn codes_are_sin_and_cos_of_scaled_coordinates() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let coords = Tensor::<3>::from_floats([[[0.25], [0.5], [1.0]]], &device);
         let codes: Vec<f32> = sinusoidal_codes(coords, 2).to_data().try_to_vec().unwrap();
         let pi = std::f32::consts::PI;
@@ -172,7 +171,7 @@ mod tests {
 
     #[test]
     fn view_encoding_depends_on_the_prior_only_for_the_reference() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let fpe = FpeConfig::new().init(64, &device);
             let k_inv = Tensor::<2>::from_floats([[0.02, 0.0, -0.1], [0.0, 0.02, -0.1], [0.0, 0.0, 1.0]], &device);
             let k_inv = k_inv.unsqueeze::<3>().repeat_dim(0, 2 * 3);
@@ -193,7 +192,7 @@ mod tests {
 
     #[test]
     fn pixel_coordinates_are_column_row_one() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let p: Vec<f32> = pixel_coordinates(2, 3, &device).to_data().try_to_vec().unwrap();
         assert_eq!(p, vec![0., 1., 2., 0., 1., 2., 0., 0., 0., 1., 1., 1., 1., 1., 1., 1., 1., 1.]);
     }

@@ -145,13 +145,12 @@ impl Fpn {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
 
     #[test]
     fn pyramid_shapes_and_parameter_count() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             let config = FpnConfig::new();
             let fpn = config.init(&device);
             let out = fpn.forward(Tensor::random([2, 3, 64, 128], burn::tensor::Distribution::Default, &device));

@@ -140,7 +140,6 @@ impl SideViewAttention {
 }
 
 #[cfg(test)]
-#[allow(deprecated)] // Device::ndarray(): the second test device the project requires.
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
@@ -158,7 +157,7 @@ mod tests {
 
     #[test]
     fn output_shape_and_both_attention_kinds() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in crate::test_support::devices() {
             for kind in [AttentionKind::Linear, AttentionKind::Softmax] {
                 let sva = small().with_attention(kind).init(&device);
                 let tokens = random_tokens(2, (4, 5), 32, &device);
@@ -171,7 +170,7 @@ mod tests {
 
     #[test]
     fn wrong_tokens_are_refused() {
-        let device = Device::ndarray();
+        let device = crate::test_support::ndarray();
         let sva = small().init(&device);
         let tokens = random_tokens(2, (4, 5), 24, &device);
         let err = sva.check_tokens(&tokens, 2).unwrap_err();
