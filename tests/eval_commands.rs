@@ -250,3 +250,37 @@ fn dtu_batch_mode_reads_the_official_layout() {
     assert_eq!(row["gt_points"].as_u64(), Some(gt.len() as u64));
     assert!(row["accuracy"].as_f64().unwrap() < 0.05 * footprint, "{row}");
 }
+
+#[test]
+fn a_failed_cloud_write_ends_naming_the_file_and_leaves_the_previous_one() {
+    let tmp = TempDir::new("fuse-enospc");
+    let (root, scan) = scene(&tmp.0);
+    let pred = predictions_from_gt(&root, &scan, &tmp.0.join("pred"), 0.0);
+    let cloud_path = tmp.0.join("cloud.ply");
+    let args = [
+        "fuse",
+        "--depths",
+        pred.root.to_str().unwrap(),
+        "--dataset",
+        "dtu-test",
+        "--root",
+        root.to_str().unwrap(),
+        "--out",
+        cloud_path.to_str().unwrap(),
+        "--min-views",
+        "2",
+    ];
+    m2depth(&args);
+    let before = std::fs::read(&cloud_path).unwrap();
+    // The same fusion onto a disk that fills up (fault injection: ENOSPC once the bytes are written).
+    for (spec, reason) in [("cloud.ply", "No space left on device"), ("cloud.ply=eacces", "Permission denied")] {
+        let out = Command::new(BIN).args(args).env("M2DEPTH_FAIL_WRITES", spec).output().unwrap();
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(cloud_path.to_str().unwrap()) && stderr.contains(reason), "{stderr}");
+        assert_eq!(std::fs::read(&cloud_path).unwrap(), before, "the previous cloud is intact");
+        let names: Vec<String> =
+            std::fs::read_dir(&tmp.0).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        assert!(!names.iter().any(|n| n.contains(".tmp-")), "a temporary file was left: {names:?}");
+    }
+}

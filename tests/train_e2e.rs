@@ -411,3 +411,244 @@ fn dtu_layout_trains_and_blendedmvs_fine_tunes_from_it() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn trainer_env(args: &[&str], env: &[(&str, &str)]) -> Output {
+    let mut cmd = Command::new(TRAINER);
+    cmd.args(args);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.output().expect("the trainer binary runs")
+}
+
+fn stderr_of(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn step_dirs(run: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with("step-") || n.starts_with('.'))
+        .collect();
+    names.sort();
+    names
+}
+
+#[test]
+fn resume_and_export_fall_back_past_a_damaged_checkpoint() {
+    let dir = scratch("fallback");
+    let path = recipe(&dir, "fb", |t| {
+        set(t, "optim", "max_steps", toml::Value::Integer(6));
+        set(t, "checkpoint", "keep_last", toml::Value::Integer(3));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    });
+    assert!(trainer(&["--config", path.to_str().unwrap()]).status.success());
+    let run = dir.join("fb");
+    assert_eq!(step_dirs(&run), ["step-000000002", "step-000000004", "step-000000006"]);
+    // The newest checkpoint's weights half-copied.
+    let model = run.join("checkpoints/step-000000006/model.bpk");
+    let len = std::fs::metadata(&model).unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(&model).unwrap().set_len(len / 2).unwrap();
+    // export: the named checkpoint is refused, the run directory gives the newest good one with a warning.
+    let named = trainer(&["export", "--checkpoint", run.join("6").to_str().unwrap(), "--out", "/dev/null/x"]);
+    assert!(!named.status.success() && stderr_of(&named).contains("truncated"), "{}", stderr_of(&named));
+    let out = dir.join("fb.safetensors");
+    let e = trainer(&["export", "--checkpoint", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(e.status.success());
+    assert!(stderr_of(&e).contains("skipped checkpoint") && stderr_of(&e).contains("step-000000006"));
+    assert!(String::from_utf8_lossy(&e.stdout).contains("step-000000004"));
+    // --resume: step 6 skipped (named, with the reason) and set aside; training continues from step 4.
+    let r = trainer(&["--resume", run.to_str().unwrap()]);
+    assert!(r.status.success());
+    let err = stderr_of(&r);
+    assert!(
+        err.contains("skipping checkpoint") && err.contains("step-000000006") && err.contains("truncated"),
+        "{err}"
+    );
+    assert!(err.contains("resuming from") && err.contains("step-000000004 (step 4"), "{err}");
+    assert_eq!(summary(&run)["steps"].as_u64(), Some(6));
+    // The exported weights hold no NaN/inf.
+    assert!(tensors(&out).iter().all(|(_, v)| v.iter().all(|x| x.is_finite())));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn one_trainer_per_run_directory() {
+    let dir = scratch("lock");
+    let path = recipe(&dir, "locked", |t| {
+        set(t, "optim", "max_steps", toml::Value::Integer(1));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    });
+    assert!(trainer(&["--config", path.to_str().unwrap()]).status.success());
+    let run = dir.join("locked");
+    assert!(!run.join("trainer.lock").exists(), "the lock goes when the trainer ends");
+    // A live holder (a sleeping process of this host): refused, naming its PID, whether resuming or starting
+    // a run of the same name.
+    let mut holder = Command::new("sleep").arg("60").spawn().unwrap();
+    let live = trainer::lock::LockInfo {
+        pid: holder.id(),
+        host: trainer::lock::host_name(),
+        start_ticks: trainer::lock::process_start_ticks(holder.id()),
+        since_unix: 0,
+    };
+    std::fs::write(run.join("trainer.lock"), serde_json::to_string(&live).unwrap()).unwrap();
+    for args in [vec!["--resume", run.to_str().unwrap()], vec!["--config", path.to_str().unwrap()]] {
+        let o = trainer(&args);
+        assert!(!o.status.success());
+        assert!(stderr_of(&o).contains(&format!("PID {}", holder.id())), "{}", stderr_of(&o));
+    }
+    assert!(!dir.join("locked-1").exists(), "no second run directory beside a running one");
+    // The holder killed: the lock is stale and taken over with a message.
+    holder.kill().unwrap();
+    holder.wait().unwrap();
+    let o = trainer(&["--resume", run.to_str().unwrap()]);
+    assert!(o.status.success());
+    assert!(stderr_of(&o).contains("taking over the stale lock"), "{}", stderr_of(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A private copy of the shared scenes (tests that damage files), and the first training scan's folder.
+fn scenes_copy(dir: &Path) -> (PathBuf, PathBuf) {
+    let root = dir.join("scenes");
+    assert!(
+        Command::new("cp")
+            .args(["-r", scenes_root().to_str().unwrap(), root.to_str().unwrap()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let scans = std::fs::read_to_string(root.join("train/scans.txt")).unwrap();
+    let first =
+        scans.lines().map(str::trim).find(|l| !l.is_empty() && l.parse::<usize>().is_err()).unwrap().to_string();
+    let scan = root.join("train").join(first);
+    (root, scan)
+}
+
+#[test]
+fn a_bad_sample_mid_run_stops_with_a_checkpoint_or_is_skipped_and_counted() {
+    let dir = scratch("badsample");
+    let (root, scan) = scenes_copy(&dir);
+    // A truncated ground-truth depth map, met mid-run (`--no-preflight`: as if damaged after the start).
+    let depth = scan.join("depths/00000000.pfm");
+    let bytes = std::fs::read(&depth).unwrap();
+    std::fs::write(&depth, &bytes[..bytes.len() / 2]).unwrap();
+    let base = |t: &mut toml::Table| {
+        set(t, "data", "root", toml::Value::String(root.display().to_string()));
+        set(t, "optim", "max_steps", toml::Value::Integer(8));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    };
+    let stop = recipe(&dir, "stop", base);
+    let o = trainer(&["--config", stop.to_str().unwrap(), "--no-preflight"]);
+    assert!(!o.status.success());
+    let err = stderr_of(&o);
+    assert!(err.contains("00000000.pfm") && err.contains("checkpoint") && err.contains("saved"), "{err}");
+    assert!(!step_dirs(&dir.join("stop")).is_empty(), "the last checkpoint is saved first");
+    let skip = recipe(&dir, "skip", |t| {
+        base(t);
+        set(t, "data", "on_bad_sample", toml::Value::String("skip".into()));
+        set(t, "data", "max_bad_fraction", toml::Value::Float(0.9));
+        set(t, "optim", "epochs", toml::Value::Integer(3));
+    });
+    let o = trainer(&["--config", skip.to_str().unwrap(), "--no-preflight"]);
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let err = stderr_of(&o);
+    // Met once per epoch, logged once per file.
+    assert_eq!(
+        (err.matches("warning: skipping training sample").count(), err.matches("00000000.pfm").count()),
+        (1, 1),
+        "{err}"
+    );
+    assert!(err.contains("00000000.pfm"), "{err}");
+    let s = summary(&dir.join("skip"));
+    let bad = s["bad_samples"].as_u64().unwrap();
+    assert!(bad >= 1 && s["bad_files"][0].as_str().unwrap().ends_with("00000000.pfm"), "{s}");
+    let tb = std::fs::read_dir(dir.join("skip/tensorboard")).unwrap().next().unwrap().unwrap().path();
+    let tagged = trainer::tensorboard::read_events(&tb).unwrap().iter().any(|e| match &e.what {
+        trainer::tensorboard::proto::What::Summary(v) => v.iter().any(|v| v.tag() == "data/bad_samples"),
+        _ => false,
+    });
+    assert!(tagged, "data/bad_samples is logged");
+    // The same bad file past `data.max_bad_fraction`: the run stops, saying so.
+    let strict = recipe(&dir, "strict", |t| {
+        base(t);
+        set(t, "data", "on_bad_sample", toml::Value::String("skip".into()));
+        set(t, "data", "max_bad_fraction", toml::Value::Float(0.0));
+    });
+    let o = trainer(&["--config", strict.to_str().unwrap(), "--no-preflight"]);
+    assert!(!o.status.success() && stderr_of(&o).contains("data.max_bad_fraction"), "{}", stderr_of(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_preflight_names_a_damaged_file_before_the_first_step() {
+    let dir = scratch("preflight");
+    let (root, scan) = scenes_copy(&dir);
+    // A truncated depth map: its header states more pixels than the file holds (no decode needed to see it).
+    let depth = scan.join("depths/00000001.pfm");
+    let bytes = std::fs::read(&depth).unwrap();
+    std::fs::write(&depth, &bytes[..bytes.len() - 40]).unwrap();
+    let path = recipe(&dir, "pre", |t| {
+        set(t, "data", "root", toml::Value::String(root.display().to_string()));
+        set(t, "optim", "max_steps", toml::Value::Integer(2));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    });
+    let o = trainer(&["--config", path.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = stderr_of(&o);
+    assert!(err.contains("pre-flight") && err.contains("00000001.pfm"), "{err}");
+    assert!(!err.lines().any(|l| l.starts_with("step ")), "stopped before the first step: {err}");
+    // --no-preflight: the same file is met while loading instead (and skipped here).
+    let skip = recipe(&dir, "nopre", |t| {
+        set(t, "data", "root", toml::Value::String(root.display().to_string()));
+        set(t, "data", "on_bad_sample", toml::Value::String("skip".into()));
+        set(t, "data", "max_bad_fraction", toml::Value::Float(0.9));
+        set(t, "optim", "max_steps", toml::Value::Integer(2));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    });
+    let o = trainer(&["--config", skip.to_str().unwrap(), "--no-preflight"]);
+    assert!(o.status.success() && !stderr_of(&o).contains("pre-flight:"), "{}", stderr_of(&o));
+    let s = summary(&dir.join("nopre"));
+    assert!(s["bad_files"].as_array().unwrap().iter().any(|f| f.as_str().unwrap().ends_with("00000001.pfm")), "{s}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn write_failures_end_naming_the_file_and_keep_the_previous_checkpoint() {
+    let dir = scratch("enospc");
+    let path = recipe(&dir, "full", |t| {
+        set(t, "optim", "max_steps", toml::Value::Integer(6));
+        set(t, "validation", "at_start", toml::Value::Boolean(false));
+    });
+    let o =
+        trainer_env(&["--config", path.to_str().unwrap()], &[("M2DEPTH_FAIL_WRITES", "step-000000004/optimizer.bpk")]);
+    assert!(!o.status.success());
+    let err = stderr_of(&o);
+    assert!(err.contains("step-000000004/optimizer.bpk") && err.contains("No space left on device"), "{err}");
+    assert!(err.contains("step-000000002 is intact"), "{err}");
+    let run = dir.join("full");
+    assert_eq!(step_dirs(&run), ["step-000000002"], "no half-written checkpoint, no temporary folder");
+    // The previous checkpoint loads: the run resumes from it and finishes.
+    let r = trainer(&["--resume", run.to_str().unwrap()]);
+    assert!(r.status.success() && stderr_of(&r).contains("step-000000002 (step 2"), "{}", stderr_of(&r));
+    // A refused TensorBoard write ends the run naming the event file.
+    let tb = recipe(&dir, "tb", |t| set(t, "optim", "max_steps", toml::Value::Integer(2)));
+    let o = trainer_env(&["--config", tb.to_str().unwrap()], &[("M2DEPTH_FAIL_WRITES", "tfevents=eacces")]);
+    assert!(!o.status.success());
+    let err = stderr_of(&o);
+    assert!(err.contains("events.out.tfevents") && err.contains("Permission denied"), "{err}");
+    // `trainer export` to a failing disk leaves no file under the final name.
+    let out = dir.join("full.safetensors");
+    let o = trainer_env(
+        &["export", "--checkpoint", run.to_str().unwrap(), "--out", out.to_str().unwrap()],
+        &[("M2DEPTH_FAIL_WRITES", "full.safetensors")],
+    );
+    assert!(!o.status.success() && stderr_of(&o).contains("No space left on device"), "{}", stderr_of(&o));
+    let left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| n.to_string_lossy().contains("safetensors"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

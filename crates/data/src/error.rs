@@ -40,6 +40,21 @@ pub enum DataError {
 }
 
 impl DataError {
+    /// The file the error is about, when it names one.
+    pub fn path(&self) -> Option<&Path> {
+        match self {
+            Self::Io { path, .. }
+            | Self::Malformed { path, .. }
+            | Self::Image { path, .. }
+            | Self::WrongSize { path, .. }
+            | Self::EmptyList { path }
+            | Self::Missing { path, .. }
+            | Self::Camera { path, .. } => Some(path),
+            Self::MissingView { missing, .. } => Some(missing),
+            Self::Options(_) => None,
+        }
+    }
+
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io { path: path.to_path_buf(), source }
     }

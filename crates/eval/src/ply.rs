@@ -3,7 +3,6 @@
 //! ASCII and both binary byte orders with any scalar property types (the DTU `stl*_total.ply` and Tanks and
 //! Temples ground-truth clouds among them) and skips the elements that follow the vertices (faces).
 
-use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use crate::error::EvalError;
@@ -40,8 +39,12 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), EvalError> {
             return Err(EvalError::invalid(path.display().to_string(), format!("{len} {what} for {n} points")));
         }
     }
-    let file = std::fs::File::create(path).map_err(|e| EvalError::io(path, e))?;
-    let mut w = BufWriter::new(file);
+    if let Some(i) = cloud.points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+        return Err(EvalError::invalid(
+            path.display().to_string(),
+            format!("not written: point {i} has a non-finite coordinate {:?}", cloud.points[i]),
+        ));
+    }
     let mut header = format!(
         "ply\nformat binary_little_endian 1.0\ncomment written by m2depth\nelement vertex {n}\n\
          property float x\nproperty float y\nproperty float z\n"
@@ -53,21 +56,24 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), EvalError> {
         header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
     }
     header.push_str("end_header\n");
-    let io = |e| EvalError::io(path, e);
-    w.write_all(header.as_bytes()).map_err(io)?;
-    let mut record = Vec::with_capacity(27);
-    for i in 0..n {
-        record.clear();
-        record.extend(cloud.points[i].iter().flat_map(|v| v.to_le_bytes()));
-        if let Some(normals) = &cloud.normals {
-            record.extend(normals[i].iter().flat_map(|v| v.to_le_bytes()));
+    // Written under a temporary name and renamed: a failed write leaves no half cloud under `path`.
+    crate::atomic::write_with(path, |w| {
+        w.write_all(header.as_bytes())?;
+        let mut record = Vec::with_capacity(27);
+        for i in 0..n {
+            record.clear();
+            record.extend(cloud.points[i].iter().flat_map(|v| v.to_le_bytes()));
+            if let Some(normals) = &cloud.normals {
+                record.extend(normals[i].iter().flat_map(|v| v.to_le_bytes()));
+            }
+            if let Some(colors) = &cloud.colors {
+                record.extend_from_slice(&colors[i]);
+            }
+            w.write_all(&record)?;
         }
-        if let Some(colors) = &cloud.colors {
-            record.extend_from_slice(&colors[i]);
-        }
-        w.write_all(&record).map_err(io)?;
-    }
-    w.flush().map_err(io)
+        Ok(())
+    })
+    .map_err(|e| EvalError::io(path, e))
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

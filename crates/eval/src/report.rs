@@ -45,9 +45,9 @@ pub fn write_results(json: &Path, value: &impl Serialize, table: &Table) -> Resu
     }
     let text = serde_json::to_string_pretty(value)
         .map_err(|e| EvalError::Json { path: json.into(), reason: e.to_string() })?;
-    std::fs::write(json, text + "\n").map_err(|e| EvalError::io(json, e))?;
+    crate::atomic::write_file(json, (text + "\n").as_bytes()).map_err(|e| EvalError::io(json, e))?;
     let md = json.with_extension("md");
-    std::fs::write(&md, table.to_markdown()).map_err(|e| EvalError::io(&md, e))?;
+    crate::atomic::write_file(&md, table.to_markdown().as_bytes()).map_err(|e| EvalError::io(&md, e))?;
     Ok(md)
 }
 

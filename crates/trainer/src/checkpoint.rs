@@ -3,9 +3,16 @@
 //! Layout: `RUN_DIR/checkpoints/step-000001234/{model.bpk, optimizer.bpk, scheduler.bpk, state.json}` (the latest
 //! `keep_last` are kept) and `RUN_DIR/checkpoints/best/` (the best by validation). A checkpoint is written into a
 //! temporary folder, flushed to disk, and renamed into place, so a crash never leaves a half-written checkpoint
-//! under a final name.
+//! under a final name; a write that fails (full disk, refused write) removes the temporary folder and leaves the
+//! previous checkpoints as they were.
+//!
+//! Integrity: `state.json` records the size and SHA-256 of each of the other files (`files`), and every load
+//! verifies them ([`verify`]). A truncated, bit-flipped or half-copied checkpoint is refused naming the file and
+//! the mismatch; `--resume` then falls back to the newest good one ([`CheckpointDir::newest_good`]).
 
+use std::collections::BTreeMap;
 use std::fs::{self, File};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -14,6 +21,7 @@ use burn::optim::lr_scheduler::LrSchedulerRecord;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use crate::error::TrainerError;
 
@@ -66,6 +74,44 @@ impl RngState {
     }
 }
 
+/// Size and SHA-256 of one file of a checkpoint, as recorded in its `state.json`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FileSum {
+    /// Length in bytes.
+    pub bytes: u64,
+    /// SHA-256 of the content, lower-case hex.
+    pub sha256: String,
+}
+
+/// Size and SHA-256 of a file (what `sha256sum` prints).
+pub fn file_sum(path: &Path) -> std::io::Result<FileSum> {
+    let mut file = File::open(path)?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut bytes = 0u64;
+    loop {
+        let n = file.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        bytes += n as u64;
+    }
+    let sha256 = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    Ok(FileSum { bytes, sha256 })
+}
+
+/// A training sample that failed to load (`data.on_bad_sample = "skip"`), counted once per run.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BadSample {
+    /// Its index in the training split.
+    pub index: usize,
+    /// The file at fault, when the error names one.
+    pub file: Option<PathBuf>,
+    /// The loader's message.
+    pub error: String,
+}
+
 /// The best validation result so far.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BestRecord {
@@ -101,10 +147,13 @@ pub struct TrainState {
     pub initial_val: Option<serde_json::Value>,
     /// The latest validation.
     pub last_val: Option<serde_json::Value>,
-}
-
-fn sync_file(path: &Path) -> Result<(), TrainerError> {
-    File::open(path).and_then(|f| f.sync_all()).map_err(|e| TrainerError::io(path, e))
+    /// Training samples that failed to load and are skipped (`data.on_bad_sample = "skip"`).
+    #[serde(default)]
+    pub bad_samples: Vec<BadSample>,
+    /// Size and SHA-256 of the checkpoint's other files, by file name (checked on load; absent in checkpoints
+    /// written before checksums were recorded, which load unverified).
+    #[serde(default)]
+    pub files: BTreeMap<String, FileSum>,
 }
 
 fn rec_err(path: &Path, e: impl std::fmt::Display) -> TrainerError {
@@ -115,6 +164,9 @@ fn rec_err(path: &Path, e: impl std::fmt::Display) -> TrainerError {
     }
     TrainerError::checkpoint(path, message)
 }
+
+/// Checkpoint folders that failed their checks, each with the reason.
+pub type Skipped = Vec<(PathBuf, String)>;
 
 /// The `checkpoints/` folder of a run.
 #[derive(Clone, Debug)]
@@ -133,7 +185,9 @@ impl CheckpointDir {
         format!("step-{step:09}")
     }
 
-    /// Writes a checkpoint named `name` atomically (replacing one of that name) and returns its folder.
+    /// Writes a checkpoint named `name` atomically (replacing one of that name) and returns its folder. On a
+    /// failed write the error names the file (under its final name) and the reason, the temporary folder is
+    /// removed, and the checkpoints already there are untouched.
     pub fn save<M: Module>(
         &self,
         name: &str,
@@ -144,21 +198,12 @@ impl CheckpointDir {
     ) -> Result<PathBuf, TrainerError> {
         let pid = std::process::id();
         let tmp = self.root.join(format!(".{name}.tmp-{pid}"));
-        let _ = fs::remove_dir_all(&tmp);
-        fs::create_dir_all(&tmp).map_err(|e| TrainerError::io(&tmp, e))?;
-        let model_path = tmp.join(MODEL_FILE);
-        model.clone().save_file(&model_path).map_err(|e| rec_err(&model_path, e))?;
-        let optim_path = tmp.join(OPTIMIZER_FILE);
-        optimizer.save(&optim_path).map_err(|e| rec_err(&optim_path, e))?;
-        let sched_path = tmp.join(SCHEDULER_FILE);
-        scheduler.to_record().save(&sched_path).map_err(|e| rec_err(&sched_path, e))?;
-        let state_path = tmp.join(STATE_FILE);
-        let json = serde_json::to_string_pretty(state).map_err(|e| rec_err(&state_path, e))?;
-        fs::write(&state_path, json).map_err(|e| TrainerError::io(&state_path, e))?;
-        for p in [&model_path, &optim_path, &sched_path, &state_path] {
-            sync_file(p)?;
-        }
         let dest = self.root.join(name);
+        let _ = fs::remove_dir_all(&tmp);
+        if let Err(e) = write_checkpoint(&tmp, &dest, model, optimizer, scheduler, state) {
+            let _ = fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
         let old = self.root.join(format!(".{name}.old-{pid}"));
         if dest.exists() {
             fs::rename(&dest, &old).map_err(|e| TrainerError::io(&dest, e))?;
@@ -173,6 +218,32 @@ impl CheckpointDir {
         Ok(dest)
     }
 
+    /// Removes what a killed writer left in `checkpoints/` (`.NAME.tmp-PID` folders) and puts back a
+    /// `.NAME.old-PID` checkpoint whose replacement never arrived. Only the holder of the run's lock calls it.
+    pub fn clean_leftovers(&self) -> Vec<String> {
+        let mut done = Vec::new();
+        for entry in fs::read_dir(&self.root).into_iter().flatten().flatten() {
+            let file = entry.file_name().to_string_lossy().into_owned();
+            let Some(rest) = file.strip_prefix('.') else { continue };
+            if rest.contains(".tmp-") {
+                if fs::remove_dir_all(entry.path()).is_ok() {
+                    done.push(format!("removed the unfinished checkpoint {}", entry.path().display()));
+                }
+            } else if let Some((name, _)) = rest.split_once(".old-") {
+                let dest = self.root.join(name);
+                let action = if dest.exists() {
+                    fs::remove_dir_all(entry.path()).map(|_| "removed the replaced checkpoint")
+                } else {
+                    fs::rename(entry.path(), &dest).map(|_| "restored the checkpoint")
+                };
+                if let Ok(what) = action {
+                    done.push(format!("{what} {}", entry.path().display()));
+                }
+            }
+        }
+        done
+    }
+
     /// Step checkpoints, oldest first.
     pub fn steps(&self) -> Vec<(u64, PathBuf)> {
         let mut found: Vec<(u64, PathBuf)> = fs::read_dir(&self.root)
@@ -182,7 +253,7 @@ impl CheckpointDir {
             .filter_map(|e| {
                 let name = e.file_name().to_string_lossy().into_owned();
                 let step = name.strip_prefix("step-")?.parse::<u64>().ok()?;
-                e.path().join(STATE_FILE).is_file().then(|| (step, e.path()))
+                e.path().is_dir().then(|| (step, e.path()))
             })
             .collect();
         found.sort();
@@ -192,6 +263,23 @@ impl CheckpointDir {
     /// The newest step checkpoint.
     pub fn latest(&self) -> Option<PathBuf> {
         self.steps().pop().map(|(_, p)| p)
+    }
+
+    /// The newest step checkpoint that passes [`verify`], with its state, and the newer ones that failed (each
+    /// with the reason); `Err` naming every checkpoint and its fault when none is good.
+    pub fn newest_good(&self) -> Result<(PathBuf, TrainState, Skipped), TrainerError> {
+        let mut skipped = Vec::new();
+        for (_, dir) in self.steps().into_iter().rev() {
+            match verify(&dir) {
+                Ok(state) => return Ok((dir, state, skipped)),
+                Err(e) => skipped.push((dir, e.to_string())),
+            }
+        }
+        if skipped.is_empty() {
+            return Err(TrainerError::checkpoint(&self.root, "holds no checkpoint"));
+        }
+        let list: Vec<String> = skipped.iter().map(|(_, why)| why.clone()).collect();
+        Err(TrainerError::checkpoint(&self.root, format!("no checkpoint passes its checks: {}", list.join("; "))))
     }
 
     /// Deletes all but the newest `keep` step checkpoints.
@@ -212,6 +300,48 @@ pub fn read_state(dir: &Path) -> Result<TrainState, TrainerError> {
     serde_json::from_str(&text).map_err(|e| rec_err(&path, e))
 }
 
+/// Checks `names` of a checkpoint folder against the sizes and SHA-256 sums its `state.json` records.
+pub fn verify_files(dir: &Path, state: &TrainState, names: &[&str]) -> Result<(), TrainerError> {
+    if state.files.is_empty() {
+        // Written before checksums were recorded: nothing to compare with.
+        return Ok(());
+    }
+    for &name in names {
+        let path = dir.join(name);
+        let Some(expected) = state.files.get(name) else {
+            return Err(TrainerError::checkpoint(dir, format!("{STATE_FILE} records no checksum of {name}")));
+        };
+        let found = file_sum(&path).map_err(|e| TrainerError::checkpoint(&path, format!("cannot be read: {e}")))?;
+        if found.bytes != expected.bytes {
+            return Err(TrainerError::checkpoint(
+                &path,
+                format!(
+                    "has {} bytes, {STATE_FILE} records {} (truncated or half-copied)",
+                    found.bytes, expected.bytes
+                ),
+            ));
+        }
+        if found.sha256 != expected.sha256 {
+            return Err(TrainerError::checkpoint(
+                &path,
+                format!(
+                    "fails its SHA-256 check (recorded {}, found {}): the file is corrupt",
+                    expected.sha256, found.sha256
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Reads `state.json` and checks every file of the checkpoint against it (see [`verify_files`]).
+pub fn verify(dir: &Path) -> Result<TrainState, TrainerError> {
+    let state = read_state(dir)?;
+    verify_files(dir, &state, &[MODEL_FILE, OPTIMIZER_FILE, SCHEDULER_FILE])?;
+    state.rng.restore().map_err(|e| TrainerError::checkpoint(&dir.join(STATE_FILE), e))?;
+    Ok(state)
+}
+
 /// Loads a checkpoint folder into freshly built training objects (the model keeps its structure; weights,
 /// parameter ids, optimizer moments and the schedule position come from the files).
 pub fn load<M: Module>(
@@ -220,8 +350,8 @@ pub fn load<M: Module>(
     optimizer: ModuleOptimizer,
     scheduler: ModuleLrScheduler,
 ) -> Result<(M, ModuleOptimizer, ModuleLrScheduler, TrainState), TrainerError> {
-    let state = read_state(dir)?;
-    let model = load_model(dir, model)?;
+    let state = verify(dir)?;
+    let model = load_model_unverified(&dir.join(MODEL_FILE), model)?;
     let optim_path = dir.join(OPTIMIZER_FILE);
     let optimizer = optimizer.load(&optim_path).map_err(|e| rec_err(&optim_path, e))?;
     let sched_path = dir.join(SCHEDULER_FILE);
@@ -229,13 +359,67 @@ pub fn load<M: Module>(
     Ok((model, optimizer, scheduler.load_record(record), state))
 }
 
-/// Loads only the weights of a checkpoint folder (or of a `.bpk` file).
+/// Loads only the weights of a checkpoint folder (or of a `.bpk` file); inside a checkpoint folder with a
+/// `state.json`, the weights are first checked against its checksum.
 pub fn load_model<M: Module>(path: &Path, model: M) -> Result<M, TrainerError> {
     let file = if path.is_dir() { path.join(MODEL_FILE) } else { path.to_path_buf() };
-    if !file.is_file() {
-        return Err(TrainerError::checkpoint(&file, "no model weights here"));
+    if let Some(dir) = file.parent()
+        && file.file_name().is_some_and(|n| n == MODEL_FILE)
+        && dir.join(STATE_FILE).is_file()
+    {
+        verify_files(dir, &read_state(dir)?, &[MODEL_FILE])?;
     }
-    model.try_load_file(&file).map_err(|e| rec_err(&file, e))
+    load_model_unverified(&file, model)
+}
+
+fn load_model_unverified<M: Module>(file: &Path, model: M) -> Result<M, TrainerError> {
+    if !file.is_file() {
+        return Err(TrainerError::checkpoint(file, "no model weights here"));
+    }
+    model.try_load_file(file).map_err(|e| rec_err(file, e))
+}
+
+/// Writes the files of a checkpoint into `tmp` (`dest` is its final folder, named in errors), the state last with
+/// the checksums of the others, each file flushed to disk.
+fn write_checkpoint<M: Module>(
+    tmp: &Path,
+    dest: &Path,
+    model: &M,
+    optimizer: &ModuleOptimizer,
+    scheduler: &ModuleLrScheduler,
+    state: &TrainState,
+) -> Result<(), TrainerError> {
+    fs::create_dir_all(tmp).map_err(|e| TrainerError::io(tmp, e))?;
+    // A failure names the file under its final name (what the user looks for) with the reason.
+    let fail = |name: &str, e: String| TrainerError::checkpoint(&dest.join(name), format!("not written: {e}"));
+    let check = |name: &str| -> Result<(), TrainerError> {
+        if let Some(e) = eval::atomic::injected_failure(&dest.join(name)) {
+            // As a disk that fills up mid-file: half of the file is there.
+            let path = tmp.join(name);
+            let len = fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            let _ = fs::OpenOptions::new().write(true).open(&path).and_then(|f| f.set_len(len / 2));
+            return Err(fail(name, e.to_string()));
+        }
+        Ok(())
+    };
+    model.clone().save_file(tmp.join(MODEL_FILE)).map_err(|e| fail(MODEL_FILE, e.to_string()))?;
+    check(MODEL_FILE)?;
+    optimizer.save(tmp.join(OPTIMIZER_FILE)).map_err(|e| fail(OPTIMIZER_FILE, e.to_string()))?;
+    check(OPTIMIZER_FILE)?;
+    scheduler.to_record().save(tmp.join(SCHEDULER_FILE)).map_err(|e| fail(SCHEDULER_FILE, e.to_string()))?;
+    check(SCHEDULER_FILE)?;
+    let mut state = state.clone();
+    state.files.clear();
+    for name in [MODEL_FILE, OPTIMIZER_FILE, SCHEDULER_FILE] {
+        let path = tmp.join(name);
+        File::open(&path).and_then(|f| f.sync_all()).map_err(|e| fail(name, e.to_string()))?;
+        state.files.insert(name.into(), file_sum(&path).map_err(|e| fail(name, e.to_string()))?);
+    }
+    let state_path = tmp.join(STATE_FILE);
+    let json = serde_json::to_string_pretty(&state).map_err(|e| fail(STATE_FILE, e.to_string()))?;
+    fs::write(&state_path, json).map_err(|e| fail(STATE_FILE, e.to_string()))?;
+    check(STATE_FILE)?;
+    File::open(&state_path).and_then(|f| f.sync_all()).map_err(|e| fail(STATE_FILE, e.to_string()))
 }
 
 /// Resolves a checkpoint argument to a checkpoint folder: a checkpoint folder itself; `RUN_DIR` (its newest step
@@ -258,6 +442,41 @@ pub fn resolve(path: &Path) -> Result<PathBuf, TrainerError> {
     CheckpointDir::new(path).latest().ok_or_else(|| {
         TrainerError::checkpoint(path, "is neither a checkpoint folder nor a run directory with checkpoints")
     })
+}
+
+/// Renames a checkpoint folder that failed its checks to `NAME.corrupt-SECONDS` beside it (kept for a look,
+/// out of the way of the step list and of pruning); the new path, or `None` when the rename failed.
+pub fn set_aside(dir: &Path) -> Option<PathBuf> {
+    let name = dir.file_name()?.to_string_lossy().into_owned();
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let aside = dir.with_file_name(format!("{name}.corrupt-{secs}"));
+    fs::rename(dir, &aside).ok().map(|_| aside)
+}
+
+/// [`resolve`], verified: a named checkpoint must pass [`verify`]; a run directory gives its newest good
+/// checkpoint and the newer ones skipped, each with the reason.
+pub fn resolve_verified(path: &Path) -> Result<(PathBuf, Skipped), TrainerError> {
+    let named = path.join(STATE_FILE).is_file()
+        || path.parent().is_some_and(|run| {
+            let dir = CheckpointDir::new(run);
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            dir.root.join(&name).is_dir()
+                || name.parse::<u64>().is_ok_and(|s| dir.root.join(CheckpointDir::step_name(s)).is_dir())
+        });
+    if named {
+        let dir = resolve(path)?;
+        verify(&dir)?;
+        return Ok((dir, Vec::new()));
+    }
+    let dir = CheckpointDir::new(path);
+    if dir.steps().is_empty() {
+        return Err(TrainerError::checkpoint(
+            path,
+            "is neither a checkpoint folder nor a run directory with checkpoints",
+        ));
+    }
+    let (good, _, skipped) = dir.newest_good()?;
+    Ok((good, skipped))
 }
 
 #[cfg(test)]

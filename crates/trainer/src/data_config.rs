@@ -59,6 +59,30 @@ pub struct DataConfig {
     /// `synthetic` only: what to generate.
     #[serde(default)]
     pub synthetic: SyntheticConfig,
+    /// A training sample that fails to load mid-run (a truncated image, a corrupt PFM, a missing file): `stop`
+    /// (save a checkpoint, then end naming the file) or `skip` (drop its batch, log the file once, count it in
+    /// `summary.json` and TensorBoard's `data/bad_samples`).
+    #[serde(default)]
+    pub on_bad_sample: BadSamplePolicy,
+    /// With `skip`: the run stops (after a checkpoint) once more than this fraction of the training samples
+    /// are bad.
+    #[serde(default = "default_max_bad_fraction")]
+    pub max_bad_fraction: f64,
+}
+
+/// What a training sample that fails to load does to the run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BadSamplePolicy {
+    /// Save a checkpoint and end with the file named.
+    #[default]
+    Stop,
+    /// Skip the sample's batch and go on, up to `data.max_bad_fraction`.
+    Skip,
+}
+
+fn default_max_bad_fraction() -> f64 {
+    0.01
 }
 
 /// `[data.synthetic]`: the generated scenes.
@@ -123,6 +147,12 @@ impl DataConfig {
                     ),
                 ));
             }
+        }
+        if !(0.0..=1.0).contains(&self.max_bad_fraction) {
+            return Err(FieldError::new(
+                "data.max_bad_fraction",
+                format!("must be 0 … 1 (a fraction of the training samples), got {}", self.max_bad_fraction),
+            ));
         }
         for (name, lights) in [("lights", &self.lights), ("val_lights", &self.val_lights)] {
             if lights.is_empty() || lights.iter().any(|&l| l > 6) {

@@ -10,6 +10,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
+use crate::checkpoint::BadSample;
 use crate::config::TrainConfig;
 use crate::data_config::{DatasetKind, has_scenes};
 use crate::error::TrainerError;
@@ -95,7 +96,94 @@ pub fn chunks(order: &[usize], batch: usize, keep_partial: bool) -> Vec<Vec<usiz
     order.chunks(batch).filter(|c| keep_partial || c.len() == batch).map(<[usize]>::to_vec).collect()
 }
 
-type Loaded = Result<Vec<MvsSample>, TrainerError>;
+/// Why a batch did not load.
+#[derive(Debug)]
+pub enum LoadFailure {
+    /// Samples whose files are missing or malformed (the run's `data.on_bad_sample` decides).
+    Bad(Vec<BadSample>),
+    /// Anything else (a loader thread that panicked).
+    Fatal(TrainerError),
+}
+
+type Loaded = Result<Vec<MvsSample>, LoadFailure>;
+
+impl From<LoadFailure> for TrainerError {
+    /// A held-out batch cannot skip a sample: the first bad file ends the validation.
+    fn from(f: LoadFailure) -> Self {
+        match f {
+            LoadFailure::Bad(bad) => TrainerError::Data(bad.into_iter().next().map(|b| b.error).unwrap_or_default()),
+            LoadFailure::Fatal(e) => e,
+        }
+    }
+}
+
+fn bad_sample(index: usize, e: &data::DataError) -> BadSample {
+    BadSample { index, file: e.path().map(std::path::Path::to_path_buf), error: e.to_string() }
+}
+
+/// Loads `indices`, collecting every sample that fails.
+fn load_indices(dataset: &MvsDataset, indices: &[usize]) -> Loaded {
+    let mut out = Vec::with_capacity(indices.len());
+    let mut bad = Vec::new();
+    for &i in indices {
+        match dataset.load(i) {
+            Ok(s) => out.push(s),
+            Err(e) => bad.push(bad_sample(i, &e)),
+        }
+    }
+    if bad.is_empty() { Ok(out) } else { Err(LoadFailure::Bad(bad)) }
+}
+
+/// The start-up pre-flight: every sample of both splits described from its files (`MvsDataset::describe`:
+/// each file exists, cams parsed, image and PFM headers read and their sizes compared; no pixel decoded), the
+/// precomputed prior's presence when the recipe reads priors. Returns the bad training samples; a bad held-out
+/// sample is an error (validation cannot skip one).
+pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> Result<Vec<BadSample>, TrainerError> {
+    let started = std::time::Instant::now();
+    let precomputed = config.model.mono_prior == PriorSource::Precomputed;
+    let check = |ds: &MvsDataset| -> Vec<BadSample> {
+        (0..ds.len())
+            .filter_map(|i| match ds.describe(i) {
+                Ok(d) if precomputed && d.mono_prior_path.is_none() => {
+                    let path = data::datasets::mono_prior_path(&ds.config().root, &d.scan, d.ref_view);
+                    let e = data::DataError::Missing {
+                        path,
+                        why: "the precomputed monocular prior of the reference view (mono_prior = \"precomputed\")"
+                            .into(),
+                    };
+                    Some(bad_sample(i, &e))
+                }
+                Ok(_) => None,
+                Err(e) => Some(bad_sample(i, &e)),
+            })
+            .collect()
+    };
+    let bad = check(&splits.train);
+    let mut held_out = 0;
+    if let Some(val) = &splits.val {
+        let bad_val = check(val);
+        if let Some(first) = bad_val.first() {
+            return Err(TrainerError::BadSample(format!(
+                "pre-flight: held-out sample {} is unreadable: {}{} (`--no-preflight` skips this check)",
+                first.index,
+                first.error,
+                if bad_val.len() > 1 {
+                    format!(" ({} bad held-out samples in all)", bad_val.len())
+                } else {
+                    String::new()
+                }
+            )));
+        }
+        held_out = val.len();
+    }
+    log(&format!(
+        "pre-flight: {} training and {held_out} held-out samples checked (files exist, headers read) in {:.1} s{}",
+        splits.train.len(),
+        started.elapsed().as_secs_f64(),
+        if bad.is_empty() { String::new() } else { format!("; {} bad training samples", bad.len()) }
+    ));
+    Ok(bad)
+}
 
 /// Loads index batches in order, `workers` samples at a time, up to two batches ahead.
 pub struct Loader {
@@ -106,19 +194,21 @@ pub struct Loader {
 
 fn load_batch(dataset: &MvsDataset, indices: &[usize], workers: usize) -> Loaded {
     if workers <= 1 || indices.len() == 1 {
-        return indices.iter().map(|&i| dataset.load(i).map_err(data_err)).collect();
+        return load_indices(dataset, indices);
     }
     std::thread::scope(|s| {
         let per = indices.len().div_ceil(workers);
-        let handles: Vec<_> = indices
-            .chunks(per)
-            .map(|part| s.spawn(move || part.iter().map(|&i| dataset.load(i).map_err(data_err)).collect::<Loaded>()))
-            .collect();
+        let handles: Vec<_> = indices.chunks(per).map(|part| s.spawn(move || load_indices(dataset, part))).collect();
         let mut out = Vec::with_capacity(indices.len());
+        let mut bad = Vec::new();
         for h in handles {
-            out.extend(h.join().map_err(|_| TrainerError::Data("a loader thread panicked".into()))??);
+            match h.join().map_err(|_| LoadFailure::Fatal(TrainerError::Data("a loader thread panicked".into())))? {
+                Ok(samples) => out.extend(samples),
+                Err(LoadFailure::Bad(b)) => bad.extend(b),
+                Err(fatal) => return Err(fatal),
+            }
         }
-        Ok(out)
+        if bad.is_empty() { Ok(out) } else { Err(LoadFailure::Bad(bad)) }
     })
 }
 

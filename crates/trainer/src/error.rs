@@ -25,6 +25,16 @@ pub enum TrainerError {
         "training aborted at step {step}: {count} non-finite losses or gradients (limit `checkpoint.max_nonfinite` = {limit})"
     )]
     NonFinite { step: u64, count: usize, limit: usize },
+    /// Another trainer holds the run directory's lock.
+    #[error(
+        "{}: the run directory is in use by another trainer (PID {pid} on {host}); one trainer per run directory: \
+         wait for it or stop it (if no such trainer runs, delete the lock file)",
+        path.display()
+    )]
+    Locked { path: PathBuf, pid: u32, host: String },
+    /// A training sample failed to load (`data.on_bad_sample = "stop"`), or too many did (`"skip"`).
+    #[error("{0}")]
+    BadSample(String),
     /// Anything else that is invalid (the message says what).
     #[error("{0}")]
     Invalid(String),

@@ -27,6 +27,9 @@ pub struct Exported {
     pub config: PathBuf,
     /// Scalar parameters written.
     pub parameters: usize,
+    /// Newer checkpoints of the run directory that failed their checks, with the reason (the export took the
+    /// newest good one).
+    pub skipped: Vec<(PathBuf, String)>,
 }
 
 /// The network configuration file written beside an exported `weights` file.
@@ -43,7 +46,7 @@ fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
 /// Exports the checkpoint `source` (a run directory, `RUN_DIR/<step>`, `RUN_DIR/best` or a checkpoint folder)
 /// to `out`.
 pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
-    let ckpt = checkpoint::resolve(source)?;
+    let (ckpt, skipped) = checkpoint::resolve_verified(source)?;
     let run = run_dir_of(&ckpt)
         .ok_or_else(|| TrainerError::checkpoint(&ckpt, format!("is not inside a run directory with a {RUN_CONFIG}")))?;
     let config = TrainConfig::load(&run.join(RUN_CONFIG)).or_else(|_| {
@@ -59,16 +62,27 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| TrainerError::io(dir, e))?;
     }
-    let mut store = SafetensorsStore::from_file(out)
+    // Written under a temporary name and renamed (eval::atomic): a failed export leaves no half file at `out`.
+    let tmp = eval::atomic::temp_path(out);
+    let mut store = SafetensorsStore::from_file(&tmp)
         .overwrite(true)
         .metadata("producer", "m2depth trainer export")
         .metadata("checkpoint", ckpt.display().to_string());
-    net.save_into(&mut store).map_err(|e| TrainerError::checkpoint(out, e.to_string()))?;
+    let written = net.save_into(&mut store).map_err(|e| TrainerError::checkpoint(out, e.to_string())).and_then(|_| {
+        match eval::atomic::injected_failure(out) {
+            Some(e) => Err(TrainerError::io(out, e)),
+            None => std::fs::rename(&tmp, out).map_err(|e| TrainerError::io(out, e)),
+        }
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
     let config_path = config_path_for(out);
     let json = burn::config::config_to_json(&network_config(&config)?);
-    std::fs::write(&config_path, json).map_err(|e| TrainerError::io(&config_path, e))?;
+    eval::atomic::write_file(&config_path, json.as_bytes()).map_err(|e| TrainerError::io(&config_path, e))?;
     let parameters = net.num_params();
-    Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, parameters })
+    Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, parameters, skipped })
 }
 
 /// Loads network weights from a checkpoint folder, a `.bpk` file or an exported `.safetensors` file.

@@ -8,6 +8,7 @@ pub mod data_pipeline;
 pub mod error;
 pub mod executor;
 pub mod export;
+pub mod lock;
 pub mod losses;
 pub mod model_build;
 pub mod model_config;

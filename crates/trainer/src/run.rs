@@ -42,6 +42,8 @@ pub struct RunOptions {
     pub interrupt: Option<Arc<AtomicBool>>,
     /// Stop as if interrupted once this many optimizer steps are done (tests of resume).
     pub interrupt_after: Option<u64>,
+    /// Skip the start-up check of every file of the training and validation lists (`--no-preflight`).
+    pub no_preflight: bool,
 }
 
 /// What `summary.json` holds.
@@ -63,6 +65,10 @@ pub struct Summary {
     pub interrupted: bool,
     /// Batches skipped for a NaN/inf loss or gradient.
     pub skipped_batches: u64,
+    /// Training samples that failed to load and were skipped (`data.on_bad_sample = "skip"`), over the run.
+    pub bad_samples: u64,
+    /// Their files (each once).
+    pub bad_files: Vec<PathBuf>,
     /// Wall time of this invocation's training steps (validation excluded), seconds.
     pub train_seconds: f64,
     /// Optimizer steps per second over this invocation.
@@ -143,7 +149,11 @@ impl Run {
         // the checkpoint holds the statistics the next step would use (otherwise a resumed run drifts).
         let _ = burn::module::Module::valid(&self.model);
         self.state.rng = RngState::capture(&self.rng);
-        let path = self.ckpt.save(name, &self.model.net, &self.optimizer, &self.scheduler, &self.state)?;
+        let path =
+            self.ckpt.save(name, &self.model.net, &self.optimizer, &self.scheduler, &self.state).map_err(|e| {
+                let kept = self.ckpt.latest().map(|p| format!("; the previous checkpoint {} is intact", p.display()));
+                TrainerError::Invalid(format!("{e}{}", kept.unwrap_or_default()))
+            })?;
         if name != BEST {
             self.ckpt.prune(self.config.checkpoint.keep_last)?;
         }

@@ -7,11 +7,13 @@ use burn::tensor::Device;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::{self, BEST, CheckpointDir, RngState, TrainState};
+use crate::checkpoint::{self, BEST, BadSample, CheckpointDir, RngState, TrainState};
 use crate::config::TrainConfig;
-use crate::data_pipeline::{Loader, chunks, epoch_order, open_splits};
+use crate::data_config::BadSamplePolicy;
+use crate::data_pipeline::{LoadFailure, Loader, chunks, epoch_order, open_splits, preflight};
 use crate::error::TrainerError;
 use crate::executor::Executor;
+use crate::lock::{RunLock, check_free};
 use crate::model_build::build_training_model;
 use crate::optimizer::build_optimizer;
 use crate::progress::{Progress, StepReport};
@@ -29,6 +31,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
             (TrainConfig::load(&path)?, dir.clone(), true)
         }
         None => {
+            // A trainer still running under this `run.name` is named rather than joined by a `-1` directory.
+            check_free(&config.run_dir())?;
             let dir = unique_run_dir(&config.run_dir());
             (config, dir, false)
         }
@@ -42,6 +46,10 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         config.run.backend = b;
     }
     std::fs::create_dir_all(&run_dir).map_err(|e| TrainerError::io(&run_dir, e))?;
+    let _lock = RunLock::acquire(&run_dir, &|line| eprintln!("{line}"))?;
+    for line in CheckpointDir::new(&run_dir).clean_leftovers() {
+        eprintln!("{line} (left by a trainer that was killed)");
+    }
     if !resuming {
         let path = run_dir.join(RUN_CONFIG);
         std::fs::write(&path, config.to_toml()).map_err(|e| TrainerError::io(&path, e))?;
@@ -60,6 +68,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         .map_err(|e| TrainerError::InvalidField { file: RUN_CONFIG.into(), field: "run.backend".into(), message: e })?;
 
     let splits = open_splits(&config, &|line| eprintln!("{line}"))?;
+    let found_bad =
+        if options.no_preflight { Vec::new() } else { preflight(&config, &splits, &|line| eprintln!("{line}"))? };
     let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;
     let steps_per_epoch = (splits.train.len() / per_step) as u64;
     if steps_per_epoch == 0 {
@@ -84,16 +94,28 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     let optimizer = build_optimizer(&config.optim);
     let scheduler = build_schedule(&config.optim, steps_per_epoch).map_err(|e| e.in_file(RUN_CONFIG))?;
     let ckpt = CheckpointDir::new(&run_dir);
-    let (model, optimizer, scheduler, state, rng) = match (resuming, ckpt.latest()) {
-        (true, Some(latest)) => {
+    let (model, optimizer, scheduler, state, rng) = match resuming {
+        true if ckpt.steps().is_empty() => {
+            return Err(TrainerError::checkpoint(&run_dir, "has no checkpoint to resume from"));
+        }
+        true => {
+            // The newest checkpoint that passes its checksums; newer ones that fail are set aside, named.
+            let (latest, _, skipped) = ckpt.newest_good()?;
+            for (dir, why) in &skipped {
+                let aside = checkpoint::set_aside(dir);
+                eprintln!(
+                    "warning: skipping checkpoint {}: {why}{}",
+                    dir.display(),
+                    aside.map(|p| format!(" (moved to {})", p.display())).unwrap_or_default()
+                );
+            }
             let (net, optimizer, scheduler, state) = checkpoint::load(&latest, model.net, optimizer, scheduler)?;
             let model = TrainingModel { net, ..model };
             let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e))?;
             eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
             (model, optimizer, scheduler, state, rng)
         }
-        (true, None) => return Err(TrainerError::checkpoint(&run_dir, "has no checkpoint to resume from")),
-        (false, _) => {
+        false => {
             let rng = ChaCha8Rng::seed_from_u64(config.run.seed);
             let state = TrainState {
                 step: 0,
@@ -106,6 +128,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
                 best: None,
                 initial_val: None,
                 last_val: None,
+                bad_samples: Vec::new(),
+                files: Default::default(),
             };
             (model, optimizer, scheduler, state, rng)
         }
@@ -130,6 +154,9 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         last_lr: 0.0,
         last_loss: f32::NAN,
     };
+    if !found_bad.is_empty() {
+        run.bad_samples(found_bad, "pre-flight")?;
+    }
     run.log(&format!(
         "{} training samples, {} steps per epoch, {} steps in all, on {} × {}",
         run.splits.train.len(),
@@ -168,6 +195,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         steps: run.state.step,
         interrupted,
         skipped_batches: run.state.skipped_total,
+        bad_samples: run.state.bad_samples.len() as u64,
+        bad_files: bad_files(&run.state.bad_samples),
         train_seconds,
         steps_per_sec: steps_done as f64 / train_seconds.max(1e-9),
         samples_per_sec: samples_done as f64 / train_seconds.max(1e-9),
@@ -179,7 +208,62 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     Ok(summary)
 }
 
+/// The distinct files of the bad samples, in the order found.
+fn bad_files(bad: &[BadSample]) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<std::path::PathBuf> = Vec::new();
+    for f in bad.iter().filter_map(|b| b.file.clone()) {
+        if !files.contains(&f) {
+            files.push(f);
+        }
+    }
+    files
+}
+
 impl Run {
+    /// Training samples that failed to load (found by the pre-flight or while `loading`): with
+    /// `data.on_bad_sample = "stop"` a checkpoint is saved and the run ends naming the file; with `"skip"` each
+    /// new file is logged once and counted, and the run ends (after a checkpoint) past `data.max_bad_fraction`.
+    fn bad_samples(&mut self, bad: Vec<BadSample>, when: &str) -> Result<(), TrainerError> {
+        let describe = |b: &BadSample| b.error.clone();
+        if self.config.data.on_bad_sample == BadSamplePolicy::Stop {
+            let first = &bad[0];
+            let saved = if when == "pre-flight" { None } else { Some(self.save_step()?) };
+            let more = if bad.len() > 1 { format!(" ({} bad samples in all)", bad.len()) } else { String::new() };
+            return Err(TrainerError::BadSample(format!(
+                "training sample {} failed to load ({when}): {}{more}; {}fix or remove the file and resume \
+                 (`--resume {}`), or set `data.on_bad_sample = \"skip\"`",
+                first.index,
+                describe(first),
+                saved.map(|p| format!("checkpoint {} saved; ", p.display())).unwrap_or_default(),
+                self.run_dir.display()
+            )));
+        }
+        for b in bad {
+            if self.state.bad_samples.iter().any(|k| k.index == b.index) {
+                continue;
+            }
+            if b.file.is_none() || !self.state.bad_samples.iter().any(|k| k.file == b.file) {
+                self.log(&format!("warning: skipping training sample {} ({when}): {}", b.index, describe(&b)));
+            }
+            self.state.bad_samples.push(b);
+        }
+        let count = self.state.bad_samples.len();
+        self.scalar("data/bad_samples", count as f64)?;
+        let total = self.splits.train.len();
+        let max = self.config.data.max_bad_fraction;
+        if count as f64 > max * total as f64 {
+            let saved = self.save_step()?;
+            return Err(TrainerError::BadSample(format!(
+                "{count} of {total} training samples failed to load ({:.2} %), more than `data.max_bad_fraction` = \
+                 {max}; the first: {}; checkpoint {} saved",
+                100.0 * count as f64 / total as f64,
+                describe(&self.state.bad_samples[0]),
+                saved.display()
+            )));
+        }
+        Ok(())
+    }
+
     /// The epoch/step loop; returns (interrupted, seconds in steps, steps done, samples done).
     fn train_steps(&mut self, options: &RunOptions) -> Result<(bool, f64, u64, u64), TrainerError> {
         let per_step = self.executor.devices().len() * self.config.optim.grad_accumulation;
@@ -205,9 +289,20 @@ impl Run {
                     return Ok((true, seconds, self.state.step - start_step, self.state.samples_seen - start_samples));
                 }
                 let mut batches = Vec::with_capacity(per_step);
+                let mut bad = Vec::new();
                 for _ in 0..per_step {
-                    let next = loader.next().ok_or_else(|| TrainerError::Data("the loader ended early".into()))??;
-                    batches.push(next);
+                    match loader.next().ok_or_else(|| TrainerError::Data("the loader ended early".into()))? {
+                        Ok(next) => batches.push(next),
+                        Err(LoadFailure::Bad(samples)) => bad.extend(samples),
+                        Err(LoadFailure::Fatal(e)) => return Err(e),
+                    }
+                }
+                if !bad.is_empty() {
+                    // `stop` returns here with a checkpoint of the state before this step (a resume retries
+                    // it); `skip` drops the step's batches.
+                    self.bad_samples(bad, "loading")?;
+                    self.state.batches_in_epoch += per_step;
+                    continue;
                 }
                 let t = Instant::now();
                 self.state.batches_in_epoch += per_step;

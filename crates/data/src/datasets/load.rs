@@ -160,6 +160,18 @@ fn load_prior(
         });
     }
     let prior = pfm::read_depth(path)?;
+    // A prior has no mask: a NaN/inf would reach the network's every stage, so it is refused by name.
+    if let Some(i) = prior.data.iter().position(|v| !v.is_finite()) {
+        return Err(DataError::malformed(
+            path,
+            format!(
+                "holds a non-finite value ({} at x {}, y {}): a monocular prior must be finite everywhere",
+                prior.data[i],
+                i % prior.width.max(1),
+                i / prior.width.max(1)
+            ),
+        ));
+    }
     let (sx, sy) = (prior.width as f64 / w as f64, prior.height as f64 / h as f64);
     if (sx / sy - 1.0).abs() > 0.01 {
         return Err(DataError::WrongSize {

@@ -442,3 +442,42 @@ fn burn_get_reports_a_sample_of_another_size_instead_of_a_batcher_panic() {
     let shapes: Vec<[usize; 5]> = loader.iter().map(|r| r.unwrap().images.dims()).collect();
     assert_eq!(shapes, vec![[2, 2, 3, 32, 64]; 3]);
 }
+
+#[test]
+fn non_finite_inputs_are_refused_naming_the_file_or_masked_in_the_ground_truth() {
+    let dir = TempDir::new("ds-nonfinite");
+    let root = synth(&dir, SynthLayout::DtuTest, 4, [64, 80], true);
+    let mut cfg = DatasetConfig::new(DatasetKind::Scene, &root);
+    cfg.views = 2;
+    cfg.mono_prior = MonoPriorSource::Precomputed;
+    let ds = MvsDataset::open(cfg).unwrap();
+    let scan = ds.scans()[0].name.clone();
+    let d = ds.describe(0).unwrap();
+    // Ground truth: a NaN and an inf pixel are masked out (a depth map's invalid pixels), never passed on.
+    let depth_path = d.depth_path.clone().unwrap();
+    let mut depth = pfm::read_depth(&depth_path).unwrap();
+    let (w, h) = (depth.width, depth.height);
+    depth.set(w / 2, h / 2, f32::NAN);
+    depth.set(w / 2 + 1, h / 2, f32::INFINITY);
+    pfm::write_depth(&depth_path, &depth).unwrap();
+    let s = ds.load(0).unwrap();
+    let (gt, mask) = (&s.depth_gt.as_ref().unwrap()[3], &s.mask.as_ref().unwrap()[3]);
+    assert!(gt.data.iter().zip(&mask.data).all(|(d, m)| !*m || d.is_finite()), "a non-finite depth is masked");
+    assert!(mask.data.iter().any(|m| !*m) && mask.data.iter().any(|m| *m));
+    // A prior has no mask: a NaN is refused with the file named.
+    let prior_path = d.mono_prior_path.clone().unwrap();
+    let mut prior = pfm::read_depth(&prior_path).unwrap();
+    prior.set(1, 2, f32::NAN);
+    pfm::write_depth(&prior_path, &prior).unwrap();
+    let err = ds.load(0).unwrap_err().to_string();
+    assert!(err.contains(&prior_path.display().to_string()) && err.contains("non-finite"), "{err}");
+    // A camera with a NaN entry: refused by the cam parser, named.
+    let cam_path = root.join(&scan).join("cams/00000000_cam.txt");
+    let text = std::fs::read_to_string(&cam_path).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let row: Vec<&str> = lines[1].split_whitespace().collect();
+    lines[1] = std::iter::once("nan").chain(row[1..].iter().copied()).collect::<Vec<_>>().join(" ");
+    std::fs::write(&cam_path, lines.join("\n") + "\n").unwrap();
+    let err = ds.load(0).unwrap_err().to_string();
+    assert!(err.contains("00000000_cam.txt") && err.contains("finite"), "{err}");
+}

@@ -3,7 +3,7 @@
 
 use burn::tensor::Tensor;
 use geometry::Camera;
-use image::RgbImage;
+use image::{ImageEncoder, RgbImage};
 
 use data::DepthMap;
 use data::formats::cam::{self, CamFile};
@@ -76,18 +76,18 @@ pub fn write_view(
     depth_range: (f64, f64),
     opts: WriteOptions,
 ) -> Result<(), EvalError> {
-    pfm::write_depth(&pred.map(MapKind::Depth, None, view), &maps.depth)?;
-    pfm::write_depth(&pred.map(MapKind::Confidence, None, view), &maps.confidence)?;
+    write_map(&pred.map(MapKind::Depth, None, view), &maps.depth)?;
+    write_map(&pred.map(MapKind::Confidence, None, view), &maps.confidence)?;
     if let Some(m) = &maps.mono_before {
-        pfm::write_depth(&pred.map(MapKind::MonoBefore, None, view), m)?;
+        write_map(&pred.map(MapKind::MonoBefore, None, view), m)?;
     }
     if let Some(m) = &maps.mono_after {
-        pfm::write_depth(&pred.map(MapKind::MonoAfter, None, view), m)?;
+        write_map(&pred.map(MapKind::MonoAfter, None, view), m)?;
     }
     if opts.stages {
         for (l, (d, c)) in maps.stages.iter().enumerate() {
-            pfm::write_depth(&pred.map(MapKind::Depth, Some(l + 1), view), d)?;
-            pfm::write_depth(&pred.map(MapKind::Confidence, Some(l + 1), view), c)?;
+            write_map(&pred.map(MapKind::Depth, Some(l + 1), view), d)?;
+            write_map(&pred.map(MapKind::Confidence, Some(l + 1), view), c)?;
         }
     }
     let cam_file = CamFile {
@@ -95,7 +95,8 @@ pub fn write_view(
         intrinsics: camera.intrinsics,
         depth_line: vec![depth_range.0, depth_range.1],
     };
-    cam::write(&pred.cam(view), &cam_file)?;
+    let cam_path = pred.cam(view);
+    crate::atomic::write_file(&cam_path, cam::format(&cam_file).as_bytes()).map_err(|e| EvalError::io(&cam_path, e))?;
     if opts.pngs {
         let (lo, hi) = (depth_range.0 as f32, depth_range.1 as f32);
         write_png(&pred.vis(view, "depth"), &maps.depth, lo, hi)?;
@@ -110,6 +111,24 @@ pub fn write_view(
     Ok(())
 }
 
+/// A map as a little-endian one-channel PFM, written atomically ([`crate::atomic`]). A non-finite value (a
+/// network that diverged) is refused with the file named rather than written: no NaN reaches a prediction file.
+pub fn write_map(path: &std::path::Path, map: &DepthMap) -> Result<(), EvalError> {
+    if let Some(i) = map.data.iter().position(|v| !v.is_finite()) {
+        return Err(EvalError::invalid(
+            path.display().to_string(),
+            format!(
+                "not written: the map holds a non-finite value ({} at x {}, y {}); the network's output diverged",
+                map.data[i],
+                i % map.width.max(1),
+                i / map.width.max(1)
+            ),
+        ));
+    }
+    let pfm = pfm::Pfm { width: map.width, height: map.height, channels: 1, data: map.data.clone() };
+    crate::atomic::write_file(path, &pfm::encode(&pfm, pfm::Endian::Little)).map_err(|e| EvalError::io(path, e))
+}
+
 /// Turbo over [lo, hi] (near = blue, far = red); non-positive or non-finite values black.
 pub fn write_png(path: &std::path::Path, map: &DepthMap, lo: f32, hi: f32) -> Result<(), EvalError> {
     if let Some(parent) = path.parent() {
@@ -121,7 +140,11 @@ pub fn write_png(path: &std::path::Path, map: &DepthMap, lo: f32, hi: f32) -> Re
         let v = map.at(x as usize, y as usize);
         p.0 = if v.is_finite() && (v > 0.0 || lo == 0.0) { turbo_u8((v - lo) / range) } else { [0, 0, 0] };
     }
-    img.save(path).map_err(|e| EvalError::invalid(path.display().to_string(), format!("cannot write PNG: {e}")))
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
+        .map_err(|e| EvalError::invalid(path.display().to_string(), format!("cannot encode PNG: {e}")))?;
+    crate::atomic::write_file(path, &png).map_err(|e| EvalError::io(path, e))
 }
 
 /// Peak resident memory of this process so far (`VmHWM` of `/proc/self/status`), in bytes; `None` off Linux.
@@ -216,5 +239,19 @@ mod tests {
         assert!(pred.vis(3, "mono_before").is_file() && pred.vis(3, "confidence").is_file());
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(peak_memory_bytes().is_some_and(|b| b > 1 << 20));
+    }
+
+    #[test]
+    fn a_map_with_a_nan_is_refused_and_not_written() {
+        let dir = std::env::temp_dir().join(format!("m2depth-writer-nan-{}", std::process::id()));
+        let path = dir.join("depth.pfm");
+        let mut map = DepthMap::new(4, 3, 2.0);
+        write_map(&path, &map).unwrap();
+        assert_eq!(pfm::read_depth(&path).unwrap(), map);
+        map.set(2, 1, f32::NAN);
+        let err = write_map(&path, &map).unwrap_err().to_string();
+        assert!(err.contains("depth.pfm") && err.contains("non-finite") && err.contains("x 2, y 1"), "{err}");
+        assert!(pfm::read_depth(&path).unwrap().data.iter().all(|v| *v == 2.0), "the previous file is untouched");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -46,6 +46,8 @@ fn state(step: u64, rng: &ChaCha8Rng) -> TrainState {
         best: None,
         initial_val: None,
         last_val: None,
+        bad_samples: Vec::new(),
+        files: BTreeMap::new(),
     }
 }
 
@@ -138,4 +140,95 @@ fn rng_state_round_trips_through_json() {
     let mut back = serde_json::from_str::<RngState>(&json).unwrap().restore().unwrap();
     assert_eq!(back.random::<u64>(), rng.random::<u64>());
     assert!(RngState { seed: "zz".into(), ..s }.restore().is_err());
+}
+
+#[test]
+fn file_sums_match_sha256sum() {
+    let run = tmp_run("sum");
+    fs::create_dir_all(&run).unwrap();
+    let path = run.join("bytes.bin");
+    let bytes: Vec<u8> = (0..3_000_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8).collect();
+    fs::write(&path, &bytes).unwrap();
+    // The independent reference: coreutils' sha256sum.
+    let out = std::process::Command::new("sha256sum").arg(&path).output().expect("sha256sum runs");
+    let expected = String::from_utf8(out.stdout).unwrap().split_whitespace().next().unwrap().to_string();
+    let sum = file_sum(&path).unwrap();
+    assert_eq!((sum.bytes, sum.sha256), (bytes.len() as u64, expected));
+    fs::remove_dir_all(&run).unwrap();
+}
+
+fn flip_byte(path: &Path, at: u64) {
+    let mut bytes = fs::read(path).unwrap();
+    let i = at as usize % bytes.len();
+    bytes[i] ^= 0x10;
+    fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn damaged_checkpoints_are_refused_and_the_newest_good_one_found() {
+    let device = Device::flex().autodiff();
+    let run = tmp_run("damaged");
+    let dir = CheckpointDir::new(&run);
+    let c = config();
+    let (model, optim, sched) = (toy(&device), build_optimizer(&c), build_schedule(&c, 3).unwrap());
+    let rng = ChaCha8Rng::seed_from_u64(0);
+    for s in [10, 20, 30] {
+        dir.save(&CheckpointDir::step_name(s), &model, &optim, &sched, &state(s, &rng)).unwrap();
+    }
+    let st = read_state(&dir.root.join("step-000000030")).unwrap();
+    assert_eq!(st.files.len(), 3, "a checksum per file: {:?}", st.files);
+    // Newest truncated (a half-copied file): refused, the next one is good.
+    let model30 = dir.root.join("step-000000030").join(MODEL_FILE);
+    let len = fs::metadata(&model30).unwrap().len();
+    fs::OpenOptions::new().write(true).open(&model30).unwrap().set_len(len - 7).unwrap();
+    let err = verify(&dir.root.join("step-000000030")).unwrap_err().to_string();
+    assert!(err.contains("model.bpk") && err.contains("truncated"), "{err}");
+    assert!(
+        load(&dir.root.join("step-000000030"), toy(&device), build_optimizer(&c), build_schedule(&c, 3).unwrap())
+            .is_err()
+    );
+    assert!(load_model(&dir.root.join("step-000000030"), toy(&device)).is_err());
+    let (good, st, skipped) = dir.newest_good().unwrap();
+    assert_eq!((good.file_name().unwrap().to_str().unwrap(), st.step), ("step-000000020", 20));
+    assert_eq!(skipped.len(), 1);
+    // One bit flipped in the optimizer state (same length): the SHA-256 catches it.
+    flip_byte(&dir.root.join("step-000000020").join(OPTIMIZER_FILE), 100);
+    let (good, _, skipped) = dir.newest_good().unwrap();
+    assert_eq!(good.file_name().unwrap().to_str().unwrap(), "step-000000010");
+    assert!(skipped[1].1.contains("SHA-256") && skipped[1].1.contains("optimizer.bpk"), "{skipped:?}");
+    // The resolver of `trainer export`: a run directory falls back, a named damaged checkpoint is refused.
+    let (found, skipped) = resolve_verified(&run).unwrap();
+    assert_eq!((found, skipped.len()), (dir.root.join("step-000000010"), 2));
+    assert!(resolve_verified(&run.join("20")).is_err());
+    // A state file that is not JSON any more: no good checkpoint left, every one named.
+    fs::write(dir.root.join("step-000000010").join(STATE_FILE), "{\"step\": 1").unwrap();
+    let err = dir.newest_good().unwrap_err().to_string();
+    for s in ["step-000000010", "step-000000020", "step-000000030"] {
+        assert!(err.contains(s), "{s} not named: {err}");
+    }
+    // A checkpoint folder set aside leaves the step list.
+    let aside = set_aside(&dir.root.join("step-000000030")).unwrap();
+    assert!(aside.is_dir() && dir.steps().len() == 2);
+    fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn leftovers_of_a_killed_writer_are_cleaned() {
+    let device = Device::flex().autodiff();
+    let run = tmp_run("leftovers");
+    let dir = CheckpointDir::new(&run);
+    let c = config();
+    let (model, optim, sched) = (toy(&device), build_optimizer(&c), build_schedule(&c, 3).unwrap());
+    let rng = ChaCha8Rng::seed_from_u64(0);
+    dir.save(BEST, &model, &optim, &sched, &state(5, &rng)).unwrap();
+    // Killed between the two renames of a `best` replacement, and in the middle of a step checkpoint.
+    fs::rename(dir.root.join(BEST), dir.root.join(".best.old-99999")).unwrap();
+    fs::create_dir_all(dir.root.join(".step-000000007.tmp-99999")).unwrap();
+    let done = dir.clean_leftovers();
+    assert_eq!(done.len(), 2, "{done:?}");
+    assert_eq!(verify(&dir.root.join(BEST)).unwrap().step, 5);
+    let names: Vec<String> =
+        fs::read_dir(&dir.root).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert_eq!(names, vec![BEST.to_string()]);
+    fs::remove_dir_all(&run).unwrap();
 }

@@ -19,6 +19,9 @@ pub struct ExportArgs {
 /// Writes the weights and the network configuration.
 pub fn run(args: ExportArgs) -> Result<()> {
     let e = trainer::export::export(&args.checkpoint, &args.out)?;
+    for (dir, why) in &e.skipped {
+        eprintln!("warning: skipped checkpoint {}: {why}", dir.display());
+    }
     println!("exported {} ({} parameters) from {}", e.weights.display(), e.parameters, e.checkpoint.display());
     println!("network configuration: {}", e.config.display());
     Ok(())

@@ -27,6 +27,9 @@ pub struct TrainArgs {
     /// Stop with a checkpoint after this many optimizer steps, as Ctrl-C would (tests of resume).
     #[arg(long, hide = true)]
     pub interrupt_after: Option<u64>,
+    /// Skip the start-up pre-flight (existence and header of every file the training and validation lists name).
+    #[arg(long)]
+    pub no_preflight: bool,
 }
 
 /// Runs training and prints the summary.
@@ -54,6 +57,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         backend: args.backend,
         interrupt: Some(interrupt),
         interrupt_after: args.interrupt_after,
+        no_preflight: args.no_preflight,
     };
     let config = match config {
         Some(c) => c,

@@ -52,6 +52,9 @@ impl EventWriter {
     }
 
     fn write_event(&mut self, event: &Event) -> Result<(), TrainerError> {
+        if let Some(e) = eval::atomic::injected_failure(&self.path) {
+            return Err(TrainerError::io(&self.path, e));
+        }
         record::write_record(&mut self.out, &proto::encode_event(event)).map_err(|e| TrainerError::io(&self.path, e))
     }
 
@@ -81,6 +84,9 @@ impl EventWriter {
 
     /// Pushes buffered records to the file.
     pub fn flush(&mut self) -> Result<(), TrainerError> {
+        if let Some(e) = eval::atomic::injected_failure(&self.path) {
+            return Err(TrainerError::io(&self.path, e));
+        }
         self.out.flush().map_err(|e| TrainerError::io(&self.path, e))
     }
 }
