@@ -2,8 +2,9 @@
 # Soak test of resume: a recipe (default: the quickstart) trained once without interruption, then again killed
 # with SIGKILL at KILLS random moments (every other kill timed to land inside a checkpoint write: the moment the
 # `.step-*.tmp-PID` folder appears) and resumed with `--resume` after each kill until it finishes. Passes when both
-# runs end with the same held-out error (summary.json `final_val`) and the same final weights (the SHA-256 of the
-# last checkpoint's model.bpk, as recorded in its state.json and recomputed here).
+# runs end with the same held-out error (summary.json `final_val`) and the same final weights: the SHA-256 of every
+# tensor's name, dtype, shape and bytes of the last checkpoint exported with `trainer export` (model.bpk itself
+# differs between runs: burnpack stores each parameter's random id).
 #
 #   tools/soak.sh                                   # the quickstart, 5 kills (~6 quickstart runs of time)
 #   tools/soak.sh --config my.toml --kills 3 --out /tmp/soak --seed 7
@@ -102,20 +103,33 @@ while [[ ! -f "$run_dir/summary.json" ]] || grep -q '"interrupted": true' "$run_
 done
 echo "soak: killed $killed times ($in_write inside a checkpoint write), resumed after each"
 
+"$trainer" export --checkpoint "$out/soak-ref" --out "$out/soak-ref.safetensors" > /dev/null
+"$trainer" export --checkpoint "$run_dir" --out "$out/soak-kill.safetensors" > /dev/null
 python3 - "$out/soak-ref" "$run_dir" "$ref_seconds" << 'EOF'
-import hashlib, json, os, sys
+import hashlib, json, os, struct, sys
 ref, killed, seconds = sys.argv[1], sys.argv[2], sys.argv[3]
+def weights_sha(path):
+    data = open(path, "rb").read()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8:8 + n])
+    h = hashlib.sha256()
+    for name in sorted(k for k in header if k != "__metadata__"):
+        t = header[name]
+        lo, hi = t["data_offsets"]
+        h.update(f"{name} {t['dtype']} {t['shape']}\n".encode())
+        h.update(data[8 + n + lo:8 + n + hi])
+    return h.hexdigest()
 def facts(run):
     s = json.load(open(os.path.join(run, "summary.json")))
     ckpt = s["checkpoint"]
     recorded = json.load(open(os.path.join(ckpt, "state.json")))["files"]["model.bpk"]["sha256"]
     actual = hashlib.sha256(open(os.path.join(ckpt, "model.bpk"), "rb").read()).hexdigest()
     assert recorded == actual, f"{ckpt}: model.bpk does not match its recorded checksum"
-    return s["steps"], s["final_val"], actual
+    return s["steps"], s["final_val"], weights_sha(run + ".safetensors")
 a, b = facts(ref), facts(killed)
 for name, (steps, val, sha) in (("uninterrupted", a), ("killed+resumed", b)):
     print(f"{name:>15}: {steps} steps, final absrel {val['absrel']:.6f} %, inlier_1.03 {val['inlier_1.03']:.4f} %, "
-          f"mae {val['mae']:.6f}, model.bpk sha256 {sha}")
+          f"mae {val['mae']:.6f}, weights sha256 {sha}")
 print(f"uninterrupted run: {seconds} s")
 same = a[0] == b[0] and a[1] == b[1] and a[2] == b[2]
 print("soak: PASS (same held-out error, same final weights)" if same else "soak: FAIL (the runs differ)")
