@@ -226,7 +226,7 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
 fn infer_without_a_dfm_needs_precomputed_priors() {
     let tmp = TempDir::new("infer-nodfm");
     let root = tmp.0.join("synth");
-    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
+    let scan = generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap().scans[0].clone();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(None));
     let pred = tmp.0.join("pred");
     let out = Command::new(BIN)
@@ -257,4 +257,28 @@ fn without_size_infer_keeps_the_stored_size_rounded_to_64_and_says_so() {
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("infer.json")).unwrap()).unwrap();
     assert_eq!(run["size"], serde_json::json!([64, 128]));
+}
+
+#[test]
+fn a_failed_prediction_write_ends_naming_the_file_and_leaves_no_half_file() {
+    let tmp = TempDir::new("infer-enospc");
+    let root = tmp.0.join("synth");
+    let scan = generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap().scans[0].clone();
+    let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None));
+    let out = tmp.0.join("pred");
+    let mut args = infer_args(&checkpoint, &root, &out);
+    args.extend_from_slice(&["--views", "2", "--mono-prior", "precomputed", "--iters", "1,1,1,1", "--max-views", "1"]);
+    // The final depth map onto a full disk (fault injection: ENOSPC once the bytes are written).
+    let o = Command::new(BIN).args(&args).env("M2DEPTH_FAIL_WRITES", "/depth/0000").output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    let depth_dir = PredictionDir::new(out.join(&scan)).map_dir(MapKind::Depth, None);
+    assert!(
+        stderr.contains(&depth_dir.display().to_string()) && stderr.contains("No space left on device"),
+        "{stderr}"
+    );
+    let names: Vec<String> = std::fs::read_dir(&depth_dir)
+        .map(|d| d.map(|e| e.unwrap().file_name().into_string().unwrap()).collect())
+        .unwrap_or_default();
+    assert!(names.is_empty(), "nothing stays behind under a final or temporary name: {names:?}");
 }
