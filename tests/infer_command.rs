@@ -226,7 +226,7 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
 fn infer_without_a_dfm_needs_precomputed_priors() {
     let tmp = TempDir::new("infer-nodfm");
     let root = tmp.0.join("synth");
-    let scan = generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap().scans[0].clone();
+    generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [64, 64], 5), &root).unwrap();
     let checkpoint = export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(None));
     let pred = tmp.0.join("pred");
     let out = Command::new(BIN)
