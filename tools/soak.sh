@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Soak test of resume: a recipe (default: the quickstart) trained once without interruption, then again killed
-# with SIGKILL at KILLS random moments (every other kill timed to land inside a checkpoint write: the moment the
-# `.step-*.tmp-PID` folder appears) and resumed with `--resume` after each kill until it finishes. Passes when both
+# with SIGKILL at KILLS random moments (random steps of the run, plus a random fraction of a few seconds; every
+# other kill timed to land inside a checkpoint write: the moment the `.step-*.tmp-PID` folder appears) and resumed
+# with `--resume` after each kill until it finishes. Passes when both
 # runs end with the same held-out error (summary.json `final_val`) and the same final weights: the SHA-256 of every
 # tensor's name, dtype, shape and bytes of the last checkpoint exported with `trainer export` (model.bpk itself
 # differs between runs: burnpack stores each parameter's random id).
@@ -10,7 +11,7 @@
 #   tools/soak.sh --config my.toml --kills 3 --out /tmp/soak --seed 7
 #
 # Flags: --config FILE (default configs/quickstart.toml), --kills N (5), --out DIR (runs/soak), --seed S (the
-# kill moments; default: from the clock, printed). Needs cargo, python3, sha256sum. Run from the repository root.
+# kill steps and delays; default: from the clock, printed). Needs cargo, python3, sha256sum. Run from the repository root.
 set -euo pipefail
 
 config=configs/quickstart.toml
@@ -26,7 +27,6 @@ while [[ $# -gt 0 ]]; do
         *) echo "soak.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
-RANDOM=$seed
 echo "soak: config $config, $kills kills, seed $seed, runs in $out"
 
 cargo build --release -p trainer >&2
@@ -67,21 +67,31 @@ launch() { # starts the killed run (fresh, or resumed when it has a checkpoint) 
 }
 
 : > "$out/soak-kill.log"
+# The kill moments: KILLS distinct random steps of the run (sorted); kill k waits for its step in the log, then
+# (odd k) a random 0-3 s more, or (even k) the next checkpoint write to begin, and kills inside it.
+total_steps=$(python3 -c "import json; print(json.load(open('$out/soak-ref/summary.json'))['steps'])")
+read -r -a targets <<< "$(python3 -c "import random; random.seed($seed); print(*sorted(random.sample(range(1, $total_steps), $kills)))")"
+echo "soak: kill steps ${targets[*]} of $total_steps"
+# The last step the current launch reported (its lines only: a resumed run starts below the previous kill).
+last_step() { tail -n "+$((log_start + 1))" "$out/soak-kill.log" | grep -o '^step [0-9]*' | tail -1 | cut -d' ' -f2 || true; }
 in_write=0
 killed=0
 for ((k = 1; k <= kills; k++)); do
+    target=${targets[$((k - 1))]}
+    log_start=$(wc -l < "$out/soak-kill.log")
     launch
+    while kill -0 "$pid" 2> /dev/null && (($(last_step) + 0 < target)); do
+        sleep 0.05
+    done
     if ((k % 2 == 0)); then
-        # Wait for a checkpoint write to begin, then kill inside it.
         while kill -0 "$pid" 2> /dev/null && ! compgen -G "$run_dir/checkpoints/.step-*.tmp-*" > /dev/null; do
             sleep 0.01
         done
-        mode="during a checkpoint write"
+        mode="at step >= $target, inside a checkpoint write"
     else
-        # A random moment in the first 90 % of an uninterrupted run's time.
-        delay=$(python3 -c "import random; random.seed($RANDOM); print(round(random.uniform(2, 0.9 * $ref_seconds), 2))")
+        delay=$(python3 -c "import random; random.seed($seed + $k); print(round(random.uniform(0, 3), 2))")
         sleep "$delay"
-        mode="after $delay s"
+        mode="at step >= $target + $delay s"
     fi
     if ! kill -0 "$pid" 2> /dev/null; then
         echo "soak: kill $k: the run had already finished; stopping the kills here"
@@ -93,8 +103,7 @@ for ((k = 1; k <= kills; k++)); do
     wait "$pid" 2> /dev/null || true
     killed=$((killed + 1))
     [[ $writing == yes ]] && in_write=$((in_write + 1))
-    step=$(grep -o '^step [0-9]*' "$out/soak-kill.log" | tail -1 || true)
-    echo "soak: kill $k ($mode): SIGKILL at ${step:-start-up}, checkpoint being written: $writing"
+    echo "soak: kill $k ($mode): SIGKILL at step $(last_step), checkpoint being written: $writing"
 done
 # Resume until the run finishes.
 while [[ ! -f "$run_dir/summary.json" ]] || grep -q '"interrupted": true' "$run_dir/summary.json"; do

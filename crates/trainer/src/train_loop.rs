@@ -52,7 +52,7 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     }
     if !resuming {
         let path = run_dir.join(RUN_CONFIG);
-        std::fs::write(&path, config.to_toml()).map_err(|e| TrainerError::io(&path, e))?;
+        eval::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
     }
     eprintln!("run directory: {}", run_dir.display());
 
@@ -204,7 +204,8 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     };
     let path = run.run_dir.join(SUMMARY);
     let json = serde_json::to_string_pretty(&summary).map_err(|e| TrainerError::Invalid(e.to_string()))?;
-    std::fs::write(&path, json).map_err(|e| TrainerError::io(&path, e))?;
+    // Atomic: a kill while it is written leaves the previous summary, never half of one.
+    eval::atomic::write_file(&path, json.as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
     Ok(summary)
 }
 
