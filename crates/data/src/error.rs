@@ -58,7 +58,8 @@ impl DataError {
             | Self::WrongSize { path, .. }
             | Self::EmptyList { path }
             | Self::Missing { path, .. }
-            | Self::Camera { path, .. } => Some(path),
+            | Self::Camera { path, .. }
+            | Self::UnsupportedCamera { path, .. } => Some(path),
             Self::MissingView { missing, .. } => Some(missing),
             Self::Options(_) => None,
         }

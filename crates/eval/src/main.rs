@@ -12,6 +12,9 @@ mod mono;
 #[derive(Parser, Debug)]
 #[command(name = "m2depth", version, about)]
 struct Cli {
+    /// List every name in error messages about mismatched weight files (the first few by default).
+    #[arg(long, global = true)]
+    verbose: bool,
     #[command(subcommand)]
     command: Command,
 }
@@ -33,7 +36,9 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    model::names::set_verbose(cli.verbose);
+    match cli.command {
         Command::Mono(args) => mono::run(&args),
         Command::Infer(args) => commands::infer::run(&args),
         Command::Fuse(args) => commands::fuse::run(&args),

@@ -11,6 +11,7 @@ pub mod error;
 pub mod features;
 pub mod layers;
 pub mod mdr;
+pub mod names;
 pub mod ops;
 pub mod outputs;
 pub mod profile;

@@ -257,5 +257,9 @@ fn missing_and_unused_tensors_are_reported() {
     );
     let err = report.require_complete(&path).unwrap_err();
     assert!(err.to_string().contains("output_conv2.2.bias"), "{err}");
+    // What the file holds instead is named too (a file of another network shows at once).
+    assert!(err.to_string().contains("lacks 2 tensor(s) of the network"), "{err}");
+    assert!(err.to_string().contains("instead it holds 3 tensor(s) the network has no place for"), "{err}");
+    assert!(err.to_string().contains("`junk.weight`"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -92,10 +92,8 @@ pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> 
         let mut store = SafetensorsStore::from_file(path);
         let result = net.load_from(&mut store).map_err(|e| TrainerError::checkpoint(path, e.to_string()))?;
         if !result.missing.is_empty() {
-            return Err(TrainerError::checkpoint(
-                path,
-                format!("lacks {} tensors of the network, e.g. {}", result.missing.len(), result.missing[0].0),
-            ));
+            let missing: Vec<String> = result.missing.iter().map(|(name, _)| name.clone()).collect();
+            return Err(TrainerError::checkpoint(path, model::names::mismatch_message(&missing, &result.unused)));
         }
         return Ok(net);
     }

@@ -12,6 +12,9 @@ use clap::{Parser, Subcommand};
     about = "Train M2Depth (default: the embedded quickstart recipe on synthetic scenes); export, synthesise and inspect"
 )]
 struct Cli {
+    /// List every name in error messages about mismatched weight files (the first few by default).
+    #[arg(long, global = true)]
+    verbose: bool,
     #[command(flatten)]
     train: commands::train::TrainArgs,
     #[command(subcommand)]
@@ -30,6 +33,7 @@ enum Command {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    model::names::set_verbose(cli.verbose);
     match cli.command {
         None => commands::train::run(cli.train),
         Some(Command::Synth(args)) => commands::synth::run(args),

@@ -79,16 +79,16 @@ impl Network {
             return Err(EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")));
         }
         // The DFM's tensors may be absent when other weights replace them.
-        let missing: Vec<&str> = applied
+        let missing: Vec<String> = applied
             .missing
             .iter()
-            .map(|(name, _)| name.as_str())
+            .map(|(name, _)| name.clone())
             .filter(|name| dfm_weights.is_none() || !name.starts_with(DFM_PREFIX))
             .collect();
-        if let Some(first) = missing.first() {
+        if !missing.is_empty() {
             return Err(EvalError::invalid(
                 checkpoint.display().to_string(),
-                format!("lacks {} tensors of the configured network, e.g. `{first}`", missing.len()),
+                model::names::mismatch_message(&missing, &applied.unused),
             ));
         }
         let mut network = Self { net, config };

@@ -25,8 +25,8 @@ pub enum DfmError {
     #[error("DFM weights {path}: tensor `{key}`: {reason}")]
     TensorData { path: PathBuf, key: String, reason: String },
     /// Some parameters of the model were not in the file.
-    #[error("DFM weights {path}: {} model tensor(s) missing from the file: {}", missing.len(), missing.join(", "))]
-    Incomplete { path: PathBuf, missing: Vec<String> },
+    #[error("DFM weights {path}: {}", crate::names::mismatch_message(missing, unused))]
+    Incomplete { path: PathBuf, missing: Vec<String>, unused: Vec<String> },
     /// An input image size the DFM cannot take.
     #[error("{field}: {height}×{width}: {reason}")]
     InputSize { field: &'static str, height: usize, width: usize, reason: &'static str },

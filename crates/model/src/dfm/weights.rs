@@ -45,7 +45,11 @@ impl LoadReport {
         if self.missing.is_empty() {
             Ok(())
         } else {
-            Err(DfmError::Incomplete { path: path.to_path_buf(), missing: self.missing.clone() })
+            Err(DfmError::Incomplete {
+                path: path.to_path_buf(),
+                missing: self.missing.clone(),
+                unused: self.unused.clone(),
+            })
         }
     }
 }
