@@ -20,8 +20,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use burn::config::Config;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
-use burn::tensor::Device;
 use data::formats::colmap::{self, ModelFormat};
 use data::formats::{cam, pair, pfm};
 use data::synth::{SynthConfig, SynthLayout, generate};
@@ -67,13 +65,7 @@ fn readme_commands() -> String {
 fn export_checkpoint(dir: &Path) -> PathBuf {
     let fixtures = support::manifest_dir().join("../model/tests/fixtures/dav2");
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
-    let config = M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small));
-    let net = config.init(&Device::flex()).unwrap();
-    let path = dir.join("model.safetensors");
-    let mut store = SafetensorsStore::from_file(&path).overwrite(true);
-    net.save_into(&mut store).unwrap();
-    config.save(path.with_extension("json")).unwrap();
-    path
+    support::export_checkpoint(dir, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)))
 }
 
 /// Umeyama (1991): s, R, t minimising Σ |s·R·aᵢ + t − bᵢ|².

@@ -2,11 +2,10 @@
 //! SafeTensors weights and the `M2DepthConfig` JSON beside them) on a synthetic DTU-test scene, then `fuse` and
 //! `eval-depth` on its output. The CLI's depth maps must equal the library's forward pass on the same sample.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use burn::config::Config;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 use data::formats::{cam, pfm};
 use data::synth::{SynthConfig, SynthLayout, generate};
@@ -17,7 +16,7 @@ use eval::predictions::{MapKind, PredictionDir};
 use model::M2DepthConfig;
 
 mod support;
-use support::TempDir;
+use support::{TempDir, export_checkpoint};
 
 const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
 
@@ -27,16 +26,6 @@ fn m2depth(args: &[&str]) -> (String, String) {
         (String::from_utf8_lossy(&out.stdout).into_owned(), String::from_utf8_lossy(&out.stderr).into_owned());
     assert!(out.status.success(), "m2depth {args:?} failed:\n{stderr}");
     (stdout, stderr)
-}
-
-/// A network of `config` with random weights, exported as `trainer export` writes one.
-fn export_checkpoint(dir: &Path, config: &M2DepthConfig) -> PathBuf {
-    let net = config.init(&Device::flex()).unwrap();
-    let path = dir.join("model.safetensors");
-    let mut store = SafetensorsStore::from_file(&path).overwrite(true);
-    net.save_into(&mut store).unwrap();
-    config.save(path.with_extension("json")).unwrap();
-    path
 }
 
 /// The arguments every `infer` run here starts with: the checkpoint on a dtu-test scene at `root`, written to `out`.

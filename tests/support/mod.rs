@@ -4,6 +4,11 @@
 
 use std::path::{Path, PathBuf};
 
+use burn::config::Config;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use burn::tensor::Device;
+use model::M2DepthConfig;
+
 /// The package's folder, read at run time first: a test binary built by another checkout that shares the target
 /// folder (CI's clone) still finds this checkout's files; the compile-time path is the fallback.
 pub fn manifest_dir() -> PathBuf {
@@ -36,4 +41,15 @@ impl Drop for TempDir {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.0);
     }
+}
+
+/// A network of `config` with random weights, exported as `trainer export` writes one: `dir/model.safetensors` and
+/// its configuration beside it as `dir/model.json`.
+pub fn export_checkpoint(dir: &Path, config: &M2DepthConfig) -> PathBuf {
+    let net = config.init(&Device::flex()).unwrap();
+    let path = dir.join("model.safetensors");
+    let mut store = SafetensorsStore::from_file(&path).overwrite(true);
+    net.save_into(&mut store).unwrap();
+    config.save(path.with_extension("json")).unwrap();
+    path
 }

@@ -180,10 +180,6 @@ impl ConvGeometry {
             size(w, kw, self.padding[2], self.stride[2]),
         ]
     }
-
-    fn is_pointwise(&self) -> bool {
-        self.kernel[1..] == [1, 1, 1] && self.stride == [1, 1, 1] && self.padding == [(0, 0); 3]
-    }
 }
 
 /// The convolution of `x` (`[N, C_in, D, H, W]`, contiguous f32) with `weight` (`[C_out, C_in, kd, kh, kw]`) and
@@ -232,16 +228,10 @@ pub fn conv3d_pixel_major(
             let m = band_rows.min(rows - row0) * ow;
             product.resize(c_out * m, 0.0);
             let product = &mut product[..c_out * m];
-            let parallel = bands == 1;
-            if geometry.is_pointwise() {
-                // The input itself is the column matrix: `[P, C_in]`, column-major.
-                gemm_into(product, m, 0, m, &x_b[row0 * ow..], pixels, weight, k, c_out, parallel);
-            } else {
-                columns.resize(k * m, 0.0);
-                let columns = &mut columns[..k * m];
-                gather_columns(columns, x_b, geometry, row0, m / ow);
-                gemm_into(product, m, 0, m, columns, m, weight, k, c_out, parallel);
-            }
+            columns.resize(k * m, 0.0);
+            let columns = &mut columns[..k * m];
+            gather_columns(columns, x_b, geometry, row0, m / ow);
+            gemm_into(product, m, 0, m, columns, m, weight, k, c_out, bands == 1);
             for (co, (run, result)) in planes.iter_mut().zip(product.chunks_exact(m)).enumerate() {
                 match bias {
                     Some(bias) => run.iter_mut().zip(result).for_each(|(o, &r)| *o = r + bias[co]),
@@ -388,7 +378,7 @@ mod tests {
     fn pixel_major_conv_matches_the_definition() {
         let mut rng = Rng::new(7);
         let cases = [
-            // 3x3x3 with padding, 2 batch elements; asymmetric padding; stride 2 on every axis; 1x1 (in place);
+            // 3x3x3 with padding, 2 batch elements; asymmetric padding; stride 2 on every axis; 1x1;
             // a 7x7 2-D one whose padding exceeds a tap's reach (rows of zeros); depth kernel 1 with padding 0.
             ConvGeometry { input: [2, 3, 4, 7, 6], kernel: [5, 3, 3, 3], stride: [1, 1, 1], padding: [(1, 1); 3] },
             ConvGeometry {

@@ -58,6 +58,15 @@ impl<'a> Reader<'a> {
     }
 
     /// A finite f64.
+    /// `N` finite f64s; `what(i)` names the i-th.
+    fn f64s<const N: usize>(&mut self, what: &dyn Fn(usize) -> String) -> Result<[f64; N]> {
+        let mut out = [0.0; N];
+        for (i, v) in out.iter_mut().enumerate() {
+            *v = self.f64(&|| what(i))?;
+        }
+        Ok(out)
+    }
+
     fn f64(&mut self, what: &dyn Fn() -> String) -> Result<f64> {
         let at = self.pos;
         let v = f64::from_le_bytes(self.array(what)?);
@@ -155,14 +164,8 @@ pub(super) fn parse_images(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, Im
     for k in 0..n {
         let at = r.pos;
         let id = r.u32(&|| format!("image {k}'s id"))?;
-        let mut qvec = [0.0; 4];
-        for (i, q) in qvec.iter_mut().enumerate() {
-            *q = r.f64(&|| format!("image {id}'s quaternion component {i}"))?;
-        }
-        let mut tvec = [0.0; 3];
-        for (i, t) in tvec.iter_mut().enumerate() {
-            *t = r.f64(&|| format!("image {id}'s translation component {i}"))?;
-        }
+        let qvec = r.f64s(&|i| format!("image {id}'s quaternion component {i}"))?;
+        let tvec = r.f64s(&|i| format!("image {id}'s translation component {i}"))?;
         let camera_id = r.u32(&|| format!("image {id}'s camera id"))?;
         let name = r.cstring(&|| format!("image {id}'s name"))?;
         let np = r.count(3 * 8, &|| format!("image {id}'s number of 2-D points"))?;
@@ -195,10 +198,7 @@ pub(super) fn parse_points3d(bytes: &[u8], path: &Path) -> Result<BTreeMap<u64, 
     for k in 0..n {
         let at = r.pos;
         let id = r.u64(&|| format!("3-D point {k}'s id"))?;
-        let mut xyz = [0.0; 3];
-        for (i, v) in xyz.iter_mut().enumerate() {
-            *v = r.f64(&|| format!("3-D point {id}'s coordinate {i}"))?;
-        }
+        let xyz = r.f64s(&|i| format!("3-D point {id}'s coordinate {i}"))?;
         let mut rgb = [0u8; 3];
         for c in &mut rgb {
             *c = r.u8(&|| format!("3-D point {id}'s colour"))?;
