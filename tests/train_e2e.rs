@@ -323,6 +323,35 @@ fn two_devices_train_like_gradient_accumulation_over_the_same_batches() {
 }
 
 #[test]
+fn mdr_recompute_trains_like_the_plain_backward_pass() {
+    // `run.mdr_recompute` changes how the gradients are computed (model::recompute; every gradient is compared
+    // with one plain backward pass in the model's tests), not what the run learns: two steps each, the same
+    // held-out figures up to float rounding (the untracked MDR pass sums its convolutions in another order, and
+    // Adam's normalised steps amplify that on near-zero gradients).
+    let dir = scratch("recompute");
+    let steps = |t: &mut toml::Table| set(t, "optim", "max_steps", toml::Value::Integer(2));
+    let plain = recipe(&dir, "plain", steps);
+    let recomputed = recipe(&dir, "recomputed", |t| {
+        steps(t);
+        set(t, "run", "mdr_recompute", toml::Value::Boolean(true));
+    });
+    assert!(trainer(&["--config", plain.to_str().unwrap()]).status.success());
+    let out = trainer(&["--config", recomputed.to_str().unwrap()]);
+    assert!(out.status.success());
+    assert!(stderr_of(&out).contains("MDR is recomputed in the backward pass"), "{}", stderr_of(&out));
+    let (a, b) = (summary(&dir.join("plain")), summary(&dir.join("recomputed")));
+    assert_eq!(b["steps"].as_u64(), Some(2));
+    for (run, key) in [("initial", "initial_val"), ("final", "final_val")] {
+        let (x, y) = (a[key]["absrel"].as_f64().unwrap(), b[key]["absrel"].as_f64().unwrap());
+        // Measured: identical initially, 15.209 vs 15.230 % after the two steps (the steps move it by 3.5 points).
+        assert!((x - y).abs() <= 5e-3 * x.abs(), "{run} abs-rel {x} plain, {y} recomputed");
+    }
+    let moved = (a["initial_val"]["absrel"].as_f64().unwrap() - a["final_val"]["absrel"].as_f64().unwrap()).abs();
+    assert!(moved > 1e-3 * a["final_val"]["absrel"].as_f64().unwrap(), "two steps must move the figures ({moved})");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn ctrl_c_saves_a_checkpoint_and_exits() {
     use std::io::{BufRead, BufReader};
     let dir = scratch("sigint");

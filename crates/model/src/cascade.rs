@@ -24,6 +24,7 @@ use crate::mdr::{Mdr, MdrInput, MdrStageShape};
 use crate::ops::resize::upsample2x;
 use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
 use crate::profile::section;
+use crate::recompute::{Cuttable, Tape};
 
 /// Resolution of stage l (0-based) relative to the input: 1/8, 1/4, 1/2, 1.
 pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
@@ -117,6 +118,23 @@ fn nearest_upsample(x: Tensor<3>, factor: usize) -> Tensor<3> {
     x.reshape([b, h, 1, w, 1]).expand([b, h, factor, w, factor]).reshape([b, h * factor, w * factor])
 }
 
+/// The per-forward-pass context every stage reads.
+#[derive(Clone, Copy)]
+struct StageContext<'s> {
+    views: usize,
+    cameras: &'s BatchCameras,
+    input: &'s CascadeInput,
+    device: &'s Device,
+}
+
+/// `t` cut on the tape, or `t` itself without one.
+fn cut<T: Cuttable>(tape: &mut Option<&mut Tape<'_>>, t: T) -> T {
+    match tape {
+        Some(tape) => tape.cut(t),
+        None => t,
+    }
+}
+
 /// Per-view FPN features of one stage split into the reference and the sources.
 fn split_views(features: Tensor<4>, views: usize) -> (Tensor<4>, Vec<Tensor<4>>) {
     let [n, c, h, w] = features.dims();
@@ -129,7 +147,24 @@ impl M2Depth {
     /// The whole network for a batch (paper Fig. 2): the frozen DFM on the reference view gives the DINOv2 tokens
     /// (when side-view attention is on) and D_mono (unless `input.mono_prior` brings a precomputed one, which
     /// is validated and used instead), then the cascade.
-    pub fn forward(&self, mut input: CascadeInput) -> Result<CascadeOutput, ModelError> {
+    pub fn forward(&self, input: CascadeInput) -> Result<CascadeOutput, ModelError> {
+        self.forward_taped(input, None)
+    }
+
+    /// [`Self::forward`] for training with MDR recomputed in the backward pass ([`crate::recompute`]): the
+    /// outputs and the tape whose [`Tape::backward`] takes the place of `loss.backward()`. Same gradients, at
+    /// most one MDR iteration's autodiff graph alive instead of every stage's K; MDR's forward runs once more.
+    pub fn forward_recomputing(&self, input: CascadeInput) -> Result<(CascadeOutput, Tape<'_>), ModelError> {
+        let mut tape = Tape::new();
+        let output = self.forward_taped(input, Some(&mut tape))?;
+        Ok((output, tape))
+    }
+
+    fn forward_taped<'a>(
+        &'a self,
+        mut input: CascadeInput,
+        tape: Option<&mut Tape<'a>>,
+    ) -> Result<CascadeOutput, ModelError> {
         input.validate()?;
         let [b, _, c, h, w] = input.images.dims();
         let needs_tokens = self.side_view_attention.is_some();
@@ -158,7 +193,7 @@ impl M2Depth {
         if let Some(prior) = input.mono_prior.take() {
             input.mono_prior = Some(self.mono_prior.precomputed(prior, (h, w))?);
         }
-        self.cascade_validated(input, tokens.as_ref().filter(|_| needs_tokens))
+        self.cascade_validated(input, tokens.as_ref().filter(|_| needs_tokens), tape)
     }
 
     /// The whole cascade for a batch whose monocular prior arrives in `input.mono_prior` and whose reference
@@ -169,12 +204,18 @@ impl M2Depth {
         tokens: Option<&DinoTokens>,
     ) -> Result<CascadeOutput, ModelError> {
         input.validate()?;
-        self.cascade_validated(input, tokens)
+        self.cascade_validated(input, tokens, None)
     }
 
     /// [`Self::forward_with_tokens`] for an input that [`CascadeInput::validate`] has accepted: the input is
     /// checked (and its depth range read back to the host) once per forward pass, not once per entry point.
-    fn cascade_validated(&self, input: CascadeInput, tokens: Option<&DinoTokens>) -> Result<CascadeOutput, ModelError> {
+    /// With a tape, the features and every stage are kept segments and each MDR a replayed one.
+    fn cascade_validated<'a>(
+        &'a self,
+        input: CascadeInput,
+        tokens: Option<&DinoTokens>,
+        mut tape: Option<&mut Tape<'a>>,
+    ) -> Result<CascadeOutput, ModelError> {
         let cameras = BatchCameras::from_tensors(&input.intrinsics, &input.extrinsics)?;
         let [b, v, _, h, w] = input.images.dims();
         let device = input.images.device();
@@ -189,12 +230,16 @@ impl M2Depth {
             });
         }
 
+        tape.as_deref_mut().map(Tape::open_kept);
         let features = section("features", &device, || self.features(&input, &cameras, mono_prior.clone(), tokens))?;
+        let features: Vec<Tensor<4>> = features.into_iter().map(|f| cut(&mut tape, f)).collect();
         let mut stages: Vec<StageOutput> = Vec::with_capacity(4);
         let mut mono = mono_prior.clone();
         for (l, feature) in features.into_iter().enumerate() {
+            tape.as_deref_mut().map(Tape::open_kept);
             let output = section(STAGE_NAMES[l], &device, || {
-                self.forward_stage(l, feature, v, &cameras, &input, stages.last(), mono.clone(), &device)
+                let stage = StageContext { views: v, cameras: &cameras, input: &input, device: &device };
+                self.forward_stage(l, feature, &stage, stages.last(), mono.clone(), tape.as_deref_mut())
             });
             mono = output.mono.clone().map(|m| {
                 let [b, hl, wl] = m.dims();
@@ -242,18 +287,17 @@ impl M2Depth {
     }
 
     /// One stage from its features `[B·V, C_l, H_l, W_l]`, the previous stage's output and the incoming D_mono.
-    #[allow(clippy::too_many_arguments)]
-    fn forward_stage(
-        &self,
+    /// With a tape, the stage's outputs are cut before MDR.
+    fn forward_stage<'a>(
+        &'a self,
         l: usize,
         features: Tensor<4>,
-        views: usize,
-        cameras: &BatchCameras,
-        input: &CascadeInput,
+        stage: &StageContext<'_>,
         previous: Option<&StageOutput>,
         mono: Option<Tensor<3>>,
-        device: &Device,
+        mut tape: Option<&mut Tape<'a>>,
     ) -> StageOutput {
+        let StageContext { views, cameras, input, device } = *stage;
         let [_, _, hl, wl] = features.dims();
         let cfg = &self.cascade;
         let hypotheses = match previous {
@@ -295,20 +339,23 @@ impl M2Depth {
         let readout = section("readout", device, || {
             read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l])
         });
+        let depth = cut(&mut tape, readout.depth);
+        let confidence = cut(&mut tape, readout.confidence);
         let stage = StageOutput {
-            hypotheses,
-            cost_volume_raw,
-            cost_volume_reg,
-            logits,
-            probability_volume: readout.probability_volume,
-            depth_readout: readout.depth.clone(),
-            confidence_readout: readout.confidence.clone(),
+            hypotheses: cut(&mut tape, hypotheses),
+            cost_volume_raw: cut(&mut tape, cost_volume_raw),
+            cost_volume_reg: cut(&mut tape, cost_volume_reg),
+            logits: cut(&mut tape, logits),
+            probability_volume: cut(&mut tape, readout.probability_volume),
+            depth_readout: depth.clone(),
+            confidence_readout: confidence.clone(),
             mdr: None,
-            depth: readout.depth,
-            confidence: readout.confidence,
-            mono,
+            depth,
+            confidence,
+            mono: mono.map(|m| cut(&mut tape, m)),
         };
-        self.refine_stage(l, stage, reference, input)
+        let reference = cut(&mut tape, reference);
+        self.refine_stage(l, stage, reference, input, tape)
     }
 
     /// The logits of stage `l` from CV_reg `[B, C, D, H_l, W_l]`: the stage's probability head, or at stage 1
@@ -331,12 +378,13 @@ impl M2Depth {
 
     /// MDR's place (paper §III-B): given the stage's read-out and the reference features `[B, C_l, H_l, W_l]`,
     /// returns the stage with its final depth, confidence and D_mono. Without MDR the read-out is final.
-    fn refine_stage(
-        &self,
+    fn refine_stage<'a>(
+        &'a self,
         l: usize,
         mut stage: StageOutput,
         reference: Tensor<4>,
         input: &CascadeInput,
+        tape: Option<&mut Tape<'a>>,
     ) -> StageOutput {
         let (Some(mdr), Some(mono)) = (&self.stages[l].mdr, stage.mono.clone()) else {
             return stage;
@@ -346,18 +394,20 @@ impl M2Depth {
             return stage;
         }
         let device = reference.device();
-        let trace = section("mdr", &device, || {
-            mdr.forward(MdrInput {
-                cost_volume_raw: stage.cost_volume_raw.clone(),
-                probability_volume: stage.probability_volume.clone(),
-                depth: stage.depth_readout.clone(),
-                confidence: stage.confidence_readout.clone(),
-                mono,
-                features: reference,
-                depth_min: input.depth_min.clone(),
-                depth_max: input.depth_max.clone(),
-                iterations,
-            })
+        let mdr_input = MdrInput {
+            cost_volume_raw: stage.cost_volume_raw.clone(),
+            probability_volume: stage.probability_volume.clone(),
+            depth: stage.depth_readout.clone(),
+            confidence: stage.confidence_readout.clone(),
+            mono,
+            features: reference,
+            depth_min: input.depth_min.clone(),
+            depth_max: input.depth_max.clone(),
+            iterations,
+        };
+        let trace = section("mdr", &device, || match tape {
+            Some(tape) => mdr.forward_recomputing(mdr_input, tape),
+            None => mdr.forward(mdr_input),
         });
         // D_K^mvs sets the next hypotheses; D_K^mono is the next stage's prior (upsampled by the caller).
         stage.depth = trace.mvs.last().expect("K > 0").clone();

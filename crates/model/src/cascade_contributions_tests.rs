@@ -9,6 +9,7 @@ use super::tests::{scene, small_config, tokens};
 use super::*;
 use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume};
 use crate::mdr::MdrConfig;
+use crate::recompute::Tape;
 use crate::mdr::scale_shift::align_inverse_scale_shift;
 use crate::test_support::{assert_all_parameters_learn, to_vec};
 
@@ -332,5 +333,53 @@ fn gradient_checkpointing_gives_the_same_gradients() {
             (ga - gb).abs() <= 1e-4 * ga.abs().max(1e-6),
             "{path}: largest |gradient| {ga} without, {gb} with checkpointing"
         );
+    }
+}
+
+#[test]
+fn recomputing_mdr_gives_every_gradient_of_one_backward_pass() {
+    // `M2Depth::forward_recomputing` + `Tape::backward` (the trainer's `run.mdr_recompute`) against one plain
+    // `backward()`: every element of every parameter's gradient, with MDR's iterates detached (the default)
+    // and attached, on both CPU devices. The expectation read-out keeps rounding from flipping an argmax.
+    for device in crate::test_support::devices() {
+        let device = device.autodiff();
+        for detach in [true, false] {
+            let mut config = row(Some(CostCrafterConfig::new()), Some(small_mdr().with_detach_iterates(detach)));
+            config.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
+            let model = config.init(&device).unwrap();
+            let s = scene(2, 64, 64, &device);
+            let tok = tokens(64, 64, 48, &device);
+            let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+            let plain = [loss(&out, &s.depth).backward()];
+            drop(out);
+            // burn's kernels in the untracked pass too, so both sides sum in the same order.
+            let mut passes = Vec::new();
+            crate::ops::without_host_kernels(|| {
+                let mut tape = Tape::new();
+                let out = model.cascade_validated(s.input.clone(), Some(&tok), Some(&mut tape)).unwrap();
+                tape.backward(loss(&out, &s.depth), &mut |g| passes.push(g));
+            });
+            // The loss, five kept segments (features, four stages), and per stage K = 2 iterations + the setup.
+            assert_eq!(passes.len(), 1 + 5 + 4 * 3, "backward passes");
+            let want = crate::test_support::summed_gradients(&model, &plain);
+            let got = crate::test_support::summed_gradients(&model, &passes);
+            assert_eq!(want.len(), got.len());
+            let mut compared = 0;
+            let mut bad = Vec::new();
+            for ((path, w), (_, g)) in want.iter().zip(&got) {
+                let (Some(w), Some(g)) = (w, g) else {
+                    assert_eq!(w.is_some(), g.is_some(), "{path} (detach {detach}): a gradient on one side only");
+                    continue;
+                };
+                let scale = w.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+                let worst = w.iter().zip(g).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+                if worst > 1e-4 * scale + 1e-7 {
+                    bad.push(format!("{path}: differs by {worst}, largest |gradient| {scale}"));
+                }
+                compared += 1;
+            }
+            assert!(bad.is_empty(), "detach {detach}: {}", bad.join("; "));
+            assert!(compared > 50, "only {compared} parameters compared");
+        }
     }
 }

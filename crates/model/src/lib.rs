@@ -15,6 +15,7 @@ pub mod names;
 pub mod ops;
 pub mod outputs;
 pub mod profile;
+pub mod recompute;
 #[cfg(test)]
 pub(crate) mod test_support;
 

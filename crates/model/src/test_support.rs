@@ -95,6 +95,35 @@ pub fn gradient_census<M: Module>(module: &M, grads: &Gradients) -> Vec<(String,
     census.out
 }
 
+/// Every trainable parameter's gradient summed over several backward passes (`None`: no pass reached it), by
+/// path.
+pub fn summed_gradients<M: Module>(module: &M, passes: &[Gradients]) -> Vec<(String, Option<Vec<f32>>)> {
+    struct Sum<'a> {
+        passes: &'a [Gradients],
+        path: Vec<String>,
+        out: Vec<(String, Option<Vec<f32>>)>,
+    }
+    impl ModuleVisitor for Sum<'_> {
+        fn enter_module(&mut self, name: &str, _container_type: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container_type: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if !param.is_require_grad() {
+                return;
+            }
+            let parts: Vec<Vec<f32>> = self.passes.iter().filter_map(|g| param.val().grad(g)).map(|g| to_vec(&g)).collect();
+            let sum = parts.into_iter().reduce(|a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
+            self.out.push((self.path.join("."), sum));
+        }
+    }
+    let mut sum = Sum { passes, path: Vec::new(), out: Vec::new() };
+    module.visit(&mut sum);
+    sum.out
+}
+
 /// Panics naming every parameter whose gradient is missing, zero or not finite.
 pub fn assert_all_parameters_learn<M: Module>(module: &M, grads: &Gradients, what: &str) {
     let census = gradient_census(module, grads);

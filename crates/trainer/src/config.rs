@@ -93,6 +93,11 @@ pub struct RunConfig {
     /// gradient checkpointing): less peak memory, more time per step, the same gradients.
     #[serde(default)]
     pub gradient_checkpointing: bool,
+    /// Run MDR without autodiff in the forward pass and rebuild one iteration's graph at a time in the backward
+    /// pass (`model::recompute`): the same gradients, far less peak memory (MDR's K iterations per stage hold
+    /// most of a step's graph), MDR's forward run twice. Not together with `gradient_checkpointing`.
+    #[serde(default)]
+    pub mdr_recompute: bool,
     /// Start from this checkpoint's weights (a run directory, a step directory or a `.bpk`/`.safetensors`
     /// model file); the optimizer and schedule start fresh. The BlendedMVS recipe fine-tunes from DTU this way.
     #[serde(default)]
@@ -269,6 +274,13 @@ impl TrainConfig {
                 "run.parallel",
                 "`ddp` is not available in this trainer (burn's all-reduce exists only on CUDA/NCCL, inside its own Learner); \
                  use `multi`, burn-train's multi-device step, which also trains on several CUDA GPUs",
+            ));
+        }
+        if r.mdr_recompute && r.gradient_checkpointing {
+            return Err(FieldError::new(
+                "run.mdr_recompute",
+                "cannot be combined with run.gradient_checkpointing (both recompute in the backward pass; \
+                 mdr_recompute saves more): switch one off",
             ));
         }
         if let Some(p) = &r.init_from

@@ -70,7 +70,7 @@ pub fn build_training_model(config: &TrainConfig, device: &Device) -> Result<Tra
         report.require_complete(path).map_err(field)?;
         net.dfm = Some(FrozenDepthAnything::new(dav2));
     }
-    Ok(TrainingModel { net, loss: config.loss.clone() })
+    Ok(TrainingModel { net, loss: config.loss.clone(), mdr_recompute: config.run.mdr_recompute })
 }
 
 #[cfg(test)]

@@ -55,6 +55,9 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         eval::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
     }
     eprintln!("run directory: {}", run_dir.display());
+    if config.run.mdr_recompute {
+        eprintln!("MDR is recomputed in the backward pass (run.mdr_recompute)");
+    }
 
     let devices: Vec<Device> = config
         .run

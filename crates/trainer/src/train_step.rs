@@ -2,7 +2,7 @@
 //! code runs directly (one device) and inside burn-train's `MultiDevicesTrainStep` workers (several devices).
 
 use burn::module::Module;
-use burn::optim::GradientsParams;
+use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::{ExecutionError, Tensor};
 use burn::train::{InferenceStep, ItemLazy, TrainOutput, TrainStep};
 use data::MvsBatch;
@@ -21,6 +21,9 @@ pub struct TrainingModel {
     /// Loss weights and forms (not parameters).
     #[module(skip)]
     pub loss: LossConfig,
+    /// MDR recomputed in the backward pass (`run.mdr_recompute`).
+    #[module(skip)]
+    pub mdr_recompute: bool,
 }
 
 /// One batch for one device, with what the step needs besides tensors.
@@ -88,7 +91,15 @@ fn targets(batch: &MvsBatch) -> Result<(&[Tensor<3>], &[Tensor<3>]), String> {
 impl TrainingModel {
     fn try_step(&self, item: TrainInput) -> Result<TrainOutput<StepReport>, String> {
         let samples = item.batch.meta.len();
-        let output = forward(self, &item.batch)?;
+        let (output, tape) = if self.mdr_recompute {
+            let (output, tape) = self
+                .net
+                .forward_recomputing(cascade_input(&item.batch))
+                .map_err(|e| format!("the network refused batch {}: {e}", scans(&item.batch)))?;
+            (output, Some(tape))
+        } else {
+            (forward(self, &item.batch)?, None)
+        };
         let (gt, mask) = targets(&item.batch)?;
         let mut rng = ChaCha8Rng::seed_from_u64(item.pair_seed);
         let losses = cascade_loss(&output, gt, mask, &self.loss, &mut rng);
@@ -99,8 +110,17 @@ impl TrainingModel {
             // Nothing of this batch may reach the parameters.
             return Ok(TrainOutput { grads: GradientsParams::new(), item: report });
         }
-        let grads = (losses.total * item.loss_scale).backward();
-        Ok(TrainOutput::new(self, grads, report))
+        let total = losses.total * item.loss_scale;
+        match tape {
+            None => Ok(TrainOutput::new(self, total.backward(), report)),
+            Some(tape) => {
+                // One backward pass per segment: their parameter gradients sum to the whole network's.
+                drop(output);
+                let mut sum = GradientsAccumulator::<TrainingModel>::new();
+                tape.backward(total, &mut |grads| sum.accumulate(self, GradientsParams::from_grads(grads, self)));
+                Ok(TrainOutput { grads: sum.grads(), item: report })
+            }
+        }
     }
 }
 

@@ -15,12 +15,13 @@ use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::{sigmoid, tanh};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Gradients, Tensor};
 
 use crate::error::ModelError;
 use crate::ops::conv::Convolve;
 use crate::outputs::MdrTrace;
 use crate::profile::section;
+use crate::recompute::{AnyTensor, CutId, Cuts, Cuttable, Replay, Tape, surrogate};
 use encoders::{TwoLayerCnn, head};
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
 use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
@@ -213,7 +214,54 @@ impl Mdr {
 
     /// K refinement iterations; every iterate in dataset units (paper §III-B).
     pub fn forward(&self, input: MdrInput) -> MdrTrace {
+        let iterations = input.iterations;
+        let setup = self.setup(input);
+        let mut trace = MdrTrace {
+            mvs: Vec::new(),
+            mono: Vec::new(),
+            confidence: Vec::new(),
+            mono_initial: setup.mono_initial.clone(),
+        };
+        let mut state = setup.state.clone();
+        for _ in 0..iterations {
+            let (next, iterate) = self.iterate(&setup.gates, &setup.codec, state);
+            trace.push(iterate);
+            state = next;
+        }
+        trace
+    }
+
+    /// [`Self::forward`] for training with a [`Tape`]: runs without autodiff, keeps each iteration's input state
+    /// and registers a replay that rebuilds one iteration's graph at a time in the backward pass. `input` holds
+    /// the cut leaves of the stage's kept segment.
+    pub fn forward_recomputing<'a>(&'a self, input: MdrInput, tape: &mut Tape<'a>) -> MdrTrace {
+        let untracked = self.valid();
+        let iterations = input.iterations;
+        let setup = untracked.setup(input.clone().without_autodiff());
+        let (mono_initial_id, mono_initial) = tape.replayed_output(setup.mono_initial.clone());
+        let mut trace = MdrTrace { mvs: Vec::new(), mono: Vec::new(), confidence: Vec::new(), mono_initial };
+        let mut states = Vec::with_capacity(iterations);
+        let mut outputs = Vec::with_capacity(iterations);
+        let mut state = setup.state.clone();
+        for _ in 0..iterations {
+            let (next, iterate) = untracked.iterate(&setup.gates, &setup.codec, state.clone());
+            states.push(state);
+            let leaves = iterate.into_array().map(|t| tape.replayed_output(t));
+            let ids = leaves.each_ref().map(|(id, _)| *id);
+            let [mvs, mono, confidence] = leaves.map(|(_, t)| t);
+            trace.push(Iterate { mvs, mono, confidence });
+            outputs.push(ids);
+            state = next;
+        }
+        tape.push_replay(Box::new(MdrReplay { mdr: self, input, gates: setup.gates, states, outputs, mono_initial_id }));
+        trace
+    }
+
+    /// What the K iterations share, computed once per stage: the initial state, D_0^mono, the invariant gate
+    /// inputs and the depth normalisation.
+    fn setup(&self, input: MdrInput) -> MdrSetup {
         let [b, h, w] = input.depth.dims();
+        let codec = self.codec(&input);
         let mono_initial = match self.mono_init {
             MonoInit::ScaleShift => align_inverse_scale_shift(
                 input.mono,
@@ -225,21 +273,9 @@ impl Mdr {
             ),
             MonoInit::Identity => input.mono,
         };
-        // u = (d − dmin)/(dmax − dmin) and back, per sample.
-        let (offset, range) = if self.normalise_depth {
-            let lo = input.depth_min.reshape([b, 1, 1, 1]);
-            let hi = input.depth_max.reshape([b, 1, 1, 1]);
-            (lo.clone(), hi - lo)
-        } else {
-            let device = input.depth.device();
-            (Tensor::zeros([b, 1, 1, 1], &device), Tensor::ones([b, 1, 1, 1], &device))
-        };
-        let encode = |d: Tensor<3>| (d.reshape([b, 1, h, w]) - offset.clone()).div(range.clone());
-        let decode = |u: Tensor<4>| (u * range.clone() + offset.clone()).reshape([b, h, w]);
-
         let device = input.features.device();
         // The iteration-invariant inputs' share of both GRUs' input gates, once per stage instead of K times.
-        let (geometry_gates, feature_gates, context) = section("setup", &device, || {
+        let (geometry, feature, context) = section("setup", &device, || {
             let geometry =
                 self.alignment.encode_geometry(geometry_volume(input.cost_volume_raw, input.probability_volume));
             (
@@ -248,46 +284,218 @@ impl Mdr {
                 tanh(self.context.convolve(input.features.clone())),
             )
         });
-        let mut h_mono = context.clone().narrow(1, 0, self.hidden);
-        let mut h_mvs = context.narrow(1, self.hidden, self.hidden);
-        let mut mvs = encode(input.depth);
-        let mut mono = encode(mono_initial.clone());
-        let mut confidence = input.confidence.reshape([b, 1, h, w]);
-        let alpha = self.alpha().reshape([1, 1, 1, 1]);
+        let state = MdrState {
+            h_mono: context.clone().narrow(1, 0, self.hidden),
+            h_mvs: context.narrow(1, self.hidden, self.hidden),
+            mvs: codec.encode(input.depth),
+            mono: codec.encode(mono_initial.clone()),
+            confidence: input.confidence.reshape([b, 1, h, w]),
+        };
+        MdrSetup { gates: InvariantGates { geometry, feature }, state, mono_initial, codec }
+    }
 
-        let mut trace = MdrTrace { mvs: Vec::new(), mono: Vec::new(), confidence: Vec::new(), mono_initial };
-        for _ in 0..input.iterations {
-            if self.detach_iterates {
-                mvs = mvs.detach();
-                mono = mono.detach();
-            }
-            // MVS-GA: D_{k+1}^mono = D_k^mono + f_θ(h_mono).
-            let (hidden, delta_mono) = section("mvs_guided_alignment", &device, || {
-                self.alignment.step(h_mono, geometry_gates.clone(), mvs.clone(), confidence.clone(), mono.clone())
-            });
-            h_mono = hidden;
-            let mono_next = mono.clone() + delta_mono;
-            // Mono-GR: D_{k+1}^mvs = D_k^mvs + anchoring ⊙ f_φ(h_mvs).
-            let guide = if self.refine_with_updated_mono { mono_next.clone() } else { mono.clone() };
-            let (hidden, delta_mvs) = section("mono_guided_refinement", &device, || {
-                self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), feature_gates.clone())
-            });
-            h_mvs = hidden;
-            // Anchors (C_k ≥ τ) take only β of the update.
-            let anchors = confidence.clone().greater_equal_elem(self.anchor_threshold).float();
-            let gate = anchors.mul_scalar(self.anchor_factor - 1.0).add_scalar(1.0);
-            let mvs_next = mvs + delta_mvs * gate;
-            // C_{k+1} = (1 − α)C_k + α·sigmoid(g_ψ([h_mvs, h_mono])).
-            let estimate = sigmoid(self.confidence_head.forward(Tensor::cat(vec![h_mvs.clone(), h_mono.clone()], 1)));
-            confidence = confidence.clone() + (estimate - confidence) * alpha.clone();
-
-            trace.mvs.push(decode(mvs_next.clone()));
-            trace.mono.push(decode(mono_next.clone()));
-            trace.confidence.push(confidence.clone().reshape([b, h, w]));
-            mvs = mvs_next;
-            mono = mono_next;
+    /// u = (d − dmin)/(dmax − dmin) and back, per sample; the identity with `normalise_depth` off.
+    fn codec(&self, input: &MdrInput) -> DepthCodec {
+        let [b] = input.depth_min.dims();
+        if self.normalise_depth {
+            let lo = input.depth_min.clone().reshape([b, 1, 1, 1]);
+            let hi = input.depth_max.clone().reshape([b, 1, 1, 1]);
+            DepthCodec { offset: lo.clone(), range: hi - lo }
+        } else {
+            let device = input.depth.device();
+            DepthCodec { offset: Tensor::zeros([b, 1, 1, 1], &device), range: Tensor::ones([b, 1, 1, 1], &device) }
         }
-        trace
+    }
+
+    /// One refinement iteration k → k + 1: the next state and the iterate in dataset units.
+    fn iterate(&self, gates: &InvariantGates, codec: &DepthCodec, state: MdrState) -> (MdrState, Iterate) {
+        let MdrState { h_mono, h_mvs, mut mvs, mut mono, confidence } = state;
+        let device = mvs.device();
+        if self.detach_iterates {
+            mvs = mvs.detach();
+            mono = mono.detach();
+        }
+        // MVS-GA: D_{k+1}^mono = D_k^mono + f_θ(h_mono).
+        let (h_mono, delta_mono) = section("mvs_guided_alignment", &device, || {
+            self.alignment.step(h_mono, gates.geometry.clone(), mvs.clone(), confidence.clone(), mono.clone())
+        });
+        let mono_next = mono.clone() + delta_mono;
+        // Mono-GR: D_{k+1}^mvs = D_k^mvs + anchoring ⊙ f_φ(h_mvs).
+        let guide = if self.refine_with_updated_mono { mono_next.clone() } else { mono };
+        let (h_mvs, delta_mvs) = section("mono_guided_refinement", &device, || {
+            self.refinement.step(h_mvs, guide, mvs.clone(), confidence.clone(), gates.feature.clone())
+        });
+        // Anchors (C_k ≥ τ) take only β of the update.
+        let anchors = confidence.clone().greater_equal_elem(self.anchor_threshold).float();
+        let gate = anchors.mul_scalar(self.anchor_factor - 1.0).add_scalar(1.0);
+        let mvs_next = mvs + delta_mvs * gate;
+        // C_{k+1} = (1 − α)C_k + α·sigmoid(g_ψ([h_mvs, h_mono])).
+        let alpha = self.alpha().reshape([1, 1, 1, 1]);
+        let estimate = sigmoid(self.confidence_head.forward(Tensor::cat(vec![h_mvs.clone(), h_mono.clone()], 1)));
+        let confidence = confidence.clone() + (estimate - confidence) * alpha;
+        let iterate = Iterate {
+            mvs: codec.decode(mvs_next.clone()),
+            mono: codec.decode(mono_next.clone()),
+            confidence: codec.squeeze(confidence.clone()),
+        };
+        (MdrState { h_mono, h_mvs, mvs: mvs_next, mono: mono_next, confidence }, iterate)
+    }
+}
+
+/// Depths to MDR's working units u = (d − offset)/range and back, per sample (`[B, 1, 1, 1]` each).
+#[derive(Clone, Debug)]
+struct DepthCodec {
+    offset: Tensor<4>,
+    range: Tensor<4>,
+}
+
+impl DepthCodec {
+    /// `[B, H, W]` depth → `[B, 1, H, W]` u.
+    fn encode(&self, d: Tensor<3>) -> Tensor<4> {
+        let [b, h, w] = d.dims();
+        (d.reshape([b, 1, h, w]) - self.offset.clone()).div(self.range.clone())
+    }
+
+    /// `[B, 1, H, W]` u → `[B, H, W]` depth.
+    fn decode(&self, u: Tensor<4>) -> Tensor<3> {
+        self.squeeze(u * self.range.clone() + self.offset.clone())
+    }
+
+    /// `[B, 1, H, W]` → `[B, H, W]`.
+    fn squeeze(&self, x: Tensor<4>) -> Tensor<3> {
+        let [b, _, h, w] = x.dims();
+        x.reshape([b, h, w])
+    }
+}
+
+/// Both GRUs' input-gate shares of the iteration-invariant inputs, `[B, 3·hidden, H, W]` each.
+#[derive(Clone, Debug)]
+struct InvariantGates {
+    /// MVS-GA's, from Enc_g of the geometry volume.
+    geometry: Tensor<4>,
+    /// Mono-GR's, from F_FPN^l.
+    feature: Tensor<4>,
+}
+
+/// The recurrent state between iterations, in working units (`[B, ·, H, W]`).
+#[derive(Clone, Debug)]
+struct MdrState {
+    h_mono: Tensor<4>,
+    h_mvs: Tensor<4>,
+    mvs: Tensor<4>,
+    mono: Tensor<4>,
+    confidence: Tensor<4>,
+}
+
+impl MdrState {
+    fn parts(&self) -> [&Tensor<4>; 5] {
+        [&self.h_mono, &self.h_mvs, &self.mvs, &self.mono, &self.confidence]
+    }
+
+    fn from_parts([h_mono, h_mvs, mvs, mono, confidence]: [Tensor<4>; 5]) -> Self {
+        Self { h_mono, h_mvs, mvs, mono, confidence }
+    }
+}
+
+struct MdrSetup {
+    gates: InvariantGates,
+    state: MdrState,
+    mono_initial: Tensor<3>,
+    codec: DepthCodec,
+}
+
+/// One iteration's outputs in dataset units, `[B, H, W]` each.
+struct Iterate {
+    mvs: Tensor<3>,
+    mono: Tensor<3>,
+    confidence: Tensor<3>,
+}
+
+impl Iterate {
+    fn into_array(self) -> [Tensor<3>; 3] {
+        [self.mvs, self.mono, self.confidence]
+    }
+}
+
+impl MdrTrace {
+    fn push(&mut self, iterate: Iterate) {
+        self.mvs.push(iterate.mvs);
+        self.mono.push(iterate.mono);
+        self.confidence.push(iterate.confidence);
+    }
+}
+
+impl MdrInput {
+    fn without_autodiff(self) -> Self {
+        Self {
+            cost_volume_raw: self.cost_volume_raw.without_autodiff(),
+            probability_volume: self.probability_volume.without_autodiff(),
+            depth: self.depth.without_autodiff(),
+            confidence: self.confidence.without_autodiff(),
+            mono: self.mono.without_autodiff(),
+            features: self.features.without_autodiff(),
+            depth_min: self.depth_min.without_autodiff(),
+            depth_max: self.depth_max.without_autodiff(),
+            iterations: self.iterations,
+        }
+    }
+}
+
+/// MDR at one stage, rebuilt one iteration at a time in the backward pass (see [`crate::recompute`]).
+struct MdrReplay<'a> {
+    mdr: &'a Mdr,
+    /// The stage's cut leaves: the setup is rebuilt from them last, giving their gradients.
+    input: MdrInput,
+    /// The gate shares as the untracked pass computed them (rebuilt only in the setup's backward pass).
+    gates: InvariantGates,
+    /// Iteration k's input state, k = 0..K, without autodiff.
+    states: Vec<MdrState>,
+    /// Iteration k's outputs (D^mvs, D^mono, C) as cuts.
+    outputs: Vec<[CutId; 3]>,
+    mono_initial_id: CutId,
+}
+
+impl Replay for MdrReplay<'_> {
+    fn backward(&self, cuts: &mut Cuts, sink: &mut dyn FnMut(Gradients)) {
+        let mdr = self.mdr;
+        let leaf = |t: &Tensor<4>| Tensor::from_inner(t.clone()).require_grad();
+        let gates = InvariantGates { geometry: leaf(&self.gates.geometry), feature: leaf(&self.gates.feature) };
+        let codec = mdr.codec(&self.input);
+        let (mut gate_grads, mut state_grads): ([Option<AnyTensor>; 2], [Option<AnyTensor>; 5]) = Default::default();
+        for (state, ids) in self.states.iter().zip(&self.outputs).rev() {
+            let leaves = MdrState::from_parts(state.parts().map(leaf));
+            let (next, iterate) = mdr.iterate(&gates, &codec, leaves.clone());
+            let outputs: Vec<AnyTensor> = iterate.into_array().into_iter().map(Cuttable::into_any).collect();
+            let next: Vec<AnyTensor> = next.parts().map(|t| t.clone().into_any()).into_iter().collect();
+            let pairs = outputs.iter().zip(ids.iter().map(|id| cuts.grad(*id)));
+            let pairs = pairs.chain(next.iter().zip(state_grads.iter().map(Option::as_ref)));
+            let Some(loss) = surrogate(pairs) else {
+                state_grads = Default::default();
+                continue;
+            };
+            drop((outputs, next));
+            let grads = loss.backward();
+            state_grads = leaves.parts().map(|t| t.clone().into_any().grad(&grads));
+            for (sum, t) in gate_grads.iter_mut().zip([&gates.geometry, &gates.feature]) {
+                if let Some(g) = t.clone().into_any().grad(&grads) {
+                    AnyTensor::accumulate(sum, g);
+                }
+            }
+            sink(grads);
+        }
+        // The setup last: from the stage's cut leaves to the gates, the initial state and D_0^mono.
+        let setup = mdr.setup(self.input.clone());
+        let outputs = [setup.gates.geometry.into_any(), setup.gates.feature.into_any()];
+        let state: Vec<AnyTensor> = setup.state.parts().map(|t| t.clone().into_any()).into_iter().collect();
+        let mono_initial = setup.mono_initial.into_any();
+        let pairs = outputs.iter().zip(gate_grads.iter().map(Option::as_ref));
+        let pairs = pairs.chain(state.iter().zip(state_grads.iter().map(Option::as_ref)));
+        let pairs = pairs.chain([(&mono_initial, cuts.grad(self.mono_initial_id))]);
+        if let Some(loss) = surrogate(pairs) {
+            let grads = loss.backward();
+            cuts.absorb(&grads);
+            sink(grads);
+        }
     }
 }
 
