@@ -21,7 +21,8 @@
 #
 # Per size: inference = peer forward in torch.inference_mode() vs ours `bench_cascade flex H W V forward full`;
 # training step = peer forward + its DTU loss + backward (model.train(), no optimizer step) vs ours `bench_cascade
-# flex H W V backward full` (forward + backward, a loss on every stage); both also against our row A (`baseline`, the
+# flex H W V backward full` (forward + backward, a loss on every stage) and `backward-recomputed full` (the same with
+# run.mdr_recompute: MDR rebuilt per iteration in the backward pass); both also against our row A (`baseline`, the
 # MVS baseline without Cost-Crafter and MDR), and full / row A. The peer's settings: tools/bench_peer_monomvsnet.py.
 # Nothing else should run meanwhile (2 cores): the load average before each run is printed and kept in the JSON. On a
 # busy machine the peer's OpenMP threads wait at every op for a descheduled thread: its small-size figures then swing
@@ -116,6 +117,9 @@ for c in "${configs[@]}"; do
         for variant in full baseline; do
             run "$config" ours "$variant" "$OURS" flex "$h" "$w" "$VIEWS" "$ours_mode" "$variant" "$iters"
         done
+        if [ "$mode" = train ]; then
+            run "$config" ours full_recompute "$OURS" flex "$h" "$w" "$VIEWS" backward-recomputed full "$iters"
+        fi
     fi
 done
 
@@ -174,14 +178,19 @@ print("|---|---|---|---|---|")
 summary = []
 for c in configs:
     p, full, base = get(c, "peer", "full"), get(c, "ours", "full"), get(c, "ours", "baseline")
+    recomputed = get(c, "ours", "full_recompute")
     has_ours = any(r["config"] == c and r["side"] == "ours" for r in rows)
     print(f"| {label(c)} | {cell(p)} | {cell(full)} | {ratio(full, p, 'seconds')} | {ratio(full, p, 'peak_rss_bytes')} |")
+    if recomputed:
+        print(f"| {label(c)}, ours with run.mdr_recompute | {cell(p)} | {cell(recomputed)} | "
+              f"{ratio(recomputed, p, 'seconds')} | {ratio(recomputed, p, 'peak_rss_bytes')} |")
     if has_ours:
         print(f"| {label(c)}, ours row A | {cell(p)} | {cell(base)} | {ratio(base, p, 'seconds')} | "
               f"{ratio(base, p, 'peak_rss_bytes')} |")
     summary.append(dict(config=c, peer=p and {k: p[k] for k in ("seconds", "peak_rss_bytes")},
                         ours_full=full and {k: full[k] for k in ("seconds", "peak_rss_bytes")},
                         ours_row_a=base and {k: base[k] for k in ("seconds", "peak_rss_bytes")},
+                        ours_full_mdr_recompute=recomputed and {k: recomputed[k] for k in ("seconds", "peak_rss_bytes")},
                         time_ratio=full and p and full["seconds"] / p["seconds"],
                         memory_ratio=full and p and full["peak_rss_bytes"] / p["peak_rss_bytes"],
                         full_over_row_a_time=full and base and full["seconds"] / base["seconds"],

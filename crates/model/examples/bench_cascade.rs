@@ -2,14 +2,16 @@
 //!
 //! ```text
 //! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> \
-//!     <forward|backward|backward-checkpointed> [full|baseline] [iters]
+//!     <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]
 //! ```
 //! `full` is the default `M2DepthConfig` (DAv2-Small DFM for the tokens and D_mono, FPN + FPE + side-view
 //! attention, Cost-Crafter, MDR with the training K); `baseline` is ablation row A (the same without Cost-Crafter
 //! and MDR). Both run `M2Depth::forward` (the DFM included; random weights: timing does not depend on them).
 //! `forward` runs on the plain device (inference, `valid()` module, MDR at its test K); `backward` runs forward +
-//! backward on the autodiff device with a cross-entropy-like loss on every stage; `backward-checkpointed` the same
-//! with burn's balanced gradient checkpointing. Prints one line of
+//! backward on the autodiff device with `common::every_stage_loss` (cross-entropy-like on every stage's logits
+//! and an L1 on every MDR iterate, so the backward pass runs through MDR as the trainer's does); `backward-checkpointed` the same
+//! with burn's balanced gradient checkpointing; `backward-recomputed` the same with MDR recomputed in the backward
+//! pass (`M2Depth::forward_recomputing`, the trainer's `run.mdr_recompute`). Prints one line of
 //! `key=value` pairs and the trainable parameter count of each module. Run each configuration in its own process
 //! so VmHWM is its own peak.
 
@@ -22,8 +24,8 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 6 {
         eprintln!(
-            "usage: bench_cascade <flex|ndarray> <H> <W> <V> <forward|backward|backward-checkpointed> \
-             [full|baseline] [iters]"
+            "usage: bench_cascade <flex|ndarray> <H> <W> <V> \
+             <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]"
         );
         std::process::exit(2);
     }
@@ -37,6 +39,7 @@ fn main() {
     // `backward-checkpointed`: the same with burn's balanced gradient checkpointing (the trainer's
     // `run.gradient_checkpointing`).
     let checkpointed = args[5] == "backward-checkpointed";
+    let recomputed = args[5] == "backward-recomputed";
     let variant = args.get(6).map(String::as_str).unwrap_or("full");
     let iters = args.get(7).map(|s| s.parse::<usize>().expect("a number")).unwrap_or(3);
     let device = match (backward, checkpointed) {
@@ -58,6 +61,13 @@ fn main() {
     let batch = common::ring_rig(v, h, w, &device);
 
     let run = || {
+        if recomputed {
+            let (out, tape) = model.forward_recomputing(batch.clone()).expect("valid input");
+            let loss = common::every_stage_loss(&out);
+            drop(out);
+            tape.backward(loss, &mut drop);
+            return;
+        }
         let out = model.forward(batch.clone()).expect("valid input");
         if backward {
             let grads = common::every_stage_loss(&out).backward();

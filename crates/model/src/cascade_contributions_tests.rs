@@ -9,8 +9,8 @@ use super::tests::{scene, small_config, tokens};
 use super::*;
 use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume};
 use crate::mdr::MdrConfig;
-use crate::recompute::Tape;
 use crate::mdr::scale_shift::align_inverse_scale_shift;
+use crate::recompute::Tape;
 use crate::test_support::{assert_all_parameters_learn, to_vec};
 
 /// Small MDR (hidden 8 at every stage) with K = 2 everywhere.

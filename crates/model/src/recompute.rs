@@ -11,6 +11,11 @@
 //! each on the surrogate Σ_outputs ⟨output, ∂L/∂output⟩, whose gradients with respect to the segment's parameters
 //! and input leaves are exactly the chain rule's. Kept segments (everything but MDR) keep their forward graph
 //! until their turn; replayed ones (MDR) rebuild theirs.
+//!
+//! Every replayed segment's outputs should reach the loss: burn frees a graph only when a backward pass consumes
+//! it, and a tape whose MDR iterates get no gradient leaves parts of the step's graph behind (measured: ~260 MB
+//! per step at 128×192 with a loss on the logits only). The trainer therefore uses a tape only while L_mut
+//! weighs every iterate.
 
 use burn::tensor::{Gradients, Tensor};
 
@@ -317,7 +322,10 @@ mod tests {
             let (dc, db) = (2.0 * c * p * b + 1.0, c * c * p);
             let want = [(dc + db) * a.cos() * q + dc, c * c * b, (dc + db) * a.sin()];
             for (name, w, g) in [("a", want[0], ga[i]), ("p", want[1], gp[i]), ("q", want[2], gq[i])] {
-                assert!((w - g as f64).abs() <= 1e-5 * w.abs().max(1.0), "∂L/∂{name}[{i}]: {g} with the tape, {w} by hand");
+                assert!(
+                    (w - g as f64).abs() <= 1e-5 * w.abs().max(1.0),
+                    "∂L/∂{name}[{i}]: {g} with the tape, {w} by hand"
+                );
             }
         }
         for (name, t) in [("a", &a), ("p", &p), ("q", &q)] {

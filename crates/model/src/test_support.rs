@@ -114,7 +114,8 @@ pub fn summed_gradients<M: Module>(module: &M, passes: &[Gradients]) -> Vec<(Str
             if !param.is_require_grad() {
                 return;
             }
-            let parts: Vec<Vec<f32>> = self.passes.iter().filter_map(|g| param.val().grad(g)).map(|g| to_vec(&g)).collect();
+            let parts: Vec<Vec<f32>> =
+                self.passes.iter().filter_map(|g| param.val().grad(g)).map(|g| to_vec(&g)).collect();
             let sum = parts.into_iter().reduce(|a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
             self.out.push((self.path.join("."), sum));
         }

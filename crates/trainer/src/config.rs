@@ -283,6 +283,13 @@ impl TrainConfig {
                  mdr_recompute saves more): switch one off",
             ));
         }
+        if r.mdr_recompute && self.model.mdr && self.loss.lambda_mut == 0.0 {
+            return Err(FieldError::new(
+                "run.mdr_recompute",
+                "needs loss.lambda_mut > 0: without L_mut no gradient reaches MDR's iterates, there is nothing to \
+                 recompute, and burn would keep the unconsumed graph (see model::recompute); switch it off",
+            ));
+        }
         if let Some(p) = &r.init_from
             && !p.exists()
         {

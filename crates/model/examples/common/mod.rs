@@ -60,11 +60,18 @@ pub fn peak_rss_mib() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-/// A cross-entropy-like loss on every stage's logits (the timing of a training step does not depend on which).
+/// A loss with the paper's terms' reach (§III-C): cross-entropy-like on every stage's logits, plus 0.02 × an L1
+/// on every MDR iterate D_k^mvs (L_mut's form), so the backward pass runs through MDR as the trainer's does. The
+/// timing does not depend on the targets.
 pub fn every_stage_loss(out: &CascadeOutput) -> Tensor<1> {
     out.stages
         .iter()
-        .map(|s| -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean())
+        .map(|s| {
+            let ce = -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean();
+            let target = s.depth_readout.clone().detach().mean().into_scalar::<f32>();
+            let iterates = s.mdr.iter().flat_map(|trace| &trace.mvs);
+            iterates.fold(ce, |loss, d| loss + (d.clone() - target).abs().mean().mul_scalar(0.02))
+        })
         .reduce(|a, b| a + b)
         .expect("four stages")
 }

@@ -253,7 +253,14 @@ impl Mdr {
             outputs.push(ids);
             state = next;
         }
-        tape.push_replay(Box::new(MdrReplay { mdr: self, input, gates: setup.gates, states, outputs, mono_initial_id }));
+        tape.push_replay(Box::new(MdrReplay {
+            mdr: self,
+            input,
+            gates: setup.gates,
+            states,
+            outputs,
+            mono_initial_id,
+        }));
         trace
     }
 

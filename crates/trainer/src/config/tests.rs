@@ -72,6 +72,29 @@ fn bad_numbers_name_their_field() {
 }
 
 #[test]
+fn mdr_recompute_is_refused_where_it_cannot_work() {
+    let recompute = |t: &mut toml::Table| {
+        section(t, "run").insert("mdr_recompute".into(), toml::Value::Boolean(true));
+    };
+    let ok = quickstart_with(recompute);
+    assert!(TrainConfig::from_toml(&ok, "test.toml").is_ok_and(|c| c.run.mdr_recompute));
+    let with_checkpointing = quickstart_with(|t| {
+        recompute(t);
+        section(t, "run").insert("gradient_checkpointing".into(), toml::Value::Boolean(true));
+    });
+    let (field, message) = field_error(&with_checkpointing);
+    assert_eq!(field, "run.mdr_recompute");
+    assert!(message.contains("gradient_checkpointing"), "{message}");
+    let without_mutual = quickstart_with(|t| {
+        recompute(t);
+        section(t, "loss").insert("lambda_mut".into(), toml::Value::Float(0.0));
+    });
+    let (field, message) = field_error(&without_mutual);
+    assert_eq!(field, "run.mdr_recompute");
+    assert!(message.contains("lambda_mut"), "{message}");
+}
+
+#[test]
 fn missing_dataset_root_fails_fast() {
     let text = quickstart_with(|t| {
         let data = section(t, "data");
