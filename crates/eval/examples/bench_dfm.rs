@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use anyhow::{Result, anyhow, bail};
 use clap::Parser;
-use eval::backend::Backend;
 use model::dfm::{DepthAnythingConfig, load_weights};
+use runtime::Backend;
 
 #[derive(Parser, Debug)]
 #[command(about = "Forward time of Depth Anything V2-Small")]

@@ -14,10 +14,10 @@ use std::path::PathBuf;
 use anyhow::{Result, anyhow};
 use clap::Parser;
 use data::{DatasetConfig, DatasetKind, MonoPriorSource};
-use eval::backend::Backend;
 use eval::infer::network::Network;
 use eval::infer::{InferOptions, run_dataset};
 use model::M2DepthConfig;
+use runtime::Backend;
 
 #[derive(Parser, Debug)]
 #[command(about = "Seconds and peak memory per view of M2Depth inference")]

@@ -35,6 +35,10 @@ pub enum EvalError {
     #[error(transparent)]
     Dfm(#[from] model::dfm::DfmError),
 
+    /// Exported network weights that do not fit the network.
+    #[error(transparent)]
+    Weights(#[from] runtime::WeightsError),
+
     /// A tensor could not be read back to the host.
     #[error("reading {what} back from the device: {reason}")]
     Readback { what: String, reason: String },

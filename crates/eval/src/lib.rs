@@ -1,7 +1,6 @@
 //! Inference, fusion and evaluation, and the `m2depth` command.
 
 pub mod atomic;
-pub mod backend;
 pub mod colormap;
 pub mod error;
 pub mod fusion;

@@ -1,12 +1,11 @@
 //! `m2depth`: the inference-side commands (training stays in `trainer`), and `import-colmap`, which prepares a
-//! user's scene for them. Each subcommand lives in its own module next to this file; the library (`eval`) holds
+//! user's scene for them. Each subcommand lives in its own module under `commands/`; the library (`eval`) holds
 //! what they share.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod commands;
-mod mono;
 
 /// M2Depth inference-side tools.
 #[derive(Parser, Debug)]
@@ -22,7 +21,7 @@ struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Relative inverse depth of one image with Depth Anything V2 (the official `infer_image` path).
-    Mono(mono::MonoArgs),
+    Mono(commands::mono::MonoArgs),
     /// Depth, confidence and D_mono maps of every reference view of a test set, from an exported checkpoint.
     Infer(commands::infer::InferArgs),
     /// Fuse one scan's depth maps into a coloured point cloud (dynamic or geometric consistency).
@@ -39,7 +38,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     model::names::set_verbose(cli.verbose);
     match cli.command {
-        Command::Mono(args) => mono::run(&args),
+        Command::Mono(args) => commands::mono::run(&args),
         Command::Infer(args) => commands::infer::run(&args),
         Command::Fuse(args) => commands::fuse::run(&args),
         Command::EvalCloud(args) => commands::eval_cloud::run(&args),

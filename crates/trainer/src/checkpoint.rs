@@ -58,20 +58,31 @@ impl RngState {
     }
 
     /// Rebuilds the stream at the captured position.
-    pub fn restore(&self) -> Result<ChaCha8Rng, String> {
+    pub fn restore(&self) -> Result<ChaCha8Rng, RngStateError> {
         use rand_chacha::rand_core::SeedableRng;
-        if self.seed.len() != 64 {
-            return Err(format!("rng.seed must be 64 hex digits, got {}", self.seed.len()));
+        if self.seed.len() != 64 || !self.seed.is_ascii() {
+            return Err(RngStateError::SeedLength(self.seed.len()));
         }
         let mut seed = [0u8; 32];
         for (i, b) in seed.iter_mut().enumerate() {
-            *b = u8::from_str_radix(&self.seed[2 * i..2 * i + 2], 16).map_err(|e| format!("rng.seed: {e}"))?;
+            *b = u8::from_str_radix(&self.seed[2 * i..2 * i + 2], 16).map_err(RngStateError::Seed)?;
         }
         let mut rng = ChaCha8Rng::from_seed(seed);
         rng.set_stream(self.stream);
-        rng.set_word_pos(self.word_pos.parse::<u128>().map_err(|e| format!("rng.word_pos: {e}"))?);
+        rng.set_word_pos(self.word_pos.parse::<u128>().map_err(RngStateError::WordPos)?);
         Ok(rng)
     }
+}
+
+/// A recorded RNG position that does not parse.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum RngStateError {
+    #[error("rng.seed must be 64 hex digits, got {0} characters")]
+    SeedLength(usize),
+    #[error("rng.seed: {0}")]
+    Seed(std::num::ParseIntError),
+    #[error("rng.word_pos: {0}")]
+    WordPos(std::num::ParseIntError),
 }
 
 /// Size and SHA-256 of one file of a checkpoint, as recorded in its `state.json`.
@@ -338,7 +349,7 @@ pub fn verify_files(dir: &Path, state: &TrainState, names: &[&str]) -> Result<()
 pub fn verify(dir: &Path) -> Result<TrainState, TrainerError> {
     let state = read_state(dir)?;
     verify_files(dir, &state, &[MODEL_FILE, OPTIMIZER_FILE, SCHEDULER_FILE])?;
-    state.rng.restore().map_err(|e| TrainerError::checkpoint(&dir.join(STATE_FILE), e))?;
+    state.rng.restore().map_err(|e| TrainerError::checkpoint(&dir.join(STATE_FILE), e.to_string()))?;
     Ok(state)
 }
 

@@ -11,10 +11,11 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::BadSample;
+use crate::config::DatasetKind;
+use crate::config::PriorSource;
 use crate::config::TrainConfig;
-use crate::data_config::{DatasetKind, has_scenes};
+use crate::config::data::has_scenes;
 use crate::error::TrainerError;
-use crate::model_config::PriorSource;
 
 /// The training split and, when configured, the validation split.
 pub struct Splits {
@@ -22,10 +23,6 @@ pub struct Splits {
     pub train: Arc<MvsDataset>,
     /// Held-out samples.
     pub val: Option<Arc<MvsDataset>>,
-}
-
-fn data_err(e: data::DataError) -> TrainerError {
-    TrainerError::Data(e.to_string())
 }
 
 /// Opens both splits; `synthetic` scenes are generated first when their folder holds none.
@@ -40,16 +37,16 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
                 continue;
             }
             if !d.synthetic.generate_if_missing {
-                return Err(TrainerError::Data(format!("{} holds no synthetic scenes", root.display())));
+                return Err(TrainerError::DataMismatch(format!("{} holds no synthetic scenes", root.display())));
             }
             log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
-            data::synth::generate(&synth, &root).map_err(data_err)?;
+            data::synth::generate(&synth, &root)?;
         }
     }
     let precomputed = config.model.mono_prior == PriorSource::Precomputed;
-    let train = MvsDataset::open(d.train_dataset(config.run.seed, precomputed)).map_err(data_err)?;
+    let train = MvsDataset::open(d.train_dataset(config.run.seed, precomputed))?;
     let val = match d.val_dataset(config.run.seed, precomputed) {
-        Some(c) => Some(Arc::new(MvsDataset::open(c).map_err(data_err)?)),
+        Some(c) => Some(Arc::new(MvsDataset::open(c)?)),
         None => None,
     };
     Ok(Splits { train: Arc::new(train), val })
@@ -61,9 +58,9 @@ fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -
     let path = root.join(data::synth::SYNTH_MANIFEST);
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =
-        serde_json::from_str(&text).map_err(|e| TrainerError::Data(format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text).map_err(|source| TrainerError::Json { path: path.clone(), source })?;
     if &found != expected {
-        return Err(TrainerError::Data(format!(
+        return Err(TrainerError::DataMismatch(format!(
             "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
              ({} scenes of {}×{} with seed {}, expected {} of {}×{} with seed {}): delete the folder to regenerate \
              it, or point `data.root` elsewhere",
@@ -111,7 +108,9 @@ impl From<LoadFailure> for TrainerError {
     /// A held-out batch cannot skip a sample: the first bad file ends the validation.
     fn from(f: LoadFailure) -> Self {
         match f {
-            LoadFailure::Bad(bad) => TrainerError::Data(bad.into_iter().next().map(|b| b.error).unwrap_or_default()),
+            LoadFailure::Bad(bad) => {
+                TrainerError::BadSample(bad.into_iter().next().map(|b| b.error).unwrap_or_default())
+            }
             LoadFailure::Fatal(e) => e,
         }
     }
@@ -202,7 +201,7 @@ fn load_batch(dataset: &MvsDataset, indices: &[usize], workers: usize) -> Loaded
         let mut out = Vec::with_capacity(indices.len());
         let mut bad = Vec::new();
         for h in handles {
-            match h.join().map_err(|_| LoadFailure::Fatal(TrainerError::Data("a loader thread panicked".into())))? {
+            match h.join().map_err(|_| LoadFailure::Fatal(TrainerError::Invalid("a loader thread panicked".into())))? {
                 Ok(samples) => out.extend(samples),
                 Err(LoadFailure::Bad(b)) => bad.extend(b),
                 Err(fatal) => return Err(fatal),

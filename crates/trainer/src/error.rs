@@ -1,4 +1,5 @@
-//! The trainer's error type: messages name the file and the field.
+//! The trainer's error types: [`TrainerError`], whose messages name the file and the field, and the
+//! [`FieldError`] of a config value (without its file, which the loader adds).
 
 use std::path::{Path, PathBuf};
 
@@ -9,17 +10,53 @@ pub enum TrainerError {
     #[error("{file}: `{field}` {message}")]
     InvalidField { file: String, field: String, message: String },
     /// A config file is not valid TOML or has unknown/mistyped keys.
-    #[error("{file}: {message}")]
-    ConfigSyntax { file: String, message: String },
+    #[error("{file}: {source}")]
+    ConfigSyntax { file: String, source: toml::de::Error },
     /// A file could not be read or written.
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
     /// A checkpoint is missing, incomplete or does not fit the model.
     #[error("checkpoint {}: {message}", path.display())]
     Checkpoint { path: PathBuf, message: String },
-    /// The data crate could not provide a sample.
+    /// `--config NAME` names no file.
+    #[error("config {}: no such file (also looked for {} and {})", arg.display(), in_configs.display(), with_ext.display())]
+    ConfigNotFound { arg: PathBuf, in_configs: PathBuf, with_ext: PathBuf },
+    /// The data crate could not provide a sample or a batch.
     #[error("data: {0}")]
-    Data(String),
+    Data(#[from] data::DataError),
+    /// A batch the network cannot train or validate on.
+    #[error("data: {0}")]
+    Batch(#[from] crate::train_step::BatchError),
+    /// The data of a run do not fit its recipe (the message says how).
+    #[error("data: {0}")]
+    DataMismatch(String),
+    /// The network could not be built from the recipe.
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+    /// The frozen DFM's weights could not be loaded.
+    #[error(transparent)]
+    Dfm(#[from] model::dfm::DfmError),
+    /// Exported weights (`run.init_from`) that do not fit the network.
+    #[error(transparent)]
+    Weights(#[from] runtime::WeightsError),
+    /// Evaluation (metrics, atomic writes of the evaluation crate) failed.
+    #[error(transparent)]
+    Eval(#[from] eval::EvalError),
+    /// The backend of `--backend` or `run.backend` cannot be used.
+    #[error("{0}")]
+    Backend(#[from] runtime::BackendError),
+    /// burn-train's multi-device step failed.
+    #[error("multi-device step: {0}")]
+    MultiDevice(String),
+    /// A TensorBoard event file is damaged.
+    #[error("{}: {source}", path.display())]
+    EventFile { path: PathBuf, source: crate::tensorboard::EventFileError },
+    /// An image for TensorBoard could not be encoded.
+    #[error("TensorBoard image `{tag}`: {reason}")]
+    EventImage { tag: String, reason: String },
+    /// A JSON file of the trainer could not be written or read.
+    #[error("{}: {source}", path.display())]
+    Json { path: PathBuf, source: serde_json::Error },
     /// Too many batches in a row gave a NaN/inf loss or gradient.
     #[error(
         "training aborted at step {step}: {count} non-finite losses or gradients (limit `checkpoint.max_nonfinite` = {limit})"
@@ -49,5 +86,26 @@ impl TrainerError {
     /// A checkpoint error on `path`.
     pub fn checkpoint(path: &Path, message: impl Into<String>) -> Self {
         Self::Checkpoint { path: path.to_path_buf(), message: message.into() }
+    }
+}
+
+/// A config value that failed validation: the dotted field name and what is wrong with it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FieldError {
+    /// Dotted path of the field, e.g. `optim.lr`.
+    pub field: String,
+    /// What is wrong, phrased to follow the field name.
+    pub message: String,
+}
+
+impl FieldError {
+    /// A new error for `field`.
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self { field: field.into(), message: message.into() }
+    }
+
+    /// Attaches the config file's name.
+    pub fn in_file(self, file: &str) -> TrainerError {
+        TrainerError::InvalidField { file: file.into(), field: self.field, message: self.message }
     }
 }

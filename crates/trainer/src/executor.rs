@@ -1,5 +1,6 @@
-//! One optimizer step's forward/backward work on one or several devices, and the gradient bookkeeping of the
-//! update: accumulation over batches, the NaN/inf guard, global-norm clipping.
+//! One optimizer step's forward/backward work on one or several devices: the batches' gradients accumulated
+//! on the first device, or none when a batch's loss was not finite (the rules: `nonfinite.rs`; clipping and the
+//! update: `optimizer.rs`, `run.rs`).
 //!
 //! Several devices use burn-train's own multi-device machinery, `MultiDevicesTrainStep` (one worker thread per
 //! device; each forks the model onto its device, runs [`TrainStep::step`] and hands back the gradients), the
@@ -105,8 +106,7 @@ impl Executor {
             let mut inputs = Vec::with_capacity(n);
             for k in 0..n {
                 let Some((_, (samples, seed))) = rounds.next() else { break };
-                let batch =
-                    MvsBatcher.try_batch(samples, &self.devices[k]).map_err(|e| TrainerError::Data(e.to_string()))?;
+                let batch = MvsBatcher.try_batch(samples, &self.devices[k])?;
                 inputs.push(TrainInput { batch, pair_seed: seed, loss_scale });
             }
             let outputs: Vec<TrainOutput<StepReport>> = match &self.multi {
@@ -116,13 +116,14 @@ impl Executor {
                         .into_iter()
                         .map(|i| Box::new(OneItem(Some(i))) as Box<dyn DataLoaderIterator<TrainInput>>)
                         .collect();
-                    let (items, _) = multi.step(&mut iters, model).map_err(|e| TrainerError::Invalid(e.to_string()))?;
+                    let (items, _) =
+                        multi.step(&mut iters, model).map_err(|e| TrainerError::MultiDevice(e.to_string()))?;
                     items.into_iter().map(|o| o.output).collect()
                 }
             };
-            for out in outputs {
-                if let Some(e) = &out.item.error {
-                    return Err(TrainerError::Data(e.clone()));
+            for mut out in outputs {
+                if let Some(e) = out.item.error.take() {
+                    return Err(e.into());
                 }
                 finite &= out.item.finite;
                 if finite {

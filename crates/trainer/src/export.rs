@@ -32,11 +32,6 @@ pub struct Exported {
     pub skipped: Vec<(PathBuf, String)>,
 }
 
-/// The network configuration file written beside an exported `weights` file.
-pub fn config_path_for(weights: &Path) -> PathBuf {
-    weights.with_extension("json")
-}
-
 /// The run directory a checkpoint folder belongs to (`RUN_DIR/checkpoints/<name>`).
 fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
     let run = checkpoint.parent()?.parent()?;
@@ -55,7 +50,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
         let text =
             std::fs::read_to_string(run.join(RUN_CONFIG)).map_err(|e| TrainerError::io(&run.join(RUN_CONFIG), e))?;
         toml::from_str::<TrainConfig>(&text)
-            .map_err(|e| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), message: e.to_string() })
+            .map_err(|source| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), source })
     })?;
     let device = Device::flex();
     let net = checkpoint::load_model(&ckpt.join(checkpoint::MODEL_FILE), build_network(&config, &device)?)?;
@@ -78,7 +73,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
         let _ = std::fs::remove_file(&tmp);
         return Err(e);
     }
-    let config_path = config_path_for(out);
+    let config_path = runtime::export::config_path(out);
     let json = burn::config::config_to_json(&network_config(&config)?);
     eval::atomic::write_file(&config_path, json.as_bytes()).map_err(|e| TrainerError::io(&config_path, e))?;
     let parameters = net.num_params();
@@ -88,14 +83,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
 /// Loads network weights from a checkpoint folder, a `.bpk` file or an exported `.safetensors` file.
 pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> {
     if path.extension().is_some_and(|e| e == "safetensors") {
-        let mut net = net;
-        let mut store = SafetensorsStore::from_file(path);
-        let result = net.load_from(&mut store).map_err(|e| TrainerError::checkpoint(path, e.to_string()))?;
-        if !result.missing.is_empty() {
-            let missing: Vec<String> = result.missing.iter().map(|(name, _)| name.clone()).collect();
-            return Err(TrainerError::checkpoint(path, model::names::mismatch_message(&missing, &result.unused)));
-        }
-        return Ok(net);
+        return Ok(runtime::export::load_weights(net, path, |_| false)?);
     }
     checkpoint::load_model(path, net)
 }

@@ -119,7 +119,8 @@ impl RunLock {
         let path = run_dir.join(LOCK_FILE);
         let info = LockInfo::current();
         let tmp = run_dir.join(format!(".{LOCK_FILE}.tmp-{}", info.pid));
-        let json = serde_json::to_string_pretty(&info).map_err(|e| TrainerError::Invalid(e.to_string()))?;
+        let json =
+            serde_json::to_string_pretty(&info).map_err(|source| TrainerError::Json { path: path.clone(), source })?;
         fs::File::create(&tmp)
             .and_then(|mut f| f.write_all(json.as_bytes()).and_then(|()| f.sync_all()))
             .map_err(|e| TrainerError::io(&tmp, e))?;

@@ -8,8 +8,8 @@ use model::mdr::MdrConfig;
 use model::{M2Depth, M2DepthConfig};
 
 use crate::config::TrainConfig;
+use crate::config::{CostCrafterMode, PriorSource};
 use crate::error::TrainerError;
-use crate::model_config::{CostCrafterMode, PriorSource};
 use crate::train_step::TrainingModel;
 
 fn model_error(e: model::ModelError) -> TrainerError {

@@ -1,10 +1,20 @@
-//! The NaN/inf guard: a batch whose loss or gradient is not finite is skipped, and nothing of it may reach the
-//! parameters or a checkpoint — not even BatchNorm's running statistics, which the forward pass already updated.
-//! The run aborts after `checkpoint.max_nonfinite` such batches in a row.
+//! The NaN/inf guard, all its rules: a batch whose loss or gradient is not finite is skipped, and nothing of it may
+//! reach the parameters or a checkpoint — not even BatchNorm's running statistics, which the forward pass already
+//! updated. The run aborts after `checkpoint.max_nonfinite` such batches in a row.
+//!
+//! Where it acts: a worker checks the loss terms before backward ([`losses_finite`]: a non-finite loss gets no
+//! backward and no gradients); the run checks the global gradient norm of the summed gradients, restores the
+//! [`Snapshot`] taken before the step and counts the skip ([`NonFiniteGuard`]).
 
 use burn::module::Module;
 
 use crate::error::TrainerError;
+use crate::losses::LossValues;
+
+/// Whether every loss term of a batch is finite (else the batch must not reach backward).
+pub fn losses_finite(values: &LossValues) -> bool {
+    values.total.is_finite() && values.stages.iter().flatten().all(|v| v.is_finite())
+}
 
 /// Counts skipped batches.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -26,6 +36,16 @@ impl NonFiniteGuard {
     /// A finite step: the streak ends.
     pub fn finite(&mut self) {
         self.consecutive = 0;
+    }
+
+    /// The warning of a batch skipped at `step` (0-based: the step it would have been) for a non-finite `what`.
+    pub fn warning(&self, step: u64, what: &str, value: f64) -> String {
+        format!(
+            "warning: step {}: non-finite {what} ({value}); batch skipped ({} in a row, limit {})",
+            step + 1,
+            self.consecutive,
+            self.limit
+        )
     }
 
     /// A skipped batch at `step`; the error once the streak reaches the limit.

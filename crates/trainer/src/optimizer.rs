@@ -1,5 +1,5 @@
-//! Optimizer construction and the gradient checks of every step: the global gradient norm (for clipping, as
-//! PyTorch's `clip_grad_norm_`, and for the NaN/inf guard), computed in one device read.
+//! Optimizer construction and global-norm gradient clipping: the global gradient norm (for clipping, as
+//! PyTorch's `clip_grad_norm_`, and for the NaN/inf guard of `nonfinite.rs`), computed in one device read.
 //!
 //! burn's own `GradientClipping::Norm` clips each tensor separately; the MVS recipes clip the norm over all
 //! parameters together, so this module does that itself.

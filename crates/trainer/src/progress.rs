@@ -19,7 +19,7 @@ pub struct Progress {
 
 /// What one progress update shows.
 #[derive(Clone, Debug)]
-pub struct StepReport {
+pub struct ProgressUpdate {
     /// Optimizer steps done.
     pub step: u64,
     /// Current epoch (0-based) and batches into it.
@@ -70,7 +70,7 @@ impl Progress {
     }
 
     /// Shows a step's numbers (a plain line at most every 10 s).
-    pub fn step(&mut self, r: &StepReport) {
+    pub fn step(&mut self, r: &ProgressUpdate) {
         let msg = format!("loss {:.4}  {:.2} samples/s  lr {:.2e}", r.loss, r.samples_per_sec, r.lr);
         match &self.bars {
             Some((_, epoch_bar, step_bar)) => {

@@ -1,27 +1,27 @@
-//! The state of a training run and what it does between steps: checkpoints, validation, logging, the
-//! optimizer update with its NaN/inf guard.
+//! A training run once set up (`setup.rs` builds it): its state, the epoch/step loop, and what it does between
+//! steps: the optimizer update, checkpoints, validation, logging, the summary.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::optim::ModuleOptimizer;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::Device;
-use eval::backend::Backend;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
+use runtime::Backend;
 use serde::Serialize;
 
-use crate::checkpoint::{BEST, BestRecord, CheckpointDir, RngState, TrainState};
-use crate::config::{BestMetric, TrainConfig};
-use crate::data_pipeline::Splits;
+use crate::checkpoint::{BEST, BadSample, BestRecord, CheckpointDir, RngState, TrainState};
+use crate::config::{BadSamplePolicy, BestMetric, TrainConfig};
+use crate::data_pipeline::{LoadFailure, Loader, Splits, chunks, epoch_order};
 use crate::error::TrainerError;
 use crate::executor::Executor;
 use crate::nonfinite::{NonFiniteGuard, Snapshot};
 use crate::optimizer::{clip_global_norm, global_grad_norm};
-use crate::progress::Progress;
+use crate::progress::{Progress, ProgressUpdate};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
 use crate::validation::{ValMetrics, ValPictures, validate};
@@ -34,8 +34,6 @@ pub const SUMMARY: &str = "summary.json";
 /// Command-line choices that are not part of the recipe.
 #[derive(Clone, Debug, Default)]
 pub struct RunOptions {
-    /// Continue the run in this directory (its `config.toml` and newest checkpoint).
-    pub resume: Option<PathBuf>,
     /// Overrides `run.backend`.
     pub backend: Option<Backend>,
     /// Set (by Ctrl-C) to stop after the current step with a checkpoint.
@@ -114,7 +112,31 @@ fn metric_name(metric: BestMetric) -> &'static str {
     }
 }
 
-/// Everything the loop mutates.
+/// What the epoch/step loop did in this invocation.
+#[derive(Clone, Copy, Debug)]
+struct LoopOutcome {
+    /// Stopped early (Ctrl-C or `interrupt_after`), with a checkpoint.
+    interrupted: bool,
+    /// Wall time of the training steps, validation excluded.
+    train_seconds: f64,
+    /// Optimizer steps done.
+    steps_done: u64,
+    /// Training samples done.
+    samples_done: u64,
+}
+
+impl LoopOutcome {
+    fn new(interrupted: bool, train_seconds: f64, run: &Run, start_step: u64, start_samples: u64) -> Self {
+        Self {
+            interrupted,
+            train_seconds,
+            steps_done: run.state.step - start_step,
+            samples_done: run.state.samples_seen - start_samples,
+        }
+    }
+}
+
+/// A run once set up: everything the loop mutates.
 pub(crate) struct Run {
     pub(crate) config: TrainConfig,
     pub(crate) run_dir: PathBuf,
@@ -300,12 +322,213 @@ impl Run {
         );
         let verdict = guard.skipped(self.state.step);
         (self.state.consecutive_nonfinite, self.state.skipped_total) = (guard.consecutive, guard.total);
-        self.log(&format!(
-            "warning: step {}: non-finite {what} ({value}); batch skipped ({} in a row, limit {})",
-            self.state.step + 1,
-            guard.consecutive,
-            guard.limit
-        ));
+        self.log(&guard.warning(self.state.step, what, value));
         verdict.map(|_| false)
+    }
+}
+
+/// The distinct files of the bad samples, in the order found.
+fn bad_files(bad: &[BadSample]) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = Vec::new();
+    for f in bad.iter().filter_map(|b| b.file.clone()) {
+        if !files.contains(&f) {
+            files.push(f);
+        }
+    }
+    files
+}
+
+impl Run {
+    /// Runs the set-up run to its end (or an interrupt): the initial validation, the loop, the final validation
+    /// and checkpoint, `summary.json`. `started`: when the invocation began (the summary's wall time).
+    pub(crate) fn execute(mut self, options: &RunOptions, started: Instant) -> Result<Summary, TrainerError> {
+        self.log(&format!(
+            "{} training samples, {} steps per epoch, {} steps in all, on {} × {}",
+            self.splits.train.len(),
+            self.steps_per_epoch,
+            self.total_steps,
+            self.executor.devices().len(),
+            self.config.run.backend
+        ));
+        if self.config.validation.at_start
+            && self.state.step == 0
+            && self.state.initial_val.is_none()
+            && let Some(m) = self.validate()?
+        {
+            self.state.initial_val = serde_json::to_value(&m).ok();
+        }
+        let LoopOutcome { interrupted, train_seconds, steps_done, samples_done } = self.train_steps(options)?;
+        let mut final_val = None;
+        if !interrupted && self.splits.val.is_some() {
+            final_val = self.validate()?;
+        }
+        let last = match (interrupted, self.ckpt.latest()) {
+            (true, Some(latest)) => latest,
+            _ => self.save_step()?,
+        };
+        self.progress.finish();
+        if let Some(tb) = &mut self.tb {
+            tb.flush()?;
+        }
+        let best = self.run_dir.join("checkpoints").join(BEST);
+        let summary = Summary {
+            initial_val: self.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
+            final_val,
+            checkpoint: last,
+            best_checkpoint: best.is_dir().then_some(best),
+            run_dir: self.run_dir.clone(),
+            steps: self.state.step,
+            interrupted,
+            skipped_batches: self.state.skipped_total,
+            bad_samples: self.state.bad_samples.len() as u64,
+            bad_files: bad_files(&self.state.bad_samples),
+            train_seconds,
+            steps_per_sec: steps_done as f64 / train_seconds.max(1e-9),
+            samples_per_sec: samples_done as f64 / train_seconds.max(1e-9),
+            wall_seconds: started.elapsed().as_secs_f64(),
+        };
+        let path = self.run_dir.join(SUMMARY);
+        let json = serde_json::to_string_pretty(&summary)
+            .map_err(|source| TrainerError::Json { path: path.clone(), source })?;
+        // Atomic: a kill while it is written leaves the previous summary, never half of one.
+        eval::atomic::write_file(&path, json.as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
+        Ok(summary)
+    }
+
+    /// Training samples that failed to load (found by the pre-flight or while `loading`): with
+    /// `data.on_bad_sample = "stop"` a checkpoint is saved and the run ends naming the file; with `"skip"` each
+    /// new file is logged once and counted, and the run ends (after a checkpoint) past `data.max_bad_fraction`.
+    pub(crate) fn bad_samples(&mut self, bad: Vec<BadSample>, when: &str) -> Result<(), TrainerError> {
+        let describe = |b: &BadSample| b.error.clone();
+        if self.config.data.on_bad_sample == BadSamplePolicy::Stop {
+            let first = &bad[0];
+            let saved = if when == "pre-flight" { None } else { Some(self.save_step()?) };
+            let more = if bad.len() > 1 { format!(" ({} bad samples in all)", bad.len()) } else { String::new() };
+            return Err(TrainerError::BadSample(format!(
+                "training sample {} failed to load ({when}): {}{more}; {}fix or remove the file and resume \
+                 (`--resume {}`), or set `data.on_bad_sample = \"skip\"`",
+                first.index,
+                describe(first),
+                saved.map(|p| format!("checkpoint {} saved; ", p.display())).unwrap_or_default(),
+                self.run_dir.display()
+            )));
+        }
+        for b in bad {
+            if self.state.bad_samples.iter().any(|k| k.index == b.index) {
+                continue;
+            }
+            if b.file.is_none() || !self.state.bad_samples.iter().any(|k| k.file == b.file) {
+                self.log(&format!("warning: skipping training sample {} ({when}): {}", b.index, describe(&b)));
+            }
+            self.state.bad_samples.push(b);
+        }
+        let count = self.state.bad_samples.len();
+        self.scalar("data/bad_samples", count as f64)?;
+        let total = self.splits.train.len();
+        let max = self.config.data.max_bad_fraction;
+        if count as f64 > max * total as f64 {
+            let saved = self.save_step()?;
+            return Err(TrainerError::BadSample(format!(
+                "{count} of {total} training samples failed to load ({:.2} %), more than `data.max_bad_fraction` = \
+                 {max}; the first: {}; checkpoint {} saved",
+                100.0 * count as f64 / total as f64,
+                describe(&self.state.bad_samples[0]),
+                saved.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// The epoch/step loop, from the state's step to the end of the schedule or an interrupt.
+    fn train_steps(&mut self, options: &RunOptions) -> Result<LoopOutcome, TrainerError> {
+        let per_step = self.executor.devices().len() * self.config.optim.grad_accumulation;
+        let batch = self.config.optim.batch_size;
+        let (start_step, start_samples) = (self.state.step, self.state.samples_seen);
+        let mut seconds = 0.0;
+        let interrupted = |run: &Run| {
+            options.interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst))
+                || options.interrupt_after.is_some_and(|n| run.state.step >= n)
+        };
+        while self.state.step < self.total_steps && self.state.epoch < self.config.optim.epochs {
+            let train = self.splits.train.clone();
+            train.set_epoch(self.state.epoch as u64);
+            let order = epoch_order(train.len(), self.config.run.seed, self.state.epoch);
+            let used = self.steps_per_epoch as usize * per_step;
+            let all = chunks(&order, batch, false);
+            let todo = all[self.state.batches_in_epoch.min(used)..used].to_vec();
+            let mut loader = Loader::start(train, todo, self.config.data.workers);
+            while self.state.batches_in_epoch < used && self.state.step < self.total_steps {
+                if interrupted(self) {
+                    self.log(&format!("interrupted: saving a checkpoint at step {}", self.state.step));
+                    self.save_step()?;
+                    return Ok(LoopOutcome::new(true, seconds, self, start_step, start_samples));
+                }
+                let mut batches = Vec::with_capacity(per_step);
+                let mut bad = Vec::new();
+                for _ in 0..per_step {
+                    match loader.next().ok_or_else(|| TrainerError::Invalid("the loader ended early".into()))? {
+                        Ok(next) => batches.push(next),
+                        Err(LoadFailure::Bad(samples)) => bad.extend(samples),
+                        Err(LoadFailure::Fatal(e)) => return Err(e),
+                    }
+                }
+                if !bad.is_empty() {
+                    // `stop` returns here with a checkpoint of the state before this step (a resume retries
+                    // it); `skip` drops the step's batches.
+                    self.bad_samples(bad, "loading")?;
+                    self.state.batches_in_epoch += per_step;
+                    continue;
+                }
+                let t = Instant::now();
+                self.state.batches_in_epoch += per_step;
+                let stepped = self.step(batches)?;
+                seconds += t.elapsed().as_secs_f64();
+                if !stepped {
+                    continue;
+                }
+                let done = self.state.step - start_step;
+                self.progress.step(&ProgressUpdate {
+                    step: self.state.step,
+                    epoch: self.state.epoch,
+                    batch_in_epoch: self.state.batches_in_epoch,
+                    batches_per_epoch: used,
+                    loss: self.last_loss,
+                    samples_per_sec: (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
+                    lr: self.last_lr,
+                });
+                if self.state.step.is_multiple_of(self.config.logging.scalar_every) {
+                    self.scalar(
+                        "train/samples_per_sec",
+                        (self.state.samples_seen - start_samples) as f64 / seconds.max(1e-9),
+                    )?;
+                    self.scalar("train/steps_per_sec", done as f64 / seconds.max(1e-9))?;
+                }
+                let every = self.config.validation.every_steps;
+                if every > 0 && self.state.step.is_multiple_of(every) && self.state.step < self.total_steps {
+                    self.validate()?;
+                }
+                let images = self.config.logging.image_every;
+                if images > 0
+                    && self.state.step.is_multiple_of(images)
+                    && (every == 0 || !self.state.step.is_multiple_of(every))
+                {
+                    self.preview()?;
+                }
+                let ck = self.config.checkpoint.every_steps;
+                if ck > 0 && self.state.step.is_multiple_of(ck) {
+                    self.save_step()?;
+                }
+            }
+            drop(loader);
+            if self.state.batches_in_epoch >= used {
+                self.state.epoch += 1;
+                self.state.batches_in_epoch = 0;
+                if self.state.step < self.total_steps {
+                    self.validate()?;
+                    self.save_step()?;
+                }
+            }
+        }
+        Ok(LoopOutcome::new(false, seconds, self, start_step, start_samples))
     }
 }

@@ -9,7 +9,8 @@ use burn::optim::lr_scheduler::linear::LinearLrSchedulerConfig;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::optim::lr_scheduler::sequential::SequentialLrSchedulerConfig;
 
-use crate::config::{FieldError, OptimConfig, ScheduleKind};
+use crate::config::{OptimConfig, ScheduleKind};
+use crate::error::FieldError;
 
 /// Builds the schedule of `optim` for a run of `steps_per_epoch` optimizer steps per epoch.
 /// Each `step()` of the result gives the learning rate of the next optimizer step.

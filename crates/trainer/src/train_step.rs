@@ -6,11 +6,13 @@ use burn::optim::GradientsParams;
 use burn::tensor::{ExecutionError, Tensor};
 use burn::train::{InferenceStep, ItemLazy, TrainOutput, TrainStep};
 use data::MvsBatch;
-use model::{CascadeInput, CascadeOutput, M2Depth};
+use model::{CascadeOutput, M2Depth, ModelError};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::losses::{LossConfig, LossValues, cascade_loss};
+use crate::config::LossConfig;
+use crate::losses::{LossValues, cascade_loss};
+use crate::nonfinite::losses_finite;
 
 /// The network with the loss settings: what a training worker runs. M2Depth holds its frozen DAv2-Small
 /// (`FrozenDepthAnything`: no gradient reaches it, so the optimizer keeps no state for it).
@@ -35,8 +37,19 @@ pub struct TrainInput {
     pub loss_scale: f64,
 }
 
+/// Why a batch cannot be used at all: it stops the run.
+#[derive(Debug, thiserror::Error)]
+pub enum BatchError {
+    /// The batch violates the network's input contract (shapes, depth range, prior).
+    #[error("the network refused batch {batch}: {source}")]
+    Refused { batch: String, source: ModelError },
+    /// A training or validation batch without ground-truth depth and masks for the four stages.
+    #[error("batch {batch} has no ground-truth depth")]
+    NoGroundTruth { batch: String },
+}
+
 /// What one step reports (host values).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct StepReport {
     /// Every loss term.
     pub losses: LossValues,
@@ -45,7 +58,7 @@ pub struct StepReport {
     /// Whether the loss was finite (a non-finite one produces no gradients).
     pub finite: bool,
     /// Why the batch could not be used at all (the network refused it, no ground truth): stops the run.
-    pub error: Option<String>,
+    pub error: Option<BatchError>,
 }
 
 impl ItemLazy for StepReport {
@@ -54,46 +67,38 @@ impl ItemLazy for StepReport {
     }
 }
 
-/// The network's inputs from a batch.
-pub fn cascade_input(batch: &MvsBatch) -> CascadeInput {
-    CascadeInput {
-        images: batch.images.clone(),
-        intrinsics: batch.intrinsics.clone(),
-        extrinsics: batch.extrinsics.clone(),
-        depth_min: batch.depth_min.clone(),
-        depth_max: batch.depth_max.clone(),
-        mono_prior: batch.mono_prior.clone(),
-    }
-}
-
 /// Runs the whole network (its DFM included); a batch that violates the network's input contract (shapes, depth
 /// range, prior) gives the model's message.
-pub fn forward(model: &TrainingModel, batch: &MvsBatch) -> Result<CascadeOutput, String> {
-    model.net.forward(cascade_input(batch)).map_err(|e| format!("the network refused batch {}: {e}", scans(batch)))
+pub fn forward(model: &TrainingModel, batch: &MvsBatch) -> Result<CascadeOutput, BatchError> {
+    model
+        .net
+        .forward(runtime::cascade_input(batch))
+        .map_err(|source| BatchError::Refused { batch: batch_names(batch), source })
 }
 
-fn scans(batch: &MvsBatch) -> String {
+/// The batch's samples as `scan/reference` names, for messages.
+pub fn batch_names(batch: &MvsBatch) -> String {
     let names: Vec<String> = batch.meta.iter().map(|m| format!("{}/{}", m.scan, m.ref_view)).collect();
     names.join(", ")
 }
 
 /// Ground truth and masks of a training batch.
-fn targets(batch: &MvsBatch) -> Result<(&[Tensor<3>], &[Tensor<3>]), String> {
+fn targets(batch: &MvsBatch) -> Result<(&[Tensor<3>], &[Tensor<3>]), BatchError> {
     match (&batch.depth_gt, &batch.mask) {
         (Some(d), Some(m)) if d.len() == 4 && m.len() == 4 => Ok((d, m)),
-        _ => Err(format!("training batch {} has no ground-truth depth", scans(batch))),
+        _ => Err(BatchError::NoGroundTruth { batch: batch_names(batch) }),
     }
 }
 
 impl TrainingModel {
-    fn try_step(&self, item: TrainInput) -> Result<TrainOutput<StepReport>, String> {
+    fn try_step(&self, item: TrainInput) -> Result<TrainOutput<StepReport>, BatchError> {
         let samples = item.batch.meta.len();
         let output = forward(self, &item.batch)?;
         let (gt, mask) = targets(&item.batch)?;
         let mut rng = ChaCha8Rng::seed_from_u64(item.pair_seed);
         let losses = cascade_loss(&output, gt, mask, &self.loss, &mut rng);
         let values = losses.values();
-        let finite = values.total.is_finite() && values.stages.iter().flatten().all(|v| v.is_finite());
+        let finite = losses_finite(&values);
         let report = StepReport { losses: values, samples, finite, error: None };
         if !finite {
             // Nothing of this batch may reach the parameters.
@@ -130,7 +135,7 @@ impl InferenceStep for TrainingModel {
 #[derive(Debug)]
 pub struct InferenceReport {
     /// The network's outputs, or why it refused the batch.
-    pub output: Result<CascadeOutput, String>,
+    pub output: Result<CascadeOutput, BatchError>,
     /// The batch it ran on.
     pub batch: MvsBatch,
 }

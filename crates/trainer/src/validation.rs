@@ -11,10 +11,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::config::LossConfig;
 use crate::data_pipeline::{Loader, chunks};
 use crate::error::TrainerError;
-use crate::losses::{LossConfig, cascade_loss};
-use crate::train_step::{TrainingModel, forward};
+use crate::losses::cascade_loss;
+use crate::train_step::{BatchError, TrainingModel, batch_names, forward};
 use crate::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
 
 /// The metrics of one validation pass. Serialised flat with the final stage's metrics at the top level
@@ -118,10 +119,10 @@ pub fn validate(
     // Fixed L_ord pairs: the validation loss is comparable between evaluations.
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     for samples in Loader::start(dataset.clone(), chunks(&order, batch, true), workers) {
-        let batch = MvsBatcher.try_batch(samples?, &device).map_err(|e| TrainerError::Data(e.to_string()))?;
-        let out = forward(&model, &batch).map_err(TrainerError::Data)?;
+        let batch = MvsBatcher.try_batch(samples?, &device)?;
+        let out = forward(&model, &batch)?;
         let (Some(gt), Some(mask)) = (&batch.depth_gt, &batch.mask) else {
-            return Err(TrainerError::Data("validation samples carry no ground-truth depth".into()));
+            return Err(BatchError::NoGroundTruth { batch: batch_names(&batch) }.into());
         };
         let l = cascade_loss(&out, gt, mask, loss, &mut rng).values().total;
         acc.loss_sum += l as f64;
@@ -132,7 +133,7 @@ pub fn validate(
         }
     }
     let metrics = acc.finish().ok_or_else(|| {
-        TrainerError::Data(format!("no validation sample among the first {n} has valid ground truth"))
+        TrainerError::DataMismatch(format!("no validation sample among the first {n} has valid ground truth"))
     })?;
     Ok((metrics, pictures))
 }

@@ -13,23 +13,20 @@ use clap::Args;
 use serde::Serialize;
 
 use data::formats::pfm;
-use data::{DatasetConfig, DatasetKind, DepthMap, MvsDataset};
+use data::{DatasetConfig, DepthMap, MvsDataset};
 use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 use eval::predictions::{MapKind, PredictionDir};
 use eval::report::{Table, write_results};
 
+use super::args::{DatasetArgs, DepthsArgs};
+
 /// Score predicted depth maps against ground truth.
 #[derive(Args, Debug)]
 pub struct EvalDepthArgs {
-    /// `infer`'s output folder (its scan folders, each with `scan.json`), or one scan folder.
-    #[arg(long)]
-    pub depths: PathBuf,
-    /// The dataset's layout: dtu, dtu-test, tnt, scene or blendedmvs (it must have ground-truth depth).
-    #[arg(long)]
-    pub dataset: DatasetKind,
-    /// The dataset root.
-    #[arg(long)]
-    pub root: PathBuf,
+    #[command(flatten)]
+    pub predictions: DepthsArgs,
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// Scale each prediction by median(GT) / median(prediction) first (RobustMVD's alignment of DFM baselines).
     #[arg(long)]
     pub median_align: bool,
@@ -56,12 +53,12 @@ struct Report {
 }
 
 pub fn run(args: &EvalDepthArgs) -> Result<()> {
-    let kind = args.dataset;
-    let scans: Vec<PredictionDir> = if PredictionDir::new(&args.depths).record()?.is_some() {
-        vec![PredictionDir::new(&args.depths)]
+    let kind = args.data.dataset;
+    let scans: Vec<PredictionDir> = if PredictionDir::new(&args.predictions.depths).record()?.is_some() {
+        vec![PredictionDir::new(&args.predictions.depths)]
     } else {
-        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&args.depths)
-            .with_context(|| format!("reading {}", args.depths.display()))?
+        let mut dirs: Vec<PathBuf> = std::fs::read_dir(&args.predictions.depths)
+            .with_context(|| format!("reading {}", args.predictions.depths.display()))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.join("scan.json").is_file())
             .collect();
@@ -69,7 +66,7 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         dirs.into_iter().map(PredictionDir::new).collect()
     };
     if scans.is_empty() {
-        bail!("{}: no scan folder with a scan.json (run `m2depth infer` first)", args.depths.display());
+        bail!("{}: no scan folder with a scan.json (run `m2depth infer` first)", args.predictions.depths.display());
     }
     let opts = DepthEvalOptions {
         median_align: args.median_align,
@@ -81,7 +78,7 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
     for pred in &scans {
         let record = pred.record()?.context("scan.json vanished")?;
         // The loader at the inference size gives the GT exactly as the network saw the images.
-        let mut cfg = DatasetConfig::new(kind, &args.root);
+        let mut cfg = DatasetConfig::new(kind, &args.data.root);
         cfg.views = 2;
         cfg.size = Some(record.size);
         cfg.lights = vec![3];
@@ -90,7 +87,7 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
             .scans()
             .iter()
             .position(|s| s.name == record.scan)
-            .with_context(|| format!("scan `{}` is not in {}", record.scan, args.root.display()))?;
+            .with_context(|| format!("scan `{}` is not in {}", record.scan, args.data.root.display()))?;
         for view in pred.views()? {
             let Some(index) = ds.entries().iter().position(|e| e.scan == scan_index && e.ref_view == view) else {
                 bail!("{}: view {view} is no reference of the dataset", record.scan);

@@ -15,18 +15,16 @@ use eval::ply::write_ply;
 use eval::predictions::{MapKind, PredictionDir};
 use eval::progress::{next_phase, views_bar};
 
+use super::args::{DatasetArgs, DepthsArgs};
+
 /// Fuse a scan's depth maps (from `m2depth infer`) into a point cloud.
 #[derive(Args, Debug)]
 pub struct FuseArgs {
-    /// One scan's prediction folder (`{infer --out}/{scan}`).
-    #[arg(long)]
-    pub depths: PathBuf,
-    /// Layout of the dataset the predictions came from: dtu-test, tnt, scene or blendedmvs.
-    #[arg(long)]
-    pub dataset: DatasetKind,
-    /// The dataset root (for the pair file and the images that colour the points).
-    #[arg(long)]
-    pub root: PathBuf,
+    #[command(flatten)]
+    pub predictions: DepthsArgs,
+    /// The dataset the predictions came from (its pair file, and the images that colour the points).
+    #[command(flatten)]
+    pub data: DatasetArgs,
     /// The PLY to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -77,18 +75,21 @@ struct Loaded {
 
 pub fn run(args: &FuseArgs) -> Result<()> {
     let started = Instant::now();
-    let kind = args.dataset;
+    let kind = args.data.dataset;
     if kind == DatasetKind::Dtu {
         bail!("fusion runs on test layouts (dtu-test, tnt, scene, blendedmvs), not on the DTU training layout");
     }
-    let pred = PredictionDir::new(&args.depths);
+    let pred = PredictionDir::new(&args.predictions.depths);
     let record = pred.record()?;
     let scan = match (&args.scan, &record) {
         (Some(s), _) => s.clone(),
         (None, Some(r)) => r.scan.clone(),
-        (None, None) => {
-            args.depths.file_name().map(|n| n.to_string_lossy().into_owned()).context("--depths has no folder name")?
-        }
+        (None, None) => args
+            .predictions
+            .depths
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .context("--depths has no folder name")?,
     };
     let views = pred.views()?;
     if views.is_empty() {
@@ -96,13 +97,13 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     }
 
     // The dataset: its pair file gives each reference's sources (best first); its images colour the points.
-    let mut cfg = DatasetConfig::new(kind, &args.root);
+    let mut cfg = DatasetConfig::new(kind, &args.data.root);
     cfg.views = 2;
     let ds = MvsDataset::open(cfg)?;
     let scan_index = ds.scans().iter().position(|s| s.name == scan).with_context(|| {
         format!(
             "scan `{scan}` is not in {} (found {:?})",
-            args.root.display(),
+            args.data.root.display(),
             ds.scans().iter().map(|s| &s.name).collect::<Vec<_>>()
         )
     })?;
@@ -139,7 +140,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         );
     }
     if loaded.values().all(|l| l.confidence.is_none()) {
-        eprintln!("note: no confidence maps in {}: the photometric mask is off", args.depths.display());
+        eprintln!("note: no confidence maps in {}: the photometric mask is off", args.predictions.depths.display());
     }
 
     // Reference → sources: the explicit view set of `--view-ids` runs, otherwise the pair file.

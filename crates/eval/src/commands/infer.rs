@@ -6,11 +6,12 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use serde::Serialize;
 
+use super::args::DatasetArgs;
 use data::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset};
-use eval::backend::Backend;
 use eval::infer::network::Network;
 use eval::infer::writer::WriteOptions;
 use eval::infer::{InferOptions, InferSummary, run_dataset};
+use runtime::Backend;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -28,12 +29,9 @@ pub struct InferArgs {
     /// the `.json` beside it.
     #[arg(long)]
     pub checkpoint: PathBuf,
-    /// Dataset layout: dtu-test, tnt, scene, blendedmvs (or dtu, the training layout).
-    #[arg(long)]
-    pub dataset: DatasetKind,
-    /// Dataset root.
-    #[arg(long)]
-    pub root: PathBuf,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub data: DatasetArgs,
     /// Output folder: one prediction folder per scan, and infer.json.
     #[arg(long)]
     pub out: PathBuf,
@@ -121,8 +119,8 @@ fn cover_scale(size: [usize; 2], stored: [usize; 2]) -> f64 {
 }
 
 pub fn run(args: &InferArgs) -> Result<()> {
-    let kind = args.dataset;
-    let mut probe = DatasetConfig::new(kind, &args.root);
+    let kind = args.data.dataset;
+    let mut probe = DatasetConfig::new(kind, &args.data.root);
     probe.views = args.views;
     probe.list = args.list.clone();
     probe.lights = vec![3];
@@ -161,7 +159,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
         );
     }
 
-    let mut cfg = DatasetConfig::new(kind, &args.root);
+    let mut cfg = DatasetConfig::new(kind, &args.data.root);
     cfg.views = args.views;
     cfg.size = size;
     cfg.list = args.list.clone();

@@ -71,14 +71,7 @@ enum Job {
 /// The network's input for a one-sample batch.
 pub fn cascade_input(sample: MvsSample, device: &Device) -> Result<CascadeInput, EvalError> {
     let batch = MvsBatcher.try_batch(vec![sample], device)?;
-    Ok(CascadeInput {
-        images: batch.images,
-        intrinsics: batch.intrinsics,
-        extrinsics: batch.extrinsics,
-        depth_min: batch.depth_min,
-        depth_max: batch.depth_max,
-        mono_prior: batch.mono_prior,
-    })
+    Ok(runtime::cascade_input(&batch))
 }
 
 /// Runs `forward` on every selected reference of the dataset `cfg` and writes the outputs under `out`.

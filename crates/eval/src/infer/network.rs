@@ -4,10 +4,9 @@
 //! [`M2Depth::forward`]: the DFM on the reference view gives the side-view tokens and, without a precomputed
 //! prior, D_mono (paper §III, App. A-1).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::config::Config;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 
 use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, load_weights};
@@ -15,11 +14,6 @@ use model::outputs::{CascadeInput, CascadeOutput};
 use model::{M2Depth, M2DepthConfig};
 
 use crate::error::EvalError;
-
-/// The network configuration file of an exported checkpoint.
-pub fn config_path(checkpoint: &Path) -> PathBuf {
-    checkpoint.with_extension("json")
-}
 
 /// Tensor-name prefix of M2Depth's frozen DFM (the `dfm` field).
 const DFM_PREFIX: &str = "dfm.";
@@ -42,7 +36,7 @@ impl Network {
         dfm_weights: Option<&Path>,
         device: &Device,
     ) -> Result<Self, EvalError> {
-        let cfg_path = config_path(checkpoint);
+        let cfg_path = runtime::export::config_path(checkpoint);
         let mut config = M2DepthConfig::load(&cfg_path).map_err(|e| EvalError::Json {
             path: cfg_path.clone(),
             reason: format!(
@@ -64,33 +58,11 @@ impl Network {
         if dfm_weights.is_some() && config.dfm.is_none() {
             config.dfm = Some(DepthAnythingConfig::vits());
         }
-        let mut net = config.init(device)?;
-        if !checkpoint.is_file() {
-            return Err(EvalError::io(
-                checkpoint,
-                std::io::Error::new(std::io::ErrorKind::NotFound, "no such checkpoint"),
-            ));
-        }
-        let mut store = SafetensorsStore::from_file(checkpoint);
-        let applied = net.load_from(&mut store).map_err(|e| {
-            EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}"))
-        })?;
-        if let Some(e) = applied.errors.first() {
-            return Err(EvalError::invalid(checkpoint.display().to_string(), format!("cannot load the weights: {e}")));
-        }
+        let net = config.init(device)?;
         // The DFM's tensors may be absent when other weights replace them.
-        let missing: Vec<String> = applied
-            .missing
-            .iter()
-            .map(|(name, _)| name.clone())
-            .filter(|name| dfm_weights.is_none() || !name.starts_with(DFM_PREFIX))
-            .collect();
-        if !missing.is_empty() {
-            return Err(EvalError::invalid(
-                checkpoint.display().to_string(),
-                model::names::mismatch_message(&missing, &applied.unused),
-            ));
-        }
+        let net = runtime::export::load_weights(net, checkpoint, |name| {
+            dfm_weights.is_some() && name.starts_with(DFM_PREFIX)
+        })?;
         let mut network = Self { net, config };
         if let Some(path) = dfm_weights {
             network.load_dfm_weights(path)?;

@@ -25,7 +25,7 @@ impl MatFile {
             let matrix = encode_matrix(array).map_err(|reason| EvalError::MatVariable {
                 path: path.into(),
                 name: array.name.clone(),
-                reason,
+                reason: reason.to_string(),
             })?;
             if compress {
                 let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
@@ -53,16 +53,27 @@ fn push_element(out: &mut Vec<u8>, ty: u32, data: &[u8]) {
     out.resize(out.len().div_ceil(8) * 8, 0);
 }
 
+/// Why a variable cannot be written.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+enum EncodeError {
+    #[error("needs at least two dimensions, has {0:?}")]
+    TooFewDims(Vec<usize>),
+    #[error("only numeric and logical variables can be written")]
+    Unsupported,
+    #[error("value count does not match the dimensions {0:?}")]
+    Count(Vec<usize>),
+}
+
 /// The `miMATRIX` element of one numeric or logical variable.
-fn encode_matrix(a: &MatArray) -> Result<Vec<u8>, String> {
+fn encode_matrix(a: &MatArray) -> Result<Vec<u8>, EncodeError> {
     if a.dims.len() < 2 {
-        return Err(format!("needs at least two dimensions, has {:?}", a.dims));
+        return Err(EncodeError::TooFewDims(a.dims.clone()));
     }
     let (class_id, flags, values): (u32, u32, Vec<u8>) = match &a.data {
         MatData::Numeric(v) if v.len() == a.len() => (6, 0, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
         MatData::Logical(v) if v.len() == a.len() => (9, FLAG_LOGICAL, v.iter().map(|&x| x as u8).collect()),
-        MatData::Unsupported => return Err("only numeric and logical variables can be written".into()),
-        _ => return Err(format!("value count does not match the dimensions {:?}", a.dims)),
+        MatData::Unsupported => return Err(EncodeError::Unsupported),
+        _ => return Err(EncodeError::Count(a.dims.clone())),
     };
     let mut body = Vec::new();
     let flag_bytes: Vec<u8> = [class_id | flags, 0].iter().flat_map(|w: &u32| w.to_le_bytes()).collect();

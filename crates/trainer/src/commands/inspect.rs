@@ -10,6 +10,8 @@ use clap::Args;
 use data::formats::cam::DepthLine;
 use data::{DatasetConfig, DatasetKind, MvsDataset};
 
+use super::UnknownName;
+
 #[derive(Args, Debug)]
 pub struct InspectArgs {
     /// Layout: `dtu` (training), `dtu-test`, `tnt`, `scene` (all three the scene layout) or `blendedmvs`.
@@ -36,12 +38,12 @@ pub struct InspectArgs {
     pub lights: Option<Vec<usize>>,
 }
 
-fn parse_depth_line(s: &str) -> Result<DepthLine, String> {
+fn parse_depth_line(s: &str) -> Result<DepthLine, UnknownName> {
     match s {
         "auto" => Ok(DepthLine::Auto),
         "min-interval" => Ok(DepthLine::MinInterval),
         "min-max" => Ok(DepthLine::MinMax),
-        _ => Err(format!("unknown depth-line rule {s:?}: use auto, min-interval or min-max")),
+        _ => Err(UnknownName { what: "depth-line rule", got: s.into(), expected: "auto, min-interval or min-max" }),
     }
 }
 

@@ -7,6 +7,8 @@ use anyhow::{Context, Result};
 use clap::Args;
 use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate_with_progress};
 
+use super::UnknownName;
+
 #[derive(Args, Debug)]
 pub struct SynthArgs {
     /// Layout to write: `dtu` (training layout with Depths_raw), `dtu-test` (scene layout), `blendedmvs`.
@@ -38,8 +40,12 @@ pub struct SynthArgs {
     pub exact_priors: bool,
 }
 
-fn parse_layout(s: &str) -> Result<SynthLayout, String> {
-    SynthLayout::from_name(s).ok_or_else(|| format!("unknown layout {s:?}: use dtu, dtu-test or blendedmvs"))
+fn parse_layout(s: &str) -> Result<SynthLayout, UnknownName> {
+    SynthLayout::from_name(s).ok_or_else(|| UnknownName {
+        what: "layout",
+        got: s.into(),
+        expected: "dtu, dtu-test or blendedmvs",
+    })
 }
 
 pub fn run(args: SynthArgs) -> Result<()> {

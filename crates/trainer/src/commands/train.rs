@@ -6,9 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use eval::backend::Backend;
+use runtime::Backend;
 use trainer::config::{TrainConfig, resolve_config_path};
-use trainer::{RunOptions, train};
+use trainer::{RunOptions, RunStart, train};
 
 /// Training options.
 #[derive(Args, Debug, Default)]
@@ -34,13 +34,10 @@ pub struct TrainArgs {
 
 /// Runs training and prints the summary.
 pub fn run(args: TrainArgs) -> Result<()> {
-    let config = match (&args.resume, &args.config) {
-        (Some(_), _) => None,
-        (None, Some(path)) => {
-            let path = resolve_config_path(path)?;
-            Some(TrainConfig::load(&path)?)
-        }
-        (None, None) => Some(TrainConfig::quickstart()),
+    let start = match (&args.resume, &args.config) {
+        (Some(dir), _) => RunStart::Resume(dir.clone()),
+        (None, Some(path)) => RunStart::New(Box::new(TrainConfig::load(&resolve_config_path(path)?)?)),
+        (None, None) => RunStart::New(Box::new(TrainConfig::quickstart())),
     };
     let interrupt = Arc::new(AtomicBool::new(false));
     let flag = interrupt.clone();
@@ -53,21 +50,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     })
     .context("installing the Ctrl-C handler")?;
     let options = RunOptions {
-        resume: args.resume.clone(),
         backend: args.backend,
         interrupt: Some(interrupt),
         interrupt_after: args.interrupt_after,
         no_preflight: args.no_preflight,
     };
-    let config = match config {
-        Some(c) => c,
-        None => {
-            let dir = args.resume.as_ref().expect("resume is set");
-            TrainConfig::load(&dir.join(trainer::run::RUN_CONFIG))
-                .with_context(|| format!("resuming {}", dir.display()))?
-        }
-    };
-    let summary = train(config, &options)?;
+    let summary = train(start, &options)?;
     let show = |name: &str, v: &Option<trainer::validation::ValMetrics>| match v {
         Some(m) => println!(
             "{name}: absrel {:.3}%  inlier_1.03 {:.2}%  mae {:.4}  (stage 4, {} held-out images)",

@@ -41,9 +41,9 @@ fn unknown_keys_are_rejected_with_their_name() {
         section(t, "optim").insert("learning_rate".into(), toml::Value::Float(0.1));
     });
     match TrainConfig::from_toml(&text, "test.toml").unwrap_err() {
-        TrainerError::ConfigSyntax { file, message } => {
+        TrainerError::ConfigSyntax { file, source } => {
             assert_eq!(file, "test.toml");
-            assert!(message.contains("learning_rate"), "{message}");
+            assert!(source.to_string().contains("learning_rate"), "{source}");
         }
         other => panic!("{other}"),
     }
@@ -150,14 +150,11 @@ fn ablation_rows_inherit_the_dtu_recipe() {
         toml::Value::Table(table).try_into::<TrainConfig>().unwrap()
     };
     let a = row("table5-A.toml");
-    assert_eq!(
-        (a.model.cost_crafter, a.model.mdr, a.loss.lambda_ord),
-        (crate::model_config::CostCrafterMode::Off, false, 0.0)
-    );
+    assert_eq!((a.model.cost_crafter, a.model.mdr, a.loss.lambda_ord), (CostCrafterMode::Off, false, 0.0));
     assert_eq!(a.optim.schedule.milestones, vec![4, 6, 8]);
     assert_eq!((a.data.views, a.data.height, a.run.name.as_str()), (5, 512, "table5-A"));
     let e = row("table5-E.toml");
-    assert_eq!(e.loss.mutual_form, crate::losses::MutualForm::FinalIterate);
+    assert_eq!(e.loss.mutual_form, MutualForm::FinalIterate);
     let h = row("table5-H.toml");
     let text = std::fs::read_to_string(repo().join("configs/dtu.toml")).unwrap();
     let dtu = toml::Value::Table(load_table(&text, "dtu", &repo().join("configs"), 0).unwrap())

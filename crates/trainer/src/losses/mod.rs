@@ -2,6 +2,7 @@
 //! `L_total = Σ_l w_l (L_CE + λ_mut·L_mut + λ_ord·L_ord [+ λ_mono·L_mono])`.
 
 pub mod cross_entropy;
+pub mod l1;
 pub mod mutual;
 pub mod ordinal;
 
@@ -11,67 +12,11 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 pub use cross_entropy::cross_entropy_loss;
-pub use mutual::{MutualForm, mutual_loss};
+pub use l1::masked_l1;
+pub use mutual::mutual_loss;
 pub use ordinal::{PixelPairs, ordinal_loss, sample_pairs};
 
-use crate::config::FieldError;
-
-/// Loss weights and forms (config section `[loss]`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LossConfig {
-    /// λ_mut, the weight of the mutual refinement loss (paper: 0.02).
-    pub lambda_mut: f64,
-    /// λ_ord, the weight of the order-preserving loss (paper: 0.02; 0 switches it off).
-    pub lambda_ord: f64,
-    /// λ_mono, the weight of the auxiliary L1 on MDR's D_k^mono iterates (§III-C; 0 = off, a documented deviation).
-    pub lambda_mono: f64,
-    /// r, the per-iterate decay of L_mut (paper: 0.9).
-    pub mutual_decay: f64,
-    /// `decayed` (the paper) or `final_iterate` (the ablation's "Mut off").
-    pub mutual_form: MutualForm,
-    /// N_pair, the pixel pairs sampled per image for L_ord (paper §III-C: 4096).
-    pub ordinal_pairs: usize,
-    /// Per-stage weights w_l of the four stages' sums (the paper: all 1).
-    pub stage_weights: [f64; 4],
-}
-
-impl Default for LossConfig {
-    fn default() -> Self {
-        Self {
-            lambda_mut: 0.02,
-            lambda_ord: 0.02,
-            lambda_mono: 0.0,
-            mutual_decay: 0.9,
-            mutual_form: MutualForm::Decayed,
-            ordinal_pairs: 4096,
-            stage_weights: [1.0; 4],
-        }
-    }
-}
-
-impl LossConfig {
-    /// Checks every number; errors name the field as `loss.<field>`.
-    pub fn validate(&self) -> Result<(), FieldError> {
-        for (name, v) in
-            [("lambda_mut", self.lambda_mut), ("lambda_ord", self.lambda_ord), ("lambda_mono", self.lambda_mono)]
-        {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(FieldError::new(format!("loss.{name}"), format!("must be a finite number ≥ 0, got {v}")));
-            }
-        }
-        if !(self.mutual_decay > 0.0 && self.mutual_decay <= 1.0) {
-            return Err(FieldError::new("loss.mutual_decay", format!("must lie in (0, 1], got {}", self.mutual_decay)));
-        }
-        if self.lambda_ord > 0.0 && self.ordinal_pairs == 0 {
-            return Err(FieldError::new("loss.ordinal_pairs", "must be ≥ 1 while loss.lambda_ord > 0"));
-        }
-        if let Some(w) = self.stage_weights.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
-            return Err(FieldError::new("loss.stage_weights", format!("must be finite numbers ≥ 0, got {w}")));
-        }
-        Ok(())
-    }
-}
+use crate::config::LossConfig;
 
 /// One stage's loss terms, each `[1]` (unweighted; the total applies λ and w_l).
 #[derive(Clone, Debug)]
@@ -186,19 +131,6 @@ pub fn stage_loss(
 
 fn zeros_like_loss(like: &Tensor<1>) -> Tensor<1> {
     Tensor::zeros([1], &like.device())
-}
-
-/// Mean of `|pred − gt|` over pixels with mask > 0.5; 0 without one. Masked pixels contribute neither value nor
-/// gradient, whatever `pred` holds there (NaN included).
-///
-/// `pred`, `depth_gt`, `mask`: `[B, H, W]` `-> [1]`.
-pub fn masked_l1(pred: Tensor<3>, depth_gt: Tensor<3>, mask: Tensor<3>) -> Tensor<1> {
-    let valid = mask.greater_elem(0.5);
-    let count = valid.clone().float().sum().clamp_min(1.0);
-    let invalid = valid.bool_not();
-    // Fill before and after the abs: a NaN prediction at a masked pixel must not reach the sum or the gradient.
-    let diff = (pred.mask_fill(invalid.clone(), 0.0) - depth_gt.detach().mask_fill(invalid.clone(), 0.0)).abs();
-    diff.mask_fill(invalid, 0.0).sum() / count
 }
 
 #[cfg(test)]

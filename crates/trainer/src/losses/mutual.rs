@@ -1,22 +1,9 @@
 //! The mutual refinement loss `L_mut` (paper §III-C, the equation of L_mut): a decayed L1 over the K MDR iterates,
 //! and its ablation form "Mut off" = an L1 on the final iterate only.
 
+use crate::config::MutualForm;
+use crate::losses::l1::masked_l1;
 use burn::tensor::Tensor;
-use serde::{Deserialize, Serialize};
-
-use super::masked_l1;
-
-/// Which form of `L_mut` supervises the MDR iterates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum MutualForm {
-    /// `(1/K) Σ_k r^(K−k) ‖D_k − D_gt‖₁` over all K iterates (the paper's loss).
-    #[default]
-    Decayed,
-    /// `‖D_K − D_gt‖₁` on the final iterate only: the ablation's "Mut off" (our choice: MDR would get no
-    /// gradient at all otherwise, since CE acts before it).
-    FinalIterate,
-}
 
 /// `L_mut` of one stage, in dataset units.
 ///

@@ -68,15 +68,15 @@ impl EventWriter {
     pub fn image_rgb(&mut self, tag: &str, width: u32, height: u32, rgb: &[u8], step: u64) -> Result<(), TrainerError> {
         let expected = width as usize * height as usize * 3;
         if rgb.len() != expected {
-            return Err(TrainerError::Invalid(format!(
-                "TensorBoard image `{tag}`: {} bytes for {width}×{height} RGB (expected {expected})",
-                rgb.len()
-            )));
+            return Err(TrainerError::EventImage {
+                tag: tag.into(),
+                reason: format!("{} bytes for {width}×{height} RGB (expected {expected})", rgb.len()),
+            });
         }
         let mut encoded = Vec::new();
         image::codecs::png::PngEncoder::new(&mut encoded)
             .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
-            .map_err(|e| TrainerError::Invalid(format!("TensorBoard image `{tag}`: PNG encoding failed: {e}")))?;
+            .map_err(|e| TrainerError::EventImage { tag: tag.into(), reason: format!("PNG encoding failed: {e}") })?;
         let image = Image { height, width, colorspace: 3, encoded };
         let values = vec![Value::Image { tag: tag.into(), image }];
         self.write_event(&Event { wall_time: now(), step: step as i64, what: What::Summary(values) })
@@ -93,15 +93,21 @@ impl EventWriter {
 
 use image::ImageEncoder;
 
+/// A damaged event file: its framing or a payload.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum EventFileError {
+    #[error(transparent)]
+    Record(#[from] record::RecordError),
+    #[error(transparent)]
+    Proto(#[from] proto::ProtoError),
+}
+
 /// Reads every event of a file (checking the framing CRCs).
 pub fn read_events(path: &Path) -> Result<Vec<Event>, TrainerError> {
     let bytes = fs::read(path).map_err(|e| TrainerError::io(path, e))?;
-    let records =
-        record::read_records(&bytes).map_err(|e| TrainerError::Invalid(format!("{}: {e}", path.display())))?;
-    records
-        .into_iter()
-        .map(|r| proto::decode_event(r).map_err(|e| TrainerError::Invalid(format!("{}: {e}", path.display()))))
-        .collect()
+    let damaged = |source: EventFileError| TrainerError::EventFile { path: path.to_path_buf(), source };
+    let records = record::read_records(&bytes).map_err(|e| damaged(e.into()))?;
+    records.into_iter().map(|r| proto::decode_event(r).map_err(|e| damaged(e.into()))).collect()
 }
 
 #[cfg(test)]

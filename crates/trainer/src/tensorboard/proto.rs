@@ -138,32 +138,45 @@ enum Field<'a> {
     Fixed32([u8; 4]),
 }
 
+/// An event payload that is not valid protobuf.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ProtoError {
+    #[error("truncated varint")]
+    TruncatedVarint,
+    #[error("varint longer than 10 bytes")]
+    LongVarint,
+    #[error("truncated field")]
+    TruncatedField,
+    #[error("unsupported wire type {wire} for field {field}")]
+    WireType { wire: u64, field: u32 },
+}
+
 struct Reader<'a> {
     buf: &'a [u8],
     at: usize,
 }
 
 impl<'a> Reader<'a> {
-    fn varint(&mut self) -> Result<u64, String> {
+    fn varint(&mut self) -> Result<u64, ProtoError> {
         let mut v = 0u64;
         for shift in (0..64).step_by(7) {
-            let b = *self.buf.get(self.at).ok_or("truncated varint")?;
+            let b = *self.buf.get(self.at).ok_or(ProtoError::TruncatedVarint)?;
             self.at += 1;
             v |= ((b & 0x7f) as u64) << shift;
             if b & 0x80 == 0 {
                 return Ok(v);
             }
         }
-        Err("varint longer than 10 bytes".into())
+        Err(ProtoError::LongVarint)
     }
 
-    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
-        let s = self.buf.get(self.at..self.at + n).ok_or("truncated field")?;
+    fn take(&mut self, n: usize) -> Result<&'a [u8], ProtoError> {
+        let s = self.buf.get(self.at..self.at + n).ok_or(ProtoError::TruncatedField)?;
         self.at += n;
         Ok(s)
     }
 
-    fn next(&mut self) -> Result<Option<(u32, Field<'a>)>, String> {
+    fn next(&mut self) -> Result<Option<(u32, Field<'a>)>, ProtoError> {
         if self.at >= self.buf.len() {
             return Ok(None);
         }
@@ -177,7 +190,7 @@ impl<'a> Reader<'a> {
                 Field::Bytes(self.take(n)?)
             }
             5 => Field::Fixed32(self.take(4)?.try_into().expect("4 bytes")),
-            w => return Err(format!("unsupported wire type {w} for field {field}")),
+            wire => return Err(ProtoError::WireType { wire, field }),
         };
         Ok(Some((field, value)))
     }
@@ -187,7 +200,7 @@ fn fields(buf: &[u8]) -> Reader<'_> {
     Reader { buf, at: 0 }
 }
 
-fn decode_image(buf: &[u8]) -> Result<Image, String> {
+fn decode_image(buf: &[u8]) -> Result<Image, ProtoError> {
     let mut image = Image { height: 0, width: 0, colorspace: 0, encoded: Vec::new() };
     let mut r = fields(buf);
     while let Some((field, value)) = r.next()? {
@@ -202,7 +215,7 @@ fn decode_image(buf: &[u8]) -> Result<Image, String> {
     Ok(image)
 }
 
-fn decode_value(buf: &[u8]) -> Result<Value, String> {
+fn decode_value(buf: &[u8]) -> Result<Value, ProtoError> {
     let mut tag = String::new();
     let mut scalar = None;
     let mut image = None;
@@ -223,7 +236,7 @@ fn decode_value(buf: &[u8]) -> Result<Value, String> {
 }
 
 /// Parses an event payload.
-pub fn decode_event(buf: &[u8]) -> Result<Event, String> {
+pub fn decode_event(buf: &[u8]) -> Result<Event, ProtoError> {
     let mut event = Event { wall_time: 0.0, step: 0, what: What::Other };
     let mut r = fields(buf);
     while let Some((field, value)) = r.next()? {

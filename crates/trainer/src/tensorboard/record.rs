@@ -48,23 +48,37 @@ pub fn write_record(out: &mut impl Write, payload: &[u8]) -> io::Result<()> {
     out.write_all(&masked_crc32c(payload).to_le_bytes())
 }
 
+/// A damaged record of an event file; `at` is the record's first byte.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum RecordError {
+    #[error("truncated record header at byte {at}")]
+    TruncatedHeader { at: usize },
+    #[error("bad length CRC in record {record} at byte {at}")]
+    LengthCrc { record: usize, at: usize },
+    #[error("truncated payload at byte {at}")]
+    TruncatedPayload { at: usize },
+    #[error("missing payload CRC at byte {at}")]
+    MissingPayloadCrc { at: usize },
+    #[error("bad payload CRC in record {record} at byte {at}")]
+    PayloadCrc { record: usize, at: usize },
+}
+
 /// Splits an event file into its payloads, checking both CRCs of every record.
-pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>, String> {
+pub fn read_records(bytes: &[u8]) -> Result<Vec<&[u8]>, RecordError> {
     let mut records = Vec::new();
     let mut at = 0usize;
     while at < bytes.len() {
-        let header = bytes.get(at..at + 12).ok_or_else(|| format!("truncated record header at byte {at}"))?;
+        let header = bytes.get(at..at + 12).ok_or(RecordError::TruncatedHeader { at })?;
         let len_bytes = &header[..8];
         let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes")) as usize;
         let len_crc = u32::from_le_bytes(header[8..12].try_into().expect("4 bytes"));
         if len_crc != masked_crc32c(len_bytes) {
-            return Err(format!("bad length CRC in record {} at byte {at}", records.len()));
+            return Err(RecordError::LengthCrc { record: records.len(), at });
         }
-        let payload = bytes.get(at + 12..at + 12 + len).ok_or_else(|| format!("truncated payload at byte {at}"))?;
-        let crc_bytes =
-            bytes.get(at + 12 + len..at + 16 + len).ok_or_else(|| format!("missing payload CRC at byte {at}"))?;
+        let payload = bytes.get(at + 12..at + 12 + len).ok_or(RecordError::TruncatedPayload { at })?;
+        let crc_bytes = bytes.get(at + 12 + len..at + 16 + len).ok_or(RecordError::MissingPayloadCrc { at })?;
         if u32::from_le_bytes(crc_bytes.try_into().expect("4 bytes")) != masked_crc32c(payload) {
-            return Err(format!("bad payload CRC in record {} at byte {at}", records.len()));
+            return Err(RecordError::PayloadCrc { record: records.len(), at });
         }
         records.push(payload);
         at += 16 + len;
@@ -89,7 +103,7 @@ mod tests {
         write_record(&mut buf, b"hello").unwrap();
         assert_eq!(read_records(&buf).unwrap(), vec![b"hello".as_slice()]);
         buf[13] ^= 1;
-        assert!(read_records(&buf).unwrap_err().contains("payload CRC"));
+        assert!(matches!(read_records(&buf), Err(RecordError::PayloadCrc { record: 0, at: 0 })));
         buf.truncate(10);
         assert!(read_records(&buf).is_err());
     }

@@ -8,10 +8,10 @@ use anyhow::{Context, Result, anyhow, bail};
 use burn::config::Config;
 use data::DepthMap;
 use data::formats::pfm;
-use eval::backend::Backend;
 use eval::colormap::colorize;
 use model::dfm::preprocess::infer_image;
 use model::dfm::{DepthAnythingConfig, load_weights};
+use runtime::Backend;
 
 /// Arguments of `m2depth mono`.
 #[derive(clap::Args, Debug)]

@@ -6,39 +6,23 @@
 
 use std::path::{Path, PathBuf};
 
-use eval::backend::Backend;
+use runtime::Backend;
 use serde::{Deserialize, Serialize};
 
-use crate::error::TrainerError;
-use crate::losses::LossConfig;
+use crate::error::{FieldError, TrainerError};
 
-pub use crate::data_config::{DataConfig, DatasetKind};
-pub use crate::model_config::ModelConfig;
-pub use crate::optim_config::{OptimConfig, OptimizerKind, ScheduleConfig, ScheduleKind};
+pub mod data;
+pub mod loss;
+pub mod model;
+pub mod optim;
+
+pub use data::{BadSamplePolicy, DataConfig, DatasetKind};
+pub use loss::{LossConfig, MutualForm};
+pub use model::{CostCrafterMode, ModelConfig, PriorSource};
+pub use optim::{OptimConfig, OptimizerKind, ScheduleConfig, ScheduleKind};
 
 /// The embedded default recipe (`configs/quickstart.toml`).
-pub const QUICKSTART_TOML: &str = include_str!("../../../configs/quickstart.toml");
-
-/// A config value that failed validation: the dotted field name and what is wrong with it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct FieldError {
-    /// Dotted path of the field, e.g. `optim.lr`.
-    pub field: String,
-    /// What is wrong, phrased to follow the field name.
-    pub message: String,
-}
-
-impl FieldError {
-    /// A new error for `field`.
-    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Self { field: field.into(), message: message.into() }
-    }
-
-    /// Attaches the config file's name.
-    pub fn in_file(self, file: &str) -> TrainerError {
-        TrainerError::InvalidField { file: file.into(), field: self.field, message: self.message }
-    }
-}
+pub const QUICKSTART_TOML: &str = include_str!("../../../../configs/quickstart.toml");
 
 /// A whole training recipe.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -216,7 +200,7 @@ impl TrainConfig {
         let table = load_table(text, file, base_dir, 0)?;
         let config: Self = toml::Value::Table(table)
             .try_into()
-            .map_err(|e: toml::de::Error| TrainerError::ConfigSyntax { file: file.into(), message: e.to_string() })?;
+            .map_err(|source: toml::de::Error| TrainerError::ConfigSyntax { file: file.into(), source })?;
         config.validate().map_err(|e| e.in_file(file))?;
         Ok(config)
     }
@@ -299,8 +283,8 @@ impl TrainConfig {
 
 /// Parses `text` into a table, merging it over the recipe its `extends` key names.
 fn load_table(text: &str, file: &str, base_dir: &Path, depth: usize) -> Result<toml::Table, TrainerError> {
-    let syntax = |message: String| TrainerError::ConfigSyntax { file: file.into(), message };
-    let mut table: toml::Table = toml::from_str(text).map_err(|e| syntax(e.to_string()))?;
+    let mut table: toml::Table =
+        toml::from_str(text).map_err(|source| TrainerError::ConfigSyntax { file: file.into(), source })?;
     let Some(parent) = table.remove("extends") else {
         return Ok(table);
     };
@@ -354,12 +338,7 @@ pub fn resolve_config_in(base: &Path, arg: &Path) -> Result<PathBuf, TrainerErro
             return Ok(candidate);
         }
     }
-    Err(TrainerError::Invalid(format!(
-        "config {}: no such file (also looked for {} and {})",
-        arg.display(),
-        in_configs.display(),
-        with_ext.display()
-    )))
+    Err(TrainerError::ConfigNotFound { arg: arg.to_path_buf(), in_configs, with_ext })
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use data::datasets::{DatasetConfig, MonoPriorSource, SourceChoice};
 use data::synth::{PriorErrors, SynthConfig, SynthLayout};
 use serde::{Deserialize, Serialize};
 
-use crate::config::FieldError;
+use crate::error::FieldError;
 
 /// The dataset a recipe trains on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::FieldError;
+use crate::error::FieldError;
 
 /// `[optim]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

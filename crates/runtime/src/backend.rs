@@ -1,4 +1,4 @@
-//! Run-time backend choice. The model is device-agnostic; only the binaries name backends.
+//! Run-time backend choice. The model is device-agnostic; only the binaries (and their recipes) name backends.
 
 use std::fmt;
 use std::str::FromStr;
@@ -34,7 +34,7 @@ impl Backend {
 
     /// The device of `index` (GPU ordinal; ignored on CPU backends), without autodiff.
     #[allow(deprecated)] // ndarray is deprecated upstream; the user asked for it, so it stays selectable.
-    pub fn device(self, index: usize) -> Result<Device, String> {
+    pub fn device(self, index: usize) -> Result<Device, BackendError> {
         match self {
             Backend::Flex => Ok(Device::flex()),
             Backend::Ndarray => Ok(Device::ndarray()),
@@ -46,14 +46,25 @@ impl Backend {
     }
 }
 
+/// A backend that cannot be named or created.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum BackendError {
+    /// Not one of the names.
+    #[error("unknown backend `{0}` (expected flex, ndarray, wgpu or cuda)")]
+    Unknown(String),
+    /// Named, but not compiled into this build.
+    #[error("this build has no {0} backend: rebuild with `--features cuda`")]
+    NotCompiled(Backend),
+}
+
 #[cfg(feature = "cuda")]
-fn cuda_device(index: usize) -> Result<Device, String> {
+fn cuda_device(index: usize) -> Result<Device, BackendError> {
     Ok(Device::cuda(index))
 }
 
 #[cfg(not(feature = "cuda"))]
-fn cuda_device(_index: usize) -> Result<Device, String> {
-    Err("this build has no CUDA backend: rebuild with `--features cuda`".into())
+fn cuda_device(_index: usize) -> Result<Device, BackendError> {
+    Err(BackendError::NotCompiled(Backend::Cuda))
 }
 
 impl fmt::Display for Backend {
@@ -69,14 +80,14 @@ impl fmt::Display for Backend {
 }
 
 impl FromStr for Backend {
-    type Err = String;
+    type Err = BackendError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s.to_ascii_lowercase().as_str() {
             "flex" => Ok(Backend::Flex),
             "ndarray" => Ok(Backend::Ndarray),
             "wgpu" => Ok(Backend::Wgpu),
             "cuda" => Ok(Backend::Cuda),
-            other => Err(format!("unknown backend `{other}` (expected flex, ndarray, wgpu or cuda)")),
+            other => Err(BackendError::Unknown(other.into())),
         }
     }
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::FieldError;
+use crate::error::FieldError;
 
 /// Cost-Crafter variants of the paper's Table V (paper §III-A).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

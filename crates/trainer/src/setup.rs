@@ -1,0 +1,174 @@
+//! Sets a training run up: the run directory and its lock, the devices, the data, the model, and for a resumed
+//! run its newest good checkpoint; [`Run::execute`](crate::run::Run) then runs it.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use runtime::BackendError;
+
+use crate::checkpoint::{self, CheckpointDir, RngState, TrainState};
+use crate::config::TrainConfig;
+use crate::data_pipeline::{open_splits, preflight};
+use crate::error::TrainerError;
+use crate::executor::Executor;
+use crate::lock::{RunLock, check_free};
+use crate::model_build::build_training_model;
+use crate::optimizer::build_optimizer;
+use crate::progress::Progress;
+use crate::run::{RUN_CONFIG, Run, RunOptions, Summary, unique_run_dir};
+use crate::schedule::{build_schedule, total_steps};
+use crate::tensorboard::EventWriter;
+use crate::train_step::TrainingModel;
+
+/// What a run starts from.
+#[derive(Clone, Debug)]
+pub enum RunStart {
+    /// A new run of this recipe, in a fresh `<out_dir>/<name>` directory.
+    New(Box<TrainConfig>),
+    /// Continue the run in this directory from its newest checkpoint; the recipe is its `config.toml`.
+    Resume(PathBuf),
+}
+
+/// Trains a new run or resumes one, returning what `summary.json` holds.
+pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerError> {
+    let started = Instant::now();
+    let (mut config, run_dir, resuming) = match start {
+        RunStart::Resume(dir) => {
+            let path = dir.join(RUN_CONFIG);
+            (TrainConfig::load(&path)?, dir, true)
+        }
+        RunStart::New(config) => {
+            let config = *config;
+            // A trainer still running under this `run.name` is named rather than joined by a `-1` directory.
+            check_free(&config.run_dir())?;
+            let dir = unique_run_dir(&config.run_dir());
+            (config, dir, false)
+        }
+    };
+    if let Some(b) = options.backend {
+        if !b.is_compiled() {
+            return Err(BackendError::NotCompiled(b).into());
+        }
+        config.run.backend = b;
+    }
+    std::fs::create_dir_all(&run_dir).map_err(|e| TrainerError::io(&run_dir, e))?;
+    let _lock = RunLock::acquire(&run_dir, &|line| eprintln!("{line}"))?;
+    for line in CheckpointDir::new(&run_dir).clean_leftovers() {
+        eprintln!("{line} (left by a trainer that was killed)");
+    }
+    if !resuming {
+        let path = run_dir.join(RUN_CONFIG);
+        eval::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
+    }
+    eprintln!("run directory: {}", run_dir.display());
+
+    let devices: Vec<Device> = config
+        .run
+        .devices
+        .iter()
+        .map(|&i| {
+            let device = config.run.backend.device(i)?.autodiff();
+            Ok(if config.run.gradient_checkpointing { device.gradient_checkpointing() } else { device })
+        })
+        .collect::<Result<_, BackendError>>()
+        .map_err(|e| TrainerError::InvalidField {
+            file: RUN_CONFIG.into(),
+            field: "run.backend".into(),
+            message: e.to_string(),
+        })?;
+
+    let splits = open_splits(&config, &|line| eprintln!("{line}"))?;
+    let found_bad =
+        if options.no_preflight { Vec::new() } else { preflight(&config, &splits, &|line| eprintln!("{line}"))? };
+    let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;
+    let steps_per_epoch = (splits.train.len() / per_step) as u64;
+    if steps_per_epoch == 0 {
+        return Err(TrainerError::InvalidField {
+            file: RUN_CONFIG.into(),
+            field: "optim.batch_size".into(),
+            message: format!(
+                "× devices × grad_accumulation = {per_step} samples per step, but the training split has only {}",
+                splits.train.len()
+            ),
+        });
+    }
+    let total = total_steps(&config.optim, steps_per_epoch);
+    let mut model = build_training_model(&config, &devices[0])?;
+    if let Some(init) = &config.run.init_from
+        && !resuming
+    {
+        let source = if init.is_dir() { checkpoint::resolve(init)? } else { init.clone() };
+        model.net = crate::export::load_weights(&source, model.net)?;
+        eprintln!("initial weights from {}", source.display());
+    }
+    let optimizer = build_optimizer(&config.optim);
+    let scheduler = build_schedule(&config.optim, steps_per_epoch).map_err(|e| e.in_file(RUN_CONFIG))?;
+    let ckpt = CheckpointDir::new(&run_dir);
+    let (model, optimizer, scheduler, state, rng) = match resuming {
+        true if ckpt.steps().is_empty() => {
+            return Err(TrainerError::checkpoint(&run_dir, "has no checkpoint to resume from"));
+        }
+        true => {
+            // The newest checkpoint that passes its checksums; newer ones that fail are set aside, named.
+            let (latest, _, skipped) = ckpt.newest_good()?;
+            for (dir, why) in &skipped {
+                let aside = checkpoint::set_aside(dir);
+                eprintln!(
+                    "warning: skipping checkpoint {}: {why}{}",
+                    dir.display(),
+                    aside.map(|p| format!(" (moved to {})", p.display())).unwrap_or_default()
+                );
+            }
+            let (net, optimizer, scheduler, state) = checkpoint::load(&latest, model.net, optimizer, scheduler)?;
+            let model = TrainingModel { net, ..model };
+            let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e.to_string()))?;
+            eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
+            (model, optimizer, scheduler, state, rng)
+        }
+        false => {
+            let rng = ChaCha8Rng::seed_from_u64(config.run.seed);
+            let state = TrainState {
+                step: 0,
+                epoch: 0,
+                batches_in_epoch: 0,
+                samples_seen: 0,
+                rng: RngState::capture(&rng),
+                consecutive_nonfinite: 0,
+                skipped_total: 0,
+                best: None,
+                initial_val: None,
+                last_val: None,
+                bad_samples: Vec::new(),
+                files: Default::default(),
+            };
+            (model, optimizer, scheduler, state, rng)
+        }
+    };
+    let tb = if config.logging.tensorboard { Some(EventWriter::create(&run_dir.join("tensorboard"))?) } else { None };
+    let progress = Progress::new(config.logging.progress, total, config.optim.epochs, state.step);
+    let mut run = Run {
+        executor: Executor::new(devices),
+        config,
+        run_dir,
+        ckpt,
+        splits,
+        model,
+        optimizer,
+        scheduler,
+        state,
+        rng,
+        tb,
+        progress,
+        steps_per_epoch,
+        total_steps: total,
+        last_lr: 0.0,
+        last_loss: f32::NAN,
+    };
+    if !found_bad.is_empty() {
+        run.bad_samples(found_bad, "pre-flight")?;
+    }
+    run.execute(options, started)
+}
