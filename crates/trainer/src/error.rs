@@ -26,7 +26,7 @@ pub enum TrainerError {
     Data(#[from] data::DataError),
     /// A batch the network cannot train or validate on.
     #[error("data: {0}")]
-    Batch(#[from] crate::train_step::BatchError),
+    Batch(#[from] BatchError),
     /// The data of a run do not fit its recipe (the message says how).
     #[error("data: {0}")]
     DataMismatch(String),
@@ -48,12 +48,9 @@ pub enum TrainerError {
     /// burn-train's multi-device step failed.
     #[error("multi-device step: {0}")]
     MultiDevice(String),
-    /// A TensorBoard event file is damaged.
-    #[error("{}: {source}", path.display())]
-    EventFile { path: PathBuf, source: crate::tensorboard::EventFileError },
-    /// An image for TensorBoard could not be encoded.
-    #[error("TensorBoard image `{tag}`: {reason}")]
-    EventImage { tag: String, reason: String },
+    /// The TensorBoard log could not be written (or read back).
+    #[error(transparent)]
+    Tensorboard(#[from] crate::tensorboard::TensorboardError),
     /// A JSON file of the trainer could not be written or read.
     #[error("{}: {source}", path.display())]
     Json { path: PathBuf, source: serde_json::Error },
@@ -108,4 +105,15 @@ impl FieldError {
     pub fn in_file(self, file: &str) -> TrainerError {
         TrainerError::InvalidField { file: file.into(), field: self.field, message: self.message }
     }
+}
+
+/// Why a batch cannot be used at all: it stops the run.
+#[derive(Debug, thiserror::Error)]
+pub enum BatchError {
+    /// The batch violates the network's input contract (shapes, depth range, prior).
+    #[error("the network refused batch {batch}: {source}")]
+    Refused { batch: String, source: model::ModelError },
+    /// A training or validation batch without ground-truth depth and masks for the four stages.
+    #[error("batch {batch} has no ground-truth depth")]
+    NoGroundTruth { batch: String },
 }

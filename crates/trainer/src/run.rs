@@ -189,7 +189,7 @@ impl Run {
     pub(crate) fn scalar(&mut self, tag: &str, value: f64) -> Result<(), TrainerError> {
         let step = self.state.step;
         match &mut self.tb {
-            Some(tb) => tb.scalar(tag, value as f32, step),
+            Some(tb) => Ok(tb.scalar(tag, value as f32, step)?),
             None => Ok(()),
         }
     }

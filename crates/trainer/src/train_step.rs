@@ -6,11 +6,12 @@ use burn::optim::GradientsParams;
 use burn::tensor::{ExecutionError, Tensor};
 use burn::train::{InferenceStep, ItemLazy, TrainOutput, TrainStep};
 use data::MvsBatch;
-use model::{CascadeOutput, M2Depth, ModelError};
+use model::{CascadeOutput, M2Depth};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::LossConfig;
+use crate::error::BatchError;
 use crate::losses::{LossValues, cascade_loss};
 use crate::nonfinite::losses_finite;
 
@@ -35,17 +36,6 @@ pub struct TrainInput {
     /// Factor on the loss before backward: 1 / (batches per optimizer step), so accumulated and multi-device
     /// gradients are the mean over batches, as one large batch would give.
     pub loss_scale: f64,
-}
-
-/// Why a batch cannot be used at all: it stops the run.
-#[derive(Debug, thiserror::Error)]
-pub enum BatchError {
-    /// The batch violates the network's input contract (shapes, depth range, prior).
-    #[error("the network refused batch {batch}: {source}")]
-    Refused { batch: String, source: ModelError },
-    /// A training or validation batch without ground-truth depth and masks for the four stages.
-    #[error("batch {batch} has no ground-truth depth")]
-    NoGroundTruth { batch: String },
 }
 
 /// What one step reports (host values).

@@ -13,9 +13,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::LossConfig;
 use crate::data_pipeline::{Loader, chunks};
-use crate::error::TrainerError;
+use crate::error::{BatchError, TrainerError};
 use crate::losses::cascade_loss;
-use crate::train_step::{BatchError, TrainingModel, batch_names, forward};
+use crate::train_step::{TrainingModel, batch_names, forward};
 use crate::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
 
 /// The metrics of one validation pass. Serialised flat with the final stage's metrics at the top level

@@ -1,5 +1,5 @@
 //! `[loss]`: the weights and forms of the training losses (paper §III-C); the losses themselves are in
-//! `crate::losses`.
+//! `losses/`.
 
 use serde::{Deserialize, Serialize};
 

@@ -15,7 +15,6 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use crate::error::TrainerError;
 use proto::{Event, Image, Value, What};
 
 fn now() -> f64 {
@@ -32,14 +31,14 @@ impl EventWriter {
     /// Creates `logdir` if needed and a new event file in it, starting with the `brain.Event:2` record.
     /// The name follows TensorFlow's `events.out.tfevents.<seconds>.<host>.<pid>.<suffix>` so TensorBoard finds
     /// it; a resumed run adds a second file to the same directory, which TensorBoard merges.
-    pub fn create(logdir: &Path) -> Result<Self, TrainerError> {
-        fs::create_dir_all(logdir).map_err(|e| TrainerError::io(logdir, e))?;
+    pub fn create(logdir: &Path) -> Result<Self, TensorboardError> {
+        fs::create_dir_all(logdir).map_err(|e| TensorboardError::io(logdir, e))?;
         let wall_time = now();
         let host = fs::read_to_string("/etc/hostname").ok().map(|h| h.trim().to_string()).filter(|h| !h.is_empty());
         let host = host.unwrap_or_else(|| "localhost".into());
         let name = format!("events.out.tfevents.{:010}.{host}.{}.m2depth", wall_time as u64, std::process::id());
         let path = logdir.join(name);
-        let file = File::create(&path).map_err(|e| TrainerError::io(&path, e))?;
+        let file = File::create(&path).map_err(|e| TensorboardError::io(&path, e))?;
         let mut writer = Self { path, out: BufWriter::new(file) };
         writer.write_event(&Event { wall_time, step: 0, what: What::FileVersion("brain.Event:2".into()) })?;
         writer.flush()?;
@@ -51,24 +50,32 @@ impl EventWriter {
         &self.path
     }
 
-    fn write_event(&mut self, event: &Event) -> Result<(), TrainerError> {
+    fn write_event(&mut self, event: &Event) -> Result<(), TensorboardError> {
         if let Some(e) = eval::atomic::injected_failure(&self.path) {
-            return Err(TrainerError::io(&self.path, e));
+            return Err(TensorboardError::io(&self.path, e));
         }
-        record::write_record(&mut self.out, &proto::encode_event(event)).map_err(|e| TrainerError::io(&self.path, e))
+        record::write_record(&mut self.out, &proto::encode_event(event))
+            .map_err(|e| TensorboardError::io(&self.path, e))
     }
 
     /// A scalar point of the plot `tag` at `step`.
-    pub fn scalar(&mut self, tag: &str, value: f32, step: u64) -> Result<(), TrainerError> {
+    pub fn scalar(&mut self, tag: &str, value: f32, step: u64) -> Result<(), TensorboardError> {
         let values = vec![Value::Scalar { tag: tag.into(), value }];
         self.write_event(&Event { wall_time: now(), step: step as i64, what: What::Summary(values) })
     }
 
     /// An RGB image (`rgb`: `height × width × 3` bytes, row-major, interleaved), stored as PNG.
-    pub fn image_rgb(&mut self, tag: &str, width: u32, height: u32, rgb: &[u8], step: u64) -> Result<(), TrainerError> {
+    pub fn image_rgb(
+        &mut self,
+        tag: &str,
+        width: u32,
+        height: u32,
+        rgb: &[u8],
+        step: u64,
+    ) -> Result<(), TensorboardError> {
         let expected = width as usize * height as usize * 3;
         if rgb.len() != expected {
-            return Err(TrainerError::EventImage {
+            return Err(TensorboardError::Image {
                 tag: tag.into(),
                 reason: format!("{} bytes for {width}×{height} RGB (expected {expected})", rgb.len()),
             });
@@ -76,22 +83,42 @@ impl EventWriter {
         let mut encoded = Vec::new();
         image::codecs::png::PngEncoder::new(&mut encoded)
             .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
-            .map_err(|e| TrainerError::EventImage { tag: tag.into(), reason: format!("PNG encoding failed: {e}") })?;
+            .map_err(|e| TensorboardError::Image { tag: tag.into(), reason: format!("PNG encoding failed: {e}") })?;
         let image = Image { height, width, colorspace: 3, encoded };
         let values = vec![Value::Image { tag: tag.into(), image }];
         self.write_event(&Event { wall_time: now(), step: step as i64, what: What::Summary(values) })
     }
 
     /// Pushes buffered records to the file.
-    pub fn flush(&mut self) -> Result<(), TrainerError> {
+    pub fn flush(&mut self) -> Result<(), TensorboardError> {
         if let Some(e) = eval::atomic::injected_failure(&self.path) {
-            return Err(TrainerError::io(&self.path, e));
+            return Err(TensorboardError::io(&self.path, e));
         }
-        self.out.flush().map_err(|e| TrainerError::io(&self.path, e))
+        self.out.flush().map_err(|e| TensorboardError::io(&self.path, e))
     }
 }
 
 use image::ImageEncoder;
+
+/// A TensorBoard log that cannot be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum TensorboardError {
+    /// The event file could not be created, written or read.
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// An image could not be encoded.
+    #[error("TensorBoard image `{tag}`: {reason}")]
+    Image { tag: String, reason: String },
+    /// An event file is damaged.
+    #[error("{}: {source}", path.display())]
+    Damaged { path: PathBuf, source: EventFileError },
+}
+
+impl TensorboardError {
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_path_buf(), source }
+    }
+}
 
 /// A damaged event file: its framing or a payload.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
@@ -103,9 +130,9 @@ pub enum EventFileError {
 }
 
 /// Reads every event of a file (checking the framing CRCs).
-pub fn read_events(path: &Path) -> Result<Vec<Event>, TrainerError> {
-    let bytes = fs::read(path).map_err(|e| TrainerError::io(path, e))?;
-    let damaged = |source: EventFileError| TrainerError::EventFile { path: path.to_path_buf(), source };
+pub fn read_events(path: &Path) -> Result<Vec<Event>, TensorboardError> {
+    let bytes = fs::read(path).map_err(|e| TensorboardError::io(path, e))?;
+    let damaged = |source: EventFileError| TensorboardError::Damaged { path: path.to_path_buf(), source };
     let records = record::read_records(&bytes).map_err(|e| damaged(e.into()))?;
     records.into_iter().map(|r| proto::decode_event(r).map_err(|e| damaged(e.into()))).collect()
 }
