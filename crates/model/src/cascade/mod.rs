@@ -406,9 +406,7 @@ impl M2Depth {
 }
 
 #[cfg(test)]
-#[path = "cascade_tests.rs"]
 mod tests;
 
 #[cfg(test)]
-#[path = "cascade_contributions_tests.rs"]
 mod contributions_tests;

@@ -255,5 +255,4 @@ impl BinAttention {
 }
 
 #[cfg(test)]
-#[path = "bin_attention_tests.rs"]
 mod tests;
