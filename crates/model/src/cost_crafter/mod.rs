@@ -59,18 +59,10 @@ pub struct CostCrafterConfig {
     /// σ of CV_mono's Gaussian as a multiple of the mean adjacent hypothesis interval (default: half).
     #[config(default = 0.5)]
     pub sigma_scale: f64,
-    /// Form of the ordinal bias (our choice, DESIGN.md "Choices").
-    #[config(default = "OrdinalBias::Quadratic")]
-    pub ordinal_bias: OrdinalBias,
-    /// Form of the bin → pixel broadcast (our choice, DESIGN.md "Choices").
-    #[config(default = "Broadcast::Renormalised")]
-    pub broadcast: Broadcast,
-    /// Initial ordinal-bias strength μ = softplus(ρ).
-    #[config(default = 0.1)]
-    pub mu_init: f64,
-    /// One LP_Q/LP_K/LP_V set for both attention passes (the paper's "shared cross-attention").
-    #[config(default = true)]
-    pub shared_projections: bool,
+    /// The pixel ↔ bin attention's settings (used when `bin_attention` is on; its C is `channels`): the ordinal
+    /// bias and broadcast forms (our choices, DESIGN.md "Choices"), μ's initial value, shared projections.
+    #[config(default = "BinAttentionConfig::new()")]
+    pub attention: BinAttentionConfig,
     /// Kernel of the projection and fusion 3D convolutions (odd; same padding).
     #[config(default = 3)]
     pub kernel_size: usize,
@@ -120,8 +112,9 @@ impl CostCrafterConfig {
         if !(self.sigma_scale.is_finite() && self.sigma_scale > 0.0) {
             return bad("cost_crafter.sigma_scale", format!("{} must be positive", self.sigma_scale));
         }
-        if !(self.mu_init.is_finite() && self.mu_init > 0.0) {
-            return bad("cost_crafter.mu_init", format!("{} must be positive (μ = softplus(ρ) > 0)", self.mu_init));
+        let mu_init = self.attention.mu_init;
+        if !(mu_init.is_finite() && mu_init > 0.0) {
+            return bad("cost_crafter.attention.mu_init", format!("{mu_init} must be positive (μ = softplus(ρ) > 0)"));
         }
         if self.kernel_size.is_multiple_of(2) {
             return bad("cost_crafter.kernel_size", format!("{} must be odd", self.kernel_size));
@@ -142,14 +135,7 @@ impl CostCrafterConfig {
             multi_projection: conv(c, c, k),
             mono_projection: self.mono_volume.then(|| conv(1, c, k)),
             fusion: self.mono_volume.then(|| conv(2 * c, c, k)),
-            bin_attention: self.bin_attention.then(|| {
-                BinAttentionConfig::new(c)
-                    .with_ordinal_bias(self.ordinal_bias)
-                    .with_broadcast(self.broadcast)
-                    .with_mu_init(self.mu_init)
-                    .with_shared_projections(self.shared_projections)
-                    .init(device)
-            }),
+            bin_attention: self.bin_attention.then(|| self.attention.init(c, device)),
             head_in: conv(c, c, 1),
             head_norm: LayerNormConfig::new(c).init(device),
             head_out: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device),
@@ -224,8 +210,10 @@ mod tests {
     fn defaults_are_the_spec_values_and_bad_values_are_refused() {
         let config = CostCrafterConfig::new();
         config.validate().unwrap();
-        assert_eq!((config.channels, config.num_bins, config.sigma_scale, config.mu_init), (8, 10, 0.5, 0.1));
-        assert_eq!((config.ordinal_bias, config.broadcast), (OrdinalBias::Quadratic, Broadcast::Renormalised));
+        let attention = &config.attention;
+        assert_eq!((config.channels, config.num_bins, config.sigma_scale, attention.mu_init), (8, 10, 0.5, 0.1));
+        assert_eq!((attention.ordinal_bias, attention.broadcast), (OrdinalBias::Quadratic, Broadcast::Renormalised));
+        assert!(attention.shared_projections);
         assert!(config.enabled() && !config.clone().with_mono_volume(false).with_bin_attention(false).enabled());
         let err = config.with_num_bins(0).validate().unwrap_err();
         assert!(err.to_string().starts_with("M2DepthConfig.cost_crafter.num_bins"), "{err}");
@@ -275,9 +263,12 @@ mod tests {
                         .with_channels(4)
                         .with_mono_volume(mv)
                         .with_bin_attention(bm)
-                        .with_ordinal_bias(bias)
-                        .with_broadcast(broadcast)
-                        .with_shared_projections(shared)
+                        .with_attention(
+                            BinAttentionConfig::new()
+                                .with_ordinal_bias(bias)
+                                .with_broadcast(broadcast)
+                                .with_shared_projections(shared),
+                        )
                         .init(&device);
                     let logits = cc.forward(cv.clone(), hyp.clone(), mono.clone());
                     let loss = (burn::tensor::activation::softmax(logits, 1) - target.clone()).abs().mean();

@@ -36,8 +36,6 @@ pub enum Broadcast {
 /// Configuration of [`BinAttention`].
 #[derive(Config, Debug)]
 pub struct BinAttentionConfig {
-    /// C: channels of the flattened volume F [S, C].
-    pub channels: usize,
     /// Form of the ordinal bias.
     #[config(default = "OrdinalBias::Quadratic")]
     pub ordinal_bias: OrdinalBias,
@@ -124,17 +122,17 @@ pub struct ProjectionsConfig {
 }
 
 impl BinAttentionConfig {
-    /// A [`BinAttention`] with μ = `mu_init`.
-    pub fn init(&self, device: &burn::tensor::Device) -> BinAttention {
-        let projections = ProjectionsConfig::new(self.channels);
+    /// A [`BinAttention`] over `channels` = C, the channels of the flattened volume F `[S, C]`, with μ = `mu_init`.
+    pub fn init(&self, channels: usize, device: &burn::tensor::Device) -> BinAttention {
+        let projections = ProjectionsConfig::new(channels);
         // softplus⁻¹(μ) = ln(e^μ − 1).
         let rho = (self.mu_init.exp() - 1.0).ln();
         BinAttention {
             pixel_to_bin: projections.init(device),
             bin_to_pixel: (!self.shared_projections).then(|| projections.init(device)),
             rho: Param::from_tensor(Tensor::from_floats([rho as f32], device)),
-            token_norm: LayerNormConfig::new(self.channels).init(device),
-            pixel_norm: LayerNormConfig::new(self.channels).init(device),
+            token_norm: LayerNormConfig::new(channels).init(device),
+            pixel_norm: LayerNormConfig::new(channels).init(device),
             ordinal_bias: self.ordinal_bias,
             broadcast: self.broadcast,
             epsilon: self.epsilon,

@@ -4,8 +4,8 @@ use super::*;
 use crate::test_support::{Rng, devices, to_vec};
 use burn::tensor::{Device, TensorData};
 
-fn config(c: usize, bias: OrdinalBias, broadcast: Broadcast) -> BinAttentionConfig {
-    BinAttentionConfig::new(c).with_ordinal_bias(bias).with_broadcast(broadcast)
+fn config(bias: OrdinalBias, broadcast: Broadcast) -> BinAttentionConfig {
+    BinAttentionConfig::new().with_ordinal_bias(bias).with_broadcast(broadcast)
 }
 
 fn ints(vals: Vec<i64>, shape: [usize; 2], device: &Device) -> Tensor<2, Int> {
@@ -35,7 +35,7 @@ fn augmented_channels_equal_an_explicit_bias_matrix_added_to_the_scores() {
     let (c, nq, nk) = (4, 5, 3);
     for device in devices() {
         for bias in [OrdinalBias::Product, OrdinalBias::Quadratic] {
-            let attention = config(c, bias, Broadcast::Renormalised).with_mu_init(0.7).init(&device);
+            let attention = config(bias, Broadcast::Renormalised).with_mu_init(0.7).init(c, &device);
             let mu = to_vec(&attention.mu())[0];
             assert!((mu - 0.7).abs() < 1e-6, "μ init {mu}");
             let mut rng = Rng::new(7);
@@ -104,7 +104,7 @@ fn quadratic_attention_peaks_at_the_pixels_own_bin_and_product_at_the_last() {
     for device in devices() {
         let (f, bins) = featureless(&device);
         for (bias, own) in [(OrdinalBias::Quadratic, true), (OrdinalBias::Product, false)] {
-            let attention = config(6, bias, Broadcast::Renormalised).init(&device);
+            let attention = config(bias, Broadcast::Renormalised).init(6, &device);
             let trace = attention.forward_traced(f.clone(), bins.clone(), 5);
             let w = to_vec(&trace.pixel_to_bin_weights);
             for p in 0..10 {
@@ -126,7 +126,7 @@ fn empty_bins_change_nothing() {
         let bins = ints((0..24).map(|i| (i * 7 % 4) as i64).collect(), [2, 12], &device);
         for bias in [OrdinalBias::Quadratic, OrdinalBias::Product] {
             for broadcast in [Broadcast::Renormalised, Broadcast::Literal] {
-                let attention = config(4, bias, broadcast).init(&device);
+                let attention = config(bias, broadcast).init(4, &device);
                 let used = to_vec(&attention.forward(f.clone(), bins.clone(), 4));
                 let padded = attention.forward_traced(f.clone(), bins.clone(), 9);
                 let out = to_vec(&padded.features);
@@ -153,7 +153,7 @@ fn renormalised_broadcast_weights_sum_to_one_per_pixel_and_literal_ones_do_not()
         let f = rng.tensor([1, s, 5], -2.0, 2.0, &device);
         // Bin 3 stays empty.
         let bins = ints((0..s).map(|i| [0, 1, 2, 4, 5][i % 5] as i64).collect(), [1, s], &device);
-        let renorm = config(5, OrdinalBias::Quadratic, Broadcast::Renormalised).init(&device);
+        let renorm = config(OrdinalBias::Quadratic, Broadcast::Renormalised).init(5, &device);
         let w = to_vec(&renorm.forward_traced(f.clone(), bins.clone(), m).broadcast_weights);
         for p in 0..s {
             let sum: f32 = w[p * m..(p + 1) * m].iter().sum();
@@ -161,7 +161,7 @@ fn renormalised_broadcast_weights_sum_to_one_per_pixel_and_literal_ones_do_not()
         }
         // Literal: each non-empty bin's row of W sums to 1 over the S pixels, so all weights sum to 5, and a
         // pixel gets about 5/S.
-        let literal = config(5, OrdinalBias::Quadratic, Broadcast::Literal).init(&device);
+        let literal = config(OrdinalBias::Quadratic, Broadcast::Literal).init(5, &device);
         let w = to_vec(&literal.forward_traced(f, bins, m).broadcast_weights);
         let total: f32 = w.iter().sum();
         assert!((total - 5.0).abs() < 1e-4, "literal total {total}");
@@ -171,10 +171,10 @@ fn renormalised_broadcast_weights_sum_to_one_per_pixel_and_literal_ones_do_not()
 #[test]
 fn separate_projections_differ_from_shared_ones() {
     let device = Device::flex();
-    let shared = config(4, OrdinalBias::Quadratic, Broadcast::Renormalised).init(&device);
+    let shared = config(OrdinalBias::Quadratic, Broadcast::Renormalised).init(4, &device);
     assert!(shared.bin_to_pixel.is_none());
     let separate =
-        config(4, OrdinalBias::Quadratic, Broadcast::Renormalised).with_shared_projections(false).init(&device);
+        config(OrdinalBias::Quadratic, Broadcast::Renormalised).with_shared_projections(false).init(4, &device);
     assert!(separate.bin_to_pixel.is_some());
     assert_eq!(separate.num_params(), shared.num_params() + 3 * (4 * 4 + 4));
 }
