@@ -10,7 +10,7 @@ use clap::Args;
 use data::formats::cam::DepthLine;
 use data::{DatasetConfig, DatasetKind, MvsDataset};
 
-use super::UnknownName;
+use crate::commands::names::UnknownName;
 
 #[derive(Args, Debug)]
 pub struct InspectArgs {

@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use data::synth::{PriorErrors, SynthConfig, SynthLayout, generate_with_progress};
 
-use super::UnknownName;
+use crate::commands::names::UnknownName;
 
 #[derive(Args, Debug)]
 pub struct SynthArgs {

@@ -1,5 +1,7 @@
-//! The training config: one TOML file per recipe (`configs/*.toml`), every key documented here, unknown keys
-//! rejected, every number checked with a message naming the field.
+//! The training config: one TOML file per recipe (`configs/*.toml`), unknown keys rejected, every number checked
+//! with a message naming the field. Every key is documented in this folder: this file holds the recipe, loading
+//! and `[run]`, `[checkpoint]`, `[validation]`, `[logging]`; `data.rs`, `model.rs`, `optim.rs` and `loss.rs` hold
+//! their sections.
 //!
 //! Relative paths in a config resolve against the working directory (the repository root for the commands in
 //! the README). `--config NAME` that is not a file resolves to `configs/NAME` (and `configs/NAME.toml`).
