@@ -1,5 +1,5 @@
 //! Sets a training run up: the run directory and its lock, the devices, the data, the model, and for a resumed
-//! run its newest good checkpoint; [`Run::execute`](crate::run::Run) then runs it.
+//! run its newest good checkpoint; `Run::execute` (`run.rs`) then runs it.
 
 use std::path::PathBuf;
 use std::time::Instant;
