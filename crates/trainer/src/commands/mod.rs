@@ -2,5 +2,6 @@
 
 pub mod export;
 pub mod inspect;
+pub mod names;
 pub mod synth;
 pub mod train;

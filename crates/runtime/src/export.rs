@@ -1,0 +1,119 @@
+//! The format of an exported network, as `trainer export` writes it and `m2depth infer` (and a recipe's
+//! `run.init_from`) reads it: the M2Depth weights as SafeTensors (`model.safetensors`, the frozen DFM included)
+//! and burn's config JSON of `model::M2DepthConfig` beside it, same stem, `.json` (`model.json`).
+
+use std::path::{Path, PathBuf};
+
+use burn::config::Config;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use model::{M2Depth, M2DepthConfig};
+
+/// The network configuration file beside the exported weights file `weights`.
+pub fn config_path(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+/// Cost-Crafter's attention settings that exports written before they were nested under
+/// `cost_crafter.attention` hold flat in `cost_crafter`.
+const FLAT_ATTENTION_KEYS: [&str; 4] = ["ordinal_bias", "broadcast", "mu_init", "shared_projections"];
+
+/// Reads the network configuration at `path` (burn's config JSON of `M2DepthConfig`). An export from before the
+/// attention settings were nested loads as it was meant.
+pub fn load_config(path: &Path) -> Result<M2DepthConfig, ConfigReadError> {
+    let text = std::fs::read_to_string(path)?;
+    let mut value: serde_json::Value = serde_json::from_str(&text)?;
+    if let Some(cost_crafter) = value.get_mut("cost_crafter").and_then(serde_json::Value::as_object_mut)
+        && !cost_crafter.contains_key("attention")
+    {
+        let attention: serde_json::Map<String, serde_json::Value> =
+            FLAT_ATTENTION_KEYS.iter().filter_map(|k| cost_crafter.remove(*k).map(|v| (k.to_string(), v))).collect();
+        if !attention.is_empty() {
+            let defaults = serde_json::to_value(model::cost_crafter::BinAttentionConfig::new())?;
+            let mut nested = defaults.as_object().cloned().unwrap_or_default();
+            nested.extend(attention);
+            cost_crafter.insert("attention".into(), serde_json::Value::Object(nested));
+        }
+    }
+    let bytes = serde_json::to_vec(&value)?;
+    M2DepthConfig::load_binary(&bytes).map_err(|e| ConfigReadError::Config(e.to_string()))
+}
+
+/// Why a network configuration file cannot be read (the caller names the file).
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigReadError {
+    /// The file cannot be read.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// Not JSON.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+    /// JSON, but not an `M2DepthConfig` (a missing or mistyped field).
+    #[error("{0}")]
+    Config(String),
+}
+
+/// An exported weights file that cannot be applied to the network.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    /// No file at the path.
+    #[error("{}: no such weights file", path.display())]
+    NotFound { path: PathBuf },
+    /// Not a readable SafeTensors file, or a tensor of it does not fit (shape, dtype).
+    #[error("{}: cannot load the weights: {reason}", path.display())]
+    Unreadable { path: PathBuf, reason: String },
+    /// The file lacks tensors of the network (the message names them, and the file's other tensors).
+    #[error("{}: {message}", path.display())]
+    Missing { path: PathBuf, message: String },
+}
+
+/// Applies the SafeTensors file `path` to `net`. Every tensor of the network must be in the file, except those
+/// whose name `may_lack` accepts (e.g. the DFM's, when other weights replace them).
+pub fn load_weights(mut net: M2Depth, path: &Path, may_lack: impl Fn(&str) -> bool) -> Result<M2Depth, WeightsError> {
+    if !path.is_file() {
+        return Err(WeightsError::NotFound { path: path.to_path_buf() });
+    }
+    let unreadable = |reason: String| WeightsError::Unreadable { path: path.to_path_buf(), reason };
+    let mut store = SafetensorsStore::from_file(path);
+    let applied = net.load_from(&mut store).map_err(|e| unreadable(e.to_string()))?;
+    if let Some(e) = applied.errors.first() {
+        return Err(unreadable(e.to_string()));
+    }
+    let missing: Vec<String> =
+        applied.missing.iter().map(|(name, _)| name.clone()).filter(|name| !may_lack(name)).collect();
+    if !missing.is_empty() {
+        let message = model::names::mismatch_message(&missing, &applied.unused);
+        return Err(WeightsError::Missing { path: path.to_path_buf(), message });
+    }
+    Ok(net)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_export_with_flat_attention_settings_loads_as_meant() {
+        let mut config = M2DepthConfig::new();
+        let cc = config.cost_crafter.take().unwrap();
+        let attention = cc.attention.clone().with_mu_init(0.3).with_shared_projections(false);
+        config.cost_crafter = Some(cc.with_attention(attention));
+        let mut value = serde_json::to_value(&config).unwrap();
+        // The layout before the nesting: the four fields flat in `cost_crafter`, no `attention`.
+        let cc = value["cost_crafter"].as_object_mut().unwrap();
+        let nested = cc.remove("attention").unwrap();
+        for key in FLAT_ATTENTION_KEYS {
+            cc.insert(key.into(), nested[key].clone());
+        }
+        let dir = std::env::temp_dir().join(format!("m2depth-runtime-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (old, new) = (dir.join("old.json"), dir.join("new.json"));
+        std::fs::write(&old, serde_json::to_string(&value).unwrap()).unwrap();
+        config.save(&new).unwrap();
+        let (a, b) = (load_config(&old).unwrap(), load_config(&new).unwrap());
+        let _ = std::fs::remove_dir_all(&dir);
+        let attention = &a.cost_crafter.as_ref().unwrap().attention;
+        assert_eq!((attention.mu_init, attention.shared_projections), (0.3, false));
+        assert_eq!(serde_json::to_value(&a).unwrap(), serde_json::to_value(&b).unwrap());
+        assert_eq!(serde_json::to_value(&b).unwrap(), serde_json::to_value(&config).unwrap());
+    }
+}
