@@ -6,7 +6,6 @@
 
 use std::path::Path;
 
-use burn::config::Config;
 use burn::tensor::Device;
 
 use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, load_weights};
