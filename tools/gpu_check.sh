@@ -4,7 +4,8 @@
 #   1. the wgpu adapter (must be a GPU, not a software one such as lavapipe);
 #   2. wgpu-vs-flex parity of the full network (random weights, 128x192, V = 3);
 #   3. inference at 832x1152, V = 5 (s/sample; GPU memory sampled with nvidia-smi);
-#   4. one training step at 512x640, V = 5 (s; GPU memory).
+#   4. one training step at 512x640, V = 5 (s; GPU memory), and one with run.mdr_recompute (MDR rebuilt per
+#      iteration in the backward pass).
 # Writes one JSON file and prints it. Budget: about 8 minutes on one H100.
 #
 #   tools/gpu_check.sh [--bin DIR] [--out FILE] [--quick] [--allow-software]
@@ -103,6 +104,8 @@ step() {
 
 step 60 adapters "${ALLOW_SOFTWARE[@]}" || fail "no usable GPU adapter (see above)"
 step 120 parity "${PARITY[@]}" || fail "parity failed"
-step 150 infer "${INFER[@]}" || fail "inference failed"
-step 150 train "${TRAIN[@]}" || fail "training step failed"
+# Limits: 60 + 120 + 120 + 90 + 90 s = 8 minutes at most.
+step 120 infer "${INFER[@]}" || fail "inference failed"
+step 90 train "${TRAIN[@]}" || fail "training step failed"
+step 90 train-recomputed "${TRAIN[@]}" || fail "training step with run.mdr_recompute failed"
 write_json true

@@ -5,6 +5,7 @@
 //! gpu_check parity <H> <W> <V>               # the full network on wgpu against flex, same weights and input
 //! gpu_check infer <H> <W> <V> <iters>        # inference (valid(), test K) on wgpu: seconds per sample
 //! gpu_check train <H> <W> <V> <iters>        # forward + backward (training K) on wgpu: seconds per step
+//! gpu_check train-recomputed <H> <W> <V> <iters>  # the same with MDR recomputed (the trainer's run.mdr_recompute)
 //! ```
 //! Each step prints one JSON object on the last line of stdout. The network is the default `M2DepthConfig` (the
 //! full M2Depth: DAv2-Small DFM, FPN, FPE, side-view attention, Cost-Crafter, MDR) with random weights: time and
@@ -23,7 +24,7 @@ mod common;
 fn usage() -> ! {
     eprintln!(
         "usage: gpu_check adapters [--allow-software] | parity <H> <W> <V> | infer <H> <W> <V> <iters> | \
-         train <H> <W> <V> <iters>"
+         train <H> <W> <V> <iters> | train-recomputed <H> <W> <V> <iters>"
     );
     std::process::exit(2)
 }
@@ -34,8 +35,9 @@ fn main() {
     match args.first().map(String::as_str) {
         Some("adapters") => adapters(args.iter().any(|a| a == "--allow-software")),
         Some("parity") => parity(number(1), number(2), number(3)),
-        Some("infer") => timed(false, number(1), number(2), number(3), number(4)),
-        Some("train") => timed(true, number(1), number(2), number(3), number(4)),
+        Some("infer") => timed(Step::Infer, number(1), number(2), number(3), number(4)),
+        Some("train") => timed(Step::Train, number(1), number(2), number(3), number(4)),
+        Some("train-recomputed") => timed(Step::TrainRecomputed, number(1), number(2), number(3), number(4)),
         _ => usage(),
     }
 }
@@ -141,23 +143,46 @@ fn parity(h: usize, w: usize, v: usize) {
     }
 }
 
-/// Inference (`train == false`) or a training step on wgpu: one warm-up (shader compilation and autotuning), then
-/// `iters` timed runs, each ended by reading a value back so the queue has drained.
-fn timed(train: bool, h: usize, w: usize, v: usize, iters: usize) {
+/// What [`timed`] runs.
+#[derive(Clone, Copy, PartialEq)]
+enum Step {
+    Infer,
+    Train,
+    TrainRecomputed,
+}
+
+/// Inference or a training step on wgpu: one warm-up (shader compilation and autotuning), then `iters` timed runs,
+/// each ended by reading a value back so the queue has drained.
+fn timed(step: Step, h: usize, w: usize, v: usize, iters: usize) {
     let gpu = Device::wgpu(DeviceKind::DefaultDevice);
+    let train = step != Step::Infer;
     let device = if train { gpu.autodiff() } else { gpu };
     let model = M2DepthConfig::new().init(&device).expect("default config");
     let model = if train { model } else { model.valid() };
     let batch = common::ring_rig(v, h, w, &device);
-    let run = || {
-        let out = model.forward(batch.clone()).expect("valid input");
-        let grads = train.then(|| common::every_stage_loss(&out).backward());
-        // One read-back (after the backward pass): the device's queue runs in order, so it has drained.
-        let _ = out.depth.sum().into_scalar::<f32>();
-        drop(grads);
+    let run = || match step {
+        Step::TrainRecomputed => {
+            let (out, tape) = model.forward_recomputing(batch.clone()).expect("valid input");
+            let depth = out.depth.clone().detach();
+            let loss = common::every_stage_loss(&out);
+            drop(out);
+            tape.backward(loss, &mut drop);
+            let _ = depth.sum().into_scalar::<f32>();
+        }
+        Step::Infer | Step::Train => {
+            let out = model.forward(batch.clone()).expect("valid input");
+            let grads = train.then(|| common::every_stage_loss(&out).backward());
+            // One read-back (after the backward pass): the device's queue runs in order, so it has drained.
+            let _ = out.depth.sum().into_scalar::<f32>();
+            drop(grads);
+        }
     };
     let (warm, mean) = common::time_runs(iters, run);
-    let step = if train { "train" } else { "infer" };
+    let step = match step {
+        Step::Infer => "infer",
+        Step::Train => "train",
+        Step::TrainRecomputed => "train-recomputed",
+    };
     println!(
         "{{\"step\":\"{step}\",\"ok\":true,\"size\":\"{h}x{w}\",\"views\":{v},\"iters\":{iters},\
          \"first_s\":{warm:.3},\"mean_s\":{mean:.4},\"host_peak_rss_mib\":{:.0}}}",
