@@ -86,7 +86,8 @@ fn targets(batch: &MvsBatch) -> Result<(&[Tensor<3>], &[Tensor<3>]), BatchError>
 impl TrainingModel {
     fn try_step(&self, item: TrainInput) -> Result<TrainOutput<StepReport>, BatchError> {
         let samples = item.batch.meta.len();
-        let (output, tape) = if self.mdr_recompute {
+        // Without MDR (Table V rows A–D) there is nothing to rebuild: one plain backward pass.
+        let (output, tape) = if self.mdr_recompute && self.net.stages.iter().any(|s| s.mdr.is_some()) {
             let (output, tape) = self
                 .net
                 .forward_recomputing(runtime::cascade_input(&item.batch))
