@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use data::augment::AugmentConfig;
 use data::datasets::{DatasetConfig, MonoPriorSource, SourceChoice};
-use data::synth::{PriorErrors, SynthConfig, SynthLayout};
+use data::synth::{PriorErrors, SynthConfig, SynthLayout, SynthVariety};
 use serde::{Deserialize, Serialize};
 
 use crate::config::FieldError;
@@ -101,6 +101,13 @@ pub struct SyntheticConfig {
     pub seed: u64,
     /// Anti-aliasing samples per pixel along each axis.
     pub supersampling: usize,
+    /// Training and held-out scenes with per-scene intrinsics, rig, depth range, objects and light
+    /// (`data::synth::SynthVariety::training`); false: one fixed DTU-like rig.
+    pub varied: bool,
+    /// Scenes of the held-out transfer family (`SynthVariety::transfer`: a field of view no training scene
+    /// has, seed `seed + 2`) in `<root>/transfer`, validated at the start and the end (`transfer_val` of
+    /// `summary.json`); 0: none.
+    pub transfer_scenes: usize,
 }
 
 impl Default for SyntheticConfig {
@@ -112,6 +119,8 @@ impl Default for SyntheticConfig {
             views_per_scene: 8,
             seed: 0,
             supersampling: 2,
+            varied: false,
+            transfer_scenes: 0,
         }
     }
 }
@@ -274,8 +283,32 @@ impl DataConfig {
             lights: 1,
             supersampling: s.supersampling,
             prior_errors: PriorErrors::default(),
+            variety: s.varied.then(SynthVariety::training),
             ..SynthConfig::new(SynthLayout::DtuTest, scenes, s.views_per_scene, [self.height, self.width], seed)
         }
+    }
+
+    /// Where the transfer family's scenes are, when the recipe has them (`synthetic` with `transfer_scenes` > 0).
+    pub fn transfer_root(&self) -> Option<PathBuf> {
+        (self.kind == DatasetKind::Synthetic && self.synthetic.transfer_scenes > 0).then(|| self.root.join("transfer"))
+    }
+
+    /// The generator settings of the transfer family.
+    pub fn transfer_synth_config(&self) -> SynthConfig {
+        let s = &self.synthetic;
+        SynthConfig {
+            seed: s.seed + 2,
+            scenes: s.transfer_scenes,
+            variety: Some(SynthVariety::transfer()),
+            ..self.synth_config(true)
+        }
+    }
+
+    /// The loader settings of the transfer family: the validation split's, at its root.
+    pub fn transfer_dataset(&self, seed: u64, precomputed_prior: bool) -> Option<DatasetConfig> {
+        let root = self.transfer_root()?;
+        let val = self.val_dataset(seed, precomputed_prior)?;
+        Some(DatasetConfig { list: Some(root.join("scans.txt")), root, ..val })
     }
 }
 

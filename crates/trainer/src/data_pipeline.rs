@@ -22,6 +22,8 @@ pub struct Splits {
     pub train: Arc<MvsDataset>,
     /// Held-out samples.
     pub val: Option<Arc<MvsDataset>>,
+    /// The held-out transfer family (`data.synthetic.transfer_scenes`).
+    pub transfer: Option<Arc<MvsDataset>>,
 }
 
 fn data_err(e: data::DataError) -> TrainerError {
@@ -52,12 +54,13 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
         Some(c) => Some(Arc::new(MvsDataset::open(c).map_err(data_err)?)),
         None => None,
     };
-    Ok(Splits { train: Arc::new(train), val })
+    let transfer = crate::transfer::open_transfer(config, log)?;
+    Ok(Splits { train: Arc::new(train), val, transfer })
 }
 
 /// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would
 /// otherwise be trained on silently).
-fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -> Result<(), TrainerError> {
+pub(crate) fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -> Result<(), TrainerError> {
     let path = root.join(data::synth::SYNTH_MANIFEST);
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =

@@ -21,6 +21,7 @@ pub mod schedule;
 pub mod tensorboard;
 pub mod train_loop;
 pub mod train_step;
+pub mod transfer;
 pub mod validation;
 pub mod visuals;
 

@@ -10,6 +10,7 @@ use burn::optim::ModuleOptimizer;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::Device;
 use eval::backend::Backend;
+use eval::metrics::depth::DepthMetrics;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -53,6 +54,14 @@ pub struct Summary {
     pub initial_val: Option<ValMetrics>,
     /// Validation after the last step.
     pub final_val: Option<ValMetrics>,
+    /// The given monocular prior on `final_val`'s pixels.
+    pub final_val_prior: Option<DepthMetrics>,
+    /// The transfer family (`data.synthetic.transfer_scenes`) before the first step (when `validation.at_start`).
+    pub initial_transfer_val: Option<ValMetrics>,
+    /// The transfer family after the last step.
+    pub transfer_val: Option<ValMetrics>,
+    /// The given monocular prior on `transfer_val`'s pixels.
+    pub transfer_val_prior: Option<DepthMetrics>,
     /// The last checkpoint folder.
     pub checkpoint: PathBuf,
     /// The best checkpoint folder, when validation ran.

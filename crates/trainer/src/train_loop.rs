@@ -21,6 +21,7 @@ use crate::run::{RUN_CONFIG, Run, RunOptions, SUMMARY, Summary, unique_run_dir};
 use crate::schedule::{build_schedule, total_steps};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
+use crate::transfer::prior_metrics;
 
 /// Trains `config` (or resumes `options.resume`), returning what `summary.json` holds.
 pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, TrainerError> {
@@ -165,17 +166,26 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
         run.executor.devices().len(),
         run.config.run.backend
     ));
+    let (samples, workers) = (run.config.validation.samples, run.config.data.workers);
+    let transfer_prior = match &run.splits.transfer {
+        Some(t) => prior_metrics(t, samples, workers)?,
+        None => None,
+    };
+    let mut initial_transfer_val = None;
     if run.config.validation.at_start
         && run.state.step == 0
         && run.state.initial_val.is_none()
         && let Some(m) = run.validate()?
     {
         run.state.initial_val = serde_json::to_value(&m).ok();
+        initial_transfer_val = run.validate_transfer(transfer_prior.as_ref())?;
     }
     let (interrupted, train_seconds, steps_done, samples_done) = run.train_steps(options)?;
-    let mut final_val = None;
-    if !interrupted && run.splits.val.is_some() {
+    let (mut final_val, mut final_val_prior, mut transfer_val) = (None, None, None);
+    if !interrupted && let Some(val) = run.splits.val.clone() {
         final_val = run.validate()?;
+        final_val_prior = prior_metrics(&val, samples, workers)?;
+        transfer_val = run.validate_transfer(transfer_prior.as_ref())?;
     }
     let last = match (interrupted, run.ckpt.latest()) {
         (true, Some(latest)) => latest,
@@ -189,6 +199,10 @@ pub fn train(config: TrainConfig, options: &RunOptions) -> Result<Summary, Train
     let summary = Summary {
         initial_val: run.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
         final_val,
+        final_val_prior,
+        initial_transfer_val,
+        transfer_val,
+        transfer_val_prior: transfer_prior,
         checkpoint: last,
         best_checkpoint: best.is_dir().then_some(best),
         run_dir: run.run_dir.clone(),

@@ -22,20 +22,51 @@ pub fn grid(views: usize) -> (usize, usize) {
     (rows, views.div_ceil(rows))
 }
 
+/// The layout of a rig: rows of views on a spherical cap, `step_deg` apart, centred on elevation `elevation_deg`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArcShape {
+    pub rows: usize,
+    /// Azimuth step between neighbours in a row and elevation step between rows, degrees.
+    pub step_deg: [f64; 2],
+    pub elevation_deg: f64,
+}
+
+impl ArcShape {
+    /// DTU's: [`grid`] rows, [`STEP_DEG`] apart, around 50° of elevation.
+    pub fn dtu(views: usize) -> Self {
+        Self { rows: grid(views).0, step_deg: [STEP_DEG; 2], elevation_deg: 50.0 }
+    }
+}
+
 /// `views` cameras at about `radius` from `target`, with intrinsics `k`; small jitter of position and aim.
 pub fn dtu_arc(views: usize, radius: f64, target: Point3<f64>, k: Matrix3<f64>, rng: &mut ChaCha8Rng) -> Vec<Camera> {
-    let (rows, per_row) = grid(views);
-    let az_span = STEP_DEG * (per_row - 1) as f64;
-    let el_span = STEP_DEG * (rows - 1) as f64;
+    arc(views, &ArcShape::dtu(views), radius, target, k, rng)
+}
+
+/// `views` cameras laid out as `shape` (serpentine order), at about `radius` from `target`, with intrinsics `k`.
+pub fn arc(
+    views: usize,
+    shape: &ArcShape,
+    radius: f64,
+    target: Point3<f64>,
+    k: Matrix3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Camera> {
+    let rows = shape.rows.clamp(1, views.max(1));
+    let per_row = views.div_ceil(rows);
+    let [az_step, el_step] = shape.step_deg;
+    let az_span = az_step * (per_row - 1) as f64;
+    let el_span = el_step * (rows - 1) as f64;
     let mut cams = Vec::with_capacity(views);
     'rows: for r in 0..rows {
-        let el = 50.0 - el_span / 2.0 + STEP_DEG * r as f64;
+        // Below 85°: up is never the viewing direction.
+        let el = (shape.elevation_deg - el_span / 2.0 + el_step * r as f64).min(85.0);
         for c in 0..per_row {
             if cams.len() == views {
                 break 'rows;
             }
             let c = if r % 2 == 0 { c } else { per_row - 1 - c };
-            let az = -az_span / 2.0 + STEP_DEG * c as f64;
+            let az = -az_span / 2.0 + az_step * c as f64;
             let jitter = |rng: &mut ChaCha8Rng, s: f64| rng.random_range(-s..s);
             let dist = radius * (1.0 + jitter(rng, 0.03));
             let eye = target + direction(az + jitter(rng, 0.5), el + jitter(rng, 0.5)) * dist;

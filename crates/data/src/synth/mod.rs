@@ -9,6 +9,7 @@ pub mod priors;
 pub mod render;
 pub mod scene;
 pub mod texture;
+pub mod variety;
 mod writer;
 
 use std::path::PathBuf;
@@ -16,6 +17,7 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use priors::PriorErrors;
+pub use variety::SynthVariety;
 pub use writer::{generate, generate_with_progress};
 
 /// Which real layout to write.
@@ -69,11 +71,25 @@ pub struct SynthConfig {
     /// Samples per pixel along each axis (anti-aliasing).
     pub supersampling: usize,
     pub prior_errors: PriorErrors,
+    /// `dtu-test` only: per-scene intrinsics, rig, depth range, objects and light drawn from these ranges;
+    /// `None`: one fixed DTU-like rig for every scene.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variety: Option<SynthVariety>,
 }
 
 impl SynthConfig {
     pub fn new(layout: SynthLayout, scenes: usize, views: usize, size: [usize; 2], seed: u64) -> Self {
-        Self { layout, scenes, views, size, seed, lights: 7, supersampling: 2, prior_errors: PriorErrors::default() }
+        Self {
+            layout,
+            scenes,
+            views,
+            size,
+            seed,
+            lights: 7,
+            supersampling: 2,
+            prior_errors: PriorErrors::default(),
+            variety: None,
+        }
     }
 }
 

@@ -202,7 +202,14 @@ impl Scene {
     /// A random DTU-like table-top scene around the origin. `fine` is the texture's finest detail in scene units
     /// (about 1.5 pixels at the typical depth).
     pub fn random(rng: &mut ChaCha8Rng, unit: f64, fine: f64) -> Self {
+        Self::random_styled(rng, unit, fine, &SceneStyle::default())
+    }
+
+    /// [`Scene::random`] with object sizes, count, spread and light varied by `style` (the default style draws
+    /// exactly what `random` does).
+    pub fn random_styled(rng: &mut ChaCha8Rng, unit: f64, fine: f64, style: &SceneStyle) -> Self {
         let mm = |v: f64| v * unit;
+        let size = style.object_scale;
         let mut objects = Vec::new();
         let texture = |rng: &mut ChaCha8Rng, coarse_mm: f64| {
             let pattern = [Pattern::Noise, Pattern::Checker, Pattern::Stripes][rng.random_range(0..3)];
@@ -234,6 +241,7 @@ impl Scene {
         let mut place = |rng: &mut ChaCha8Rng, radius: f64| -> Option<(f64, f64)> {
             for _ in 0..50 {
                 let (r, phi) = (rng.random_range(0.0..110.0), rng.random_range(0.0..std::f64::consts::TAU));
+                let r = r * style.spread;
                 let (x, y) = (r * phi.cos(), r * phi.sin());
                 if footprints
                     .iter()
@@ -245,9 +253,20 @@ impl Scene {
             }
             None
         };
-        for _ in 0..rng.random_range(2..=4) {
+        let cuboids = rng.random_range(2..=4);
+        for i in 0..cuboids + style.extra_objects {
+            // The extra objects (past the default count) alternate between boxes and spheres.
+            if i >= cuboids && (i - cuboids) % 2 == 1 {
+                let radius = rng.random_range(12.0..35.0) * size;
+                if let Some((x, y)) = place(rng, radius) {
+                    let sphere = Shape::Sphere { centre: Point3::new(mm(x), mm(y), mm(radius)), radius: mm(radius) };
+                    objects.push(Object::new(sphere, texture(rng, 20.0)));
+                }
+                continue;
+            }
             let half: Vector3<f64> =
-                Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0));
+                Vector3::new(rng.random_range(15.0..45.0), rng.random_range(15.0..45.0), rng.random_range(12.0..50.0))
+                    * size;
             if let Some((x, y)) = place(rng, half.x.max(half.y) * 1.2) {
                 let cuboid = Shape::Cuboid {
                     centre: Point3::new(mm(x), mm(y), mm(half.z)),
@@ -258,19 +277,19 @@ impl Scene {
             }
         }
         for _ in 0..rng.random_range(1..=3) {
-            let radius = rng.random_range(18.0..45.0);
+            let radius = rng.random_range(18.0..45.0) * size;
             if let Some((x, y)) = place(rng, radius) {
-                let lift = if rng.random_bool(0.3) { rng.random_range(5.0..40.0) } else { 0.0 };
+                let lift = if rng.random_bool(0.3) { rng.random_range(5.0..40.0) * size } else { 0.0 };
                 let sphere = Shape::Sphere { centre: Point3::new(mm(x), mm(y), mm(radius + lift)), radius: mm(radius) };
                 objects.push(Object::new(sphere, texture(rng, 20.0)));
             }
         }
         for _ in 0..rng.random_range(1..=2) {
-            let half: [f64; 2] = [rng.random_range(30.0..60.0), rng.random_range(20.0..45.0)];
+            let half: [f64; 2] = [rng.random_range(30.0..60.0) * size, rng.random_range(20.0..45.0) * size];
             if let Some((x, y)) = place(rng, half[0]) {
                 let rot = yaw(rng)
                     * Rotation3::from_axis_angle(&Vector3::x_axis(), rng.random_range(25f64..65.0).to_radians());
-                let z = rng.random_range(30.0f64..80.0).max(half[1] + 5.0);
+                let z = (rng.random_range(30.0f64..80.0) * size).max(half[1] + 5.0);
                 let slanted = Shape::Rect {
                     centre: Point3::new(mm(x), mm(y), mm(z)),
                     normal: rot * Vector3::z(),
@@ -281,7 +300,26 @@ impl Scene {
                 objects.push(Object::new(slanted, texture(rng, 30.0)));
             }
         }
-        Self { objects, unit, ambient: 0.35, background: [0.04, 0.04, 0.05] }
+        Self { objects, unit, ambient: style.ambient, background: [0.04, 0.04, 0.05] }
+    }
+}
+
+/// What [`Scene::random_styled`] varies.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneStyle {
+    /// Factor on every object's size.
+    pub object_scale: f64,
+    /// Objects added to the default 4 … 9.
+    pub extra_objects: usize,
+    /// Factor on the radius of the table area the objects stand in.
+    pub spread: f64,
+    /// Ambient fraction of the light.
+    pub ambient: f32,
+}
+
+impl Default for SceneStyle {
+    fn default() -> Self {
+        Self { object_scale: 1.0, extra_objects: 0, spread: 1.0, ambient: 0.35 }
     }
 }
 

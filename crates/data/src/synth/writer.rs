@@ -19,7 +19,9 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rand::RngExt;
 use rayon::prelude::*;
 
-use super::{SYNTH_MANIFEST, SynthConfig, SynthLayout, SynthSummary, cameras, pairs, priors, render, scene::Scene};
+use super::{
+    SYNTH_MANIFEST, SynthConfig, SynthLayout, SynthSummary, SynthVariety, cameras, pairs, priors, render, scene::Scene,
+};
 use crate::augment::sample_rng;
 use crate::datasets::mono_prior_path;
 use crate::error::{DataError, Result, write_bytes};
@@ -42,6 +44,8 @@ const TARGET_Z_MM: f64 = 30.0;
 const MAX_SOURCES: usize = 10;
 /// Depth samples per view for the view-selection score.
 const SCORE_POINTS: usize = 150;
+/// Generator streams of the per-scene variety (far from the priors' streams 2 + scene).
+const VARIETY_STREAM: u64 = 1 << 40;
 
 fn intrinsics(f: f64, w: usize, h: usize) -> Matrix3<f64> {
     Matrix3::new(f, 0.0, (w as f64 - 1.0) / 2.0, 0.0, f, (h as f64 - 1.0) / 2.0, 0.0, 0.0, 1.0)
@@ -212,18 +216,18 @@ fn render_views(
     scene: &Scene,
     cams: &[Camera],
     files: &ViewFiles<'_>,
+    lights: &[Vector3<f64>],
     prior_stream: u64,
     q: usize,
     view_done: &(dyn Fn() + Sync),
 ) -> Result<RenderedViews> {
     let [h, w] = cfg.size;
-    let lights = light_dirs(1);
     (0..cams.len())
         .into_par_iter()
         .map(|v| -> Result<_> {
             let depth = render::render_depth(scene, &cams[v], w, h);
             pfm::write_depth(&(files.depth)(v), &depth)?;
-            let img = render::render_images(scene, &cams[v], w, h, &lights, cfg.supersampling).remove(0);
+            let img = render::render_images(scene, &cams[v], w, h, lights, cfg.supersampling).remove(0);
             image::write_rgb(&(files.image)(v), &img)?;
             let prior = priors::make_prior(&depth, &cfg.prior_errors, &mut sample_rng(cfg.seed, prior_stream, v));
             pfm::write_depth(&(files.prior)(v), &prior)?;
@@ -245,7 +249,7 @@ fn write_scene_layout(
     let [h, w] = cfg.size;
     let f = DTU_F_OVER_W * w as f64;
     let radius = 2.0 * FRAMED_HALF_MM * DTU_F_OVER_W;
-    let cams = cameras::dtu_arc(
+    let fixed_cams = cameras::dtu_arc(
         cfg.views,
         radius,
         Point3::new(0.0, 0.0, TARGET_Z_MM),
@@ -253,26 +257,38 @@ fn write_scene_layout(
         &mut sample_rng(cfg.seed, 0, 0),
     );
     let q = score_factor(w);
-    let low_cams: Vec<Camera> = cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
     let mut all = None;
     let mut scans = Vec::new();
     for s in 0..cfg.scenes {
         let name = format!("scan{}", s + 1);
         let dir = out.join(&name);
-        let scene = Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, 1.5 * radius / f);
+        let rig = match &cfg.variety {
+            None => SceneRig {
+                cams: fixed_cams.clone(),
+                scene: Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, 1.5 * radius / f),
+                lights: light_dirs(1),
+                margin: None,
+            },
+            Some(variety) => varied_rig(variety, cfg, s),
+        };
         let files = ViewFiles {
             image: &|v| dir.join("images").join(format!("{v:08}.jpg")),
             depth: &|v| dir.join("depths").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &name, v),
         };
-        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q, view_done)?;
+        let views = render_views(cfg, &rig.scene, &rig.cams, &files, &rig.lights, 2 + s as u64, q, view_done)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
-        let (lo, hi) = padded(ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?);
+        let (near, far) = ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?;
+        let (lo, hi) = match rig.margin {
+            None => padded((near, far)),
+            Some([below, above]) => (near * (1.0 - below), far * (1.0 + above)),
+        };
         all = merge(all, Some((lo, hi)));
         let interval = (hi - lo) / (DTU_NDEPTHS * DTU_INTERVAL_SCALE);
-        for (v, c) in cams.iter().enumerate() {
+        for (v, c) in rig.cams.iter().enumerate() {
             cam::write(&dir.join("cams").join(format!("{v:08}_cam.txt")), &cam_file(c, vec![lo, interval]))?;
         }
+        let low_cams: Vec<Camera> = rig.cams.iter().map(|c| c.scaled(1.0 / q as f64, 1.0 / q as f64)).collect();
         pair::write(
             &dir.join("pair.txt"),
             &pairs::pair_file(&pairs::pair_scores(&low_cams, &lows, SCORE_POINTS), MAX_SOURCES),
@@ -280,6 +296,36 @@ fn write_scene_layout(
         scans.push(name);
     }
     Ok((scans, all.ok_or_else(|| no_depth("dtu-test"))?))
+}
+
+/// What a scene-layout scene is rendered with.
+struct SceneRig {
+    cams: Vec<Camera>,
+    scene: Scene,
+    lights: Vec<Vector3<f64>>,
+    /// The cams' depth range below the nearest and above the farthest depth, fractions (`None`: 5%).
+    margin: Option<[f64; 2]>,
+}
+
+/// Draws scene `s`'s settings from `variety` (its own generator stream: the objects' stream is the fixed rig's).
+fn varied_rig(variety: &SynthVariety, cfg: &SynthConfig, s: usize) -> SceneRig {
+    let [h, w] = cfg.size;
+    let set = variety.draw(&mut sample_rng(cfg.seed, VARIETY_STREAM, s));
+    let f = set.f_over_w * w as f64;
+    let mut k = intrinsics(f, w, h);
+    k[(0, 2)] += set.principal_offset[0] * w as f64;
+    k[(1, 2)] += set.principal_offset[1] * h as f64;
+    let radius = 2.0 * FRAMED_HALF_MM * set.f_over_w * set.distance;
+    let cams = cameras::arc(
+        cfg.views,
+        &set.arc,
+        radius,
+        Point3::new(0.0, 0.0, TARGET_Z_MM),
+        k,
+        &mut sample_rng(cfg.seed, VARIETY_STREAM + 1, s),
+    );
+    let scene = Scene::random_styled(&mut sample_rng(cfg.seed, 1, s), 1.0, set.texture_detail * radius / f, &set.style);
+    SceneRig { cams, scene, lights: vec![set.light], margin: Some(set.depth_margin) }
 }
 
 fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
@@ -308,7 +354,7 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)
             depth: &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &pid, v),
         };
-        let views = render_views(cfg, &scene, &cams, &files, 2 + s as u64, q, view_done)?;
+        let views = render_views(cfg, &scene, &cams, &files, &light_dirs(1), 2 + s as u64, q, view_done)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let scene_range = ranges.iter().copied().fold(None, merge).ok_or_else(|| no_depth(&pid))?;
         for (v, c) in cams.iter().enumerate() {
