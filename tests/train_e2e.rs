@@ -245,6 +245,34 @@ fn a_short_run_reduces_the_validation_error_and_writes_its_files() {
 }
 
 #[test]
+fn the_transfer_family_is_validated_and_reported_next_to_the_prior() {
+    let dir = scratch("transfer");
+    let path = recipe(&dir, "transfer", |t| {
+        set(t, "optim", "max_steps", toml::Value::Integer(2));
+        set(t, "data.synthetic", "transfer_scenes", toml::Value::Integer(1));
+    });
+    let out = trainer(&["--config", path.to_str().unwrap()]);
+    assert!(out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("held-out at step 2: absrel") && stdout.contains("transfer family at step 2: absrel"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("given prior") && stdout.contains("before training"), "{stdout}");
+    let s = summary(&dir.join("transfer"));
+    for key in ["final_val_prior", "transfer_val_prior"] {
+        let prior = s[key]["absrel"].as_f64().unwrap();
+        assert!(prior > 0.0 && prior < 50.0, "{key}: {prior}");
+    }
+    for key in ["initial_transfer_val", "transfer_val"] {
+        assert!(s[key]["absrel"].as_f64().unwrap().is_finite(), "{key}");
+        assert_eq!(s[key]["samples"].as_u64(), Some(2), "{key}: validation.samples images");
+    }
+    assert_ne!(s["transfer_val"]["absrel"], s["final_val"]["absrel"], "another split than the held-out one");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn resume_and_fine_tuning_restore_the_exact_state() {
     let dir = scratch("resume");
     let whole = recipe(&dir, "whole", |t| set(t, "optim", "max_steps", toml::Value::Integer(6)));

@@ -65,20 +65,26 @@ pub(crate) fn check_manifest(root: &std::path::Path, expected: &data::synth::Syn
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =
         serde_json::from_str(&text).map_err(|e| TrainerError::Data(format!("{}: {e}", path.display())))?;
+    let variety = |c: &data::synth::SynthConfig| match &c.variety {
+        Some(v) => format!(", varied (fx/W {} … {})", v.f_over_w[0], v.f_over_w[1]),
+        None => ", one fixed rig".to_string(),
+    };
     if &found != expected {
         return Err(TrainerError::Data(format!(
             "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
-             ({} scenes of {}×{} with seed {}, expected {} of {}×{} with seed {}): delete the folder to regenerate \
-             it, or point `data.root` elsewhere",
+             ({} scenes of {}×{} with seed {}{}, expected {} of {}×{} with seed {}{}): delete the folder to \
+             regenerate it, or point `data.root` elsewhere",
             root.display(),
             found.scenes,
             found.size[0],
             found.size[1],
             found.seed,
+            variety(&found),
             expected.scenes,
             expected.size[0],
             expected.size[1],
-            expected.seed
+            expected.seed,
+            variety(expected)
         )));
     }
     Ok(())

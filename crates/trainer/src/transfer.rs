@@ -103,3 +103,81 @@ impl Run {
         Ok(Some(metrics))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use data::synth::PriorErrors;
+
+    fn recipe(root: &std::path::Path, transfer_scenes: usize) -> TrainConfig {
+        let mut c = TrainConfig::quickstart();
+        c.data.root = root.to_path_buf();
+        c.data.synthetic.train_scenes = 1;
+        c.data.synthetic.views_per_scene = 3;
+        c.data.synthetic.supersampling = 1;
+        c.data.synthetic.transfer_scenes = transfer_scenes;
+        c
+    }
+
+    #[test]
+    fn the_transfer_family_is_generated_once_with_its_own_settings() {
+        let root = std::env::temp_dir().join(format!("m2depth-transfer-open-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        assert!(open_transfer(&recipe(&root, 0), &|_| {}).unwrap().is_none(), "no transfer scenes: none");
+        let config = recipe(&root, 1);
+        let logged = std::cell::RefCell::new(Vec::new());
+        let log = |l: &str| logged.borrow_mut().push(l.to_string());
+        let first = open_transfer(&config, &log).unwrap().unwrap();
+        assert_eq!(first.len(), 3, "one scene, every view a reference");
+        let again = open_transfer(&config, &log).unwrap().unwrap();
+        assert_eq!(again.len(), 3);
+        assert_eq!(logged.borrow().len(), 1, "generated on first use only: {:?}", logged.borrow());
+        let manifest = std::fs::read_to_string(root.join("transfer").join(data::synth::SYNTH_MANIFEST)).unwrap();
+        let found: data::synth::SynthConfig = serde_json::from_str(&manifest).unwrap();
+        assert_eq!(found.variety, Some(data::synth::SynthVariety::transfer()));
+        assert_eq!(found.seed, config.data.synthetic.seed + 2);
+        // Another recipe's scenes in the folder are refused, not validated on silently.
+        let mut other = recipe(&root, 2);
+        other.data.synthetic.seed = 7;
+        let refused = open_transfer(&other, &|_| {}).unwrap_err().to_string();
+        assert!(refused.contains("other settings") && refused.contains("varied (fx/W 2.5 … 3)"), "{refused}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn the_prior_is_scored_on_the_final_stage_pixels() {
+        let root = std::env::temp_dir().join(format!("m2depth-transfer-prior-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let config = recipe(&root, 1);
+        let score = |errors: PriorErrors| {
+            let synth = data::synth::SynthConfig { prior_errors: errors, ..config.data.transfer_synth_config() };
+            data::synth::generate(&synth, &root.join("transfer")).unwrap();
+            let dataset = MvsDataset::open(config.data.transfer_dataset(0, true).unwrap()).unwrap();
+            prior_metrics(&Arc::new(dataset), 0, 1).unwrap().unwrap()
+        };
+        let exact = score(PriorErrors::exact());
+        assert!(exact.absrel < 0.01, "an exact prior scores (almost) no error: {exact:?}");
+        let noisy = score(PriorErrors::default());
+        assert!(noisy.absrel > 1.0 && noisy.absrel < 30.0, "{noisy:?}");
+        assert_eq!(noisy, score(PriorErrors::default()), "reproducible");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn a_validation_line_says_whether_the_network_beats_the_prior() {
+        let m = |absrel: f64| DepthMetrics { absrel, inlier_1_03: 50.0, mae: 1.0, e2: 0.0, e4: 0.0 };
+        let network = ValMetrics {
+            final_stage: m(3.0),
+            stages: vec![m(3.0); 4],
+            mono_before_mdr: Some(m(4.5)),
+            mono_after_mdr: None,
+            loss: 1.0,
+            samples: 8,
+        };
+        let line = versus_prior("transfer family", 128, &network, Some(&m(4.0)));
+        assert!(line.contains("absrel 3.000%") && line.contains("given prior 4.000%, at 1/8 4.500%"), "{line}");
+        assert!(line.contains("the network beats it"), "{line}");
+        assert!(versus_prior("x", 1, &network, Some(&m(2.5))).contains("does not beat"));
+        assert!(!versus_prior("x", 1, &network, None).contains("prior"));
+    }
+}

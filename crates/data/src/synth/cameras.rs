@@ -26,7 +26,8 @@ pub fn grid(views: usize) -> (usize, usize) {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ArcShape {
     pub rows: usize,
-    /// Azimuth step between neighbours in a row and elevation step between rows, degrees.
+    /// Azimuth step between neighbours in a row and elevation step between rows, degrees (neighbours in a row
+    /// are the azimuth step times cos(elevation) apart).
     pub step_deg: [f64; 2],
     pub elevation_deg: f64,
 }
@@ -102,5 +103,30 @@ mod tests {
             assert!(angle < 12.0, "neighbouring ids are neighbouring positions: {angle}");
         }
         assert_eq!(dtu_arc(5, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1)).len(), 5);
+    }
+
+    #[test]
+    fn an_arc_has_the_rows_and_baseline_it_is_asked_for() {
+        let k = Matrix3::new(100.0, 0.0, 31.5, 0.0, 100.0, 31.5, 0.0, 0.0, 1.0);
+        let target = Point3::new(0.0, 0.0, 30.0);
+        let shape = ArcShape { rows: 1, step_deg: [11.0, 7.0], elevation_deg: 35.0 };
+        let cams = arc(6, &shape, 500.0, target, k, &mut ChaCha8Rng::seed_from_u64(2));
+        assert_eq!(cams.len(), 6);
+        for cam in &cams {
+            let el = (cam.center() - target).normalize().z.asin().to_degrees();
+            assert!((el - 35.0).abs() < 1.0, "one row: every view at the rig's elevation ({el})");
+        }
+        for w in cams.windows(2) {
+            let angle = (w[0].center() - target).angle(&(w[1].center() - target)).to_degrees();
+            // An azimuth step of 11° at 35° of elevation.
+            let expected = 11.0 * 35f64.to_radians().cos();
+            assert!((angle - expected).abs() < 1.0, "{angle} vs {expected}");
+        }
+        // DTU's shape is what `dtu_arc` lays out.
+        let dtu = ArcShape::dtu(49);
+        assert_eq!(
+            arc(49, &dtu, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1)),
+            dtu_arc(49, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1))
+        );
     }
 }

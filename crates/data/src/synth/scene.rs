@@ -432,4 +432,19 @@ mod tests {
         let c = Scene::random(&mut ChaCha8Rng::seed_from_u64(6), 1.0, 0.6);
         assert_ne!(a, c);
     }
+
+    #[test]
+    fn a_style_scales_and_adds_objects_and_the_default_style_is_random() {
+        let draw = |style: &SceneStyle| Scene::random_styled(&mut ChaCha8Rng::seed_from_u64(5), 1.0, 0.6, style);
+        assert_eq!(draw(&SceneStyle::default()), Scene::random(&mut ChaCha8Rng::seed_from_u64(5), 1.0, 0.6));
+        let radius = |scene: &Scene| {
+            scene.objects[1..].iter().map(|o| o.bound.1.sqrt()).sum::<f64>() / (scene.objects.len() - 1) as f64
+        };
+        let (plain, small) =
+            (draw(&SceneStyle::default()), draw(&SceneStyle { object_scale: 0.5, ..Default::default() }));
+        assert!(radius(&small) < 0.7 * radius(&plain), "{} vs {}", radius(&small), radius(&plain));
+        let crowded = draw(&SceneStyle { extra_objects: 4, ambient: 0.5, ..Default::default() });
+        assert!(crowded.objects.len() > plain.objects.len());
+        assert_eq!(crowded.ambient, 0.5);
+    }
 }

@@ -21,7 +21,7 @@ pub struct SynthVariety {
     pub principal_offset: [f64; 2],
     /// Camera distance over the distance that frames the table's central 360 mm.
     pub distance: [f64; 2],
-    /// Angle between neighbouring views, degrees (the baseline).
+    /// Azimuth step between neighbouring views, degrees (the baseline; see `ArcShape::step_deg`).
     pub step_deg: [f64; 2],
     /// Rows of the rig (1: a single sweep).
     pub rows: [usize; 2],
@@ -45,7 +45,7 @@ pub struct SynthVariety {
 
 impl SynthVariety {
     /// The training family: fx/W from 1.0 to 2.2 (BlendedMVS-like to DTU-like and narrower), loose and tight
-    /// depth ranges, one- to three-row rigs with 5–12° baselines.
+    /// depth ranges (2–15% margins), one- to three-row rigs with 5–12° baselines.
     pub fn training() -> Self {
         Self {
             f_over_w: [1.0, 2.2],
@@ -54,7 +54,7 @@ impl SynthVariety {
             step_deg: [5.0, 12.0],
             rows: [1, 3],
             elevation_deg: [30.0, 65.0],
-            depth_margin: [0.02, 0.35],
+            depth_margin: [0.02, 0.15],
             object_scale: [0.6, 1.6],
             extra_objects: [0, 4],
             spread: [0.7, 1.3],
@@ -64,10 +64,10 @@ impl SynthVariety {
         }
     }
 
-    /// The held-out family: the training family's other ranges with a wider field of view (fx/W 0.75–0.9)
+    /// The held-out family: the training family's other ranges with a narrower field of view (fx/W 2.5–3.0)
     /// than any training scene has.
     pub fn transfer() -> Self {
-        Self { f_over_w: [0.75, 0.9], ..Self::training() }
+        Self { f_over_w: [2.5, 3.0], ..Self::training() }
     }
 
     /// The settings of one scene.
@@ -126,7 +126,7 @@ mod tests {
         assert!(f.iter().all(|f| (1.0..=2.2).contains(f)));
         assert!(f.iter().any(|&f| f < 1.1) && f.iter().any(|&f| f > 2.1), "the whole range is drawn");
         assert!(draws.iter().any(|d| d.arc.rows == 1) && draws.iter().any(|d| d.arc.rows == 3));
-        assert!(draws.iter().all(|d| d.depth_margin.iter().all(|m| (0.02..=0.35).contains(m))));
+        assert!(draws.iter().all(|d| d.depth_margin.iter().all(|m| (0.02..=0.15).contains(m))));
         assert!(draws.iter().all(|d| (d.light.norm() - 1.0).abs() < 1e-9 && d.light.z > 0.0));
         // Reproducible from the generator's state.
         assert_eq!(v.draw(&mut ChaCha8Rng::seed_from_u64(9)), v.draw(&mut ChaCha8Rng::seed_from_u64(9)));
@@ -135,8 +135,8 @@ mod tests {
     #[test]
     fn the_transfer_family_has_a_field_of_view_training_never_has() {
         let (train, transfer) = (SynthVariety::training(), SynthVariety::transfer());
-        assert!(transfer.f_over_w[1] < train.f_over_w[0]);
+        assert!(transfer.f_over_w[0] > train.f_over_w[1]);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        assert!((0..100).all(|_| transfer.draw(&mut rng).f_over_w < train.f_over_w[0]));
+        assert!((0..100).all(|_| transfer.draw(&mut rng).f_over_w > train.f_over_w[1]));
     }
 }

@@ -422,6 +422,37 @@ mod tests {
     }
 
     #[test]
+    fn varied_scenes_draw_their_own_rig_and_a_depth_range_that_holds_their_depths() {
+        let dir = TempDir::new("synth-varied");
+        let cfg = SynthConfig {
+            variety: Some(SynthVariety::training()),
+            ..SynthConfig::new(SynthLayout::DtuTest, 3, 3, [32, 40], 2)
+        };
+        generate(&cfg, dir.path()).unwrap();
+        let mut focal = Vec::new();
+        for s in 1..=3 {
+            let scan = dir.path().join(format!("scan{s}"));
+            let cam = cam::read(&scan.join("cams/00000000_cam.txt")).unwrap();
+            let f_over_w = cam.intrinsics[(0, 0)] / 40.0;
+            assert!((1.0..=2.2).contains(&f_over_w), "{f_over_w}");
+            focal.push(f_over_w);
+            let (lo, interval) = (cam.depth_line[0], cam.depth_line[1]);
+            let hi = lo + interval * DTU_NDEPTHS * DTU_INTERVAL_SCALE;
+            for v in 0..3 {
+                let depth = pfm::read_depth(&scan.join(format!("depths/{v:08}.pfm"))).unwrap();
+                let (near, far) = range_of(&depth).unwrap();
+                assert!(lo < near && far < hi, "scan{s} view {v}: {near} … {far} outside {lo} … {hi}");
+            }
+        }
+        assert!(focal[0] != focal[1] && focal[1] != focal[2], "each scene its own intrinsics: {focal:?}");
+        // The fixed rig (no variety) shares one camera across scenes.
+        let fixed = dir.path().join("fixed");
+        generate(&SynthConfig::new(SynthLayout::DtuTest, 2, 3, [32, 40], 2), &fixed).unwrap();
+        let read = |s: usize| cam::read(&fixed.join(format!("scan{s}/cams/00000000_cam.txt"))).unwrap();
+        assert_eq!((read(1).intrinsics, read(1).extrinsics), (read(2).intrinsics, read(2).extrinsics));
+    }
+
+    #[test]
     fn bad_configurations_are_refused() {
         let dir = TempDir::new("synth-bad");
         let bad = |cfg: SynthConfig| generate(&cfg, dir.path()).unwrap_err().to_string();

@@ -36,6 +36,22 @@ fn embedded_quickstart_is_valid() {
 }
 
 #[test]
+fn the_quickstart_trains_on_varied_scenes_and_validates_a_transfer_family() {
+    let c = TrainConfig::quickstart();
+    assert!(c.data.synthetic.varied && c.data.synthetic.transfer_scenes > 0);
+    assert!(!c.data.augment, "augmentation did not help the transfer family (docs/BENCHMARKS.md)");
+    assert_eq!(c.data.synth_config(false).variety, Some(data::synth::SynthVariety::training()));
+    assert_eq!(c.data.synth_config(true).variety, Some(data::synth::SynthVariety::training()));
+    assert_eq!(c.data.transfer_synth_config().variety, Some(data::synth::SynthVariety::transfer()));
+    assert_eq!(c.data.transfer_root(), Some(PathBuf::from("datasets/synthetic/transfer")));
+    // Without transfer scenes there is no transfer split.
+    let text = quickstart_with(|t| {
+        section(section(t, "data"), "synthetic").insert("transfer_scenes".into(), toml::Value::Integer(0));
+    });
+    assert_eq!(TrainConfig::from_toml(&text, "test.toml").unwrap().data.transfer_root(), None);
+}
+
+#[test]
 fn unknown_keys_are_rejected_with_their_name() {
     let text = quickstart_with(|t| {
         section(t, "optim").insert("learning_rate".into(), toml::Value::Float(0.1));
