@@ -213,21 +213,20 @@ type RenderedViews = Vec<(DepthMap, Option<(f64, f64)>)>;
 
 fn render_views(
     cfg: &SynthConfig,
-    scene: &Scene,
-    cams: &[Camera],
+    rig: &SceneRig,
     files: &ViewFiles<'_>,
-    lights: &[Vector3<f64>],
     prior_stream: u64,
     q: usize,
     view_done: &(dyn Fn() + Sync),
 ) -> Result<RenderedViews> {
     let [h, w] = cfg.size;
+    let (scene, cams) = (&rig.scene, &rig.cams);
     (0..cams.len())
         .into_par_iter()
         .map(|v| -> Result<_> {
             let depth = render::render_depth(scene, &cams[v], w, h);
             pfm::write_depth(&(files.depth)(v), &depth)?;
-            let img = render::render_images(scene, &cams[v], w, h, lights, cfg.supersampling).remove(0);
+            let img = render::render_images(scene, &cams[v], w, h, &rig.lights, cfg.supersampling).remove(0);
             image::write_rgb(&(files.image)(v), &img)?;
             let prior = priors::make_prior(&depth, &cfg.prior_errors, &mut sample_rng(cfg.seed, prior_stream, v));
             pfm::write_depth(&(files.prior)(v), &prior)?;
@@ -276,7 +275,7 @@ fn write_scene_layout(
             depth: &|v| dir.join("depths").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &name, v),
         };
-        let views = render_views(cfg, &rig.scene, &rig.cams, &files, &rig.lights, 2 + s as u64, q, view_done)?;
+        let views = render_views(cfg, &rig, &files, 2 + s as u64, q, view_done)?;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let (near, far) = ranges.into_iter().fold(None, merge).ok_or_else(|| no_depth(&name))?;
         let (lo, hi) = match rig.margin {
@@ -298,7 +297,7 @@ fn write_scene_layout(
     Ok((scans, all.ok_or_else(|| no_depth("dtu-test"))?))
 }
 
-/// What a scene-layout scene is rendered with.
+/// What a scene is rendered with.
 struct SceneRig {
     cams: Vec<Camera>,
     scene: Scene,
@@ -354,7 +353,9 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)
             depth: &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &pid, v),
         };
-        let views = render_views(cfg, &scene, &cams, &files, &light_dirs(1), 2 + s as u64, q, view_done)?;
+        let rig = SceneRig { cams, scene, lights: light_dirs(1), margin: None };
+        let views = render_views(cfg, &rig, &files, 2 + s as u64, q, view_done)?;
+        let cams = rig.cams;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
         let scene_range = ranges.iter().copied().fold(None, merge).ok_or_else(|| no_depth(&pid))?;
         for (v, c) in cams.iter().enumerate() {

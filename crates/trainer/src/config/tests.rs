@@ -116,6 +116,7 @@ fn multistep_needs_increasing_milestones() {
     let text = quickstart_with(|t| {
         let optim = section(t, "optim");
         let schedule = optim.get_mut("schedule").and_then(|v| v.as_table_mut()).unwrap();
+        schedule.insert("kind".into(), toml::Value::String("multistep".into()));
         schedule
             .insert("milestones".into(), toml::Value::Array(vec![toml::Value::Integer(3), toml::Value::Integer(2)]));
     });
