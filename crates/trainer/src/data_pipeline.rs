@@ -23,6 +23,8 @@ pub struct Splits {
     pub train: Arc<MvsDataset>,
     /// Held-out samples.
     pub val: Option<Arc<MvsDataset>>,
+    /// The held-out transfer family (`data.synthetic.transfer_scenes`).
+    pub transfer: Option<Arc<MvsDataset>>,
 }
 
 /// Opens both splits; `synthetic` scenes are generated first when their folder holds none.
@@ -49,30 +51,37 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
         Some(c) => Some(Arc::new(MvsDataset::open(c)?)),
         None => None,
     };
-    Ok(Splits { train: Arc::new(train), val })
+    let transfer = crate::transfer::open_transfer(config, log)?;
+    Ok(Splits { train: Arc::new(train), val, transfer })
 }
 
 /// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would
 /// otherwise be trained on silently).
-fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -> Result<(), TrainerError> {
+pub(crate) fn check_manifest(root: &std::path::Path, expected: &data::synth::SynthConfig) -> Result<(), TrainerError> {
     let path = root.join(data::synth::SYNTH_MANIFEST);
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =
         serde_json::from_str(&text).map_err(|source| TrainerError::Json { path: path.clone(), source })?;
+    let variety = |c: &data::synth::SynthConfig| match &c.variety {
+        Some(v) => format!(", varied (fx/W {} … {})", v.f_over_w[0], v.f_over_w[1]),
+        None => ", one fixed rig".to_string(),
+    };
     if &found != expected {
         return Err(TrainerError::DataMismatch(format!(
             "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
-             ({} scenes of {}×{} with seed {}, expected {} of {}×{} with seed {}): delete the folder to regenerate \
-             it, or point `data.root` elsewhere",
+             ({} scenes of {}×{} with seed {}{}, expected {} of {}×{} with seed {}{}): delete the folder to \
+             regenerate it, or point `data.root` elsewhere",
             root.display(),
             found.scenes,
             found.size[0],
             found.size[1],
             found.seed,
+            variety(&found),
             expected.scenes,
             expected.size[0],
             expected.size[1],
-            expected.seed
+            expected.seed,
+            variety(expected)
         )));
     }
     Ok(())

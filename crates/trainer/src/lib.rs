@@ -18,6 +18,7 @@ pub mod schedule;
 pub mod setup;
 pub mod tensorboard;
 pub mod train_step;
+pub mod transfer;
 pub mod validation;
 pub mod visuals;
 

@@ -9,6 +9,7 @@ use std::time::Instant;
 use burn::optim::ModuleOptimizer;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::Device;
+use eval::metrics::depth::DepthMetrics;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use runtime::Backend;
@@ -24,6 +25,7 @@ use crate::optimizer::{clip_global_norm, global_grad_norm};
 use crate::progress::{Progress, ProgressUpdate};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
+use crate::transfer::prior_metrics;
 use crate::validation::{ValMetrics, ValPictures, validate};
 
 /// The resolved recipe of a run, kept in its directory for `--resume` and `export`.
@@ -51,6 +53,14 @@ pub struct Summary {
     pub initial_val: Option<ValMetrics>,
     /// Validation after the last step.
     pub final_val: Option<ValMetrics>,
+    /// The given monocular prior on `final_val`'s pixels.
+    pub final_val_prior: Option<DepthMetrics>,
+    /// The transfer family (`data.synthetic.transfer_scenes`) before the first step (when `validation.at_start`).
+    pub initial_transfer_val: Option<ValMetrics>,
+    /// The transfer family after the last step.
+    pub transfer_val: Option<ValMetrics>,
+    /// The given monocular prior on `transfer_val`'s pixels.
+    pub transfer_val_prior: Option<DepthMetrics>,
     /// The last checkpoint folder.
     pub checkpoint: PathBuf,
     /// The best checkpoint folder, when validation ran.
@@ -350,17 +360,26 @@ impl Run {
             self.executor.devices().len(),
             self.config.run.backend
         ));
+        let (samples, workers) = (self.config.validation.samples, self.config.data.workers);
+        let transfer_prior = match &self.splits.transfer {
+            Some(t) => prior_metrics(t, samples, workers)?,
+            None => None,
+        };
+        let mut initial_transfer_val = None;
         if self.config.validation.at_start
             && self.state.step == 0
             && self.state.initial_val.is_none()
             && let Some(m) = self.validate()?
         {
             self.state.initial_val = serde_json::to_value(&m).ok();
+            initial_transfer_val = self.validate_transfer(transfer_prior.as_ref())?;
         }
         let LoopOutcome { interrupted, train_seconds, steps_done, samples_done } = self.train_steps(options)?;
-        let mut final_val = None;
-        if !interrupted && self.splits.val.is_some() {
+        let (mut final_val, mut final_val_prior, mut transfer_val) = (None, None, None);
+        if !interrupted && let Some(val) = self.splits.val.clone() {
             final_val = self.validate()?;
+            final_val_prior = prior_metrics(&val, samples, workers)?;
+            transfer_val = self.validate_transfer(transfer_prior.as_ref())?;
         }
         let last = match (interrupted, self.ckpt.latest()) {
             (true, Some(latest)) => latest,
@@ -374,6 +393,10 @@ impl Run {
         let summary = Summary {
             initial_val: self.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
             final_val,
+            final_val_prior,
+            initial_transfer_val,
+            transfer_val,
+            transfer_val_prior: transfer_prior,
             checkpoint: last,
             best_checkpoint: best.is_dir().then_some(best),
             run_dir: self.run_dir.clone(),

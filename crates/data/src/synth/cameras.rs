@@ -22,20 +22,52 @@ pub fn grid(views: usize) -> (usize, usize) {
     (rows, views.div_ceil(rows))
 }
 
+/// The layout of a rig: rows of views on a spherical cap, `step_deg` apart, centred on elevation `elevation_deg`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArcShape {
+    pub rows: usize,
+    /// Azimuth step between neighbours in a row and elevation step between rows, degrees (neighbours in a row
+    /// are the azimuth step times cos(elevation) apart).
+    pub step_deg: [f64; 2],
+    pub elevation_deg: f64,
+}
+
+impl ArcShape {
+    /// DTU's: [`grid`] rows, [`STEP_DEG`] apart, around 50° of elevation.
+    pub fn dtu(views: usize) -> Self {
+        Self { rows: grid(views).0, step_deg: [STEP_DEG; 2], elevation_deg: 50.0 }
+    }
+}
+
 /// `views` cameras at about `radius` from `target`, with intrinsics `k`; small jitter of position and aim.
 pub fn dtu_arc(views: usize, radius: f64, target: Point3<f64>, k: Matrix3<f64>, rng: &mut ChaCha8Rng) -> Vec<Camera> {
-    let (rows, per_row) = grid(views);
-    let az_span = STEP_DEG * (per_row - 1) as f64;
-    let el_span = STEP_DEG * (rows - 1) as f64;
+    arc(views, &ArcShape::dtu(views), radius, target, k, rng)
+}
+
+/// `views` cameras laid out as `shape` (serpentine order), at about `radius` from `target`, with intrinsics `k`.
+pub fn arc(
+    views: usize,
+    shape: &ArcShape,
+    radius: f64,
+    target: Point3<f64>,
+    k: Matrix3<f64>,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Camera> {
+    let rows = shape.rows.clamp(1, views.max(1));
+    let per_row = views.div_ceil(rows);
+    let [az_step, el_step] = shape.step_deg;
+    let az_span = az_step * (per_row - 1) as f64;
+    let el_span = el_step * (rows - 1) as f64;
     let mut cams = Vec::with_capacity(views);
     'rows: for r in 0..rows {
-        let el = 50.0 - el_span / 2.0 + STEP_DEG * r as f64;
+        // Below 85°: up is never the viewing direction.
+        let el = (shape.elevation_deg - el_span / 2.0 + el_step * r as f64).min(85.0);
         for c in 0..per_row {
             if cams.len() == views {
                 break 'rows;
             }
             let c = if r % 2 == 0 { c } else { per_row - 1 - c };
-            let az = -az_span / 2.0 + STEP_DEG * c as f64;
+            let az = -az_span / 2.0 + az_step * c as f64;
             let jitter = |rng: &mut ChaCha8Rng, s: f64| rng.random_range(-s..s);
             let dist = radius * (1.0 + jitter(rng, 0.03));
             let eye = target + direction(az + jitter(rng, 0.5), el + jitter(rng, 0.5)) * dist;
@@ -71,5 +103,30 @@ mod tests {
             assert!(angle < 12.0, "neighbouring ids are neighbouring positions: {angle}");
         }
         assert_eq!(dtu_arc(5, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1)).len(), 5);
+    }
+
+    #[test]
+    fn an_arc_has_the_rows_and_baseline_it_is_asked_for() {
+        let k = Matrix3::new(100.0, 0.0, 31.5, 0.0, 100.0, 31.5, 0.0, 0.0, 1.0);
+        let target = Point3::new(0.0, 0.0, 30.0);
+        let shape = ArcShape { rows: 1, step_deg: [11.0, 7.0], elevation_deg: 35.0 };
+        let cams = arc(6, &shape, 500.0, target, k, &mut ChaCha8Rng::seed_from_u64(2));
+        assert_eq!(cams.len(), 6);
+        for cam in &cams {
+            let el = (cam.center() - target).normalize().z.asin().to_degrees();
+            assert!((el - 35.0).abs() < 1.0, "one row: every view at the rig's elevation ({el})");
+        }
+        for w in cams.windows(2) {
+            let angle = (w[0].center() - target).angle(&(w[1].center() - target)).to_degrees();
+            // An azimuth step of 11° at 35° of elevation.
+            let expected = 11.0 * 35f64.to_radians().cos();
+            assert!((angle - expected).abs() < 1.0, "{angle} vs {expected}");
+        }
+        // DTU's shape is what `dtu_arc` lays out.
+        let dtu = ArcShape::dtu(49);
+        assert_eq!(
+            arc(49, &dtu, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1)),
+            dtu_arc(49, 650.0, target, k, &mut ChaCha8Rng::seed_from_u64(1))
+        );
     }
 }

@@ -1,0 +1,183 @@
+//! The held-out transfer family (`data.synthetic.transfer_scenes`): synthetic scenes whose settings no training
+//! scene has, generated on first use into `<root>/transfer` and validated like the held-out split; and the given
+//! monocular prior's own error on the pixels each validation scores, so a run shows whether the network beats the
+//! prior it was handed.
+
+use std::sync::Arc;
+
+use data::MvsDataset;
+use data::datasets::mono_prior_path;
+use data::formats::pfm;
+use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
+
+use crate::config::TrainConfig;
+use crate::config::data::has_scenes;
+use crate::config::model::PriorSource;
+use crate::data_pipeline::{Loader, check_manifest, chunks};
+use crate::error::TrainerError;
+use crate::run::Run;
+use crate::validation::{ValMetrics, validate};
+
+/// Opens the transfer family, generating it first when its folder holds no scenes; `None` when the recipe has
+/// none.
+pub fn open_transfer(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Option<Arc<MvsDataset>>, TrainerError> {
+    let d = &config.data;
+    let Some(root) = d.transfer_root() else { return Ok(None) };
+    let synth = d.transfer_synth_config();
+    if has_scenes(&root) {
+        check_manifest(&root, &synth)?;
+    } else if d.synthetic.generate_if_missing {
+        log(&format!("generating {} transfer-family scenes into {} (first run)", synth.scenes, root.display()));
+        data::synth::generate(&synth, &root)?;
+    } else {
+        return Err(TrainerError::DataMismatch(format!("{} holds no synthetic scenes", root.display())));
+    }
+    let precomputed = config.model.mono_prior == PriorSource::Precomputed;
+    let Some(dataset) = d.transfer_dataset(config.run.seed, precomputed) else { return Ok(None) };
+    Ok(Some(Arc::new(MvsDataset::open(dataset)?)))
+}
+
+/// The given prior's metrics on the first `limit` samples of `dataset` (0 = all), on the pixels the network's
+/// final stage is scored on (full-resolution ground truth and mask, `DepthEvalOptions::default`): the prior file
+/// the loader samples at 1/8 for the network, read whole and sampled bilinearly at every output pixel (the
+/// resize convention), times the sample's depth scale. `None` when the split has no prior files.
+pub fn prior_metrics(
+    dataset: &Arc<MvsDataset>,
+    limit: usize,
+    workers: usize,
+) -> Result<Option<DepthMetrics>, TrainerError> {
+    let n = if limit == 0 { dataset.len() } else { limit.min(dataset.len()) };
+    let order: Vec<usize> = (0..n).collect();
+    let mut mean = DepthMetricsMean::default();
+    for samples in Loader::start(dataset.clone(), chunks(&order, 1, true), workers) {
+        for s in samples? {
+            let path = mono_prior_path(&dataset.config().root, &s.scan, s.ref_view);
+            let (Some(gt), Some(mask), true) = (&s.depth_gt, &s.mask, path.is_file()) else { return Ok(None) };
+            let (gt, mask) = (&gt[3], &mask[3]);
+            let file = pfm::read_depth(&path)?;
+            let (sx, sy) = (file.width as f64 / gt.width as f64, file.height as f64 / gt.height as f64);
+            let prior: Vec<f32> = (0..gt.height)
+                .flat_map(|y| (0..gt.width).map(move |x| (x, y)))
+                .map(|(x, y)| file.bilinear(x as f64 * sx, y as f64 * sy) * s.depth_scale)
+                .collect();
+            if let Some(m) = depth_metrics(&prior, &gt.data, Some(&mask.data), &DepthEvalOptions::default()) {
+                mean.add(&m);
+            }
+        }
+    }
+    Ok(mean.mean())
+}
+
+/// A validation next to the given prior's error on the same pixels (and, as the network gets it, at 1/8).
+pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&DepthMetrics>) -> String {
+    let at_eighth = network.mono_before_mdr.map_or_else(String::new, |p| format!(", at 1/8 {:.3}%", p.absrel));
+    let prior = prior.map_or_else(String::new, |p| {
+        let verdict = if network.final_stage.absrel < p.absrel { "beats" } else { "does not beat" };
+        format!("  (given prior {:.3}%{at_eighth}: the network {verdict} it)", p.absrel)
+    });
+    format!(
+        "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){prior}",
+        network.final_stage.absrel, network.final_stage.inlier_1_03, network.samples
+    )
+}
+
+impl Run {
+    /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
+    pub(crate) fn validate_transfer(
+        &mut self,
+        prior: Option<&DepthMetrics>,
+    ) -> Result<Option<ValMetrics>, TrainerError> {
+        let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
+        let (metrics, _) = validate(
+            &self.model,
+            &dataset,
+            self.main_device(),
+            self.config.optim.batch_size,
+            self.config.validation.samples,
+            self.config.data.workers,
+            &self.config.loss,
+        )?;
+        self.log(&versus_prior("transfer-family validation", self.state.step, &metrics, prior));
+        self.scalar("transfer/absrel", metrics.final_stage.absrel)?;
+        self.scalar("transfer/inlier_1.03", metrics.final_stage.inlier_1_03)?;
+        Ok(Some(metrics))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use data::synth::PriorErrors;
+
+    fn recipe(root: &std::path::Path, transfer_scenes: usize) -> TrainConfig {
+        let mut c = TrainConfig::quickstart();
+        c.data.root = root.to_path_buf();
+        c.data.synthetic.train_scenes = 1;
+        c.data.synthetic.views_per_scene = 3;
+        c.data.synthetic.supersampling = 1;
+        c.data.synthetic.transfer_scenes = transfer_scenes;
+        c
+    }
+
+    #[test]
+    fn the_transfer_family_is_generated_once_with_its_own_settings() {
+        let root = std::env::temp_dir().join(format!("m2depth-transfer-open-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        assert!(open_transfer(&recipe(&root, 0), &|_| {}).unwrap().is_none(), "no transfer scenes: none");
+        let config = recipe(&root, 1);
+        let logged = std::cell::RefCell::new(Vec::new());
+        let log = |l: &str| logged.borrow_mut().push(l.to_string());
+        let first = open_transfer(&config, &log).unwrap().unwrap();
+        assert_eq!(first.len(), 3, "one scene, every view a reference");
+        let again = open_transfer(&config, &log).unwrap().unwrap();
+        assert_eq!(again.len(), 3);
+        assert_eq!(logged.borrow().len(), 1, "generated on first use only: {:?}", logged.borrow());
+        let manifest = std::fs::read_to_string(root.join("transfer").join(data::synth::SYNTH_MANIFEST)).unwrap();
+        let found: data::synth::SynthConfig = serde_json::from_str(&manifest).unwrap();
+        assert_eq!(found.variety, Some(data::synth::SynthVariety::transfer()));
+        assert_eq!(found.seed, config.data.synthetic.seed + 2);
+        // Another recipe's scenes in the folder are refused, not validated on silently.
+        let mut other = recipe(&root, 2);
+        other.data.synthetic.seed = 7;
+        let refused = open_transfer(&other, &|_| {}).unwrap_err().to_string();
+        assert!(refused.contains("other settings") && refused.contains("varied (fx/W 2.5 … 3)"), "{refused}");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn the_prior_is_scored_on_the_final_stage_pixels() {
+        let root = std::env::temp_dir().join(format!("m2depth-transfer-prior-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let config = recipe(&root, 1);
+        let score = |errors: PriorErrors| {
+            let synth = data::synth::SynthConfig { prior_errors: errors, ..config.data.transfer_synth_config() };
+            data::synth::generate(&synth, &root.join("transfer")).unwrap();
+            let dataset = MvsDataset::open(config.data.transfer_dataset(0, true).unwrap()).unwrap();
+            prior_metrics(&Arc::new(dataset), 0, 1).unwrap().unwrap()
+        };
+        let exact = score(PriorErrors::exact());
+        assert!(exact.absrel < 0.01, "an exact prior scores (almost) no error: {exact:?}");
+        let noisy = score(PriorErrors::default());
+        assert!(noisy.absrel > 1.0 && noisy.absrel < 30.0, "{noisy:?}");
+        assert_eq!(noisy, score(PriorErrors::default()), "reproducible");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
+    fn a_validation_line_says_whether_the_network_beats_the_prior() {
+        let m = |absrel: f64| DepthMetrics { absrel, inlier_1_03: 50.0, mae: 1.0, e2: 0.0, e4: 0.0 };
+        let network = ValMetrics {
+            final_stage: m(3.0),
+            stages: vec![m(3.0); 4],
+            mono_before_mdr: Some(m(4.5)),
+            mono_after_mdr: None,
+            loss: 1.0,
+            samples: 8,
+        };
+        let line = versus_prior("transfer family", 128, &network, Some(&m(4.0)));
+        assert!(line.contains("absrel 3.000%") && line.contains("given prior 4.000%, at 1/8 4.500%"), "{line}");
+        assert!(line.contains("the network beats it"), "{line}");
+        assert!(versus_prior("x", 1, &network, Some(&m(2.5))).contains("does not beat"));
+        assert!(!versus_prior("x", 1, &network, None).contains("prior"));
+    }
+}
