@@ -51,8 +51,8 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
         Some(c) => Some(Arc::new(MvsDataset::open(c)?)),
         None => None,
     };
-    let transfer = crate::transfer::open_transfer(config, log)?;
-    Ok(Splits { train: Arc::new(train), val, transfer })
+    // The transfer family is opened by the caller (`transfer::open_transfer` builds on this module).
+    Ok(Splits { train: Arc::new(train), val, transfer: None })
 }
 
 /// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would

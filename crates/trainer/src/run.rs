@@ -25,7 +25,7 @@ use crate::optimizer::{clip_global_norm, global_grad_norm};
 use crate::progress::{Progress, ProgressUpdate};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
-use crate::transfer::prior_metrics;
+use crate::transfer::{prior_metrics, versus_prior};
 use crate::validation::{ValMetrics, ValPictures, validate};
 
 /// The resolved recipe of a run, kept in its directory for `--resume` and `export`.
@@ -553,5 +553,28 @@ impl Run {
             }
         }
         Ok(LoopOutcome::new(false, seconds, self, start_step, start_samples))
+    }
+}
+
+impl Run {
+    /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
+    pub(crate) fn validate_transfer(
+        &mut self,
+        prior: Option<&DepthMetrics>,
+    ) -> Result<Option<ValMetrics>, TrainerError> {
+        let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
+        let (metrics, _) = validate(
+            &self.model,
+            &dataset,
+            self.main_device(),
+            self.config.optim.batch_size,
+            self.config.validation.samples,
+            self.config.data.workers,
+            &self.config.loss,
+        )?;
+        self.log(&versus_prior("transfer-family validation", self.state.step, &metrics, prior));
+        self.scalar("transfer/absrel", metrics.final_stage.absrel)?;
+        self.scalar("transfer/inlier_1.03", metrics.final_stage.inlier_1_03)?;
+        Ok(Some(metrics))
     }
 }

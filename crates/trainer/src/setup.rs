@@ -22,6 +22,7 @@ use crate::run::{RUN_CONFIG, Run, RunOptions, Summary, unique_run_dir};
 use crate::schedule::{build_schedule, total_steps};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
+use crate::transfer::open_transfer;
 
 /// What a run starts from.
 #[derive(Clone, Debug)]
@@ -83,7 +84,8 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
             message: e.to_string(),
         })?;
 
-    let splits = open_splits(&config, &|line| eprintln!("{line}"))?;
+    let mut splits = open_splits(&config, &|line| eprintln!("{line}"))?;
+    splits.transfer = open_transfer(&config, &|line| eprintln!("{line}"))?;
     let found_bad =
         if options.no_preflight { Vec::new() } else { preflight(&config, &splits, &|line| eprintln!("{line}"))? };
     let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;

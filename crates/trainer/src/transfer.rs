@@ -15,8 +15,7 @@ use crate::config::data::has_scenes;
 use crate::config::model::PriorSource;
 use crate::data_pipeline::{Loader, check_manifest, chunks};
 use crate::error::TrainerError;
-use crate::run::Run;
-use crate::validation::{ValMetrics, validate};
+use crate::validation::ValMetrics;
 
 /// Opens the transfer family, generating it first when its folder holds no scenes; `None` when the recipe has
 /// none.
@@ -79,29 +78,6 @@ pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&
         "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){prior}",
         network.final_stage.absrel, network.final_stage.inlier_1_03, network.samples
     )
-}
-
-impl Run {
-    /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
-    pub(crate) fn validate_transfer(
-        &mut self,
-        prior: Option<&DepthMetrics>,
-    ) -> Result<Option<ValMetrics>, TrainerError> {
-        let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
-        let (metrics, _) = validate(
-            &self.model,
-            &dataset,
-            self.main_device(),
-            self.config.optim.batch_size,
-            self.config.validation.samples,
-            self.config.data.workers,
-            &self.config.loss,
-        )?;
-        self.log(&versus_prior("transfer-family validation", self.state.step, &metrics, prior));
-        self.scalar("transfer/absrel", metrics.final_stage.absrel)?;
-        self.scalar("transfer/inlier_1.03", metrics.final_stage.inlier_1_03)?;
-        Ok(Some(metrics))
-    }
 }
 
 #[cfg(test)]
