@@ -61,7 +61,7 @@ fn layout_paths(design: &str) -> Vec<String> {
     paths
 }
 
-/// Backticked repository paths (`crates/…`, `configs/…`, `tests/…`, `tools/…`, `docs/…`) without placeholders.
+/// Backticked repository paths under crates/, configs/, tests/, tools/ or docs/, without placeholders.
 fn quoted_paths(design: &str) -> Vec<String> {
     design
         .split('`')

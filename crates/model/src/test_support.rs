@@ -70,33 +70,14 @@ pub fn to_ints<const D: usize>(t: &Tensor<D, burn::tensor::Int>) -> Vec<i64> {
 /// Every trainable (not frozen) float parameter of a module, by path, with the largest absolute value of its
 /// gradient (`None`: no gradient at all).
 pub fn gradient_census<M: Module>(module: &M, grads: &Gradients) -> Vec<(String, Option<f32>)> {
-    struct Census<'a> {
-        grads: &'a Gradients,
-        path: Vec<String>,
-        out: Vec<(String, Option<f32>)>,
-    }
-    impl ModuleVisitor for Census<'_> {
-        fn enter_module(&mut self, name: &str, _container_type: &str) {
-            self.path.push(name.to_string());
-        }
-        fn exit_module(&mut self, _name: &str, _container_type: &str) {
-            self.path.pop();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            if !param.is_require_grad() {
-                return; // frozen (the DFM): not trained
-            }
-            let g = param.val().grad(self.grads).map(|g| to_vec(&g).iter().fold(0f32, |m, v| m.max(v.abs())));
-            self.out.push((self.path.join("."), g));
-        }
-    }
-    let mut census = Census { grads, path: Vec::new(), out: Vec::new() };
-    module.visit(&mut census);
-    census.out
+    summed_gradients(module, std::slice::from_ref(grads))
+        .into_iter()
+        .map(|(path, g)| (path, g.map(|g| g.iter().fold(0f32, |m, v| m.max(v.abs())))))
+        .collect()
 }
 
-/// Every trainable parameter's gradient summed over several backward passes (`None`: no pass reached it), by
-/// path.
+/// Every trainable (not frozen) parameter's gradient summed over several backward passes (`None`: no pass
+/// reached it), by path.
 pub fn summed_gradients<M: Module>(module: &M, passes: &[Gradients]) -> Vec<(String, Option<Vec<f32>>)> {
     struct Sum<'a> {
         passes: &'a [Gradients],
@@ -112,11 +93,10 @@ pub fn summed_gradients<M: Module>(module: &M, passes: &[Gradients]) -> Vec<(Str
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             if !param.is_require_grad() {
-                return;
+                return; // frozen (the DFM): not trained
             }
-            let parts: Vec<Vec<f32>> =
-                self.passes.iter().filter_map(|g| param.val().grad(g)).map(|g| to_vec(&g)).collect();
-            let sum = parts.into_iter().reduce(|a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
+            let parts = self.passes.iter().filter_map(|g| param.val().grad(g)).map(|g| to_vec(&g));
+            let sum = parts.reduce(|a, b| a.iter().zip(&b).map(|(x, y)| x + y).collect());
             self.out.push((self.path.join("."), sum));
         }
     }
