@@ -2,7 +2,8 @@
 //!
 //! corr_i = mean over the C/G channels of each group of ref·warped_i → `[B, G, D, H, W]`;
 //! w_i = softmax_D(Σ_G corr_i / T)/√C per pixel (T = 2); CV_raw = Σ_i w_i·corr_i / (Σ_i w_i + 1e-8).
-//! Sources are visited one at a time so only one warped volume is alive at once.
+//! Sources are visited one at a time so only one warped volume is alive at once. Where no gradient is needed on
+//! the CPU backends, [`super::fused`] computes the same values in one host pass.
 
 use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
@@ -78,6 +79,9 @@ pub fn cost_volume(
     groups: usize,
     temperature: f64,
 ) -> Tensor<5> {
+    if super::fused::applies(&reference, sources, &hypotheses) {
+        return super::fused::cost_volume_host(reference, sources, matrices, hypotheses, groups, temperature);
+    }
     let [_, channels, h, w] = reference.dims();
     let reference = channels_last(reference);
     let mut aggregation = VisibilityAggregation::new(channels, temperature);

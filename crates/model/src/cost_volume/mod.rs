@@ -2,6 +2,7 @@
 //! visibility-weighted aggregation (CV_raw), the regulariser (trunk → CV_reg, head → logits) and the read-out.
 
 pub mod correlation;
+pub mod fused;
 pub mod hypotheses;
 pub mod readout;
 pub mod regularizer;
