@@ -15,7 +15,7 @@ use crate::config::DatasetKind;
 use crate::config::PriorSource;
 use crate::config::TrainConfig;
 use crate::config::data::has_scenes;
-use crate::error::TrainerError;
+use crate::error::{BadSampleError, DataMismatch, LoaderFault, TrainerError};
 
 /// The training split and, when configured, the validation split.
 pub struct Splits {
@@ -39,7 +39,7 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
                 continue;
             }
             if !d.synthetic.generate_if_missing {
-                return Err(TrainerError::DataMismatch(format!("{} holds no synthetic scenes", root.display())));
+                return Err(DataMismatch::NoScenes { root }.into());
             }
             log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
             data::synth::generate(&synth, &root)?;
@@ -62,27 +62,9 @@ pub(crate) fn check_manifest(root: &std::path::Path, expected: &data::synth::Syn
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =
         serde_json::from_str(&text).map_err(|source| TrainerError::Json { path: path.clone(), source })?;
-    let variety = |c: &data::synth::SynthConfig| match &c.variety {
-        Some(v) => format!(", varied (fx/W {} … {})", v.f_over_w[0], v.f_over_w[1]),
-        None => ", one fixed rig".to_string(),
-    };
     if &found != expected {
-        return Err(TrainerError::DataMismatch(format!(
-            "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
-             ({} scenes of {}×{} with seed {}{}, expected {} of {}×{} with seed {}{}): delete the folder to \
-             regenerate it, or point `data.root` elsewhere",
-            root.display(),
-            found.scenes,
-            found.size[0],
-            found.size[1],
-            found.seed,
-            variety(&found),
-            expected.scenes,
-            expected.size[0],
-            expected.size[1],
-            expected.seed,
-            variety(expected)
-        )));
+        let (found, expected) = (Box::new(found), Box::new(expected.clone()));
+        return Err(DataMismatch::OtherScenes { root: root.to_path_buf(), found, expected }.into());
     }
     Ok(())
 }
@@ -102,11 +84,31 @@ pub fn chunks(order: &[usize], batch: usize, keep_partial: bool) -> Vec<Vec<usiz
     order.chunks(batch).filter(|c| keep_partial || c.len() == batch).map(<[usize]>::to_vec).collect()
 }
 
+/// A sample that failed to load: its index in its split and the data crate's error (which names the file).
+#[derive(Debug)]
+pub struct BadLoad {
+    /// Index in the split.
+    pub index: usize,
+    /// Why it failed.
+    pub error: data::DataError,
+}
+
+impl BadLoad {
+    /// The record a run keeps of it (`state.json`: the index, the file and the message).
+    pub fn record(&self) -> BadSample {
+        BadSample {
+            index: self.index,
+            file: self.error.path().map(std::path::Path::to_path_buf),
+            error: self.error.to_string(),
+        }
+    }
+}
+
 /// Why a batch did not load.
 #[derive(Debug)]
 pub enum LoadFailure {
     /// Samples whose files are missing or malformed (the run's `data.on_bad_sample` decides).
-    Bad(Vec<BadSample>),
+    Bad(Vec<BadLoad>),
     /// Anything else (a loader thread that panicked).
     Fatal(TrainerError),
 }
@@ -117,16 +119,13 @@ impl From<LoadFailure> for TrainerError {
     /// A held-out batch cannot skip a sample: the first bad file ends the validation.
     fn from(f: LoadFailure) -> Self {
         match f {
-            LoadFailure::Bad(bad) => {
-                TrainerError::BadSample(bad.into_iter().next().map(|b| b.error).unwrap_or_default())
-            }
+            LoadFailure::Bad(bad) => match bad.into_iter().next() {
+                Some(BadLoad { index, error }) => BadSampleError::HeldOut { index, source: error }.into(),
+                None => TrainerError::Loader(LoaderFault::EndedEarly),
+            },
             LoadFailure::Fatal(e) => e,
         }
     }
-}
-
-fn bad_sample(index: usize, e: &data::DataError) -> BadSample {
-    BadSample { index, file: e.path().map(std::path::Path::to_path_buf), error: e.to_string() }
 }
 
 /// Loads `indices`, collecting every sample that fails.
@@ -136,7 +135,7 @@ fn load_indices(dataset: &MvsDataset, indices: &[usize]) -> Loaded {
     for &i in indices {
         match dataset.load(i) {
             Ok(s) => out.push(s),
-            Err(e) => bad.push(bad_sample(i, &e)),
+            Err(error) => bad.push(BadLoad { index: i, error }),
         }
     }
     if bad.is_empty() { Ok(out) } else { Err(LoadFailure::Bad(bad)) }
@@ -146,23 +145,23 @@ fn load_indices(dataset: &MvsDataset, indices: &[usize]) -> Loaded {
 /// each file exists, cams parsed, image and PFM headers read and their sizes compared; no pixel decoded), the
 /// precomputed prior's presence when the recipe reads priors. Returns the bad training samples; a bad held-out
 /// sample is an error (validation cannot skip one).
-pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> Result<Vec<BadSample>, TrainerError> {
+pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> Result<Vec<BadLoad>, TrainerError> {
     let started = std::time::Instant::now();
     let precomputed = config.model.mono_prior == PriorSource::Precomputed;
-    let check = |ds: &MvsDataset| -> Vec<BadSample> {
+    let check = |ds: &MvsDataset| -> Vec<BadLoad> {
         (0..ds.len())
             .filter_map(|i| match ds.describe(i) {
                 Ok(d) if precomputed && d.mono_prior_path.is_none() => {
                     let path = data::datasets::mono_prior_path(&ds.config().root, &d.scan, d.ref_view);
-                    let e = data::DataError::Missing {
+                    let error = data::DataError::Missing {
                         path,
                         why: "the precomputed monocular prior of the reference view (mono_prior = \"precomputed\")"
                             .into(),
                     };
-                    Some(bad_sample(i, &e))
+                    Some(BadLoad { index: i, error })
                 }
                 Ok(_) => None,
-                Err(e) => Some(bad_sample(i, &e)),
+                Err(error) => Some(BadLoad { index: i, error }),
             })
             .collect()
     };
@@ -170,17 +169,9 @@ pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> R
     let mut held_out = 0;
     if let Some(val) = &splits.val {
         let bad_val = check(val);
-        if let Some(first) = bad_val.first() {
-            return Err(TrainerError::BadSample(format!(
-                "pre-flight: held-out sample {} is unreadable: {}{} (`--no-preflight` skips this check)",
-                first.index,
-                first.error,
-                if bad_val.len() > 1 {
-                    format!(" ({} bad held-out samples in all)", bad_val.len())
-                } else {
-                    String::new()
-                }
-            )));
+        let count = bad_val.len();
+        if let Some(first) = bad_val.into_iter().next() {
+            return Err(BadSampleError::HeldOutPreflight { index: first.index, source: first.error, count }.into());
         }
         held_out = val.len();
     }
@@ -210,7 +201,7 @@ fn load_batch(dataset: &MvsDataset, indices: &[usize], workers: usize) -> Loaded
         let mut out = Vec::with_capacity(indices.len());
         let mut bad = Vec::new();
         for h in handles {
-            match h.join().map_err(|_| LoadFailure::Fatal(TrainerError::Invalid("a loader thread panicked".into())))? {
+            match h.join().map_err(|_| LoadFailure::Fatal(TrainerError::Loader(LoaderFault::Panicked)))? {
                 Ok(samples) => out.extend(samples),
                 Err(LoadFailure::Bad(b)) => bad.extend(b),
                 Err(fatal) => return Err(fatal),

@@ -1,5 +1,6 @@
-//! The trainer's error types: [`TrainerError`], whose messages name the file and the field, and the
-//! [`FieldError`] of a config value (without its file, which the loader adds).
+//! The trainer's error types: [`TrainerError`], whose messages name the file and the field, the typed problems
+//! it carries ([`CheckpointError`], [`DataMismatch`], [`BadSampleError`], [`BatchError`]), and the [`FieldError`]
+//! of a config value (without its file, which the loader adds).
 
 use std::path::{Path, PathBuf};
 
@@ -15,9 +16,15 @@ pub enum TrainerError {
     /// A file could not be read or written.
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
-    /// A checkpoint is missing, incomplete or does not fit the model.
-    #[error("checkpoint {}: {message}", path.display())]
-    Checkpoint { path: PathBuf, message: String },
+    /// A checkpoint is missing, damaged or does not fit the model.
+    #[error("checkpoint {}: {problem}", path.display())]
+    Checkpoint { path: PathBuf, problem: CheckpointError },
+    /// A checkpoint could not be saved; the checkpoints already there are untouched.
+    #[error("{source}{}", intact.as_ref().map(|p| format!("; the previous checkpoint {} is intact", p.display())).unwrap_or_default())]
+    NotSaved { source: Box<TrainerError>, intact: Option<PathBuf> },
+    /// Exported weights could not be written.
+    #[error("{}: weights not written: {source}", path.display())]
+    Export { path: PathBuf, source: burn::store::SafetensorsStoreError },
     /// `--config NAME` names no file.
     #[error("config {}: no such file (also looked for {} and {})", arg.display(), in_configs.display(), with_ext.display())]
     ConfigNotFound { arg: PathBuf, in_configs: PathBuf, with_ext: PathBuf },
@@ -27,9 +34,9 @@ pub enum TrainerError {
     /// A batch the network cannot train or validate on.
     #[error("data: {0}")]
     Batch(#[from] BatchError),
-    /// The data of a run do not fit its recipe (the message says how).
+    /// The data of a run do not fit its recipe.
     #[error("data: {0}")]
-    DataMismatch(String),
+    DataMismatch(#[from] DataMismatch),
     /// The network could not be built from the recipe.
     #[error(transparent)]
     Model(#[from] model::ModelError),
@@ -47,7 +54,7 @@ pub enum TrainerError {
     Backend(#[from] runtime::BackendError),
     /// burn-train's multi-device step failed.
     #[error("multi-device step: {0}")]
-    MultiDevice(String),
+    MultiDevice(#[from] burn::train::train::MultiDeviceStepError),
     /// The TensorBoard log could not be written (or read back).
     #[error(transparent)]
     Tensorboard(#[from] crate::tensorboard::TensorboardError),
@@ -66,12 +73,19 @@ pub enum TrainerError {
         path.display()
     )]
     Locked { path: PathBuf, pid: u32, host: String },
-    /// A training sample failed to load (`data.on_bad_sample = "stop"`), or too many did (`"skip"`).
-    #[error("{0}")]
-    BadSample(String),
-    /// Anything else that is invalid (the message says what).
-    #[error("{0}")]
-    Invalid(String),
+    /// A run-directory lock file that is not one.
+    #[error("{}: not a trainer lock ({source}); delete it if no trainer runs in this directory", path.display())]
+    NotALock { path: PathBuf, source: serde_json::Error },
+    /// The lock was taken by another trainer each time a stale one was removed.
+    #[error("{}: another trainer keeps taking this lock", path.display())]
+    LockContended { path: PathBuf },
+    /// A training sample failed to load (`data.on_bad_sample = "stop"`), or too many did (`"skip"`), or a
+    /// held-out one did.
+    #[error(transparent)]
+    BadSample(#[from] BadSampleError),
+    /// The background loader stopped before its last batch, or one of its threads panicked.
+    #[error("the sample loader {0}")]
+    Loader(LoaderFault),
 }
 
 impl TrainerError {
@@ -81,9 +95,196 @@ impl TrainerError {
     }
 
     /// A checkpoint error on `path`.
-    pub fn checkpoint(path: &Path, message: impl Into<String>) -> Self {
-        Self::Checkpoint { path: path.to_path_buf(), message: message.into() }
+    pub fn checkpoint(path: &Path, problem: CheckpointError) -> Self {
+        Self::Checkpoint { path: path.to_path_buf(), problem }
     }
+
+    /// The checkpoint problem, when this is one.
+    pub fn checkpoint_problem(&self) -> Option<&CheckpointError> {
+        match self {
+            Self::Checkpoint { problem, .. } => Some(problem),
+            Self::NotSaved { source, .. } => source.checkpoint_problem(),
+            _ => None,
+        }
+    }
+}
+
+/// What is wrong with a checkpoint (the file or folder is named by [`TrainerError::Checkpoint`]).
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    /// A `--checkpoint`/`--run`/`run.init_from` path that names no checkpoint.
+    #[error("is neither a checkpoint folder nor a run directory with checkpoints")]
+    NotACheckpoint,
+    /// A `checkpoints/` folder without step checkpoints.
+    #[error("holds no checkpoint")]
+    Empty,
+    /// `--resume` of a run directory that has no checkpoint yet.
+    #[error("has no checkpoint to resume from")]
+    NothingToResume,
+    /// Every step checkpoint failed its checks; each fault names its file.
+    #[error("no checkpoint passes its checks: {}", join(faults))]
+    NoneGood { faults: Vec<TrainerError> },
+    /// A checkpoint folder that is not inside a run directory (whose config describes the network).
+    #[error("is not inside a run directory with a {config}")]
+    NotInRun { config: &'static str },
+    /// `state.json` has no size and SHA-256 for one of the checkpoint's files.
+    #[error("state.json records no checksum of {name}")]
+    NoChecksum { name: String },
+    /// A file of the checkpoint could not be read to check it.
+    #[error("cannot be read: {0}")]
+    Unreadable(std::io::Error),
+    /// A file shorter or longer than `state.json` records.
+    #[error("has {found} bytes, state.json records {recorded} (truncated or half-copied)")]
+    Size { found: u64, recorded: u64 },
+    /// A file whose content does not match the SHA-256 `state.json` records.
+    #[error("fails its SHA-256 check (recorded {recorded}, found {found}): the file is corrupt")]
+    Sha256 { recorded: String, found: String },
+    /// The recorded RNG position does not parse.
+    #[error(transparent)]
+    Rng(#[from] RngStateError),
+    /// No model weights file at the path.
+    #[error("no model weights here")]
+    NoWeights,
+    /// `state.json` is not valid JSON of a training state.
+    #[error("{0}")]
+    State(serde_json::Error),
+    /// burn could not read a record (weights, optimizer or schedule) or apply it to the model; burn lists every
+    /// missing tensor, so the message is cut after 400 characters.
+    #[error("{}", shortened(.0))]
+    Record(burn::store::RecordError),
+    /// A file of the checkpoint could not be written (under its final name).
+    #[error("not written: {0}")]
+    NotWritten(WriteFailure),
+}
+
+/// Why a checkpoint file was not written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteFailure {
+    /// burn's record writer failed.
+    #[error("{0}")]
+    Record(burn::store::RecordError),
+    /// The file system refused (full disk, permissions).
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// The training state could not be serialized.
+    #[error("{0}")]
+    Json(#[from] serde_json::Error),
+}
+
+/// A recorded RNG position that does not parse.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum RngStateError {
+    #[error("rng.seed must be 64 hex digits, got {0} characters")]
+    SeedLength(usize),
+    #[error("rng.seed: {0}")]
+    Seed(std::num::ParseIntError),
+    #[error("rng.word_pos: {0}")]
+    WordPos(std::num::ParseIntError),
+}
+
+fn join(faults: &[TrainerError]) -> String {
+    faults.iter().map(ToString::to_string).collect::<Vec<_>>().join("; ")
+}
+
+fn shortened(e: &impl std::fmt::Display) -> String {
+    let message = e.to_string();
+    if message.chars().count() > 400 { message.chars().take(400).collect::<String>() + " …" } else { message }
+}
+
+/// The data of a run that do not fit its recipe.
+#[derive(Debug, thiserror::Error)]
+pub enum DataMismatch {
+    /// A synthetic split's folder without scenes, and `data.synthetic.generate_if_missing = false`.
+    #[error("{} holds no synthetic scenes", root.display())]
+    NoScenes { root: PathBuf },
+    /// Synthetic scenes generated with other settings than the recipe's (a stale folder of another recipe).
+    #[error(
+        "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
+         ({}, expected {}): delete the folder to regenerate it, or point `data.root` elsewhere",
+        root.display(),
+        describe_scenes(found),
+        describe_scenes(expected)
+    )]
+    OtherScenes { root: PathBuf, found: Box<data::synth::SynthConfig>, expected: Box<data::synth::SynthConfig> },
+    /// No held-out sample of a validation pass has valid ground truth.
+    #[error("no validation sample among the first {checked} has valid ground truth")]
+    NoValidGroundTruth { checked: usize },
+}
+
+fn describe_scenes(c: &data::synth::SynthConfig) -> String {
+    let variety = match &c.variety {
+        Some(v) => format!(", varied (fx/W {} … {})", v.f_over_w[0], v.f_over_w[1]),
+        None => ", one fixed rig".to_string(),
+    };
+    format!("{} scenes of {}×{} with seed {}{variety}", c.scenes, c.size[0], c.size[1], c.seed)
+}
+
+/// When a bad training sample was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LoadStage {
+    /// The start-up check of every sample's files.
+    Preflight,
+    /// Loading a batch for a step.
+    Loading,
+}
+
+impl std::fmt::Display for LoadStage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Preflight => "pre-flight",
+            Self::Loading => "loading",
+        })
+    }
+}
+
+/// Samples that failed to load and end the run.
+#[derive(Debug, thiserror::Error)]
+pub enum BadSampleError {
+    /// `data.on_bad_sample = "stop"`: the first bad training sample ends the run (after a checkpoint, when the
+    /// loop had started).
+    #[error(
+        "training sample {index} failed to load ({when}): {source}{}; {}fix or remove the file and resume \
+         (`--resume {}`), or set `data.on_bad_sample = \"skip\"`",
+        if *count > 1 { format!(" ({count} bad samples in all)") } else { String::new() },
+        saved.as_ref().map(|p| format!("checkpoint {} saved; ", p.display())).unwrap_or_default(),
+        run_dir.display()
+    )]
+    Stop {
+        index: usize,
+        source: data::DataError,
+        when: LoadStage,
+        /// Bad samples found together with this one (itself included).
+        count: usize,
+        saved: Option<PathBuf>,
+        run_dir: PathBuf,
+    },
+    /// `data.on_bad_sample = "skip"` past `data.max_bad_fraction`. The first bad sample is as the run recorded
+    /// it (`state.json` keeps the loader's message, possibly from before a resume).
+    #[error(
+        "{count} of {total} training samples failed to load ({:.2} %), more than `data.max_bad_fraction` = \
+         {max_fraction}; the first: {first_error}; checkpoint {} saved",
+        100.0 * *count as f64 / *total as f64,
+        saved.display()
+    )]
+    TooMany { count: usize, total: usize, max_fraction: f64, first_index: usize, first_error: String, saved: PathBuf },
+    /// The pre-flight found an unreadable held-out sample (validation cannot skip one).
+    #[error(
+        "pre-flight: held-out sample {index} is unreadable: {source}{} (`--no-preflight` skips this check)",
+        if *count > 1 { format!(" ({count} bad held-out samples in all)") } else { String::new() }
+    )]
+    HeldOutPreflight { index: usize, source: data::DataError, count: usize },
+    /// A held-out sample failed to load during a validation pass.
+    #[error("held-out sample {index} failed to load: {source}")]
+    HeldOut { index: usize, source: data::DataError },
+}
+
+/// How the background sample loader failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum LoaderFault {
+    #[error("ended before the epoch's last batch")]
+    EndedEarly,
+    #[error("thread panicked")]
+    Panicked,
 }
 
 /// A config value that failed validation: the dotted field name and what is wrong with it.

@@ -116,8 +116,7 @@ impl Executor {
                         .into_iter()
                         .map(|i| Box::new(OneItem(Some(i))) as Box<dyn DataLoaderIterator<TrainInput>>)
                         .collect();
-                    let (items, _) =
-                        multi.step(&mut iters, model).map_err(|e| TrainerError::MultiDevice(e.to_string()))?;
+                    let (items, _) = multi.step(&mut iters, model)?;
                     items.into_iter().map(|o| o.output).collect()
                 }
             };

@@ -12,12 +12,12 @@ use model::M2Depth;
 
 use crate::checkpoint;
 use crate::config::TrainConfig;
-use crate::error::TrainerError;
+use crate::error::{CheckpointError, TrainerError};
 use crate::model_build::{build_network, network_config};
 use crate::run::RUN_CONFIG;
 
 /// What an export wrote.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Exported {
     /// The checkpoint folder read.
     pub checkpoint: PathBuf,
@@ -29,7 +29,7 @@ pub struct Exported {
     pub parameters: usize,
     /// Newer checkpoints of the run directory that failed their checks, with the reason (the export took the
     /// newest good one).
-    pub skipped: Vec<(PathBuf, String)>,
+    pub skipped: checkpoint::Skipped,
 }
 
 /// The run directory a checkpoint folder belongs to (`RUN_DIR/checkpoints/<name>`).
@@ -43,7 +43,7 @@ fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
 pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     let (ckpt, skipped) = checkpoint::resolve_verified(source)?;
     let run = run_dir_of(&ckpt)
-        .ok_or_else(|| TrainerError::checkpoint(&ckpt, format!("is not inside a run directory with a {RUN_CONFIG}")))?;
+        .ok_or_else(|| TrainerError::checkpoint(&ckpt, CheckpointError::NotInRun { config: RUN_CONFIG }))?;
     let config = TrainConfig::load(&run.join(RUN_CONFIG)).or_else(|_| {
         // A run directory moved to another machine may name dataset paths that do not exist there: the network
         // settings are all an export needs, so parse without the dataset checks.
@@ -63,12 +63,13 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
         .overwrite(true)
         .metadata("producer", "m2depth trainer export")
         .metadata("checkpoint", ckpt.display().to_string());
-    let written = net.save_into(&mut store).map_err(|e| TrainerError::checkpoint(out, e.to_string())).and_then(|_| {
-        match eval::atomic::injected_failure(out) {
+    let written = net
+        .save_into(&mut store)
+        .map_err(|source| TrainerError::Export { path: out.to_path_buf(), source })
+        .and_then(|_| match eval::atomic::injected_failure(out) {
             Some(e) => Err(TrainerError::io(out, e)),
             None => std::fs::rename(&tmp, out).map_err(|e| TrainerError::io(out, e)),
-        }
-    });
+        });
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
         return Err(e);

@@ -88,12 +88,9 @@ pub struct RunLock {
 /// Reads the lock at `path`; `None` when it does not exist.
 pub fn read_lock(path: &Path) -> Result<Option<LockInfo>, TrainerError> {
     match fs::read_to_string(path) {
-        Ok(text) => serde_json::from_str(&text).map(Some).map_err(|e| {
-            TrainerError::Invalid(format!(
-                "{}: not a trainer lock ({e}); delete it if no trainer runs in this directory",
-                path.display()
-            ))
-        }),
+        Ok(text) => serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|source| TrainerError::NotALock { path: path.to_path_buf(), source }),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(TrainerError::io(path, e)),
     }
@@ -145,7 +142,7 @@ impl RunLock {
                     Err(e) => return Err(TrainerError::io(&path, e)),
                 }
             }
-            Err(TrainerError::Invalid(format!("{}: another trainer keeps taking this lock", path.display())))
+            Err(TrainerError::LockContended { path: path.clone() })
         })();
         let _ = fs::remove_file(&tmp);
         result
@@ -218,6 +215,11 @@ mod tests {
         fs::write(d.join(LOCK_FILE), serde_json::to_string(&foreign).unwrap()).unwrap();
         let err = RunLock::acquire(&d, &|_| {}).unwrap_err().to_string();
         assert!(err.contains(&format!("PID {pid}")) && err.contains("-elsewhere"), "{err}");
+        // A file that is not a lock: refused naming it, never taken over.
+        fs::write(d.join(LOCK_FILE), "not json").unwrap();
+        let err = RunLock::acquire(&d, &|_| {}).unwrap_err();
+        assert!(matches!(&err, TrainerError::NotALock { path, .. } if path == &d.join(LOCK_FILE)), "{err:?}");
+        assert!(err.to_string().contains("not a trainer lock"), "{err}");
         fs::remove_dir_all(&d).unwrap();
     }
 }

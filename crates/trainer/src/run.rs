@@ -17,8 +17,8 @@ use serde::Serialize;
 
 use crate::checkpoint::{BEST, BadSample, BestRecord, CheckpointDir, RngState, TrainState};
 use crate::config::{BadSamplePolicy, BestMetric, TrainConfig};
-use crate::data_pipeline::{LoadFailure, Loader, Splits, chunks, epoch_order};
-use crate::error::TrainerError;
+use crate::data_pipeline::{BadLoad, LoadFailure, Loader, Splits, chunks, epoch_order};
+use crate::error::{BadSampleError, LoadStage, LoaderFault, TrainerError};
 use crate::executor::Executor;
 use crate::nonfinite::{NonFiniteGuard, Snapshot};
 use crate::optimizer::{clip_global_norm, global_grad_norm};
@@ -181,11 +181,10 @@ impl Run {
         // the checkpoint holds the statistics the next step would use (otherwise a resumed run drifts).
         let _ = burn::module::Module::valid(&self.model);
         self.state.rng = RngState::capture(&self.rng);
-        let path =
-            self.ckpt.save(name, &self.model.net, &self.optimizer, &self.scheduler, &self.state).map_err(|e| {
-                let kept = self.ckpt.latest().map(|p| format!("; the previous checkpoint {} is intact", p.display()));
-                TrainerError::Invalid(format!("{e}{}", kept.unwrap_or_default()))
-            })?;
+        let path = self
+            .ckpt
+            .save(name, &self.model.net, &self.optimizer, &self.scheduler, &self.state)
+            .map_err(|e| TrainerError::NotSaved { source: Box::new(e), intact: self.ckpt.latest() })?;
         if name != BEST {
             self.ckpt.prune(self.config.checkpoint.keep_last)?;
         }
@@ -421,43 +420,32 @@ impl Run {
     /// Training samples that failed to load (found by the pre-flight or while `loading`): with
     /// `data.on_bad_sample = "stop"` a checkpoint is saved and the run ends naming the file; with `"skip"` each
     /// new file is logged once and counted, and the run ends (after a checkpoint) past `data.max_bad_fraction`.
-    pub(crate) fn bad_samples(&mut self, bad: Vec<BadSample>, when: &str) -> Result<(), TrainerError> {
-        let describe = |b: &BadSample| b.error.clone();
+    pub(crate) fn bad_samples(&mut self, bad: Vec<BadLoad>, when: LoadStage) -> Result<(), TrainerError> {
         if self.config.data.on_bad_sample == BadSamplePolicy::Stop {
-            let first = &bad[0];
-            let saved = if when == "pre-flight" { None } else { Some(self.save_step()?) };
-            let more = if bad.len() > 1 { format!(" ({} bad samples in all)", bad.len()) } else { String::new() };
-            return Err(TrainerError::BadSample(format!(
-                "training sample {} failed to load ({when}): {}{more}; {}fix or remove the file and resume \
-                 (`--resume {}`), or set `data.on_bad_sample = \"skip\"`",
-                first.index,
-                describe(first),
-                saved.map(|p| format!("checkpoint {} saved; ", p.display())).unwrap_or_default(),
-                self.run_dir.display()
-            )));
+            let saved = if when == LoadStage::Preflight { None } else { Some(self.save_step()?) };
+            let count = bad.len();
+            let Some(BadLoad { index, error }) = bad.into_iter().next() else { return Ok(()) };
+            let run_dir = self.run_dir.clone();
+            return Err(BadSampleError::Stop { index, source: error, when, count, saved, run_dir }.into());
         }
-        for b in bad {
+        for b in bad.iter().map(BadLoad::record) {
             if self.state.bad_samples.iter().any(|k| k.index == b.index) {
                 continue;
             }
             if b.file.is_none() || !self.state.bad_samples.iter().any(|k| k.file == b.file) {
-                self.log(&format!("warning: skipping training sample {} ({when}): {}", b.index, describe(&b)));
+                self.log(&format!("warning: skipping training sample {} ({when}): {}", b.index, b.error));
             }
             self.state.bad_samples.push(b);
         }
         let count = self.state.bad_samples.len();
         self.scalar("data/bad_samples", count as f64)?;
         let total = self.splits.train.len();
-        let max = self.config.data.max_bad_fraction;
-        if count as f64 > max * total as f64 {
+        let max_fraction = self.config.data.max_bad_fraction;
+        if count as f64 > max_fraction * total as f64 {
             let saved = self.save_step()?;
-            return Err(TrainerError::BadSample(format!(
-                "{count} of {total} training samples failed to load ({:.2} %), more than `data.max_bad_fraction` = \
-                 {max}; the first: {}; checkpoint {} saved",
-                100.0 * count as f64 / total as f64,
-                describe(&self.state.bad_samples[0]),
-                saved.display()
-            )));
+            let first = &self.state.bad_samples[0];
+            let (first_index, first_error) = (first.index, first.error.clone());
+            return Err(BadSampleError::TooMany { count, total, max_fraction, first_index, first_error, saved }.into());
         }
         Ok(())
     }
@@ -489,7 +477,7 @@ impl Run {
                 let mut batches = Vec::with_capacity(per_step);
                 let mut bad = Vec::new();
                 for _ in 0..per_step {
-                    match loader.next().ok_or_else(|| TrainerError::Invalid("the loader ended early".into()))? {
+                    match loader.next().ok_or(TrainerError::Loader(LoaderFault::EndedEarly))? {
                         Ok(next) => batches.push(next),
                         Err(LoadFailure::Bad(samples)) => bad.extend(samples),
                         Err(LoadFailure::Fatal(e)) => return Err(e),
@@ -498,7 +486,7 @@ impl Run {
                 if !bad.is_empty() {
                     // `stop` returns here with a checkpoint of the state before this step (a resume retries
                     // it); `skip` drops the step's batches.
-                    self.bad_samples(bad, "loading")?;
+                    self.bad_samples(bad, LoadStage::Loading)?;
                     self.state.batches_in_epoch += per_step;
                     continue;
                 }

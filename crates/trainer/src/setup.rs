@@ -12,7 +12,7 @@ use runtime::BackendError;
 use crate::checkpoint::{self, CheckpointDir, RngState, TrainState};
 use crate::config::TrainConfig;
 use crate::data_pipeline::{open_splits, preflight};
-use crate::error::TrainerError;
+use crate::error::{CheckpointError, LoadStage, TrainerError};
 use crate::executor::Executor;
 use crate::lock::{RunLock, check_free};
 use crate::model_build::build_training_model;
@@ -114,7 +114,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
     let ckpt = CheckpointDir::new(&run_dir);
     let (model, optimizer, scheduler, state, rng) = match resuming {
         true if ckpt.steps().is_empty() => {
-            return Err(TrainerError::checkpoint(&run_dir, "has no checkpoint to resume from"));
+            return Err(TrainerError::checkpoint(&run_dir, CheckpointError::NothingToResume));
         }
         true => {
             // The newest checkpoint that passes its checksums; newer ones that fail are set aside, named.
@@ -129,7 +129,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
             }
             let (net, optimizer, scheduler, state) = checkpoint::load(&latest, model.net, optimizer, scheduler)?;
             let model = TrainingModel { net, ..model };
-            let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e.to_string()))?;
+            let rng = state.rng.restore().map_err(|e| TrainerError::checkpoint(&latest, e.into()))?;
             eprintln!("resuming from {} (step {}, epoch {})", latest.display(), state.step, state.epoch + 1);
             (model, optimizer, scheduler, state, rng)
         }
@@ -173,7 +173,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
         last_loss: f32::NAN,
     };
     if !found_bad.is_empty() {
-        run.bad_samples(found_bad, "pre-flight")?;
+        run.bad_samples(found_bad, LoadStage::Preflight)?;
     }
     run.execute(options, started)
 }

@@ -14,7 +14,7 @@ use crate::config::TrainConfig;
 use crate::config::data::has_scenes;
 use crate::config::model::PriorSource;
 use crate::data_pipeline::{Loader, check_manifest, chunks};
-use crate::error::TrainerError;
+use crate::error::{DataMismatch, TrainerError};
 use crate::validation::ValMetrics;
 
 /// Opens the transfer family, generating it first when its folder holds no scenes; `None` when the recipe has
@@ -29,7 +29,7 @@ pub fn open_transfer(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Option<
         log(&format!("generating {} transfer-family scenes into {} (first run)", synth.scenes, root.display()));
         data::synth::generate(&synth, &root)?;
     } else {
-        return Err(TrainerError::DataMismatch(format!("{} holds no synthetic scenes", root.display())));
+        return Err(DataMismatch::NoScenes { root }.into());
     }
     let precomputed = config.model.mono_prior == PriorSource::Precomputed;
     let Some(dataset) = d.transfer_dataset(config.run.seed, precomputed) else { return Ok(None) };
@@ -115,7 +115,14 @@ mod tests {
         // Another recipe's scenes in the folder are refused, not validated on silently.
         let mut other = recipe(&root, 2);
         other.data.synthetic.seed = 7;
-        let refused = open_transfer(&other, &|_| {}).unwrap_err().to_string();
+        let refused = open_transfer(&other, &|_| {}).unwrap_err();
+        match &refused {
+            TrainerError::DataMismatch(DataMismatch::OtherScenes { found, expected, .. }) => {
+                assert_eq!((found.seed, expected.seed), (config.data.synthetic.seed + 2, 7 + 2), "{refused:?}");
+            }
+            other => panic!("not a scene mismatch: {other:?}"),
+        }
+        let refused = refused.to_string();
         assert!(refused.contains("other settings") && refused.contains("varied (fx/W 2.5 … 3)"), "{refused}");
         let _ = std::fs::remove_dir_all(&root);
     }

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::LossConfig;
 use crate::data_pipeline::{Loader, chunks};
-use crate::error::{BatchError, TrainerError};
+use crate::error::{BatchError, DataMismatch, TrainerError};
 use crate::losses::cascade_loss;
 use crate::train_step::{TrainingModel, batch_names, forward};
 use crate::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
@@ -132,9 +132,7 @@ pub fn validate(
             pictures = Some(sample_pictures(&out, &batch));
         }
     }
-    let metrics = acc.finish().ok_or_else(|| {
-        TrainerError::DataMismatch(format!("no validation sample among the first {n} has valid ground truth"))
-    })?;
+    let metrics = acc.finish().ok_or(DataMismatch::NoValidGroundTruth { checked: n })?;
     Ok((metrics, pictures))
 }
 

@@ -23,7 +23,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::error::TrainerError;
+pub use crate::error::RngStateError;
+use crate::error::{CheckpointError, TrainerError, WriteFailure};
 
 /// Model weights file inside a checkpoint folder (burnpack).
 pub const MODEL_FILE: &str = "model.bpk";
@@ -72,17 +73,6 @@ impl RngState {
         rng.set_word_pos(self.word_pos.parse::<u128>().map_err(RngStateError::WordPos)?);
         Ok(rng)
     }
-}
-
-/// A recorded RNG position that does not parse.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-pub enum RngStateError {
-    #[error("rng.seed must be 64 hex digits, got {0} characters")]
-    SeedLength(usize),
-    #[error("rng.seed: {0}")]
-    Seed(std::num::ParseIntError),
-    #[error("rng.word_pos: {0}")]
-    WordPos(std::num::ParseIntError),
 }
 
 /// Size and SHA-256 of one file of a checkpoint, as recorded in its `state.json`.
@@ -167,17 +157,12 @@ pub struct TrainState {
     pub files: BTreeMap<String, FileSum>,
 }
 
-fn rec_err(path: &Path, e: impl std::fmt::Display) -> TrainerError {
-    // burn lists every missing tensor: keep the message readable.
-    let mut message = e.to_string();
-    if message.chars().count() > 400 {
-        message = message.chars().take(400).collect::<String>() + " …";
-    }
-    TrainerError::checkpoint(path, message)
+fn rec_err(path: &Path, e: burn::store::RecordError) -> TrainerError {
+    TrainerError::checkpoint(path, CheckpointError::Record(e))
 }
 
 /// Checkpoint folders that failed their checks, each with the reason.
-pub type Skipped = Vec<(PathBuf, String)>;
+pub type Skipped = Vec<(PathBuf, TrainerError)>;
 
 /// The `checkpoints/` folder of a run.
 #[derive(Clone, Debug)]
@@ -283,14 +268,14 @@ impl CheckpointDir {
         for (_, dir) in self.steps().into_iter().rev() {
             match verify(&dir) {
                 Ok(state) => return Ok((dir, state, skipped)),
-                Err(e) => skipped.push((dir, e.to_string())),
+                Err(e) => skipped.push((dir, e)),
             }
         }
         if skipped.is_empty() {
-            return Err(TrainerError::checkpoint(&self.root, "holds no checkpoint"));
+            return Err(TrainerError::checkpoint(&self.root, CheckpointError::Empty));
         }
-        let list: Vec<String> = skipped.iter().map(|(_, why)| why.clone()).collect();
-        Err(TrainerError::checkpoint(&self.root, format!("no checkpoint passes its checks: {}", list.join("; "))))
+        let faults = skipped.into_iter().map(|(_, why)| why).collect();
+        Err(TrainerError::checkpoint(&self.root, CheckpointError::NoneGood { faults }))
     }
 
     /// Deletes all but the newest `keep` step checkpoints.
@@ -308,7 +293,7 @@ impl CheckpointDir {
 pub fn read_state(dir: &Path) -> Result<TrainState, TrainerError> {
     let path = dir.join(STATE_FILE);
     let text = fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| rec_err(&path, e))
+    serde_json::from_str(&text).map_err(|e| TrainerError::checkpoint(&path, CheckpointError::State(e)))
 }
 
 /// Checks `names` of a checkpoint folder against the sizes and SHA-256 sums its `state.json` records.
@@ -320,26 +305,16 @@ pub fn verify_files(dir: &Path, state: &TrainState, names: &[&str]) -> Result<()
     for &name in names {
         let path = dir.join(name);
         let Some(expected) = state.files.get(name) else {
-            return Err(TrainerError::checkpoint(dir, format!("{STATE_FILE} records no checksum of {name}")));
+            return Err(TrainerError::checkpoint(dir, CheckpointError::NoChecksum { name: name.into() }));
         };
-        let found = file_sum(&path).map_err(|e| TrainerError::checkpoint(&path, format!("cannot be read: {e}")))?;
+        let found = file_sum(&path).map_err(|e| TrainerError::checkpoint(&path, CheckpointError::Unreadable(e)))?;
         if found.bytes != expected.bytes {
-            return Err(TrainerError::checkpoint(
-                &path,
-                format!(
-                    "has {} bytes, {STATE_FILE} records {} (truncated or half-copied)",
-                    found.bytes, expected.bytes
-                ),
-            ));
+            let problem = CheckpointError::Size { found: found.bytes, recorded: expected.bytes };
+            return Err(TrainerError::checkpoint(&path, problem));
         }
         if found.sha256 != expected.sha256 {
-            return Err(TrainerError::checkpoint(
-                &path,
-                format!(
-                    "fails its SHA-256 check (recorded {}, found {}): the file is corrupt",
-                    expected.sha256, found.sha256
-                ),
-            ));
+            let problem = CheckpointError::Sha256 { recorded: expected.sha256.clone(), found: found.sha256 };
+            return Err(TrainerError::checkpoint(&path, problem));
         }
     }
     Ok(())
@@ -349,7 +324,7 @@ pub fn verify_files(dir: &Path, state: &TrainState, names: &[&str]) -> Result<()
 pub fn verify(dir: &Path) -> Result<TrainState, TrainerError> {
     let state = read_state(dir)?;
     verify_files(dir, &state, &[MODEL_FILE, OPTIMIZER_FILE, SCHEDULER_FILE])?;
-    state.rng.restore().map_err(|e| TrainerError::checkpoint(&dir.join(STATE_FILE), e.to_string()))?;
+    state.rng.restore().map_err(|e| TrainerError::checkpoint(&dir.join(STATE_FILE), e.into()))?;
     Ok(state)
 }
 
@@ -385,7 +360,7 @@ pub fn load_model<M: Module>(path: &Path, model: M) -> Result<M, TrainerError> {
 
 fn load_model_unverified<M: Module>(file: &Path, model: M) -> Result<M, TrainerError> {
     if !file.is_file() {
-        return Err(TrainerError::checkpoint(file, "no model weights here"));
+        return Err(TrainerError::checkpoint(file, CheckpointError::NoWeights));
     }
     model.try_load_file(file).map_err(|e| rec_err(file, e))
 }
@@ -402,35 +377,36 @@ fn write_checkpoint<M: Module>(
 ) -> Result<(), TrainerError> {
     fs::create_dir_all(tmp).map_err(|e| TrainerError::io(tmp, e))?;
     // A failure names the file under its final name (what the user looks for) with the reason.
-    let fail = |name: &str, e: String| TrainerError::checkpoint(&dest.join(name), format!("not written: {e}"));
+    let fail = |name: &str, e: WriteFailure| TrainerError::checkpoint(&dest.join(name), CheckpointError::NotWritten(e));
     let check = |name: &str| -> Result<(), TrainerError> {
         if let Some(e) = eval::atomic::injected_failure(&dest.join(name)) {
             // As a disk that fills up mid-file: half of the file is there.
             let path = tmp.join(name);
             let len = fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
             let _ = fs::OpenOptions::new().write(true).open(&path).and_then(|f| f.set_len(len / 2));
-            return Err(fail(name, e.to_string()));
+            return Err(fail(name, e.into()));
         }
         Ok(())
     };
-    model.clone().save_file(tmp.join(MODEL_FILE)).map_err(|e| fail(MODEL_FILE, e.to_string()))?;
+    let record = |name: &'static str| move |e| fail(name, WriteFailure::Record(e));
+    model.clone().save_file(tmp.join(MODEL_FILE)).map_err(record(MODEL_FILE))?;
     check(MODEL_FILE)?;
-    optimizer.save(tmp.join(OPTIMIZER_FILE)).map_err(|e| fail(OPTIMIZER_FILE, e.to_string()))?;
+    optimizer.save(tmp.join(OPTIMIZER_FILE)).map_err(record(OPTIMIZER_FILE))?;
     check(OPTIMIZER_FILE)?;
-    scheduler.to_record().save(tmp.join(SCHEDULER_FILE)).map_err(|e| fail(SCHEDULER_FILE, e.to_string()))?;
+    scheduler.to_record().save(tmp.join(SCHEDULER_FILE)).map_err(record(SCHEDULER_FILE))?;
     check(SCHEDULER_FILE)?;
     let mut state = state.clone();
     state.files.clear();
     for name in [MODEL_FILE, OPTIMIZER_FILE, SCHEDULER_FILE] {
         let path = tmp.join(name);
-        File::open(&path).and_then(|f| f.sync_all()).map_err(|e| fail(name, e.to_string()))?;
-        state.files.insert(name.into(), file_sum(&path).map_err(|e| fail(name, e.to_string()))?);
+        File::open(&path).and_then(|f| f.sync_all()).map_err(|e| fail(name, e.into()))?;
+        state.files.insert(name.into(), file_sum(&path).map_err(|e| fail(name, e.into()))?);
     }
     let state_path = tmp.join(STATE_FILE);
-    let json = serde_json::to_string_pretty(&state).map_err(|e| fail(STATE_FILE, e.to_string()))?;
-    fs::write(&state_path, json).map_err(|e| fail(STATE_FILE, e.to_string()))?;
+    let json = serde_json::to_string_pretty(&state).map_err(|e| fail(STATE_FILE, e.into()))?;
+    fs::write(&state_path, json).map_err(|e| fail(STATE_FILE, e.into()))?;
     check(STATE_FILE)?;
-    File::open(&state_path).and_then(|f| f.sync_all()).map_err(|e| fail(STATE_FILE, e.to_string()))
+    File::open(&state_path).and_then(|f| f.sync_all()).map_err(|e| fail(STATE_FILE, e.into()))
 }
 
 /// Resolves a checkpoint argument to a checkpoint folder: a checkpoint folder itself; `RUN_DIR` (its newest step
@@ -450,9 +426,7 @@ pub fn resolve(path: &Path) -> Result<PathBuf, TrainerError> {
             return Ok(found);
         }
     }
-    CheckpointDir::new(path).latest().ok_or_else(|| {
-        TrainerError::checkpoint(path, "is neither a checkpoint folder nor a run directory with checkpoints")
-    })
+    CheckpointDir::new(path).latest().ok_or_else(|| TrainerError::checkpoint(path, CheckpointError::NotACheckpoint))
 }
 
 /// Renames a checkpoint folder that failed its checks to `NAME.corrupt-SECONDS` beside it (kept for a look,
@@ -481,10 +455,7 @@ pub fn resolve_verified(path: &Path) -> Result<(PathBuf, Skipped), TrainerError>
     }
     let dir = CheckpointDir::new(path);
     if dir.steps().is_empty() {
-        return Err(TrainerError::checkpoint(
-            path,
-            "is neither a checkpoint folder nor a run directory with checkpoints",
-        ));
+        return Err(TrainerError::checkpoint(path, CheckpointError::NotACheckpoint));
     }
     let (good, _, skipped) = dir.newest_good()?;
     Ok((good, skipped))

@@ -125,10 +125,15 @@ fn prune_keeps_the_newest_and_resolve_finds_them() {
 #[test]
 fn missing_checkpoint_is_a_clear_error() {
     let run = tmp_run("missing");
-    let err = resolve(&run).unwrap_err().to_string();
-    assert!(err.contains("neither a checkpoint folder"), "{err}");
-    let err = load_model(&run, toy(&Device::flex())).unwrap_err().to_string();
-    assert!(err.contains("no model weights"), "{err}");
+    let err = resolve(&run).unwrap_err();
+    assert!(matches!(err.checkpoint_problem(), Some(CheckpointError::NotACheckpoint)), "{err:?}");
+    assert!(err.to_string().contains("neither a checkpoint folder"), "{err}");
+    let err = load_model(&run, toy(&Device::flex())).unwrap_err();
+    assert!(
+        matches!(&err, TrainerError::Checkpoint { path, problem: CheckpointError::NoWeights } if path == &run),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("no model weights"), "{err}");
 }
 
 #[test]
@@ -181,7 +186,14 @@ fn damaged_checkpoints_are_refused_and_the_newest_good_one_found() {
     let model30 = dir.root.join("step-000000030").join(MODEL_FILE);
     let len = fs::metadata(&model30).unwrap().len();
     fs::OpenOptions::new().write(true).open(&model30).unwrap().set_len(len - 7).unwrap();
-    let err = verify(&dir.root.join("step-000000030")).unwrap_err().to_string();
+    let err = verify(&dir.root.join("step-000000030")).unwrap_err();
+    match &err {
+        TrainerError::Checkpoint { path, problem: CheckpointError::Size { found, recorded } } => {
+            assert!(path.ends_with(MODEL_FILE) && *found == len - 7 && *recorded == len, "{err:?}");
+        }
+        other => panic!("not a size mismatch: {other:?}"),
+    }
+    let err = err.to_string();
     assert!(err.contains("model.bpk") && err.contains("truncated"), "{err}");
     assert!(
         load(&dir.root.join("step-000000030"), toy(&device), build_optimizer(&c), build_schedule(&c, 3).unwrap())
@@ -195,14 +207,27 @@ fn damaged_checkpoints_are_refused_and_the_newest_good_one_found() {
     flip_byte(&dir.root.join("step-000000020").join(OPTIMIZER_FILE), 100);
     let (good, _, skipped) = dir.newest_good().unwrap();
     assert_eq!(good.file_name().unwrap().to_str().unwrap(), "step-000000010");
-    assert!(skipped[1].1.contains("SHA-256") && skipped[1].1.contains("optimizer.bpk"), "{skipped:?}");
+    assert!(
+        matches!(&skipped[1].1, TrainerError::Checkpoint { path, problem: CheckpointError::Sha256 { .. } } if path.ends_with(OPTIMIZER_FILE)),
+        "{skipped:?}"
+    );
+    let why = skipped[1].1.to_string();
+    assert!(why.contains("SHA-256") && why.contains("optimizer.bpk"), "{why}");
     // The resolver of `trainer export`: a run directory falls back, a named damaged checkpoint is refused.
     let (found, skipped) = resolve_verified(&run).unwrap();
     assert_eq!((found, skipped.len()), (dir.root.join("step-000000010"), 2));
     assert!(resolve_verified(&run.join("20")).is_err());
     // A state file that is not JSON any more: no good checkpoint left, every one named.
     fs::write(dir.root.join("step-000000010").join(STATE_FILE), "{\"step\": 1").unwrap();
-    let err = dir.newest_good().unwrap_err().to_string();
+    let err = dir.newest_good().unwrap_err();
+    match err.checkpoint_problem() {
+        Some(CheckpointError::NoneGood { faults }) => {
+            assert_eq!(faults.len(), 3, "{faults:?}");
+            assert!(matches!(faults[2].checkpoint_problem(), Some(CheckpointError::State(_))), "{faults:?}");
+        }
+        other => panic!("not `no checkpoint passes`: {other:?}"),
+    }
+    let err = err.to_string();
     for s in ["step-000000010", "step-000000020", "step-000000030"] {
         assert!(err.contains(s), "{s} not named: {err}");
     }
