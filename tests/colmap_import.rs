@@ -63,7 +63,7 @@ fn readme_commands() -> String {
 /// A network with random weights and a small DFM (so that the default `--mono-prior dfm` runs fast), exported as
 /// `trainer export` writes one.
 fn export_checkpoint(dir: &Path) -> PathBuf {
-    let fixtures = support::manifest_dir().join("../model/tests/fixtures/dav2");
+    let fixtures = support::dav2_fixtures();
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
     support::export_checkpoint(dir, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)))
 }

@@ -1,11 +1,8 @@
 //! DESIGN.md matches the tree: every path its folder layout lists, and every repository path it quotes in
 //! backticks, exists.
 
-use std::path::{Path, PathBuf};
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+mod support;
+use support::repo_root;
 
 /// `a/{x,y}.rs` → `a/x.rs`, `a/y.rs` (one brace group, as the layout writes them).
 fn expand(item: &str) -> Vec<String> {

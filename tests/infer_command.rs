@@ -170,7 +170,7 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
     generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 3, [96, 128], 5), &root).unwrap();
     // D_mono from the network's own DFM (no precomputed prior), a small DAv2 so that the test stays fast; the
     // export holds its (random) weights.
-    let fixtures = support::manifest_dir().join("../model/tests/fixtures/dav2");
+    let fixtures = support::dav2_fixtures();
     let small = model::dfm::DepthAnythingConfig::load(fixtures.join("small_model_config.json")).unwrap();
     let checkpoint =
         export_checkpoint(&tmp.0, &M2DepthConfig::new().with_side_view_attention(None).with_dfm(Some(small)));
@@ -209,6 +209,18 @@ fn infer_runs_the_exported_dfm_and_dfm_weights_replace_it() {
         "other DFM weights change D_mono and so the depth ({moved} of {} pixels)",
         cli.len()
     );
+}
+
+#[test]
+fn infer_refuses_a_training_run_folder_and_says_to_export_it() {
+    let tmp = TempDir::new("infer-folder");
+    let run = tmp.0.join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    let out = Command::new(BIN).args(infer_args(&run, &tmp.0, &tmp.0.join("pred"))).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(stderr.contains("is a folder") && stderr.contains("trainer export --run"), "{stderr}");
+    assert!(!tmp.0.join("pred").exists(), "nothing written");
 }
 
 #[test]

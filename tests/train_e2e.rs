@@ -134,8 +134,8 @@ fn tensors(path: &Path) -> Vec<(String, Vec<f32>)> {
 }
 
 fn export(run_dir: &Path, out: &Path) {
-    let o = trainer(&["export", "--checkpoint", run_dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
-    assert!(o.status.success());
+    let o = trainer(&["export", "--run", run_dir.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(out.with_extension("json").is_file(), "the network configuration is written beside the weights");
 }
 
@@ -508,13 +508,32 @@ fn resume_and_export_fall_back_past_a_damaged_checkpoint() {
     let len = std::fs::metadata(&model).unwrap().len();
     std::fs::OpenOptions::new().write(true).open(&model).unwrap().set_len(len / 2).unwrap();
     // export: the named checkpoint is refused, the run directory gives the newest good one with a warning.
-    let named = trainer(&["export", "--checkpoint", run.join("6").to_str().unwrap(), "--out", "/dev/null/x"]);
-    assert!(!named.status.success() && stderr_of(&named).contains("truncated"), "{}", stderr_of(&named));
+    for flag in ["--run", "--checkpoint"] {
+        let named = trainer(&["export", flag, run.join("6").to_str().unwrap(), "--out", "/dev/null/x"]);
+        assert!(!named.status.success() && stderr_of(&named).contains("truncated"), "{flag}: {}", stderr_of(&named));
+    }
     let out = dir.join("fb.safetensors");
-    let e = trainer(&["export", "--checkpoint", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
-    assert!(e.status.success());
+    let e = trainer(&["export", "--run", run.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(e.status.success(), "{}", stderr_of(&e));
     assert!(stderr_of(&e).contains("skipped checkpoint") && stderr_of(&e).contains("step-000000006"));
     assert!(String::from_utf8_lossy(&e.stdout).contains("step-000000004"));
+    // `--checkpoint`, the flag's earlier name, takes the same and writes the same file.
+    let old = dir.join("fb-old.safetensors");
+    let e = trainer(&["export", "--checkpoint", run.to_str().unwrap(), "--out", old.to_str().unwrap()]);
+    assert!(e.status.success() && String::from_utf8_lossy(&e.stdout).contains("step-000000004"), "{}", stderr_of(&e));
+    assert_eq!(tensors(&old), tensors(&out));
+    // One of the two, not both; and an exported file is refused with what to pass instead.
+    let both =
+        trainer(&["export", "--run", run.to_str().unwrap(), "--checkpoint", run.to_str().unwrap(), "--out", "x"]);
+    assert!(!both.status.success() && stderr_of(&both).contains("cannot be used with"), "{}", stderr_of(&both));
+    let none = trainer(&["export", "--out", "x"]);
+    assert!(!none.status.success() && stderr_of(&none).contains("--run"), "{}", stderr_of(&none));
+    let exported = trainer(&["export", "--run", out.to_str().unwrap(), "--out", "/dev/null/x"]);
+    let err = stderr_of(&exported);
+    assert!(
+        !exported.status.success() && err.contains("exported weights file") && err.contains("fb.safetensors"),
+        "{err}"
+    );
     // --resume: step 6 skipped (named, with the reason) and set aside; training continues from step 4.
     let r = trainer(&["--resume", run.to_str().unwrap()]);
     assert!(r.status.success());

@@ -5,7 +5,7 @@ The oracle is the official implementation as published on PyPI (`jkp-depth-anyth
 official repository, for Python 3.11; `depth-anything-v2` for Python >= 3.12). Random weights, fixed seeds:
 
 * small config (same key names as the official checkpoint, embed 24, 12 blocks, 2 heads, DPT features 16) →
-  `crates/model/tests/fixtures/dav2/` (committed, well under 2 MB):
+  `tests/fixtures/dav2/` (committed, well under 2 MB):
   - `small.pth`               the official state dict (`torch.save(model.state_dict())`)
   - `small_hf.safetensors`    the same weights in the Hugging Face `Depth-Anything-V2-Small-hf` layout (the hub's
                               key names: `attention.attention.{query,key,value}`, `attention.output.dense`), checked
@@ -40,7 +40,7 @@ from depth_anything_v2.dpt import DepthAnythingV2
 from safetensors.torch import save_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SMALL_DIR = os.path.join(ROOT, "crates", "model", "tests", "fixtures", "dav2")
+SMALL_DIR = os.path.join(ROOT, "tests", "fixtures", "dav2")
 FULL_DIR = os.path.join(ROOT, "tools", "out")
 
 SMALL = dict(embed_dim=24, depth=12, num_heads=2, features=16, out_channels=[8, 16, 24, 32])

@@ -112,8 +112,8 @@ while [[ ! -f "$run_dir/summary.json" ]] || grep -q '"interrupted": true' "$run_
 done
 echo "soak: killed $killed times ($in_write inside a checkpoint write), resumed after each"
 
-"$trainer" export --checkpoint "$out/soak-ref" --out "$out/soak-ref.safetensors" > /dev/null
-"$trainer" export --checkpoint "$run_dir" --out "$out/soak-kill.safetensors" > /dev/null
+"$trainer" export --run "$out/soak-ref" --out "$out/soak-ref.safetensors" > /dev/null
+"$trainer" export --run "$run_dir" --out "$out/soak-kill.safetensors" > /dev/null
 python3 - "$out/soak-ref" "$run_dir" "$ref_seconds" << 'EOF'
 import hashlib, json, os, struct, sys
 ref, killed, seconds = sys.argv[1], sys.argv[2], sys.argv[3]

@@ -15,6 +15,16 @@ pub fn manifest_dir() -> PathBuf {
     std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
 }
 
+/// The repository root (the crates register these tests from `crates/<crate>/`).
+pub fn repo_root() -> PathBuf {
+    manifest_dir().join("../..")
+}
+
+/// The Depth Anything V2 parity fixtures of `tools/dav2_parity.py` (small random-weight model, its I/O).
+pub fn dav2_fixtures() -> PathBuf {
+    repo_root().join("tests/fixtures/dav2")
+}
+
 /// A fresh folder `m2depth-e2e-{tag}-{pid}` under the system temp folder, for the test to remove when it is done
 /// (a failing test leaves it for inspection).
 pub fn scratch(tag: &str) -> PathBuf {

@@ -124,6 +124,12 @@ pub enum CheckpointError {
     /// Every step checkpoint failed its checks; each fault names its file.
     #[error("no checkpoint passes its checks: {}", join(faults))]
     NoneGood { faults: Vec<TrainerError> },
+    /// An exported SafeTensors file where a training run or checkpoint folder is expected (`trainer export`).
+    #[error(
+        "is an exported weights file (what `m2depth infer --checkpoint` reads); `trainer export --run` takes a run \
+         directory or a checkpoint folder"
+    )]
+    ExportedWeights,
     /// A checkpoint folder that is not inside a run directory (whose config describes the network).
     #[error("is not inside a run directory with a {config}")]
     NotInRun { config: &'static str },

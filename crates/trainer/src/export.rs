@@ -41,6 +41,9 @@ fn run_dir_of(checkpoint: &Path) -> Option<PathBuf> {
 /// Exports the checkpoint `source` (a run directory, `RUN_DIR/<step>`, `RUN_DIR/best` or a checkpoint folder)
 /// to `out`.
 pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
+    if source.is_file() && source.extension().is_some_and(|e| e == "safetensors") {
+        return Err(TrainerError::checkpoint(source, CheckpointError::ExportedWeights));
+    }
     let (ckpt, skipped) = checkpoint::resolve_verified(source)?;
     let run = run_dir_of(&ckpt)
         .ok_or_else(|| TrainerError::checkpoint(&ckpt, CheckpointError::NotInRun { config: RUN_CONFIG }))?;

@@ -25,15 +25,16 @@ pub enum PriorArg {
 /// Depth maps of a test set from an exported checkpoint.
 #[derive(Args, Debug, Serialize)]
 pub struct InferArgs {
-    /// The exported weights (`trainer export --out model.safetensors`); the network configuration is read from
-    /// the `.json` beside it.
-    #[arg(long)]
+    /// The exported weights (`trainer export --run RUN_DIR --out FILE`, a SafeTensors file); the network
+    /// configuration is read from the `.json` beside it. Not a training run or checkpoint folder: export those
+    /// first.
+    #[arg(long, value_name = "FILE")]
     pub checkpoint: PathBuf,
     #[command(flatten)]
     #[serde(flatten)]
     pub data: DatasetArgs,
     /// Output folder: one prediction folder per scan, and infer.json.
-    #[arg(long)]
+    #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
     /// V, counting the reference.
     #[arg(long, default_value_t = 5)]
@@ -51,8 +52,8 @@ pub struct InferArgs {
     /// Test-time MDR iterations K per stage, e.g. 12,8,5,3 (default: the checkpoint's).
     #[arg(long, value_delimiter = ',')]
     pub iters: Vec<usize>,
-    /// Compute backend: flex, ndarray, wgpu or cuda (with --features cuda).
-    #[arg(long, default_value = "flex")]
+    /// Compute backend: flex, ndarray, wgpu or cuda (cuda in a build with `--features cuda`).
+    #[arg(long, value_name = "BACKEND", default_value = "flex")]
     #[serde(serialize_with = "as_display")]
     pub backend: Backend,
     /// GPU ordinal for wgpu / cuda.
@@ -119,6 +120,13 @@ fn cover_scale(size: [usize; 2], stored: [usize; 2]) -> f64 {
 }
 
 pub fn run(args: &InferArgs) -> Result<()> {
+    if args.checkpoint.is_dir() {
+        bail!(
+            "--checkpoint {0} is a folder: `m2depth infer` reads the SafeTensors file that `trainer export` writes \
+             (`trainer export --run {0} --out FILE`, then `--checkpoint FILE`)",
+            args.checkpoint.display()
+        );
+    }
     let kind = args.data.dataset;
     let mut probe = DatasetConfig::new(kind, &args.data.root);
     probe.views = args.views;

@@ -28,8 +28,8 @@ pub struct MonoArgs {
     /// Also write a Turbo-coloured PNG of it.
     #[arg(long)]
     pub png: Option<PathBuf>,
-    /// Compute backend: flex, ndarray, wgpu or cuda.
-    #[arg(long, default_value = "flex")]
+    /// Compute backend: flex, ndarray, wgpu or cuda (cuda in a build with `--features cuda`).
+    #[arg(long, value_name = "BACKEND", default_value = "flex")]
     pub backend: Backend,
     /// Short-side target of the official pre-processing.
     #[arg(long, default_value_t = 518)]

@@ -1,4 +1,4 @@
-//! The default mode: `trainer [--config FILE] [--backend B] [--resume RUN_DIR]`.
+//! The default mode: `trainer [--config FILE] [--backend BACKEND] [--resume RUN_DIR]`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -17,8 +17,9 @@ pub struct TrainArgs {
     /// embedded `configs/quickstart.toml`.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Backend: flex, ndarray, wgpu or cuda (overrides `run.backend`).
-    #[arg(long, value_name = "B")]
+    /// Compute backend: flex, ndarray, wgpu or cuda (cuda in a build with `--features cuda`); overrides
+    /// `run.backend`.
+    #[arg(long, value_name = "BACKEND")]
     pub backend: Option<Backend>,
     /// Continue the run in RUN_DIR from its newest checkpoint (same step, same learning rate); uses the run's
     /// own `config.toml`.

@@ -17,14 +17,10 @@ use safetensors::{Dtype, SafeTensors};
 
 const TOLERANCE: f64 = 1e-4;
 
-/// The package's folder, read at run time first: a test binary built by another checkout that shares the target
-/// folder (CI's clone) still finds this checkout's files; the compile-time path is the fallback.
-fn manifest_dir() -> PathBuf {
-    std::env::var_os("CARGO_MANIFEST_DIR").map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
-}
+mod support;
 
 fn fixtures() -> PathBuf {
-    manifest_dir().join("tests/fixtures/dav2")
+    support::dav2_fixtures()
 }
 
 /// ndarray is deprecated upstream; the project keeps testing on it.
@@ -168,7 +164,7 @@ fn vits_preset_has_the_official_parameter_count_and_key_names() {
 
 #[test]
 fn full_vits_matches_pytorch_when_generated() {
-    let dir = manifest_dir().join("../../tools/out");
+    let dir = support::repo_root().join("tools/out");
     let (weights, io) = (dir.join("vits.pth"), dir.join("vits_io.safetensors"));
     if !weights.is_file() || !io.is_file() {
         eprintln!(

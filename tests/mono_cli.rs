@@ -1,13 +1,14 @@
 //! `m2depth mono` end to end through the real binary: the small random-weight Depth Anything V2 of
-//! `crates/model/tests/fixtures/dav2/` on a 40×57 PNG must reproduce the official `infer_image` output
+//! `tests/fixtures/dav2/` on a 40×57 PNG must reproduce the official `infer_image` output
 //! (`infer_depth.pfm`, written by `tools/dav2_parity.py` from the PyTorch code), and bad inputs must fail clearly.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod support;
+
 fn fixtures() -> PathBuf {
-    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap_or_else(|| env!("CARGO_MANIFEST_DIR").into()))
-        .join("../model/tests/fixtures/dav2")
+    support::dav2_fixtures()
 }
 
 fn scratch(name: &str) -> PathBuf {
