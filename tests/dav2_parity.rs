@@ -23,10 +23,8 @@ fn fixtures() -> PathBuf {
     support::dav2_fixtures()
 }
 
-/// ndarray is deprecated upstream; the project keeps testing on it.
-#[allow(deprecated)]
 fn devices() -> Vec<Device> {
-    vec![Device::ndarray(), Device::flex()]
+    support::cpu_devices()
 }
 
 /// The small config of `tools/dav2_parity.py`: embed 24, 12 blocks, 2 heads, DPT features 16,

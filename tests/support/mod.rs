@@ -25,6 +25,14 @@ pub fn dav2_fixtures() -> PathBuf {
     repo_root().join("tests/fixtures/dav2")
 }
 
+/// The two CPU devices the tests run on: ndarray, then flex. ndarray is deprecated upstream but still a backend
+/// the project supports; the model crate's tests (`dav2_parity`) cannot reach `runtime::ndarray_device`, which
+/// sits above the model, so the top-level tests name it here once.
+#[allow(deprecated)]
+pub fn cpu_devices() -> Vec<Device> {
+    vec![Device::ndarray(), Device::flex()]
+}
+
 /// A fresh folder `m2depth-e2e-{tag}-{pid}` under the system temp folder, for the test to remove when it is done
 /// (a failing test leaves it for inspection).
 pub fn scratch(tag: &str) -> PathBuf {

@@ -20,8 +20,17 @@ pub enum EvalError {
     #[error("{path}: MATLAB variable `{name}`: {reason}")]
     MatVariable { path: PathBuf, name: String, reason: String },
 
+    /// A JSON file of this crate could not be parsed or serialized.
+    #[error("{path}: {source}")]
+    Json { path: PathBuf, source: serde_json::Error },
+
+    /// A JSON file that parses but does not hold what it should (a Tanks and Temples crop file's fields).
     #[error("{path}: {reason}")]
-    Json { path: PathBuf, reason: String },
+    JsonContent { path: PathBuf, reason: String },
+
+    /// The network configuration beside exported weights is missing or is not an `M2DepthConfig`.
+    #[error("{path}: not the network configuration `trainer export` writes beside {weights}: {source}")]
+    NetworkConfig { path: PathBuf, weights: PathBuf, source: runtime::export::ConfigReadError },
 
     /// A dataset file (PFM, cam, pair, image, list) could not be read.
     #[error(transparent)]
@@ -40,8 +49,8 @@ pub enum EvalError {
     Weights(#[from] runtime::WeightsError),
 
     /// A tensor could not be read back to the host.
-    #[error("reading {what} back from the device: {reason}")]
-    Readback { what: String, reason: String },
+    #[error("reading {what} back from the device: {error:?}")]
+    Readback { what: String, error: burn::tensor::DataError },
 
     /// Inputs that disagree with each other (sizes, counts, missing views).
     #[error("{what}: {reason}")]

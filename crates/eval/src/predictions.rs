@@ -90,14 +90,14 @@ impl PredictionDir {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&path).map_err(|e| EvalError::io(&path, e))?;
-        serde_json::from_str(&text).map(Some).map_err(|e| EvalError::Json { path, reason: e.to_string() })
+        serde_json::from_str(&text).map(Some).map_err(|source| EvalError::Json { path, source })
     }
 
     pub fn write_record(&self, record: &ScanRecord) -> Result<(), EvalError> {
         let path = self.record_path();
         std::fs::create_dir_all(&self.root).map_err(|e| EvalError::io(&self.root, e))?;
-        let text = serde_json::to_string_pretty(record)
-            .map_err(|e| EvalError::Json { path: path.clone(), reason: e.to_string() })?;
+        let text =
+            serde_json::to_string_pretty(record).map_err(|source| EvalError::Json { path: path.clone(), source })?;
         crate::atomic::write_file(&path, (text + "\n").as_bytes()).map_err(|e| EvalError::io(&path, e))
     }
 

@@ -33,17 +33,24 @@ impl Backend {
     }
 
     /// The device of `index` (GPU ordinal; ignored on CPU backends), without autodiff.
-    #[allow(deprecated)] // ndarray is deprecated upstream; the user asked for it, so it stays selectable.
     pub fn device(self, index: usize) -> Result<Device, BackendError> {
         match self {
             Backend::Flex => Ok(Device::flex()),
-            Backend::Ndarray => Ok(Device::ndarray()),
+            Backend::Ndarray => Ok(ndarray_device()),
             Backend::Wgpu => {
                 Ok(Device::wgpu(if index == 0 { DeviceKind::DefaultDevice } else { DeviceKind::DiscreteGpu(index) }))
             }
             Backend::Cuda => cuda_device(index),
         }
     }
+}
+
+/// The ndarray device. burn 0.22 deprecates its ndarray backend, which the project still supports (a user may
+/// choose it) and tests on; the trainer's and the evaluation crate's code and tests name it through here, so this
+/// is their one `#[allow(deprecated)]`.
+#[allow(deprecated)]
+pub fn ndarray_device() -> Device {
+    Device::ndarray()
 }
 
 /// A backend that cannot be named or created.

@@ -35,7 +35,7 @@ pub fn load_config(path: &Path) -> Result<M2DepthConfig, ConfigReadError> {
         }
     }
     let bytes = serde_json::to_vec(&value)?;
-    M2DepthConfig::load_binary(&bytes).map_err(|e| ConfigReadError::Config(e.to_string()))
+    M2DepthConfig::load_binary(&bytes).map_err(ConfigReadError::Config)
 }
 
 /// Why a network configuration file cannot be read (the caller names the file).
@@ -49,7 +49,7 @@ pub enum ConfigReadError {
     Json(#[from] serde_json::Error),
     /// JSON, but not an `M2DepthConfig` (a missing or mistyped field).
     #[error("{0}")]
-    Config(String),
+    Config(burn::config::ConfigError),
 }
 
 /// An exported weights file that cannot be applied to the network.
@@ -58,12 +58,15 @@ pub enum WeightsError {
     /// No file at the path.
     #[error("{}: no such weights file", path.display())]
     NotFound { path: PathBuf },
-    /// Not a readable SafeTensors file, or a tensor of it does not fit (shape, dtype).
-    #[error("{}: cannot load the weights: {reason}", path.display())]
-    Unreadable { path: PathBuf, reason: String },
-    /// The file lacks tensors of the network (the message names them, and the file's other tensors).
-    #[error("{}: {message}", path.display())]
-    Missing { path: PathBuf, message: String },
+    /// Not a readable SafeTensors file.
+    #[error("{}: cannot load the weights: {source}", path.display())]
+    Unreadable { path: PathBuf, source: burn::store::SafetensorsStoreError },
+    /// A tensor of the file does not fit the network's (shape, dtype).
+    #[error("{}: cannot load the weights: {source}", path.display())]
+    Mismatch { path: PathBuf, source: Box<burn::store::ApplyError> },
+    /// The file lacks tensors of the network: the message names them, and the file's other tensors.
+    #[error("{}: {}", path.display(), model::names::mismatch_message(missing, unused))]
+    Missing { path: PathBuf, missing: Vec<String>, unused: Vec<String> },
 }
 
 /// Applies the SafeTensors file `path` to `net`. Every tensor of the network must be in the file, except those
@@ -72,17 +75,16 @@ pub fn load_weights(mut net: M2Depth, path: &Path, may_lack: impl Fn(&str) -> bo
     if !path.is_file() {
         return Err(WeightsError::NotFound { path: path.to_path_buf() });
     }
-    let unreadable = |reason: String| WeightsError::Unreadable { path: path.to_path_buf(), reason };
     let mut store = SafetensorsStore::from_file(path);
-    let applied = net.load_from(&mut store).map_err(|e| unreadable(e.to_string()))?;
+    let applied =
+        net.load_from(&mut store).map_err(|source| WeightsError::Unreadable { path: path.to_path_buf(), source })?;
     if let Some(e) = applied.errors.first() {
-        return Err(unreadable(e.to_string()));
+        return Err(WeightsError::Mismatch { path: path.to_path_buf(), source: Box::new(e.clone()) });
     }
     let missing: Vec<String> =
         applied.missing.iter().map(|(name, _)| name.clone()).filter(|name| !may_lack(name)).collect();
     if !missing.is_empty() {
-        let message = model::names::mismatch_message(&missing, &applied.unused);
-        return Err(WeightsError::Missing { path: path.to_path_buf(), message });
+        return Err(WeightsError::Missing { path: path.to_path_buf(), missing, unused: applied.unused });
     }
     Ok(net)
 }

@@ -8,7 +8,7 @@ pub mod export;
 use data::MvsBatch;
 use model::CascadeInput;
 
-pub use backend::{Backend, BackendError};
+pub use backend::{Backend, BackendError, ndarray_device};
 pub use export::WeightsError;
 
 /// The network's inputs from a batch (`[B, V, 3, H, W]` images, `[B, V, 3, 3]` intrinsics, `[B, V, 4, 4]`

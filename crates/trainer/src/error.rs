@@ -82,7 +82,7 @@ pub enum TrainerError {
     /// A training sample failed to load (`data.on_bad_sample = "stop"`), or too many did (`"skip"`), or a
     /// held-out one did.
     #[error(transparent)]
-    BadSample(#[from] BadSampleError),
+    BadSample(Box<BadSampleError>),
     /// The background loader stopped before its last batch, or one of its threads panicked.
     #[error("the sample loader {0}")]
     Loader(LoaderFault),
@@ -106,6 +106,12 @@ impl TrainerError {
             Self::NotSaved { source, .. } => source.checkpoint_problem(),
             _ => None,
         }
+    }
+}
+
+impl From<BadSampleError> for TrainerError {
+    fn from(e: BadSampleError) -> Self {
+        Self::BadSample(Box::new(e))
     }
 }
 

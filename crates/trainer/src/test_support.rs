@@ -6,9 +6,8 @@ use burn::tensor::Device;
 
 /// The two CPU devices every tensor test runs on. ndarray is deprecated upstream but still a backend the
 /// project supports: keep testing it.
-#[allow(deprecated)]
 pub fn devices() -> [Device; 2] {
-    [Device::ndarray(), Device::flex()]
+    [runtime::ndarray_device(), Device::flex()]
 }
 
 /// The package's folder, read at run time first: a test binary built by another checkout that shares the target

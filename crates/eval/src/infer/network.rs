@@ -36,12 +36,10 @@ impl Network {
         device: &Device,
     ) -> Result<Self, EvalError> {
         let cfg_path = runtime::export::config_path(checkpoint);
-        let mut config = runtime::export::load_config(&cfg_path).map_err(|e| EvalError::Json {
+        let mut config = runtime::export::load_config(&cfg_path).map_err(|source| EvalError::NetworkConfig {
             path: cfg_path.clone(),
-            reason: format!(
-                "not the network configuration `trainer export` writes beside {}: {e}",
-                checkpoint.display()
-            ),
+            weights: checkpoint.to_path_buf(),
+            source,
         })?;
         if let Some(k) = iters {
             match config.mdr.take() {

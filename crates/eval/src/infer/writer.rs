@@ -32,9 +32,12 @@ pub struct ViewMaps {
 /// `[B, h, w]` → item `b` as a map, times `scale`.
 fn host_map(t: &Tensor<3>, b: usize, scale: f32) -> Result<DepthMap, EvalError> {
     let [_, h, w] = t.dims();
-    let data: Vec<f32> = t.clone().narrow(0, b, 1).into_data().try_into_vec_as::<f32>().map_err(|e| {
-        EvalError::Readback { what: format!("a [{}, {h}, {w}] output", t.dims()[0]), reason: format!("{e:?}") }
-    })?;
+    let data: Vec<f32> = t
+        .clone()
+        .narrow(0, b, 1)
+        .into_data()
+        .try_into_vec_as::<f32>()
+        .map_err(|e| EvalError::Readback { what: format!("a [{}, {h}, {w}] output", t.dims()[0]), error: e })?;
     Ok(DepthMap { width: w, height: h, data: data.into_iter().map(|v| v * scale).collect() })
 }
 
@@ -197,9 +200,8 @@ mod tests {
     }
 
     #[test]
-    #[allow(deprecated)] // Device::ndarray: the second CPU backend the house rules test on
     fn maps_pick_the_item_and_divide_the_depth_scale() {
-        for device in [Device::ndarray(), Device::flex()] {
+        for device in [runtime::ndarray_device(), Device::flex()] {
             let out = fake_output(&device);
             let maps = ViewMaps::from_output(&out, 1, 2.0).unwrap();
             assert_eq!((maps.depth.width, maps.depth.height), (24, 16));

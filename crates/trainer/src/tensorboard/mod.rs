@@ -75,15 +75,12 @@ impl EventWriter {
     ) -> Result<(), TensorboardError> {
         let expected = width as usize * height as usize * 3;
         if rgb.len() != expected {
-            return Err(TensorboardError::Image {
-                tag: tag.into(),
-                reason: format!("{} bytes for {width}×{height} RGB (expected {expected})", rgb.len()),
-            });
+            return Err(TensorboardError::ImageSize { tag: tag.into(), bytes: rgb.len(), width, height });
         }
         let mut encoded = Vec::new();
         image::codecs::png::PngEncoder::new(&mut encoded)
             .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
-            .map_err(|e| TensorboardError::Image { tag: tag.into(), reason: format!("PNG encoding failed: {e}") })?;
+            .map_err(|source| TensorboardError::Png { tag: tag.into(), source })?;
         let image = Image { height, width, colorspace: 3, encoded };
         let values = vec![Value::Image { tag: tag.into(), image }];
         self.write_event(&Event { wall_time: now(), step: step as i64, what: What::Summary(values) })
@@ -106,9 +103,12 @@ pub enum TensorboardError {
     /// The event file could not be created, written or read.
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
-    /// An image could not be encoded.
-    #[error("TensorBoard image `{tag}`: {reason}")]
-    Image { tag: String, reason: String },
+    /// An image whose buffer does not hold width × height RGB pixels.
+    #[error("TensorBoard image `{tag}`: {bytes} bytes for {width}×{height} RGB (expected {})", *width as usize * *height as usize * 3)]
+    ImageSize { tag: String, bytes: usize, width: u32, height: u32 },
+    /// The PNG encoder failed.
+    #[error("TensorBoard image `{tag}`: PNG encoding failed: {source}")]
+    Png { tag: String, source: image::ImageError },
     /// An event file is damaged.
     #[error("{}: {source}", path.display())]
     Damaged { path: PathBuf, source: EventFileError },

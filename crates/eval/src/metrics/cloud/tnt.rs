@@ -57,8 +57,9 @@ impl CropVolume {
     /// Reads a crop file (`{"axis_max", "axis_min", "bounding_polygon": [[x, y, z], ...], "orthogonal_axis"}`).
     pub fn read_json(path: &Path) -> Result<Self, EvalError> {
         let text = std::fs::read_to_string(path).map_err(|e| EvalError::io(path, e))?;
-        let err = |reason: String| EvalError::Json { path: path.into(), reason };
-        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
+        let err = |reason: String| EvalError::JsonContent { path: path.into(), reason };
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|source| EvalError::Json { path: path.into(), source })?;
         let num =
             |key: &str| v.get(key).and_then(serde_json::Value::as_f64).ok_or_else(|| err(format!("no number `{key}`")));
         let axis = match v.get("orthogonal_axis").and_then(|x| x.as_str()).map(str::to_ascii_uppercase).as_deref() {
