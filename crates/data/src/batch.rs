@@ -4,7 +4,7 @@
 use burn::data::dataloader::batcher::Batcher;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::error::{DataError, Result};
+use crate::error::{DataError, OptionsError, Result};
 use crate::sample::{MvsSample, STAGE_FACTORS, SampleMeta};
 
 /// One batch of B samples with V views at H × W.
@@ -40,24 +40,25 @@ impl MvsBatcher {
     /// Fails when the samples disagree in V or H × W (set the dataset's `size` for batches above 1), or when
     /// only some carry a monocular prior.
     pub fn try_batch(&self, items: Vec<MvsSample>, device: &Device) -> Result<MvsBatch> {
-        let first = items.first().ok_or_else(|| DataError::Options("cannot batch zero samples".into()))?;
+        let first = items.first().ok_or_else(|| DataError::from(OptionsError::EmptyBatch))?;
         let (v, (h, w)) = (first.views(), first.size());
         for s in &items {
             if s.views() != v || s.size() != (h, w) || s.images.iter().any(|i| (i.height, i.width) != (h, w)) {
-                return Err(DataError::Options(format!(
-                    "cannot batch {} (view {}: {} views at {}×{}) with {} ({v} views at {h}×{w}): set the dataset's size",
-                    s.scan,
-                    s.ref_view,
-                    s.views(),
-                    s.size().0,
-                    s.size().1,
-                    first.scan
-                )));
+                return Err(OptionsError::BatchMismatch {
+                    scan: s.scan.clone(),
+                    reference: s.ref_view,
+                    views: s.views(),
+                    size: s.size(),
+                    first_scan: first.scan.clone(),
+                    first_views: v,
+                    first_size: (h, w),
+                }
+                .into());
             }
         }
         let with_prior = items.iter().filter(|s| s.mono_prior.is_some()).count();
         if with_prior != 0 && with_prior != items.len() {
-            return Err(DataError::Options("cannot batch samples with and without a monocular prior".into()));
+            return Err(OptionsError::MixedPriors.into());
         }
         let b = items.len();
         let mut images = Vec::with_capacity(b * v * 3 * h * w);

@@ -43,9 +43,86 @@ pub enum DataError {
     )]
     UnsupportedCamera { path: PathBuf, camera_id: u32, model: String },
 
-    /// Options that cannot produce a sample (e.g. more views than any reference has sources).
-    #[error("{0}")]
-    Options(String),
+    /// Options that cannot produce a sample, a batch or a scene (e.g. more views than any reference has sources).
+    #[error(transparent)]
+    Options(#[from] OptionsError),
+}
+
+/// Options (of a dataset, a batch, a synthetic or imported scene, a command-line value) that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum OptionsError {
+    #[error("unknown dataset `{name}`: use one of {}", names.join(", "))]
+    UnknownDataset { name: String, names: &'static [&'static str] },
+    #[error("views = {views} (counting the reference) must be 2 … 11")]
+    Views { views: usize },
+    #[error("size {h}×{w} must be positive multiples of 8 (stage 1 is H/8 × W/8)")]
+    Size { h: usize, w: usize },
+    #[error("DTU lights {lights:?} must be a non-empty subset of 0 … 6")]
+    Lights { lights: Vec<usize> },
+    #[error("{}: no reference view has the {} sources that views = {views} needs", root.display(), views - 1)]
+    TooFewSources { root: PathBuf, views: usize },
+    #[error("sample {index} out of range (dataset has {len})")]
+    SampleIndex { index: usize, len: usize },
+    /// A sample entry without its reference view (an internal inconsistency of the index).
+    #[error("a sample without a reference view")]
+    NoReference,
+    #[error("scan `{scan}` is not in the dataset at {}", root.display())]
+    UnknownScan { scan: String, root: PathBuf },
+    #[error("{scan} view {reference}: {sources} source views; V = 2 … 11 counting the reference")]
+    SourceCount { scan: String, reference: usize, sources: usize },
+    #[error("{scan} view {reference}: source {source_view} is {}", if source_view == reference { "the reference itself" } else { "given twice" })]
+    RepeatedSource { scan: String, reference: usize, source_view: usize },
+    #[error("{}: view {reference} is not a reference with a source view", pair.display())]
+    NotAReference { pair: PathBuf, reference: usize },
+    #[error("{}: lists no view {view} (asked for as a source of {reference})", pair.display())]
+    NoSuchView { pair: PathBuf, view: usize, reference: usize },
+    #[error("cannot batch zero samples")]
+    EmptyBatch,
+    #[error(
+        "cannot batch {scan} (view {reference}: {views} views at {}×{}) with {first_scan} ({first_views} views at \
+         {}×{}): set the dataset's size",
+        size.0, size.1, first_size.0, first_size.1
+    )]
+    BatchMismatch {
+        scan: String,
+        reference: usize,
+        views: usize,
+        size: (usize, usize),
+        first_scan: String,
+        first_views: usize,
+        first_size: (usize, usize),
+    },
+    #[error("cannot batch samples with and without a monocular prior")]
+    MixedPriors,
+    #[error("size {text:?}: is not HxW (e.g. 128x160)")]
+    NotHxW { text: String },
+    #[error("size {text:?}: {part:?} is not a positive whole number")]
+    NotPositive { text: String, part: String },
+    #[error("synth needs at least 1 scene and 2 views (got {scenes} and {views})")]
+    SynthCounts { scenes: usize, views: usize },
+    #[error("synth size {h}×{w} must be multiples of 8, at least 16")]
+    SynthSize { h: usize, w: usize },
+    #[error("supersampling must be 1 … 4 and lights 1 … 7 (got {supersampling} and {lights})")]
+    SynthSampling { supersampling: usize, lights: usize },
+    #[error("synthetic {what}: no view sees the scene (the rig misses the table)")]
+    NoView { what: String },
+    #[error("depth range {text:?}: use `auto` or MIN,MAX with 0 < MIN < MAX")]
+    DepthRange { text: String },
+    #[error("--out {}: needs a scene folder name (ROOT/SCENE)", out.display())]
+    NoSceneName { out: PathBuf },
+    #[error(
+        "--out {}: the scene name must not start with '.' or contain spaces (it is a scan name in lists)",
+        out.display()
+    )]
+    BadSceneName { out: PathBuf },
+    #[error("--out {} exists and is not an earlier import (it has no {marker}): choose a new scene folder", out.display())]
+    NotAnImport { out: PathBuf, marker: &'static str },
+    #[error("--num-depths {0}: needs at least 2")]
+    NumDepths(usize),
+    #[error("--interval-scale {0}: needs a positive number")]
+    IntervalScale(f64),
+    #[error("--max-views: MVS needs at least 2 views")]
+    MaxViews,
 }
 
 impl DataError {

@@ -21,6 +21,6 @@ pub(crate) mod test_support;
 
 pub use batch::{MvsBatch, MvsBatcher};
 pub use datasets::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset, SampleDescription, SourceChoice};
-pub use error::DataError;
+pub use error::{DataError, OptionsError};
 pub use raster::{DepthMap, ImageF32, MaskMap};
 pub use sample::{MvsSample, SampleMeta};

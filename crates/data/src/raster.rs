@@ -5,7 +5,7 @@
 
 use geometry::Camera;
 
-use crate::error::DataError;
+use crate::error::{DataError, OptionsError};
 
 /// A planar float image `[C, H, W]`.
 #[derive(Clone, Debug, PartialEq)]
@@ -252,14 +252,13 @@ pub fn normalise_imagenet(img: &ImageF32) -> ImageF32 {
 
 /// `HxW` (also `HXW`, `H×W`) → [H, W], both positive: the text form of sizes on the command lines.
 pub fn parse_hw(s: &str) -> Result<[usize; 2], DataError> {
-    let bad = |why: String| DataError::Options(format!("size {s:?}: {why}"));
-    let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| bad("is not HxW (e.g. 128x160)".into()))?;
+    let (h, w) = s.split_once(['x', 'X', '×']).ok_or_else(|| OptionsError::NotHxW { text: s.into() })?;
     let num = |v: &str| {
         v.trim()
             .parse::<usize>()
             .ok()
             .filter(|&n| n > 0)
-            .ok_or_else(|| bad(format!("{v:?} is not a positive whole number")))
+            .ok_or_else(|| DataError::from(OptionsError::NotPositive { text: s.into(), part: v.into() }))
     };
     Ok([num(h)?, num(w)?])
 }

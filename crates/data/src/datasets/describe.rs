@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::{Entry, MvsDataset, mono_prior_path};
-use crate::error::{DataError, Result};
+use crate::error::{DataError, OptionsError, Result};
 use crate::formats::cam::DepthRange;
 use crate::formats::{cam, image, pfm};
 
@@ -62,8 +62,7 @@ pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescripti
         image_paths.push(img);
         cam_paths.push(cam_path);
     }
-    let (cam_file, range, (w, h)) =
-        reference.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
+    let (cam_file, range, (w, h)) = reference.ok_or(OptionsError::NoReference)?;
     let depth_path = layout.depth_path(&scan.name, entry.ref_view).filter(|p| p.is_file());
     if let Some(p) = &depth_path {
         let head = pfm::read_header(p)?;

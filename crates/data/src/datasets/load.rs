@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::{Entry, MonoPriorSource, MvsDataset, SourceChoice, mono_prior_path};
 use crate::augment::{ColourJitter, Crop, draw_scene_scale, draw_zoom, sample_rng, view_map, warp_view};
-use crate::error::{DataError, Result};
+use crate::error::{DataError, OptionsError, Result};
 use crate::formats::{cam, image, pfm};
 use crate::raster::{DepthMap, PixelMap, normalise_imagenet};
 use crate::sample::{MvsSample, stage_pyramid};
@@ -110,8 +110,8 @@ pub(super) fn load_sources(
         }
         cameras.push(cam.with_scene_scale(scale));
     }
-    let range = range.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
-    let ref_rgb = ref_rgb.ok_or_else(|| DataError::Options("a sample without a reference view".into()))?;
+    let range = range.ok_or(OptionsError::NoReference)?;
+    let ref_rgb = ref_rgb.ok_or(OptionsError::NoReference)?;
     let (depth_gt, mask) = match ground_truth {
         Some((mut depth, mut mask)) => {
             for (d, m) in depth.data.iter_mut().zip(mask.data.iter_mut()) {

@@ -20,7 +20,7 @@ pub use describe::SampleDescription;
 pub(crate) use discover::subfolders;
 
 use crate::augment::AugmentConfig;
-use crate::error::{DataError, Result};
+use crate::error::{DataError, OptionsError, Result};
 use crate::formats::cam::{DepthRange, DepthRangeRule};
 use crate::formats::{image, lists, pair};
 use crate::raster::{DepthMap, MaskMap};
@@ -67,9 +67,8 @@ impl std::str::FromStr for DatasetKind {
     type Err = DataError;
 
     fn from_str(name: &str) -> Result<Self> {
-        Self::from_name(name).ok_or_else(|| {
-            DataError::Options(format!("unknown dataset `{name}`: use one of {}", Self::NAMES.join(", ")))
-        })
+        Self::from_name(name)
+            .ok_or_else(|| OptionsError::UnknownDataset { name: name.to_string(), names: &Self::NAMES }.into())
     }
 }
 
@@ -244,17 +243,12 @@ impl MvsDataset {
     /// image files. Fails with the file's name on anything missing or malformed.
     pub fn open(config: DatasetConfig) -> Result<Self> {
         if !(2..=11).contains(&config.views) {
-            return Err(DataError::Options(format!(
-                "views = {} (counting the reference) must be 2 … 11",
-                config.views
-            )));
+            return Err(OptionsError::Views { views: config.views }.into());
         }
         if let Some([h, w]) = config.size
             && (h == 0 || w == 0 || h % 8 != 0 || w % 8 != 0)
         {
-            return Err(DataError::Options(format!(
-                "size {h}×{w} must be positive multiples of 8 (stage 1 is H/8 × W/8)"
-            )));
+            return Err(OptionsError::Size { h, w }.into());
         }
         if !config.root.is_dir() {
             return Err(DataError::Missing { path: config.root.clone(), why: "the dataset root folder".into() });
@@ -262,10 +256,7 @@ impl MvsDataset {
         let layout: Box<dyn Layout> = match config.kind {
             DatasetKind::Dtu => {
                 if config.lights.is_empty() || config.lights.iter().any(|&l| l > 6) {
-                    return Err(DataError::Options(format!(
-                        "DTU lights {:?} must be a non-empty subset of 0 … 6",
-                        config.lights
-                    )));
+                    return Err(OptionsError::Lights { lights: config.lights.clone() }.into());
                 }
                 Box::new(dtu_train::DtuTrain::new(&config.root, &config.lights))
             }
@@ -335,12 +326,7 @@ impl MvsDataset {
             }
         }
         if entries.is_empty() {
-            return Err(DataError::Options(format!(
-                "{}: no reference view has the {} sources that views = {} needs",
-                config.root.display(),
-                config.views - 1,
-                config.views
-            )));
+            return Err(OptionsError::TooFewSources { root: config.root.clone(), views: config.views }.into());
         }
         let sample_size = match config.size {
             Some([h, w]) => (h, w),
@@ -397,17 +383,13 @@ impl MvsDataset {
 
     /// Loads sample `index` (see `load.rs`).
     pub fn load(&self, index: usize) -> Result<MvsSample> {
-        let entry = self.entries.get(index).ok_or_else(|| {
-            DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len()))
-        })?;
+        let entry = self.entries.get(index).ok_or(OptionsError::SampleIndex { index, len: self.entries.len() })?;
         load::load(self, entry, index)
     }
 
     /// Describes sample `index` from its files (for `trainer inspect`), checking every file it names.
     pub fn describe(&self, index: usize) -> Result<SampleDescription> {
-        let entry = self.entries.get(index).ok_or_else(|| {
-            DataError::Options(format!("sample {index} out of range (dataset has {})", self.entries.len()))
-        })?;
+        let entry = self.entries.get(index).ok_or(OptionsError::SampleIndex { index, len: self.entries.len() })?;
         describe::describe(self, entry)
     }
 }

@@ -289,6 +289,10 @@ fn broken_datasets_fail_with_the_file_named() {
     assert!(open(&|c| c.views = 12).contains("2 … 11"));
     assert!(open(&|c| c.size = Some([60, 80])).contains("multiples of 8"));
     assert!(open(&|c| c.views = 5).contains("no reference view has the 4 sources"));
+    let mut cfg = DatasetConfig::new(DatasetKind::Dtu, &root);
+    cfg.views = 12;
+    let typed = MvsDataset::open(cfg).map(|_| ()).unwrap_err();
+    assert!(matches!(typed, DataError::Options(OptionsError::Views { views: 12 })), "{typed:?}");
     let empty = root.join("empty.txt");
     std::fs::write(&empty, "\r\n").unwrap();
     assert_eq!(open(&|c| c.list = Some(empty.clone())), format!("{}: the list is empty", empty.display()));
@@ -400,7 +404,12 @@ fn names_sort_naturally() {
     assert_eq!(DatasetKind::from_name("tnt"), Some(DatasetKind::Tnt));
     assert_eq!(DatasetKind::NAMES.iter().filter_map(|n| DatasetKind::from_name(n)).count(), 5);
     assert_eq!("dtu-test".parse::<DatasetKind>().unwrap(), DatasetKind::DtuTest);
-    let msg = "kitti".parse::<DatasetKind>().unwrap_err().to_string();
+    let err = "kitti".parse::<DatasetKind>().unwrap_err();
+    assert!(
+        matches!(&err, DataError::Options(OptionsError::UnknownDataset { name, .. }) if name == "kitti"),
+        "{err:?}"
+    );
+    let msg = err.to_string();
     assert!(msg.contains("unknown dataset `kitti`") && msg.contains("dtu, dtu-test, tnt, scene, blendedmvs"), "{msg}");
 }
 

@@ -5,7 +5,7 @@
 use super::MvsDataset;
 use super::load::load_sources;
 use crate::augment::sample_rng;
-use crate::error::{DataError, Result};
+use crate::error::{OptionsError, Result};
 use crate::sample::MvsSample;
 
 impl MvsDataset {
@@ -15,34 +15,32 @@ impl MvsDataset {
     /// file. DTU training layout: the first configured light. Random draws (augmentation) are seeded like the
     /// reference's own sample.
     pub fn load_views(&self, scan: &str, ref_view: usize, src_views: &[usize]) -> Result<MvsSample> {
-        let si = self.scans.iter().position(|s| s.name == scan).ok_or_else(|| {
-            DataError::Options(format!("scan `{scan}` is not in the dataset at {}", self.config.root.display()))
-        })?;
+        let si = self
+            .scans
+            .iter()
+            .position(|s| s.name == scan)
+            .ok_or_else(|| OptionsError::UnknownScan { scan: scan.into(), root: self.config.root.clone() })?;
         let pair = self.layout.pair_path(scan);
         if src_views.is_empty() || src_views.len() > 10 {
-            return Err(DataError::Options(format!(
-                "{scan} view {ref_view}: {} source views; V = 2 … 11 counting the reference",
-                src_views.len()
-            )));
+            let sources = src_views.len();
+            return Err(OptionsError::SourceCount { scan: scan.into(), reference: ref_view, sources }.into());
         }
         for (i, &v) in src_views.iter().enumerate() {
             if v == ref_view || src_views[..i].contains(&v) {
-                return Err(DataError::Options(format!(
-                    "{scan} view {ref_view}: source {v} is {}",
-                    if v == ref_view { "the reference itself" } else { "given twice" }
-                )));
+                return Err(
+                    OptionsError::RepeatedSource { scan: scan.into(), reference: ref_view, source_view: v }.into()
+                );
             }
         }
-        let index = self.entries.iter().position(|e| e.scan == si && e.ref_view == ref_view).ok_or_else(|| {
-            DataError::Options(format!("{}: view {ref_view} is not a reference with a source view", pair.display()))
-        })?;
+        let index = self
+            .entries
+            .iter()
+            .position(|e| e.scan == si && e.ref_view == ref_view)
+            .ok_or_else(|| OptionsError::NotAReference { pair: pair.clone(), reference: ref_view })?;
         let in_scan =
             |v: usize| self.entries.iter().any(|e| e.scan == si && (e.ref_view == v || e.sources.contains(&v)));
         if let Some(&v) = src_views.iter().find(|&&v| !in_scan(v)) {
-            return Err(DataError::Options(format!(
-                "{}: lists no view {v} (asked for as a source of {ref_view})",
-                pair.display()
-            )));
+            return Err(OptionsError::NoSuchView { pair, view: v, reference: ref_view }.into());
         }
         let rng = sample_rng(self.config.seed, self.epoch(), index);
         load_sources(self, &self.entries[index], src_views.to_vec(), rng)

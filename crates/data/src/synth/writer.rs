@@ -24,7 +24,7 @@ use super::{
 };
 use crate::augment::sample_rng;
 use crate::datasets::mono_prior_path;
-use crate::error::{DataError, Result, write_bytes};
+use crate::error::{DataError, OptionsError, Result, write_bytes};
 use crate::formats::cam::{self, CamFile};
 use crate::formats::{image, lists, pair, pfm};
 use crate::raster::{DepthMap, PixelMap};
@@ -93,16 +93,13 @@ pub fn generate(cfg: &SynthConfig, out: &Path) -> Result<SynthSummary> {
 pub fn generate_with_progress(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<SynthSummary> {
     let [h, w] = cfg.size;
     if cfg.scenes == 0 || cfg.views < 2 {
-        return Err(DataError::Options(format!(
-            "synth needs at least 1 scene and 2 views (got {} and {})",
-            cfg.scenes, cfg.views
-        )));
+        return Err(OptionsError::SynthCounts { scenes: cfg.scenes, views: cfg.views }.into());
     }
     if h < 16 || w < 16 || h % 8 != 0 || w % 8 != 0 {
-        return Err(DataError::Options(format!("synth size {h}×{w} must be multiples of 8, at least 16")));
+        return Err(OptionsError::SynthSize { h, w }.into());
     }
     if !(1..=4).contains(&cfg.supersampling) || !(1..=7).contains(&cfg.lights) {
-        return Err(DataError::Options("supersampling must be 1 … 4 and lights 1 … 7".into()));
+        return Err(OptionsError::SynthSampling { supersampling: cfg.supersampling, lights: cfg.lights }.into());
     }
     std::fs::create_dir_all(out).map_err(|e| DataError::io(out, e))?;
     let (scans, range) = match cfg.layout {
@@ -119,7 +116,7 @@ pub fn generate_with_progress(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn
 }
 
 fn no_depth(what: &str) -> DataError {
-    DataError::Options(format!("synthetic {what}: no view sees the scene (the rig misses the table)"))
+    OptionsError::NoView { what: what.into() }.into()
 }
 
 fn write_dtu(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {

@@ -35,7 +35,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::{Model, ModelFormat, detect_format, read_model_as};
-use crate::error::{DataError, Result, write_bytes};
+use crate::error::{DataError, OptionsError, Result, write_bytes};
 use crate::formats::cam::{self, CamFile};
 use crate::formats::{image, pair};
 
@@ -66,7 +66,7 @@ impl std::str::FromStr for DepthRangeChoice {
         if s.trim() == "auto" {
             return Ok(Self::Auto);
         }
-        let bad = || DataError::Options(format!("depth range {s:?}: use `auto` or MIN,MAX with 0 < MIN < MAX"));
+        let bad = || DataError::from(OptionsError::DepthRange { text: s.into() });
         let (a, b) = s.split_once(',').ok_or_else(bad)?;
         let (min, max) = (a.trim().parse::<f64>().map_err(|_| bad())?, b.trim().parse::<f64>().map_err(|_| bad())?);
         if !(min.is_finite() && max.is_finite() && min > 0.0 && max > min) {
@@ -154,10 +154,10 @@ pub fn evenly_spaced(n: usize, max: usize) -> Vec<usize> {
 }
 
 fn scene_name(out: &Path) -> Result<(PathBuf, String)> {
-    let bad = |why: &str| DataError::Options(format!("--out {}: {why}", out.display()));
-    let name = out.file_name().and_then(|n| n.to_str()).ok_or_else(|| bad("needs a scene folder name (ROOT/SCENE)"))?;
+    let name =
+        out.file_name().and_then(|n| n.to_str()).ok_or_else(|| OptionsError::NoSceneName { out: out.to_path_buf() })?;
     if name.starts_with('.') || name.contains(char::is_whitespace) {
-        return Err(bad("the scene name must not start with '.' or contain spaces (it is a scan name in lists)"));
+        return Err(OptionsError::BadSceneName { out: out.to_path_buf() }.into());
     }
     let root = out.parent().filter(|p| !p.as_os_str().is_empty()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
     Ok((root, name.to_string()))
@@ -180,13 +180,13 @@ fn stored_extension(name: &str, path: &Path) -> Result<&'static str> {
 /// relative to) and writes the scene `out` = `ROOT/SCENE` (see the module documentation).
 pub fn import(sparse: &Path, images: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSummary> {
     if opts.num_depths < 2 {
-        return Err(DataError::Options(format!("--num-depths {}: needs at least 2", opts.num_depths)));
+        return Err(OptionsError::NumDepths(opts.num_depths).into());
     }
     if !(opts.interval_scale.is_finite() && opts.interval_scale > 0.0) {
-        return Err(DataError::Options(format!("--interval-scale {}: needs a positive number", opts.interval_scale)));
+        return Err(OptionsError::IntervalScale(opts.interval_scale).into());
     }
     if opts.max_views.is_some_and(|n| n < 2) {
-        return Err(DataError::Options("--max-views: MVS needs at least 2 views".into()));
+        return Err(OptionsError::MaxViews.into());
     }
     let (root, name) = scene_name(out)?;
     let format = detect_format(sparse)?;
@@ -408,10 +408,7 @@ fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
     }
     if !out.join(NAMES_FILE).is_file() {
         let _ = std::fs::remove_dir_all(tmp);
-        return Err(DataError::Options(format!(
-            "--out {} exists and is not an earlier import (it has no {NAMES_FILE}): choose a new scene folder",
-            out.display()
-        )));
+        return Err(OptionsError::NotAnImport { out: out.to_path_buf(), marker: NAMES_FILE }.into());
     }
     let old = tmp.with_file_name(format!("{}.old", tmp.file_name().and_then(|n| n.to_str()).unwrap_or(".scene")));
     std::fs::rename(out, &old).map_err(|e| DataError::io(out, e))?;
