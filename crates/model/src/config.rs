@@ -1,7 +1,6 @@
 //! The network's knobs (paper §III, App. A-1; each detail the paper leaves
 //! open is a field here, defaulting to our choice, DESIGN.md "Choices").
 
-use burn::config::Config;
 
 use crate::cost_crafter::{CostCrafterConfig, MultiViewVolume};
 use crate::cost_volume::{DepthReadout, RangeSchedule};
@@ -11,78 +10,71 @@ use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
 use crate::mdr::MdrConfig;
 
 /// Which confidence map the cascade returns (the one fusion thresholds; our choice, DESIGN.md "Choices").
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FinalConfidence {
     /// Mean over the four stages of each stage's final confidence (C_K with MDR, C_0 without),
     /// nearest-upsampled to H × W.
+    #[serde(alias = "StageMean")]
     StageMean,
     /// Mean over the stages of max_D PV (MVSFormer++), nearest-upsampled.
+    #[serde(alias = "ProbabilityMaxMean")]
     ProbabilityMaxMean,
 }
 
+crate::settings! {
 /// The four cost-volume stages (paper §III, App. A-1).
-#[derive(Config, Debug)]
 pub struct CascadeConfig {
     /// D_l: hypotheses per stage.
-    #[config(default = "[8, 8, 4, 4]")]
-    pub hypotheses: [usize; 4],
+    pub hypotheses: [usize; 4] = [8, 8, 4, 4] => with_hypotheses,
     /// G_l: correlation groups per stage (each must divide the stage's feature channels 64/32/16/8).
-    #[config(default = "[8, 8, 4, 4]")]
-    pub groups: [usize; 4],
+    pub groups: [usize; 4] = [8, 8, 4, 4] => with_groups,
     /// r of stages 2, 3, 4: the window from the previous stage's inverse-depth spacing (our choice: 0.5).
-    #[config(default = "[0.5, 0.5, 0.5]")]
-    pub interval_ratio: [f64; 3],
+    pub interval_ratio: [f64; 3] = [0.5, 0.5, 0.5] => with_interval_ratio,
     /// How r sizes the window (MonoMVSNet's half-width, or literally the new spacing).
-    #[config(default = "RangeSchedule::HalfWidth")]
-    pub range_schedule: RangeSchedule,
+    pub range_schedule: RangeSchedule = RangeSchedule::HalfWidth => with_range_schedule,
     /// Temperature T of the visibility weights softmax_D(Σ_G corr / T).
-    #[config(default = 2.0)]
-    pub aggregation_temperature: f64,
+    pub aggregation_temperature: f64 = 2.0 => with_aggregation_temperature,
     /// Base width of each stage's regulariser = the channels C of CV_reg.
-    #[config(default = 8)]
-    pub regularizer_channels: usize,
+    pub regularizer_channels: usize = 8 => with_regularizer_channels,
     /// D_0^mvs read-out.
-    #[config(default = "DepthReadout::Argmax")]
-    pub readout: DepthReadout,
+    pub readout: DepthReadout = DepthReadout::Argmax => with_readout,
     /// Temperatures t_l of the `Expectation` read-out.
-    #[config(default = "[5.0, 5.0, 5.0, 1.0]")]
-    pub readout_temperature: [f64; 4],
+    pub readout_temperature: [f64; 4] = [5.0, 5.0, 5.0, 1.0] => with_readout_temperature,
     /// The returned confidence.
-    #[config(default = "FinalConfidence::StageMean")]
-    pub final_confidence: FinalConfidence,
+    pub final_confidence: FinalConfidence = FinalConfidence::StageMean => with_final_confidence,
+}
 }
 
+crate::settings! {
 /// Configuration of the whole network, [`crate::cascade::M2Depth`].
-#[derive(Config, Debug)]
 pub struct M2DepthConfig {
     /// The feature pyramid.
-    #[config(default = "FpnConfig::new()")]
-    pub fpn: FpnConfig,
+    pub fpn: FpnConfig = FpnConfig::new() => with_fpn,
     /// The frustoconical positional encoding; `None` switches it off.
-    #[config(default = "Some(FpeConfig::new())")]
-    pub fpe: Option<FpeConfig>,
+    #[serde(with = "crate::settings::switch")]
+    pub fpe: Option<FpeConfig> = Some(FpeConfig::new()) => with_fpe,
     /// Side-view attention on the reference DINOv2 tokens; `None` switches it off.
-    #[config(default = "Some(SideViewAttentionConfig::new())")]
-    pub side_view_attention: Option<SideViewAttentionConfig>,
+    #[serde(with = "crate::settings::switch")]
+    pub side_view_attention: Option<SideViewAttentionConfig> = Some(SideViewAttentionConfig::new()) => with_side_view_attention,
     /// The cost-volume stages.
-    #[config(default = "CascadeConfig::new()")]
-    pub cascade: CascadeConfig,
+    pub cascade: CascadeConfig = CascadeConfig::new() => with_cascade,
     /// The frozen depth foundation model run on the reference view (paper §III): the DINOv2 tokens of side-view
     /// attention and, when a batch has no precomputed prior, D_mono. `None`: every batch must bring its prior and
     /// side-view attention must be off.
-    #[config(default = "Some(DepthAnythingConfig::vits())")]
-    pub dfm: Option<DepthAnythingConfig>,
+    #[serde(with = "crate::settings::switch")]
+    pub dfm: Option<DepthAnythingConfig> = Some(DepthAnythingConfig::vits()) => with_dfm,
     /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (paper §III).
-    #[config(default = "MonoPriorConfig::new()")]
-    pub mono_prior: MonoPriorConfig,
+    pub mono_prior: MonoPriorConfig = MonoPriorConfig::new() => with_mono_prior,
     /// Cost-Crafter at stage 1 (paper §III-A); its `mono_volume` and `bin_attention` are the ablation's MV and BM
     /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
-    #[config(default = "Some(CostCrafterConfig::new())")]
-    pub cost_crafter: Option<CostCrafterConfig>,
+    #[serde(with = "crate::settings::switch")]
+    pub cost_crafter: Option<CostCrafterConfig> = Some(CostCrafterConfig::new()) => with_cost_crafter,
     /// Mutual Depth Refinement at every stage (paper §III-B; K per stage and the test-time K inside). `None`: the
     /// read-out is each stage's final depth (ablation rows A–D).
-    #[config(default = "Some(MdrConfig::new())")]
-    pub mdr: Option<MdrConfig>,
+    #[serde(with = "crate::settings::switch")]
+    pub mdr: Option<MdrConfig> = Some(MdrConfig::new()) => with_mdr,
+}
 }
 
 impl M2DepthConfig {
@@ -194,6 +186,7 @@ impl M2DepthConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::config::Config;
 
     #[test]
     fn defaults_are_the_spec_values_and_pass_validation() {

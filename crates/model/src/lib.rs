@@ -16,6 +16,8 @@ pub mod ops;
 pub mod outputs;
 pub mod profile;
 pub mod recompute;
+#[macro_use]
+pub mod settings;
 #[cfg(test)]
 pub(crate) mod test_support;
 

@@ -13,7 +13,6 @@
 pub mod bin_attention;
 pub mod mono_volume;
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::nn::{LayerNorm, LayerNormConfig, PaddingConfig3d};
@@ -27,45 +26,40 @@ pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias
 pub use mono_volume::{BinSpacing, bin_mask, mono_cost_volume};
 
 /// Which volume Cost-Crafter refines as CV_multi (our choice, DESIGN.md "Choices").
-#[derive(Config, Debug, PartialEq, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum MultiViewVolume {
     /// CV_reg: the stage-1 regulariser trunk's output before its probability head (C = 8).
+    #[serde(alias = "Regularized")]
     Regularized,
     /// CV_raw: the aggregated correlation volume itself (C = G_1); stage 1 then has no regulariser at all.
+    #[serde(alias = "Raw")]
     Raw,
 }
 
+crate::settings! {
 /// Configuration of [`CostCrafter`].
-#[derive(Config, Debug)]
 pub struct CostCrafterConfig {
     /// C: channels of CV_multi (CV_reg's C, or G_1 for `Raw`), and of every Cost-Crafter feature volume.
-    #[config(default = 8)]
-    pub channels: usize,
+    pub channels: usize = 8 => with_channels,
     /// The volume refined as CV_multi.
-    #[config(default = "MultiViewVolume::Regularized")]
-    pub multi_view_volume: MultiViewVolume,
+    pub multi_view_volume: MultiViewVolume = MultiViewVolume::Regularized => with_multi_view_volume,
     /// M: number of depth bins of the mask M_bin, over D_mono's range in the image.
-    #[config(default = 10)]
-    pub num_bins: usize,
+    pub num_bins: usize = 10 => with_num_bins,
     /// In what the bins are uniform.
-    #[config(default = "BinSpacing::Depth")]
-    pub bin_spacing: BinSpacing,
+    pub bin_spacing: BinSpacing = BinSpacing::Depth => with_bin_spacing,
     /// MV: fuse CV_mono with CV_multi (ablation rows B, D). Off: F is the projected CV_multi alone.
-    #[config(default = true)]
-    pub mono_volume: bool,
+    pub mono_volume: bool = true => with_mono_volume,
     /// BM: depth-bin tokenisation and the pixel ↔ bin attention (ablation rows C, D). Off: F_fused → head.
-    #[config(default = true)]
-    pub bin_attention: bool,
+    pub bin_attention: bool = true => with_bin_attention,
     /// σ of CV_mono's Gaussian as a multiple of the mean adjacent hypothesis interval (default: half).
-    #[config(default = 0.5)]
-    pub sigma_scale: f64,
+    pub sigma_scale: f64 = 0.5 => with_sigma_scale,
     /// The pixel ↔ bin attention's settings (used when `bin_attention` is on; its C is `channels`): the ordinal
     /// bias and broadcast forms (our choices, DESIGN.md "Choices"), μ's initial value, shared projections.
-    #[config(default = "BinAttentionConfig::new()")]
-    pub attention: BinAttentionConfig,
+    pub attention: BinAttentionConfig = BinAttentionConfig::new() => with_attention,
     /// Kernel of the projection and fusion 3D convolutions (odd; same padding).
-    #[config(default = 3)]
-    pub kernel_size: usize,
+    pub kernel_size: usize = 3 => with_kernel_size,
+}
 }
 
 /// The Cost-Crafter module (paper §III-A).

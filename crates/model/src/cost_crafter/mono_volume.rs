@@ -1,16 +1,18 @@
 //! The two prior-derived inputs of Cost-Crafter (paper §III-A): the monocular cost volume CV_mono, a
 //! Gaussian soft one-hot of D_mono over the stage's hypotheses, and the depth-bin mask M_bin.
 
-use burn::config::Config;
 use burn::tensor::activation::softmax;
 use burn::tensor::{Int, Tensor};
 
 /// In what the M bins of M_bin are uniform (our choice: depth, DESIGN.md "Choices").
-#[derive(Config, Debug, PartialEq, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum BinSpacing {
     /// Uniform in depth over the image's D_mono range.
+    #[serde(alias = "Depth")]
     Depth,
     /// Uniform in inverse depth over the same range (finer bins near the camera, as the stage-1 hypotheses).
+    #[serde(alias = "InverseDepth")]
     InverseDepth,
 }
 

@@ -3,17 +3,19 @@
 //!
 //! Hypotheses are always returned in ascending depth along D (`[B, D, H, W]`), so index 0 is the nearest plane.
 
-use burn::config::Config;
 use burn::tensor::{Int, Tensor};
 
 use crate::ops::resize::upsample2x;
 
 /// How the window of a later stage is sized from the previous stage's inverse-depth spacing s and the ratio r.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum RangeSchedule {
     /// The window spans 1/d ± r·s (MonoMVSNet `schedule_inverse_range`), D planes across it.
+    #[serde(alias = "HalfWidth")]
     HalfWidth,
     /// The new spacing is r·s (the literal reading of r), so the window is ±r·s·(D−1)/2.
+    #[serde(alias = "Spacing")]
     Spacing,
 }
 

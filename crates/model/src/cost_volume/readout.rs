@@ -2,16 +2,18 @@
 //! (the paper, training and test), or the MVSFormer++ temperature expectation Σ softmax(t·logits)·d as an
 //! option; the initial confidence C_0 = max_D PV.
 
-use burn::config::Config;
 use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
 
 /// How D_mvs is read from the probability volume.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DepthReadout {
     /// The hypothesis of highest probability (no gradient to the logits).
+    #[serde(alias = "Argmax")]
     Argmax,
     /// Σ_d softmax(t·logits)_d·d with the stage's temperature t (MVSFormer++, t = [5, 5, 5, 1]).
+    #[serde(alias = "Expectation")]
     Expectation,
 }
 

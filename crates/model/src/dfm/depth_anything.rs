@@ -1,7 +1,6 @@
 //! Depth Anything V2 (paper §III): the DINOv2 encoder and the DPT head, as the official `DepthAnythingV2`, and
 //! the frozen form M2Depth holds it in.
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
@@ -10,18 +9,16 @@ use super::DinoTokens;
 use super::dpt::{DptHead, DptHeadConfig};
 use super::vit::{DinoVisionTransformer, DinoVisionTransformerConfig};
 
+crate::settings! {
 /// Depth Anything V2: encoder sizes, head sizes and which blocks feed the head.
-#[derive(Config, Debug)]
 pub struct DepthAnythingConfig {
     /// The DINOv2 encoder.
-    #[config(default = "DinoVisionTransformerConfig::new()")]
-    pub encoder: DinoVisionTransformerConfig,
+    pub encoder: DinoVisionTransformerConfig = DinoVisionTransformerConfig::new() => with_encoder,
     /// The DPT head (its `in_channels` must equal the encoder's `embed_dim`).
-    #[config(default = "DptHeadConfig::new()")]
-    pub head: DptHeadConfig,
+    pub head: DptHeadConfig = DptHeadConfig::new() => with_head,
     /// 0-based blocks whose normed outputs feed the head (official `intermediate_layer_idx['vits']`).
-    #[config(default = "[2, 5, 8, 11]")]
-    pub intermediate_layers: [usize; 4],
+    pub intermediate_layers: [usize; 4] = [2, 5, 8, 11] => with_intermediate_layers,
+}
 }
 
 impl DepthAnythingConfig {

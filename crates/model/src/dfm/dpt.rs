@@ -2,7 +2,6 @@
 //! `use_clstoken = False`: reassemble four token maps at 4×, 2×, 1×, ½× the patch grid, fuse them coarse to fine
 //! with residual conv units, and decode to one channel of relative inverse depth at the input size.
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -13,24 +12,20 @@ use burn::tensor::activation::relu;
 use crate::ops::conv::Convolve;
 use crate::ops::resize::bilinear_resize;
 
+crate::settings! {
 /// Sizes of the DPT head. The defaults are Depth Anything V2-Small's.
-#[derive(Config, Debug)]
 pub struct DptHeadConfig {
     /// Token width D of the encoder (ViT-S: 384).
-    #[config(default = 384)]
-    pub in_channels: usize,
+    pub in_channels: usize = 384 => with_in_channels,
     /// Width of the fusion path, the official `features` (Small: 64).
-    #[config(default = 64)]
-    pub features: usize,
+    pub features: usize = 64 => with_features,
     /// Channels of the four reassembled maps, the official `out_channels` (Small: [48, 96, 192, 384]).
-    #[config(default = "[48, 96, 192, 384]")]
-    pub out_channels: [usize; 4],
+    pub out_channels: [usize; 4] = [48, 96, 192, 384] => with_out_channels,
     /// Hidden width of the last 3×3 conv (official `head_features_2`: 32).
-    #[config(default = 32)]
-    pub head_features: usize,
+    pub head_features: usize = 32 => with_head_features,
     /// Patch side: the depth is decoded at (patch·gh, patch·gw).
-    #[config(default = 14)]
-    pub patch_size: usize,
+    pub patch_size: usize = 14 => with_patch_size,
+}
 }
 
 /// The resizes of the four reassembled maps (official `resize_layers.{0,1,3}`; `.2` is the identity).

@@ -5,24 +5,21 @@
 //! Precomputed (PFM files from any external DFM, in depth units): resized to H/8 × W/8 and validated.
 //! The prior is a fixed input (no gradient flows into it), so the order statistics run on the host.
 
-use burn::config::Config;
 use burn::tensor::{Tensor, TensorData};
 
 use super::error::DfmError;
 use crate::ops::resize::bilinear_resize;
 
+crate::settings! {
 /// How the prior is formed (paper §III).
-#[derive(Config, Debug)]
 pub struct MonoPriorConfig {
     /// k of the asymmetric MAD clamp [m − k·MAD_lo, m + k·MAD_hi].
-    #[config(default = 3.0)]
-    pub mad_k: f64,
+    pub mad_k: f64 = 3.0 => with_mad_k,
     /// Input size / prior size (stage 1 is at 1/8).
-    #[config(default = 8)]
-    pub downsample: usize,
+    pub downsample: usize = 8 => with_downsample,
     /// align_corners of the bilinear resize to 1/8 (MonoMVSNet resizes the DAv2 output with true).
-    #[config(default = true)]
-    pub align_corners: bool,
+    pub align_corners: bool = true => with_align_corners,
+}
 }
 
 /// The lower median (the ⌈n/2⌉-th smallest value, as `torch.median`); `None` for no values.

@@ -1,7 +1,6 @@
 //! The DINOv2 ViT encoder of Depth Anything V2 (paper §III), layer for layer as the official `dinov2.py`:
 //! patch embedding, cls token, interpolated position embedding, pre-norm blocks with LayerScale, final norm.
 
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
@@ -14,36 +13,28 @@ use super::DinoTokens;
 use super::pos_embed::interpolate_pos_embed;
 use crate::ops::conv::Convolve;
 
+crate::settings! {
 /// Sizes of the DINOv2 encoder. The defaults are ViT-S/14 as Depth Anything V2-Small builds it.
-#[derive(Config, Debug)]
 pub struct DinoVisionTransformerConfig {
     /// Token width D (ViT-S: 384).
-    #[config(default = 384)]
-    pub embed_dim: usize,
+    pub embed_dim: usize = 384 => with_embed_dim,
     /// Number of transformer blocks (ViT-S: 12).
-    #[config(default = 12)]
-    pub depth: usize,
+    pub depth: usize = 12 => with_depth,
     /// Attention heads; D must be divisible by it (ViT-S: 6).
-    #[config(default = 6)]
-    pub num_heads: usize,
+    pub num_heads: usize = 6 => with_num_heads,
     /// MLP hidden width = mlp_ratio · D.
-    #[config(default = 4)]
-    pub mlp_ratio: usize,
+    pub mlp_ratio: usize = 4 => with_mlp_ratio,
     /// Patch side in pixels.
-    #[config(default = 14)]
-    pub patch_size: usize,
+    pub patch_size: usize = 14 => with_patch_size,
     /// Side of the square patch grid the position embedding is stored for (518 / 14 = 37).
-    #[config(default = 37)]
-    pub pos_grid: usize,
+    pub pos_grid: usize = 37 => with_pos_grid,
     /// LayerNorm epsilon (DINOv2: 1e-6).
-    #[config(default = 1e-6)]
-    pub layer_norm_eps: f64,
+    pub layer_norm_eps: f64 = 1e-6 => with_layer_norm_eps,
     /// LayerScale initial value (Depth Anything V2 builds DINOv2 with `init_values = 1.0`).
-    #[config(default = 1.0)]
-    pub layer_scale_init: f64,
+    pub layer_scale_init: f64 = 1.0 => with_layer_scale_init,
     /// Offset added to the target grid before computing the bicubic scale factor (DINOv2: 0.1).
-    #[config(default = 0.1)]
-    pub interpolate_offset: f64,
+    pub interpolate_offset: f64 = 0.1 => with_interpolate_offset,
+}
 }
 
 /// Patch embedding: a stride-`p` convolution, flattened to tokens.

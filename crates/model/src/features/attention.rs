@@ -10,11 +10,14 @@ use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 
 /// How queries are matched to keys.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum AttentionKind {
     /// φ(Q)(φ(K)ᵀV) / (φ(Q)·Σφ(K)) with φ = elu + 1: linear in the sequence lengths (MVSFormer++).
+    #[serde(alias = "Linear")]
     Linear,
     /// softmax(QKᵀ/√d)V.
+    #[serde(alias = "Softmax")]
     Softmax,
 }
 

@@ -7,29 +7,30 @@
 //! 3-D point of every stage-1 hypothesis instead and adds the projection to CV_raw of stage 1.
 
 use crate::ops::conv::Convolve;
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::{Device, Tensor};
 
 /// Where the encoding enters the network.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FpePlacement {
     /// On every view's 1/8 FPN features, before side-view attention (the paper, MonoMVSNet).
+    #[serde(alias = "Features")]
     Features,
     /// On the stage-1 cost volume CV_raw, from each hypothesis' 3-D point (MVSFormer++).
+    #[serde(alias = "CostVolume")]
     CostVolume,
 }
 
+crate::settings! {
 /// Configuration of the [`FrustoconicalEncoding`].
-#[derive(Config, Debug)]
 pub struct FpeConfig {
     /// Frequencies per axis; each gives a sin and a cos code (4 → 8 codes per axis, 24 in all).
-    #[config(default = 4)]
-    pub frequencies: usize,
+    pub frequencies: usize = 4 => with_frequencies,
     /// Where the encoding is added.
-    #[config(default = "FpePlacement::Features")]
-    pub placement: FpePlacement,
+    pub placement: FpePlacement = FpePlacement::Features => with_placement,
+}
 }
 
 /// The FPE: fixed sinusoidal codes of the frustum coordinates and a learnt 1×1 projection.

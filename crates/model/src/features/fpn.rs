@@ -4,7 +4,6 @@
 //! The encoder and the decoder are separate calls because the 1/8 encoder output is where the frustoconical
 //! positional encoding and the side-view attention enter (paper App. A-1) before the decoder runs.
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
@@ -15,15 +14,14 @@ use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
 use crate::ops::conv::Convolve;
 use crate::ops::resize::upsample2x;
 
+crate::settings! {
 /// Configuration of the [`Fpn`].
-#[derive(Config, Debug)]
 pub struct FpnConfig {
     /// Encoder channels at 1, 1/2, 1/4, 1/8 (the decoder outputs them in reverse: 64/32/16/8).
-    #[config(default = "[8, 16, 32, 64]")]
-    pub channels: [usize; 4],
+    pub channels: [usize; 4] = [8, 16, 32, 64] => with_channels,
     /// Negative slope of the encoder's LeakyReLU.
-    #[config(default = 0.1)]
-    pub leaky_slope: f64,
+    pub leaky_slope: f64 = 0.1 => with_leaky_slope,
+}
 }
 
 /// The encoder's four levels, finest first.

@@ -7,7 +7,6 @@
 //! two grids do not divide (36×45 vs 64×80 at 512×640). All V views of an item share one query sequence, so
 //! the reference tokens are never copied per view.
 
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
@@ -18,33 +17,26 @@ use crate::error::ModelError;
 use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
 use crate::ops::resize::bilinear_resize;
 
+crate::settings! {
 /// Configuration of the [`SideViewAttention`].
-#[derive(Config, Debug)]
 pub struct SideViewAttentionConfig {
     /// Token width (DINOv2 ViT-S: 384).
-    #[config(default = 384)]
-    pub token_dim: usize,
+    pub token_dim: usize = 384 => with_token_dim,
     /// Attention heads.
-    #[config(default = 6)]
-    pub heads: usize,
+    pub heads: usize = 6 => with_heads,
     /// Channels of the 1/8 FPN map (input and output).
-    #[config(default = 64)]
-    pub feature_channels: usize,
+    pub feature_channels: usize = 64 => with_feature_channels,
     /// Indices into `DinoTokens::layers` (blocks 2, 5, 8, 11) of the three levels used: blocks 5, 8, 11.
-    #[config(default = "[1, 2, 3]")]
-    pub token_layers: [usize; 3],
+    pub token_layers: [usize; 3] = [1, 2, 3] => with_token_layers,
     /// Linear (elu+1, default) or softmax attention.
-    #[config(default = "AttentionKind::Linear")]
-    pub attention: AttentionKind,
+    pub attention: AttentionKind = AttentionKind::Linear => with_attention,
     /// MLP hidden width as a multiple of the token width.
-    #[config(default = 4)]
-    pub mlp_ratio: usize,
+    pub mlp_ratio: usize = 4 => with_mlp_ratio,
     /// Initial LayerScale.
-    #[config(default = 1.0)]
-    pub layer_scale_init: f64,
+    pub layer_scale_init: f64 = 1.0 => with_layer_scale_init,
     /// Initial weight of the level-wise residual mixing.
-    #[config(default = 0.5)]
-    pub mix_init: f64,
+    pub mix_init: f64 = 0.5 => with_mix_init,
+}
 }
 
 /// The side-view attention module.

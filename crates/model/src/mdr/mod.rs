@@ -10,7 +10,6 @@ pub mod mono_guided_refinement;
 pub mod mvs_guided_alignment;
 pub mod scale_shift;
 
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -28,52 +27,45 @@ use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometr
 use scale_shift::align_inverse_scale_shift;
 
 /// How D_0^mono is made from the incoming prior (the init is our choice, DESIGN.md "Choices").
-#[derive(Config, Debug, PartialEq, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum MonoInit {
     /// A global least-squares scale–shift in inverse depth fitted to D_0^mvs on the most confident pixels.
+    #[serde(alias = "ScaleShift")]
     ScaleShift,
     /// The incoming prior as it is.
+    #[serde(alias = "Identity")]
     Identity,
 }
 
+crate::settings! {
 /// Configuration of MDR at every stage (paper §III-B). Each detail we chose (DESIGN.md "Choices") is a field.
-#[derive(Config, Debug)]
 pub struct MdrConfig {
     /// K_l: refinement iterations per stage in training (the paper: 12, 8, 5, 3).
-    #[config(default = "[12, 8, 5, 3]")]
-    pub iterations: [usize; 4],
+    pub iterations: [usize; 4] = [12, 8, 5, 3] => with_iterations,
     /// K_l at test time, i.e. in forward passes without autodiff (the paper's Table VII varies it); `None`: as
     /// in training.
-    #[config(default = "None")]
-    pub test_iterations: Option<[usize; 4]>,
+    pub test_iterations: Option<[usize; 4]> = None => with_test_iterations,
     /// Width of both hidden states and of every encoder, per stage (our choice, DESIGN.md "Choices").
-    #[config(default = "[64, 48, 32, 16]")]
-    pub hidden: [usize; 4],
+    pub hidden: [usize; 4] = [64, 48, 32, 16] => with_hidden,
     /// D_0^mono from the incoming prior (our choice: the least-squares scale–shift).
-    #[config(default = "MonoInit::ScaleShift")]
-    pub mono_init: MonoInit,
+    pub mono_init: MonoInit = MonoInit::ScaleShift => with_mono_init,
     /// Fraction of the most confident pixels the scale–shift fit uses.
-    #[config(default = 0.8)]
-    pub fit_fraction: f64,
+    pub fit_fraction: f64 = 0.8 => with_fit_fraction,
     /// Initial EMA rate α = sigmoid(a) of the confidence update.
-    #[config(default = 0.2)]
-    pub alpha_init: f64,
+    pub alpha_init: f64 = 0.2 => with_alpha_init,
     /// τ_conf: pixels with C_k ≥ τ are anchors (our choice, DESIGN.md "Choices").
-    #[config(default = 0.5)]
-    pub anchor_threshold: f64,
+    pub anchor_threshold: f64 = 0.5 => with_anchor_threshold,
     /// β_anchor: factor on ΔD^mvs at anchors (our choice, DESIGN.md "Choices").
-    #[config(default = 0.1)]
-    pub anchor_factor: f64,
+    pub anchor_factor: f64 = 0.1 => with_anchor_factor,
     /// Mono-GR sees D_{k+1}^mono, the depth MVS-GA just updated (our choice, DESIGN.md "Choices"); off: D_k^mono.
-    #[config(default = true)]
-    pub refine_with_updated_mono: bool,
+    pub refine_with_updated_mono: bool = true => with_refine_with_updated_mono,
     /// Work in u = (d − dmin)/(dmax − dmin) (our choice, DESIGN.md "Choices"); off: in dataset units.
-    #[config(default = true)]
-    pub normalise_depth: bool,
+    pub normalise_depth: bool = true => with_normalise_depth,
     /// Detach D^mvs and D^mono between iterations, so each update learns from its own residual (RAFT/MonSter
     /// practice; the paper does not say). The hidden states and the confidence stay attached.
-    #[config(default = true)]
-    pub detach_iterates: bool,
+    pub detach_iterates: bool = true => with_detach_iterates,
+}
 }
 
 /// The sizes of one stage that MDR's layers depend on (from the cascade's configuration).

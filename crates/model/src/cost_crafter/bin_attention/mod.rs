@@ -13,45 +13,47 @@ use burn::tensor::{Int, Tensor};
 const MASKED_SCORE: f64 = -1e9;
 
 /// How the ordinal bias between a pixel's bin m_p and bin j enters the attention scores (our choice).
-#[derive(Config, Debug, PartialEq, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum OrdinalBias {
     /// −μ(m_p − j)² (up to a per-row constant softmax cancels): favours bins near the pixel's own. One more
     /// augmented channel than `Product` (Q̃ gets 1, K̃ gets −μ·k², Ṽ gets 0, k the key's bin).
+    #[serde(alias = "Quadratic")]
     Quadratic,
     /// The paper's literal 2μ·m_p·j, from b_pix = m_p·√(2μ) and b_bin = j·√(2μ): monotone in j, so it pushes
     /// every pixel toward the last bin.
+    #[serde(alias = "Product")]
     Product,
 }
 
 /// How pass 2's bin → pixel weights W [M, S] are broadcast back to the pixels (our choice, DESIGN.md "Choices").
-#[derive(Config, Debug, PartialEq, Copy)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Broadcast {
     /// Each pixel's column of W divided by its sum over the (non-empty) bins: a convex combination of the bin
     /// outputs, independent of the resolution.
+    #[serde(alias = "Renormalised")]
     Renormalised,
     /// The paper's literal F̃ = Wᵀ F_b→p: each pixel's weights sum to about M/S.
+    #[serde(alias = "Literal")]
     Literal,
 }
 
+crate::settings! {
 /// Configuration of [`BinAttention`].
-#[derive(Config, Debug)]
 pub struct BinAttentionConfig {
     /// Form of the ordinal bias.
-    #[config(default = "OrdinalBias::Quadratic")]
-    pub ordinal_bias: OrdinalBias,
+    pub ordinal_bias: OrdinalBias = OrdinalBias::Quadratic => with_ordinal_bias,
     /// Form of the bin → pixel broadcast.
-    #[config(default = "Broadcast::Renormalised")]
-    pub broadcast: Broadcast,
+    pub broadcast: Broadcast = Broadcast::Renormalised => with_broadcast,
     /// Initial bias strength μ = softplus(ρ) (the paper's μ_rel).
-    #[config(default = 0.1)]
-    pub mu_init: f64,
+    pub mu_init: f64 = 0.1 => with_mu_init,
     /// One set of LP_Q, LP_K, LP_V for both passes (the paper's "shared cross-attention"); `false` gives each
     /// pass its own.
-    #[config(default = true)]
-    pub shared_projections: bool,
+    pub shared_projections: bool = true => with_shared_projections,
     /// ε of the masked average pooling, (one-hotᵀ F)/(counts + ε).
-    #[config(default = 1e-6)]
-    pub epsilon: f64,
+    pub epsilon: f64 = 1e-6 => with_epsilon,
+}
 }
 
 /// LP_Q, LP_K, LP_V: the learned linear projections of one attention pass.
