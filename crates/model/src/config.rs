@@ -1,12 +1,11 @@
 //! The network's knobs (paper §III, App. A-1; each detail the paper leaves
 //! open is a field here, defaulting to our choice, DESIGN.md "Choices").
 
-
 use crate::cost_crafter::{CostCrafterConfig, MultiViewVolume};
 use crate::cost_volume::{DepthReadout, RangeSchedule};
 use crate::dfm::{DepthAnythingConfig, MonoPriorConfig};
 use crate::error::ModelError;
-use crate::features::{FpeConfig, FpnConfig, SideViewAttentionConfig};
+use crate::features::{FpeConfig, FpeDepth, FpePlacement, FpnConfig, SideViewAttentionConfig};
 use crate::mdr::MdrConfig;
 
 /// Which confidence map the cascade returns (the one fusion thresholds; our choice, DESIGN.md "Choices").
@@ -78,6 +77,15 @@ pub struct M2DepthConfig {
 }
 
 impl M2DepthConfig {
+    /// Whether any part of the network reads the monocular prior D_mono: the FPE's depth coordinate (`mono`),
+    /// Cost-Crafter (either half), MDR. `false` is the pure MVS network of Table V's row A (side-view attention of
+    /// the DINOv2 tokens may stay: it reads the reference image, not the prior, as in MVSFormer++ and MonoMVSNet).
+    pub fn uses_the_prior(&self) -> bool {
+        self.fpe.as_ref().is_some_and(|f| f.placement == FpePlacement::Features && f.depth == FpeDepth::Mono)
+            || self.cost_crafter.as_ref().is_some_and(CostCrafterConfig::enabled)
+            || self.mdr.is_some()
+    }
+
     /// Checks the values `init` relies on.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |field, reason: String| Err(ModelError::Config { field, reason });
@@ -163,8 +171,23 @@ impl M2DepthConfig {
         if self.mono_prior.downsample != 8 {
             return bad("mono_prior.downsample", format!("{}: stage 1 is at 1/8", self.mono_prior.downsample));
         }
-        if self.fpe.as_ref().is_some_and(|f| f.frequencies == 0) {
-            return bad("fpe.frequencies", "must be positive".into());
+        if let Some(fpe) = &self.fpe {
+            if fpe.frequencies == 0 {
+                return bad("fpe.frequencies", "must be positive".into());
+            }
+            let fits = match fpe.placement {
+                FpePlacement::Features => matches!(fpe.depth, FpeDepth::Mono | FpeDepth::None),
+                FpePlacement::CostVolume => fpe.depth == FpeDepth::Hypotheses,
+            };
+            if !fits {
+                return bad(
+                    "fpe.depth",
+                    format!(
+                        "{:?} does not go with the {:?} placement (features: mono or none; cost_volume: hypotheses)",
+                        fpe.depth, fpe.placement
+                    ),
+                );
+            }
         }
         if let Some(cc) = &self.cost_crafter {
             cc.validate()?;
@@ -174,6 +197,18 @@ impl M2DepthConfig {
             };
             if cc.channels != expected {
                 return bad("cost_crafter.channels", format!("{} differs from {volume} {expected}", cc.channels));
+            }
+            if cc.multi_view_volume == MultiViewVolume::Raw
+                && cc.stage1_regularizer
+                && cc.channels != c.regularizer_channels
+            {
+                return bad(
+                    "cost_crafter.stage1_regularizer",
+                    format!(
+                        "the trunk between Cost-Crafter and its head gives regularizer_channels {}, not C = {}",
+                        c.regularizer_channels, cc.channels
+                    ),
+                );
             }
         }
         if let Some(mdr) = &self.mdr {

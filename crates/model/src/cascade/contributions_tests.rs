@@ -7,7 +7,8 @@ use burn::tensor::{Device, Tensor};
 
 use super::tests::{scene, small_config, tokens};
 use super::*;
-use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume};
+use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume, mono_cost_volume};
+use crate::features::{FpeConfig, FpeDepth};
 use crate::mdr::MdrConfig;
 use crate::mdr::scale_shift::align_inverse_scale_shift;
 use crate::recompute::Tape;
@@ -27,48 +28,132 @@ fn max_abs_diff<const D: usize>(a: &Tensor<D>, b: &Tensor<D>) -> f32 {
     to_vec(a).iter().zip(to_vec(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
+/// Table V's row A, the MVS baseline: no D_mono in the FPE (rays only), no Cost-Crafter, no MDR. Side-view
+/// attention of the DINOv2 reference tokens stays, as in MVSFormer++ and MonoMVSNet.
+fn row_a() -> M2DepthConfig {
+    small_config().with_fpe(Some(FpeConfig::new().with_depth(FpeDepth::None)))
+}
+
+/// Every tensor the network computes for a batch (not D_mono's hand-over, `StageOutput::mono`, which only carries
+/// the given prior along), named, as host vectors.
+fn network_outputs(out: &CascadeOutput) -> Vec<(String, Vec<f32>)> {
+    let mut all = vec![("depth".to_string(), to_vec(&out.depth)), ("confidence".to_string(), to_vec(&out.confidence))];
+    for (l, s) in out.stages.iter().enumerate() {
+        let named = [
+            ("hypotheses", to_vec(&s.hypotheses)),
+            ("cost_volume_raw", to_vec(&s.cost_volume_raw)),
+            ("cost_volume_reg", to_vec(&s.cost_volume_reg)),
+            ("logits", to_vec(&s.logits)),
+            ("probability_volume", to_vec(&s.probability_volume)),
+            ("depth_readout", to_vec(&s.depth_readout)),
+            ("confidence_readout", to_vec(&s.confidence_readout)),
+            ("depth", to_vec(&s.depth)),
+            ("confidence", to_vec(&s.confidence)),
+        ];
+        all.extend(named.into_iter().map(|(n, v)| (format!("stage {}.{n}", l + 1), v)));
+    }
+    all
+}
+
+/// The outputs that differ in any bit between two runs.
+fn differing(a: &CascadeOutput, b: &CascadeOutput) -> Vec<String> {
+    network_outputs(a)
+        .into_iter()
+        .zip(network_outputs(b))
+        .filter(|((_, x), (_, y))| x.iter().zip(y).any(|(p, q)| p.to_bits() != q.to_bits()))
+        .map(|((name, _), _)| name)
+        .collect()
+}
+
 #[test]
 fn row_a_is_exactly_the_mvs_baseline() {
     for device in crate::test_support::devices() {
         let (h, w) = (64, 64);
         let s = scene(3, h, w, &device);
         let tok = tokens(h, w, 48, &device);
-        let a = small_config().init(&device).unwrap();
+        assert!(!row_a().uses_the_prior());
+        let a = row_a().init(&device).unwrap();
         assert!(a.cost_crafter.is_none() && a.stages.iter().all(|s| s.mdr.is_none() && s.regularizer.head.is_some()));
         assert!(a.parameter_counts().iter().all(|(n, _)| !n.contains("cost_crafter") && !n.contains("mdr")));
-        let out = a.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-        let mut prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
+        let run = |prior: Option<Tensor<4>>| {
+            let mut input = s.input.clone();
+            input.mono_prior = prior;
+            a.forward_with_tokens(input, Some(&tok)).unwrap()
+        };
+        let given = s.input.mono_prior.clone().unwrap();
+        let out = run(Some(given.clone()));
         for (l, stage) in out.stages.iter().enumerate() {
-            // Logits = the trunk's own head on CV_reg; the read-out is final; D_mono is handed on untouched.
+            // Logits = the trunk's own head on CV_reg; the read-out is final.
             let head = a.stages[l].regularizer.head.as_ref().unwrap();
             assert_eq!(max_abs_diff(&stage.logits, &head.forward(stage.cost_volume_reg.clone())), 0.0, "stage {l}");
             assert!(stage.mdr.is_none());
             assert_eq!(max_abs_diff(&stage.depth, &stage.depth_readout), 0.0);
             assert_eq!(max_abs_diff(&stage.confidence, &stage.confidence_readout), 0.0);
-            let mono = stage.mono.clone().unwrap();
-            assert!(max_abs_diff(&mono, &prior) < 1e-4, "stage {l}: the prior is only upsampled");
-            let [b, hl, wl] = mono.dims();
-            prior = upsample2x(mono.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl]);
         }
+        // Another prior (mirrored and 30 % nearer) or none at all: not one bit of any output changes.
+        let other = given.clone().flip([3]).mul_scalar(0.7);
+        for (what, prior) in [("another prior", Some(other.clone())), ("no prior", None)] {
+            let changed = differing(&out, &run(prior));
+            assert!(changed.is_empty(), "row A, {what}: {changed:?} changed");
+        }
+        // The same comparison sees the prior where the network reads it: D_mono in the FPE changes stage 1's CV_raw.
+        let with_fpe_depth = small_config().init(&device).unwrap();
+        assert!(small_config().uses_the_prior());
+        let run_fpe = |prior: Tensor<4>| {
+            let mut input = s.input.clone();
+            input.mono_prior = Some(prior);
+            with_fpe_depth.forward_with_tokens(input, Some(&tok)).unwrap()
+        };
+        let changed = differing(&run_fpe(given), &run_fpe(other));
+        assert!(changed.contains(&"stage 1.cost_volume_raw".to_string()), "{changed:?}");
 
         // The switches that turn the contributions off give the same network: Cost-Crafter with neither half
         // and MDR with K = 0, the baseline's parameters, the same outputs bit for bit.
-        let off = row(
-            Some(CostCrafterConfig::new().with_mono_volume(false).with_bin_attention(false)),
-            Some(small_mdr().with_iterations([0; 4])),
-        )
-        .init(&device)
-        .unwrap();
+        let off = row_a()
+            .with_cost_crafter(Some(CostCrafterConfig::new().with_mono_volume(false).with_bin_attention(false)))
+            .with_mdr(Some(small_mdr().with_iterations([0; 4])))
+            .init(&device)
+            .unwrap();
         assert!(off.cost_crafter.is_none(), "no half on: no Cost-Crafter");
         let mut same = a.clone();
         for (stage, other) in same.stages.iter_mut().zip(&off.stages) {
             stage.mdr = other.mdr.clone();
         }
         let out_off = same.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-        assert_eq!(max_abs_diff(&out.depth, &out_off.depth), 0.0);
-        assert_eq!(max_abs_diff(&out.confidence, &out_off.confidence), 0.0);
+        assert!(differing(&out, &out_off).is_empty());
         assert!(out_off.stages.iter().all(|s| s.mdr.is_none()));
     }
+}
+
+#[test]
+fn under_row_b_the_prior_reaches_stage_1_only_through_the_monocular_volume() {
+    let device = Device::flex();
+    let (h, w) = (64, 64);
+    let s = scene(3, h, w, &device);
+    let tok = tokens(h, w, 48, &device);
+    let b_config = row_a().with_cost_crafter(Some(CostCrafterConfig::new().with_bin_attention(false)));
+    assert!(b_config.uses_the_prior());
+    let b = b_config.init(&device).unwrap();
+    let run = |prior: Tensor<4>| {
+        let mut input = s.input.clone();
+        input.mono_prior = Some(prior);
+        b.forward_with_tokens(input, Some(&tok)).unwrap()
+    };
+    let given = s.input.mono_prior.clone().unwrap();
+    // Two different priors far beyond the depth range (6.5): both make CV_mono the one-hot of the farthest
+    // hypothesis, so they give the same CV_mono and must give the same stage-1 probability volume.
+    let (far1, far2) = (given.clone().mul_scalar(10.0).add_scalar(20.0), given.clone().flip([2]).mul_scalar(15.0));
+    let (out1, out2, out_given) = (run(far1.clone()), run(far2.clone()), run(given.clone()));
+    let hyp = out1.stages[0].hypotheses.clone();
+    let cv_mono = |p: Tensor<4>| to_vec(&mono_cost_volume(hyp.clone(), p.reshape([1, h / 8, w / 8]), 0.5));
+    assert_eq!(cv_mono(far1), cv_mono(far2.clone()), "the construction: one CV_mono for both far priors");
+    assert_ne!(cv_mono(far2), cv_mono(given), "the construction: the given prior has another CV_mono");
+    let (first1, first2, first_given) = (&out1.stages[0], &out2.stages[0], &out_given.stages[0]);
+    assert_eq!(to_vec(&first1.probability_volume), to_vec(&first2.probability_volume), "same CV_mono, same PV");
+    // The given prior, another CV_mono: the multi-view volumes stay bit for bit, the probability volume moves.
+    assert_eq!(to_vec(&first1.cost_volume_raw), to_vec(&first_given.cost_volume_raw));
+    assert_eq!(to_vec(&first1.cost_volume_reg), to_vec(&first_given.cost_volume_reg));
+    assert!(max_abs_diff(&first1.probability_volume, &first_given.probability_volume) > 1e-4);
 }
 
 #[test]
@@ -238,6 +323,7 @@ fn cost_crafter_on_the_raw_volume_replaces_the_whole_stage_1_regulariser() {
     let s = scene(2, h, w, &device);
     let raw = CostCrafterConfig::new()
         .with_multi_view_volume(MultiViewVolume::Raw)
+        .with_stage1_regularizer(false)
         .with_bin_spacing(BinSpacing::InverseDepth);
     let model = row(Some(raw.clone()), None).init(&device).unwrap();
     let stage1 = &model.stages[0].regularizer;
@@ -254,6 +340,41 @@ fn cost_crafter_on_the_raw_volume_replaces_the_whole_stage_1_regulariser() {
     // CV_raw has G_1 channels: a Cost-Crafter of another width is refused, naming the field.
     let err = row(Some(raw.with_channels(4)), None).validate().unwrap_err();
     assert!(err.to_string().starts_with("M2DepthConfig.cost_crafter.channels"), "{err}");
+}
+
+#[test]
+fn cost_crafter_on_the_raw_volume_with_the_stage_1_regulariser_regularises_its_refined_volume() {
+    let (h, w) = (64, 64);
+    let raw = CostCrafterConfig::new().with_multi_view_volume(MultiViewVolume::Raw);
+    assert!(raw.stage1_regularizer, "the default keeps the stage-1 regulariser");
+    let device = Device::flex();
+    let s = scene(2, h, w, &device);
+    let tok = tokens(h, w, 48, &device);
+    let model = row(Some(raw.clone()), None).init(&device).unwrap();
+    let stage1 = &model.stages[0].regularizer;
+    assert!(stage1.trunk.is_some() && stage1.head.is_none());
+    let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    let first = &out.stages[0];
+    let prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
+    let cc = model.cost_crafter.as_ref().unwrap();
+    // CV_raw → Cost-Crafter's refined volume → the stage-1 trunk (CV_reg) → Cost-Crafter's head.
+    let refined = cc.refine(first.cost_volume_raw.clone(), first.hypotheses.clone(), prior);
+    let regularised = stage1.regularize(refined.clone());
+    assert_eq!(to_vec(&first.cost_volume_reg), to_vec(&regularised));
+    assert_eq!(to_vec(&first.logits), to_vec(&cc.head(regularised)));
+    // Flipping the switch on the same weights (no trunk: the head on the refined volume) changes the logits.
+    let mut without = model.clone();
+    without.stages[0].regularizer.trunk = None;
+    without.cost_crafter.as_mut().unwrap().regularizer_after = false;
+    let out_without = without.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    assert_eq!(to_vec(&out_without.stages[0].logits), to_vec(&cc.head(refined)));
+    assert!(max_abs_diff(&out_without.stages[0].logits, &first.logits) > 1e-4);
+    // The trunk, between Cost-Crafter and its head, learns.
+    let ad = Device::flex().autodiff();
+    let s = scene(2, h, w, &ad);
+    let model = row(Some(raw), None).init(&ad).unwrap();
+    let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(h, w, 48, &ad))).unwrap();
+    assert_network_learns(&model, &loss(&out, &s.depth).backward(), "Cost-Crafter on CV_raw, then the trunk");
 }
 
 /// The wgpu device when this machine has an adapter (a GPU, or a software Vulkan driver such as lavapipe);

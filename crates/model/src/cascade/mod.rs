@@ -18,7 +18,7 @@ use crate::cost_volume::{
 use crate::dfm::preprocess::resize_for_dfm;
 use crate::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use crate::error::ModelError;
-use crate::features::{FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
+use crate::features::{FpeDepth, FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
 use crate::layers::trainable_parameter_count;
 use crate::mdr::{Mdr, MdrInput, MdrStageShape};
 use crate::ops::resize::upsample2x;
@@ -78,13 +78,15 @@ impl M2DepthConfig {
         });
         let cost_crafter = self.cost_crafter.as_ref().filter(|c| c.enabled());
         let cost_crafter_on = cost_crafter.is_some();
-        let raw_at_stage_1 = cost_crafter.is_some_and(|c| c.multi_view_volume == MultiViewVolume::Raw);
+        // Cost-Crafter on CV_raw without the stage-1 regulariser: stage 1 has no trunk.
+        let no_trunk_at_stage_1 =
+            cost_crafter.is_some_and(|c| c.multi_view_volume == MultiViewVolume::Raw && !c.stage1_regularizer);
         let stages = (0..4)
             .map(|l| Stage {
                 regularizer: RegularizerConfig::new(self.cascade.groups[l])
                     .with_base_channels(self.cascade.regularizer_channels)
                     .with_probability_head(l > 0 || !cost_crafter_on)
-                    .with_trunk(l > 0 || !raw_at_stage_1)
+                    .with_trunk(l > 0 || !no_trunk_at_stage_1)
                     .init(device),
                 mdr: self.mdr.as_ref().map(|m| {
                     let shape = MdrStageShape {
@@ -267,8 +269,8 @@ impl M2Depth {
             section("fpn_encoder", &device, || self.fpn.encode(input.images.clone().reshape([b * v, c, h, w])));
         let mut top = levels.eighth.clone();
         if let Some(fpe) = self.fpe.as_ref().filter(|f| f.placement == FpePlacement::Features) {
-            // z of the reference = (D_mono − dmin)/(dmax − dmin) (paper App. A-1).
-            let reference_z = mono_prior.map(|m| {
+            // z of the reference = (D_mono − dmin)/(dmax − dmin) (paper App. A-1); zero with `FpeDepth::None`.
+            let reference_z = mono_prior.filter(|_| fpe.depth == FpeDepth::Mono).map(|m| {
                 let lo = input.depth_min.clone().reshape([b, 1, 1]);
                 let range = input.depth_max.clone().reshape([b, 1, 1]) - lo.clone();
                 (m - lo).div(range)
@@ -332,10 +334,27 @@ impl M2Depth {
                 + fpe.encode_volume(reference_k, hypotheses.clone(), input.depth_min.clone(), input.depth_max.clone());
         }
         let regularizer = &self.stages[l].regularizer;
-        let cost_volume_reg = section("regularizer", device, || regularizer.regularize(cost_volume_raw.clone()));
-        let probability = if self.stages[l].regularizer.head.is_some() { "probability_head" } else { "cost_crafter" };
-        let logits =
-            section(probability, device, || self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref()));
+        let (cost_volume_reg, logits) = match (&self.cost_crafter, mono.as_ref()) {
+            // Cost-Crafter on CV_raw with the stage-1 regulariser: refine, regularise the refined volume, head.
+            (Some(cc), Some(mono)) if l == 0 && cc.regularizer_after => {
+                let refined = section("cost_crafter", device, || {
+                    cc.refine(cost_volume_raw.clone(), hypotheses.clone(), mono.clone())
+                });
+                let cost_volume_reg = section("regularizer", device, || regularizer.regularize(refined));
+                let logits = section("cost_crafter", device, || cc.head(cost_volume_reg.clone()));
+                (cost_volume_reg, logits)
+            }
+            _ => {
+                let cost_volume_reg =
+                    section("regularizer", device, || regularizer.regularize(cost_volume_raw.clone()));
+                let probability =
+                    if self.stages[l].regularizer.head.is_some() { "probability_head" } else { "cost_crafter" };
+                let logits = section(probability, device, || {
+                    self.stage_logits(l, cost_volume_reg.clone(), &hypotheses, mono.as_ref())
+                });
+                (cost_volume_reg, logits)
+            }
+        };
         let readout = section("readout", device, || {
             read_out(logits.clone(), hypotheses.clone(), cfg.readout, cfg.readout_temperature[l])
         });

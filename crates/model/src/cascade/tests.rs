@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Matrix4, Point3, Rotation3, Vector3};
 use super::*;
 use crate::config::{CascadeConfig, M2DepthConfig};
 use crate::dfm::DepthAnythingConfig;
-use crate::features::{FpeConfig, FpePlacement, SideViewAttentionConfig};
+use crate::features::{FpeConfig, FpeDepth, FpePlacement, SideViewAttentionConfig};
 
 /// A rendered scene at one resolution, as the batcher would deliver it.
 pub(crate) struct Scene {
@@ -295,7 +295,8 @@ fn gradients_reach_every_trainable_parameter() {
     let placements = [FpePlacement::Features, FpePlacement::CostVolume];
     for (device, placement) in [(crate::test_support::ndarray(), placements[0]), (Device::flex(), placements[1])] {
         let device = device.autodiff();
-        let config = small_config().with_fpe(Some(FpeConfig::new().with_placement(placement)));
+        let depth = if placement == FpePlacement::Features { FpeDepth::Mono } else { FpeDepth::Hypotheses };
+        let config = small_config().with_fpe(Some(FpeConfig::new().with_placement(placement).with_depth(depth)));
         let model = config.init(&device).unwrap();
         let s = scene(3, 64, 64, &device);
         let out = model.forward_with_tokens(s.input, Some(&tokens(64, 64, 48, &device))).unwrap();

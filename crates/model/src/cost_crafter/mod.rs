@@ -1,7 +1,8 @@
 //! Cost-Crafter: prior depth-guided cost volume refinement at stage 1 (paper §III-A, Fig. 4).
 //!
 //! CV_multi (the stage-1 trunk's CV_reg) and CV_mono (the prior as a soft one-hot over the hypotheses) are
-//! projected by separate 3D convolutions (each followed by a ReLU; the paper names only the convolutions) and
+//! projected by separate 3D convolutions (each followed by a ReLU by default, `ProjectionActivation`; the paper
+//! names only the convolutions) and
 //! fused by a third; the fused volume attends to M depth-bin tokens and back; the head gives the logits of the
 //! refined probability volume. The head is 1×1×1 conv → LayerNorm over channels → 1×1×1 conv to one channel
 //! (our choice): the paper's literal "1×1×1 convolution, 3D LayerNorm, softmax" would normalise a single
@@ -32,9 +33,29 @@ pub enum MultiViewVolume {
     /// CV_reg: the stage-1 regulariser trunk's output before its probability head (C = 8).
     #[serde(alias = "Regularized")]
     Regularized,
-    /// CV_raw: the aggregated correlation volume itself (C = G_1); stage 1 then has no regulariser at all.
+    /// CV_raw: the aggregated correlation volume itself (C = G_1). With `stage1_regularizer` the stage-1 trunk then
+    /// regularises Cost-Crafter's refined volume before its head; without, stage 1 has no regulariser at all.
     #[serde(alias = "Raw")]
     Raw,
+}
+
+/// The activation after each of Cost-Crafter's separate projections (paper §III-A names only the convolutions).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProjectionActivation {
+    /// ReLU after each projection (our choice, DESIGN.md "Choices").
+    Relu,
+    /// None: the projections are linear, as the paper writes.
+    None,
+}
+
+impl ProjectionActivation {
+    fn apply(self, x: Tensor<5>) -> Tensor<5> {
+        match self {
+            Self::Relu => relu(x),
+            Self::None => x,
+        }
+    }
 }
 
 crate::settings! {
@@ -42,8 +63,13 @@ crate::settings! {
 pub struct CostCrafterConfig {
     /// C: channels of CV_multi (CV_reg's C, or G_1 for `Raw`), and of every Cost-Crafter feature volume.
     pub channels: usize = 8 => with_channels,
-    /// The volume refined as CV_multi.
+    /// The volume refined as CV_multi: `regularized` (CV_reg, our choice) or `raw` (CV_raw).
     pub multi_view_volume: MultiViewVolume = MultiViewVolume::Regularized => with_multi_view_volume,
+    /// Whether the stage-1 regulariser trunk runs: before Cost-Crafter (`regularized`, where it must) or, with
+    /// `raw`, on Cost-Crafter's refined volume before the head; off (only with `raw`): no stage-1 regulariser.
+    pub stage1_regularizer: bool = true => with_stage1_regularizer,
+    /// The activation after the separate projections of CV_multi and CV_mono: `relu` (our choice) or `none`.
+    pub projection_activation: ProjectionActivation = ProjectionActivation::Relu => with_projection_activation,
     /// M: number of depth bins of the mask M_bin, over D_mono's range in the image.
     pub num_bins: usize = 10 => with_num_bins,
     /// In what the bins are uniform.
@@ -83,6 +109,12 @@ pub struct CostCrafter {
     #[module(skip)]
     num_bins: usize,
     #[module(skip)]
+    activation: ProjectionActivation,
+    /// Whether the stage-1 trunk regularises the refined volume between [`CostCrafter::refine`] and
+    /// [`CostCrafter::head`] (`raw` input with `stage1_regularizer`).
+    #[module(skip)]
+    pub regularizer_after: bool,
+    #[module(skip)]
     bin_spacing: BinSpacing,
     #[module(skip)]
     sigma_scale: f64,
@@ -110,6 +142,12 @@ impl CostCrafterConfig {
         if !(mu_init.is_finite() && mu_init > 0.0) {
             return bad("cost_crafter.attention.mu_init", format!("{mu_init} must be positive (μ = softplus(ρ) > 0)"));
         }
+        if self.multi_view_volume == MultiViewVolume::Regularized && !self.stage1_regularizer {
+            return bad(
+                "cost_crafter.stage1_regularizer",
+                "CV_reg needs the stage-1 regulariser: set it, or multi_view_volume = \"raw\"".into(),
+            );
+        }
         if self.kernel_size.is_multiple_of(2) {
             return bad("cost_crafter.kernel_size", format!("{} must be odd", self.kernel_size));
         }
@@ -134,6 +172,8 @@ impl CostCrafterConfig {
             head_norm: LayerNormConfig::new(c).init(device),
             head_out: Conv3dConfig::new([c, 1], [1, 1, 1]).with_bias(false).init(device),
             num_bins: self.num_bins,
+            activation: self.projection_activation,
+            regularizer_after: self.multi_view_volume == MultiViewVolume::Raw && self.stage1_regularizer,
             bin_spacing: self.bin_spacing,
             sigma_scale: self.sigma_scale,
         }
@@ -146,17 +186,24 @@ impl CostCrafter {
     /// `cv_reg [B, C, D, H1, W1]` (CV_multi), `hypotheses [B, D, H1, W1]`, `d_mono [B, H1, W1]` (depth units)
     /// -> `[B, D, H1, W1]`.
     pub fn forward(&self, cv_reg: Tensor<5>, hypotheses: Tensor<4>, d_mono: Tensor<3>) -> Tensor<4> {
-        let [b, c, d, h, w] = cv_reg.dims();
-        let f_multi = relu(self.multi_projection.convolve(cv_reg));
+        self.head(self.refine(cv_reg, hypotheses, d_mono))
+    }
+
+    /// The refined volume before the head: projections, fusion with CV_mono (MV), bin attention (BM).
+    ///
+    /// `cv_multi [B, C, D, H1, W1]`, `hypotheses [B, D, H1, W1]`, `d_mono [B, H1, W1]` -> `[B, C, D, H1, W1]`.
+    pub fn refine(&self, cv_multi: Tensor<5>, hypotheses: Tensor<4>, d_mono: Tensor<3>) -> Tensor<5> {
+        let [b, c, d, h, w] = cv_multi.dims();
+        let f_multi = self.activation.apply(self.multi_projection.convolve(cv_multi));
         let fused = match (&self.mono_projection, &self.fusion) {
             (Some(mono_projection), Some(fusion)) => {
                 let cv_mono = mono_cost_volume(hypotheses, d_mono.clone(), self.sigma_scale);
-                let f_mono = relu(mono_projection.convolve(cv_mono));
+                let f_mono = self.activation.apply(mono_projection.convolve(cv_mono));
                 fusion.convolve(Tensor::cat(vec![f_multi, f_mono], 1))
             }
             _ => f_multi,
         };
-        let refined = match &self.bin_attention {
+        match &self.bin_attention {
             Some(attention) => {
                 // F_flatten [B, S, C] with S = D·H1·W1 (D outermost); M_flatten = the bin mask replicated along D.
                 let flat = fused.permute([0, 2, 3, 4, 1]).reshape([b, d * h * w, c]);
@@ -167,7 +214,12 @@ impl CostCrafter {
                 attention.forward(flat, bins, self.num_bins).reshape([b, d, h, w, c]).permute([0, 4, 1, 2, 3])
             }
             None => fused,
-        };
+        }
+    }
+
+    /// The head on a refined volume `[B, C, D, H1, W1]` -> logits `[B, D, H1, W1]`.
+    pub fn head(&self, refined: Tensor<5>) -> Tensor<4> {
+        let [b, _, d, h, w] = refined.dims();
         // Head: 1×1×1 conv → LayerNorm over channels (channels last) → 1×1×1 conv to one channel.
         let x = self.head_in.convolve(refined).permute([0, 2, 3, 4, 1]);
         let x = self.head_norm.forward(x).permute([0, 4, 1, 2, 3]);
@@ -240,6 +292,39 @@ mod tests {
             let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
             assert!(diff > 1e-4, "row {row}: the prior has no effect ({diff})");
         }
+    }
+
+    #[test]
+    fn without_the_projection_activation_the_projections_are_linear() {
+        let device = Device::flex();
+        let (cv, hyp, mono) = inputs(&device);
+        for (row, mv, bm) in rows() {
+            let config = CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm);
+            assert_eq!(config.projection_activation, ProjectionActivation::Relu);
+            let relu_cc = config.clone().init(&device);
+            // The same weights with `none`.
+            let mut linear = relu_cc.clone();
+            linear.activation = ProjectionActivation::None;
+            assert_eq!(
+                config.with_projection_activation(ProjectionActivation::None).init(&device).activation,
+                linear.activation
+            );
+            let (a, b) = (
+                relu_cc.forward(cv.clone(), hyp.clone(), mono.clone()),
+                linear.forward(cv.clone(), hyp.clone(), mono.clone()),
+            );
+            assert!(to_vec(&(a - b)).iter().any(|d| d.abs() > 1e-4), "row {row}: the activation changes nothing");
+        }
+        // With neither half, the refined volume is the projected CV_multi itself: negative values stay without ReLU.
+        let c = CostCrafterConfig::new()
+            .with_channels(4)
+            .with_mono_volume(false)
+            .with_bin_attention(false)
+            .with_projection_activation(ProjectionActivation::None)
+            .init(&device);
+        let refined = c.refine(cv.clone(), hyp.clone(), mono.clone());
+        assert_eq!(to_vec(&refined), to_vec(&c.multi_projection.convolve(cv)));
+        assert!(to_vec(&refined).iter().any(|v| *v < 0.0), "a linear projection keeps negative values");
     }
 
     #[test]

@@ -18,6 +18,9 @@ pub struct DepthAnythingConfig {
     pub head: DptHeadConfig = DptHeadConfig::new() => with_head,
     /// 0-based blocks whose normed outputs feed the head (official `intermediate_layer_idx['vits']`).
     pub intermediate_layers: [usize; 4] = [2, 5, 8, 11] => with_intermediate_layers,
+    /// The pretrained weights (official `.pth` or Hugging Face `.safetensors`) the trainer loads into the DFM when
+    /// it builds the network (the network itself reads no files); absent: random weights (tests, quickstart).
+    pub weights: Option<std::path::PathBuf> = None => with_weights,
 }
 }
 

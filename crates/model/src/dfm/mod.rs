@@ -17,7 +17,7 @@ pub mod weights;
 
 pub use depth_anything::{DepthAnything, DepthAnythingConfig, FrozenDepthAnything};
 pub use error::DfmError;
-pub use prior::MonoPriorConfig;
+pub use prior::{MonoPriorConfig, PriorRange, PriorSource};
 pub use weights::{LoadReport, WeightsLayout, load_weights};
 
 /// The DINOv2 tokens the MVS network reuses (F_DINO, paper App. A-1).

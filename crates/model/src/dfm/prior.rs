@@ -1,7 +1,9 @@
 //! The monocular prior D_mono at 1/8 of the input (paper §III), from the DFM or precomputed.
 //!
 //! From the DFM: relative inverse depth → bilinear resize to H/8 × W/8 → asymmetric MAD clamp → min–max
-//! normalise → map into the scene range in inverse depth, 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂.
+//! normalise → map into the scene range: in inverse depth, 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂ (our choice,
+//! `PriorRange::InverseDepth`), or linearly in depth, D = dmax − (dmax − dmin)·m̂, as the paper's text reads
+//! (`PriorRange::Depth`).
 //! Precomputed (PFM files from any external DFM, in depth units): resized to H/8 × W/8 and validated.
 //! The prior is a fixed input (no gradient flows into it), so the order statistics run on the host.
 
@@ -10,9 +12,36 @@ use burn::tensor::{Tensor, TensorData};
 use super::error::DfmError;
 use crate::ops::resize::bilinear_resize;
 
+/// Where D_mono comes from (paper §III). The network uses a batch's precomputed prior whenever it brings one and
+/// runs the DFM otherwise; this says which one a recipe feeds (the trainer loads the data accordingly).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorSource {
+    /// The frozen DFM (DAv2-Small) on the reference image.
+    #[default]
+    Dfm,
+    /// Prior maps stored with the dataset (depth units).
+    Precomputed,
+}
+
+/// How the DFM's normalised relative inverse depth m̂ ∈ [0, 1] (1 = nearest) is mapped into [dmin, dmax].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorRange {
+    /// 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂: m̂ stays an inverse depth (our choice, DESIGN.md "Choices").
+    #[default]
+    InverseDepth,
+    /// D = dmax − (dmax − dmin)·m̂: linear in depth, as the paper's text reads (§III).
+    Depth,
+}
+
 crate::settings! {
 /// How the prior is formed (paper §III).
 pub struct MonoPriorConfig {
+    /// Where D_mono comes from: `dfm` or `precomputed`.
+    pub source: PriorSource = PriorSource::Dfm => with_source,
+    /// How the normalised DFM output is mapped into the scene range (a precomputed prior is used as given).
+    pub range: PriorRange = PriorRange::InverseDepth => with_range,
     /// k of the asymmetric MAD clamp [m − k·MAD_lo, m + k·MAD_hi].
     pub mad_k: f64 = 3.0 => with_mad_k,
     /// Input size / prior size (stage 1 is at 1/8).
@@ -45,6 +74,11 @@ pub fn asymmetric_mad_clamp(values: &mut [f32], k: f32) {
     for x in values.iter_mut() {
         *x = x.clamp(lo, hi);
     }
+}
+
+/// m̂ ∈ [0, 1] (1 = nearest) → depth D = dmax − (dmax − dmin)·m̂ (the paper's linear reading).
+pub fn linear_depth_to_range(m_hat: f32, depth_min: f32, depth_max: f32) -> f32 {
+    depth_max - (depth_max - depth_min) * m_hat
 }
 
 /// Min–max normalisation to [0, 1]; a constant map becomes ½ (no ordering information: the middle of the range).
@@ -109,8 +143,12 @@ impl MonoPriorConfig {
             }
             asymmetric_mad_clamp(image, self.mad_k as f32);
             normalise_min_max(image);
+            let map = match self.range {
+                PriorRange::InverseDepth => inverse_depth_to_range,
+                PriorRange::Depth => linear_depth_to_range,
+            };
             for x in image.iter_mut() {
-                *x = inverse_depth_to_range(*x, dmin[i], dmax[i]);
+                *x = map(*x, dmin[i], dmax[i]);
             }
         }
         Ok(Tensor::from_data(TensorData::new(values, [b, 1, ph, pw]), &device))
@@ -202,6 +240,26 @@ mod tests {
                 MonoPriorConfig::new().from_dfm(inv, (16, 32), bad, dmax),
                 Err(DfmError::Prior { batch: 0, .. })
             ));
+        }
+    }
+
+    #[test]
+    fn the_linear_range_maps_the_ramp_linearly_in_depth() {
+        let device = crate::test_support::ndarray();
+        // Columns of m̂ = 0, ⅓, ⅔, 1 over [2, 4]: linear gives 4, 10/3, 8/3, 2; inverse depth gives 4, 3, 2.4, 2.
+        let vals: Vec<f32> = (0..14 * 28).map(|i| ((i % 28) as f32) + 1.0).collect();
+        let inv = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 14, 28]), &device);
+        let range = |r| Tensor::<1>::from_data(TensorData::new(vec![r], [1]), &device);
+        let prior = |mapping| -> Vec<f32> {
+            let config = MonoPriorConfig::new().with_range(mapping);
+            config.from_dfm(inv.clone(), (16, 32), range(2.0), range(4.0)).unwrap().to_data().try_to_vec().unwrap()
+        };
+        let (linear, inverse) = (prior(PriorRange::Depth), prior(PriorRange::InverseDepth));
+        for (got, want) in linear[..4].iter().zip([4.0, 10.0 / 3.0, 8.0 / 3.0, 2.0]) {
+            assert!((got - want).abs() < 1e-3, "linear: {linear:?}");
+        }
+        for (got, want) in inverse[..4].iter().zip([4.0, 3.0, 2.4, 2.0]) {
+            assert!((got - want).abs() < 1e-3, "inverse depth: {inverse:?}");
         }
     }
 

@@ -23,6 +23,20 @@ pub enum FpePlacement {
     CostVolume,
 }
 
+/// What the encoding's depth coordinate z is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FpeDepth {
+    /// The reference view's D_mono, (D_mono − dmin)/(dmax − dmin), zero for the sources (paper App. A-1; the
+    /// `features` placement).
+    Mono,
+    /// Each stage-1 hypothesis' depth: the encoding of every hypothesis' 3-D point, as MonoMVSNet's CVPE and
+    /// MVSFormer++ (the `cost_volume` placement).
+    Hypotheses,
+    /// Zero: rays only, no depth, hence no monocular information (the `features` placement; Table V's row A).
+    None,
+}
+
 crate::settings! {
 /// Configuration of the [`FrustoconicalEncoding`].
 pub struct FpeConfig {
@@ -30,6 +44,8 @@ pub struct FpeConfig {
     pub frequencies: usize = 4 => with_frequencies,
     /// Where the encoding is added.
     pub placement: FpePlacement = FpePlacement::Features => with_placement,
+    /// The depth coordinate: `mono` or `none` with the `features` placement, `hypotheses` with `cost_volume`.
+    pub depth: FpeDepth = FpeDepth::Mono => with_depth,
 }
 }
 
@@ -43,6 +59,9 @@ pub struct FrustoconicalEncoding {
     /// Where it is added.
     #[module(skip)]
     pub placement: FpePlacement,
+    /// Its depth coordinate.
+    #[module(skip)]
+    pub depth: FpeDepth,
 }
 
 impl FpeConfig {
@@ -52,6 +71,7 @@ impl FpeConfig {
             projection: Conv2dConfig::new([6 * self.frequencies, out_channels], [1, 1]).init(device),
             frequencies: self.frequencies,
             placement: self.placement,
+            depth: self.depth,
         }
     }
 }
