@@ -17,11 +17,30 @@ pub fn config_path(weights: &Path) -> PathBuf {
 /// `cost_crafter.attention` hold flat in `cost_crafter`.
 const FLAT_ATTENTION_KEYS: [&str; 4] = ["ordinal_bias", "broadcast", "mu_init", "shared_projections"];
 
-/// Reads the network configuration at `path` (burn's config JSON of `M2DepthConfig`). An export from before the
-/// attention settings were nested loads as it was meant.
+/// Reads the network configuration at `path` (the JSON of `M2DepthConfig`). Exports of earlier versions load as
+/// they were meant: fields added since take their defaults (which are the behaviour before they existed), enum
+/// values in CamelCase and `null` for a part switched off are read as such, the attention settings once flat in
+/// `cost_crafter` are nested, and the two switches whose default differs from what an old file meant are set:
+/// Cost-Crafter on CV_raw had no stage-1 regulariser (`stage1_regularizer = false`), and the FPE on the cost volume
+/// encoded the hypotheses (`fpe.depth = "hypotheses"`).
 pub fn load_config(path: &Path) -> Result<M2DepthConfig, ConfigReadError> {
     let text = std::fs::read_to_string(path)?;
     let mut value: serde_json::Value = serde_json::from_str(&text)?;
+    let is = |v: Option<&serde_json::Value>, names: [&str; 2]| {
+        v.and_then(|v| v.as_str()).is_some_and(|v| names.contains(&v))
+    };
+    if let Some(cost_crafter) = value.get_mut("cost_crafter").and_then(serde_json::Value::as_object_mut)
+        && !cost_crafter.contains_key("stage1_regularizer")
+        && is(cost_crafter.get("multi_view_volume"), ["Raw", "raw"])
+    {
+        cost_crafter.insert("stage1_regularizer".into(), false.into());
+    }
+    if let Some(fpe) = value.get_mut("fpe").and_then(serde_json::Value::as_object_mut)
+        && !fpe.contains_key("depth")
+        && is(fpe.get("placement"), ["CostVolume", "cost_volume"])
+    {
+        fpe.insert("depth".into(), "hypotheses".into());
+    }
     if let Some(cost_crafter) = value.get_mut("cost_crafter").and_then(serde_json::Value::as_object_mut)
         && !cost_crafter.contains_key("attention")
     {
@@ -90,6 +109,63 @@ pub fn load_weights(mut net: M2Depth, path: &Path, may_lack: impl Fn(&str) -> bo
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An export's JSON as the versions before the network's configuration became serde structs wrote it (burn's
+    /// config JSON): CamelCase enums, `null` for a part switched off, none of the fields added since.
+    const OLD_EXPORT: &str = r#"{
+      "fpn": {"channels": [8, 16, 32, 64], "leaky_slope": 0.1},
+      "fpe": {"frequencies": 4, "placement": "CostVolume"},
+      "side_view_attention": null,
+      "cascade": {"hypotheses": [8, 8, 4, 4], "groups": [8, 8, 4, 4], "interval_ratio": [0.5, 0.5, 0.5],
+        "range_schedule": "Spacing", "aggregation_temperature": 2.0, "regularizer_channels": 8,
+        "readout": "Expectation", "readout_temperature": [5.0, 5.0, 5.0, 1.0], "final_confidence": "StageMean"},
+      "dfm": null,
+      "mono_prior": {"mad_k": 3.0, "downsample": 8, "align_corners": true},
+      "cost_crafter": {"channels": 8, "multi_view_volume": "Raw", "num_bins": 10, "bin_spacing": "InverseDepth",
+        "mono_volume": true, "bin_attention": true, "sigma_scale": 0.5,
+        "attention": {"ordinal_bias": "Product", "broadcast": "Literal", "mu_init": 0.1, "shared_projections": true,
+          "epsilon": 1e-6},
+        "kernel_size": 3},
+      "mdr": {"iterations": [12, 8, 5, 3], "test_iterations": null, "hidden": [64, 48, 32, 16],
+        "mono_init": "ScaleShift", "fit_fraction": 0.8, "alpha_init": 0.2, "anchor_threshold": 0.5,
+        "anchor_factor": 0.1, "refine_with_updated_mono": false, "normalise_depth": true, "detach_iterates": true}
+    }"#;
+
+    #[test]
+    fn an_export_of_an_earlier_version_loads_as_meant() {
+        use model::cost_crafter::{BinAttentionConfig, BinSpacing, Broadcast, MultiViewVolume, OrdinalBias};
+        use model::cost_volume::{DepthReadout, RangeSchedule};
+        use model::features::{FpeConfig, FpeDepth, FpePlacement};
+        let path = std::env::temp_dir().join(format!("m2depth-runtime-old-{}.json", std::process::id()));
+        std::fs::write(&path, OLD_EXPORT).unwrap();
+        let got = load_config(&path);
+        let _ = std::fs::remove_file(&path);
+        let d = M2DepthConfig::new();
+        let expect = M2DepthConfig {
+            fpe: Some(FpeConfig::new().with_placement(FpePlacement::CostVolume).with_depth(FpeDepth::Hypotheses)),
+            side_view_attention: None,
+            cascade: d
+                .cascade
+                .clone()
+                .with_range_schedule(RangeSchedule::Spacing)
+                .with_readout(DepthReadout::Expectation),
+            dfm: None,
+            cost_crafter: Some(
+                model::cost_crafter::CostCrafterConfig::new()
+                    .with_multi_view_volume(MultiViewVolume::Raw)
+                    .with_stage1_regularizer(false)
+                    .with_bin_spacing(BinSpacing::InverseDepth)
+                    .with_attention(
+                        BinAttentionConfig::new()
+                            .with_ordinal_bias(OrdinalBias::Product)
+                            .with_broadcast(Broadcast::Literal),
+                    ),
+            ),
+            mdr: Some(model::mdr::MdrConfig::new().with_refine_with_updated_mono(false)),
+            ..d
+        };
+        assert_eq!(got.unwrap(), expect);
+    }
 
     #[test]
     fn an_export_with_flat_attention_settings_loads_as_meant() {

@@ -45,7 +45,7 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
             data::synth::generate(&synth, &root)?;
         }
     }
-    let precomputed = config.model.mono_prior == PriorSource::Precomputed;
+    let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
     let train = MvsDataset::open(d.train_dataset(config.run.seed, precomputed))?;
     let val = match d.val_dataset(config.run.seed, precomputed) {
         Some(c) => Some(Arc::new(MvsDataset::open(c)?)),
@@ -148,7 +148,7 @@ fn load_indices(dataset: &MvsDataset, indices: &[usize]) -> Loaded {
 /// sample is an error (validation cannot skip one).
 pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> Result<Vec<BadSample>, TrainerError> {
     let started = std::time::Instant::now();
-    let precomputed = config.model.mono_prior == PriorSource::Precomputed;
+    let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
     let check = |ds: &MvsDataset| -> Vec<BadSample> {
         (0..ds.len())
             .filter_map(|i| match ds.describe(i) {

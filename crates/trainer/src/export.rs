@@ -49,8 +49,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
         // settings are all an export needs, so parse without the dataset checks.
         let text =
             std::fs::read_to_string(run.join(RUN_CONFIG)).map_err(|e| TrainerError::io(&run.join(RUN_CONFIG), e))?;
-        toml::from_str::<TrainConfig>(&text)
-            .map_err(|source| TrainerError::ConfigSyntax { file: RUN_CONFIG.into(), source })
+        TrainConfig::from_toml_unchecked(&text, RUN_CONFIG)
     })?;
     let device = Device::flex();
     let net = checkpoint::load_model(&ckpt.join(checkpoint::MODEL_FILE), build_network(&config, &device)?)?;
@@ -86,4 +85,58 @@ pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> 
         return Ok(runtime::export::load_weights(net, path, |_| false)?);
     }
     checkpoint::load_model(path, net)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::checkpoint::{CheckpointDir, RngState, TrainState};
+    use crate::optimizer::build_optimizer;
+    use crate::schedule::build_schedule;
+
+    /// A run directory as a run leaves it: the recipe's `config.toml` (written as `setup` writes it) and one
+    /// checkpoint of the network the recipe builds; `trainer export` of it; the export's `.json` read back as
+    /// `m2depth infer` reads it. Every switch comes back as it was set, in both files.
+    #[test]
+    fn every_switch_round_trips_through_a_runs_config_toml_and_the_exports_json() {
+        let flipped = crate::config::tests::every_switch_flipped();
+        let mut off = TrainConfig::quickstart();
+        (off.model.fpe, off.model.cost_crafter, off.model.mdr) = (None, None, None);
+        for (tag, config) in [("flipped", flipped), ("off", off)] {
+            let run = std::env::temp_dir().join(format!("m2depth-export-rt-{tag}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&run);
+            std::fs::create_dir_all(&run).unwrap();
+            std::fs::write(run.join(RUN_CONFIG), config.to_toml()).unwrap();
+            let device = Device::flex();
+            let net = build_network(&config, &device).unwrap();
+            let state = TrainState {
+                step: 1,
+                epoch: 0,
+                batches_in_epoch: 1,
+                samples_seen: 1,
+                rng: RngState::capture(&ChaCha8Rng::seed_from_u64(0)),
+                consecutive_nonfinite: 0,
+                skipped_total: 0,
+                best: None,
+                initial_val: None,
+                last_val: None,
+                bad_samples: Vec::new(),
+                files: BTreeMap::new(),
+            };
+            let (optim, sched) = (build_optimizer(&config.optim), build_schedule(&config.optim, 100).unwrap());
+            CheckpointDir::new(&run).save("step-000000001", &net, &optim, &sched, &state).unwrap();
+            let out = run.join("export/model.safetensors");
+            let exported = export(&run, &out).unwrap();
+            let from_run = TrainConfig::load(&run.join(RUN_CONFIG)).unwrap();
+            let from_json = runtime::export::load_config(&exported.config).unwrap();
+            let _ = std::fs::remove_dir_all(&run);
+            assert_eq!(from_run, config, "{tag}: config.toml");
+            assert_eq!(from_json, config.model, "{tag}: the export's .json");
+        }
+    }
 }

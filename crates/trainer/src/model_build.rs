@@ -1,14 +1,13 @@
-//! The network a recipe asks for: `[model]` mapped onto `model::M2DepthConfig` (the model's defaults for everything
-//! a recipe does not set), with its frozen DAv2-Small loaded from `model.dfm_weights` when given.
+//! The network a recipe asks for: its `[model]`, `model::M2DepthConfig` itself, with the frozen DAv2-Small loaded
+//! from `[model.dfm] weights` when given.
 
 use burn::tensor::Device;
-use model::cost_crafter::CostCrafterConfig;
 use model::dfm::{FrozenDepthAnything, load_weights};
-use model::mdr::MdrConfig;
 use model::{M2Depth, M2DepthConfig};
 
 use crate::config::TrainConfig;
-use crate::config::{CostCrafterMode, PriorSource};
+use crate::config::model::dfm_weights;
+pub use crate::config::model::needs_dfm;
 use crate::error::TrainerError;
 use crate::train_step::TrainingModel;
 
@@ -20,26 +19,10 @@ fn model_error(e: model::ModelError) -> TrainerError {
     }
 }
 
-/// The network configuration of a recipe: Cost-Crafter per Table V's MV/BM switches, MDR with the recipe's K.
+/// The network configuration of a recipe: its `[model]` section, checked.
 pub fn network_config(config: &TrainConfig) -> Result<M2DepthConfig, TrainerError> {
-    let m = &config.model;
-    let cost_crafter = match m.cost_crafter {
-        CostCrafterMode::Full => Some(CostCrafterConfig::new()),
-        CostCrafterMode::MonoVolume => Some(CostCrafterConfig::new().with_bin_attention(false)),
-        CostCrafterMode::BinAttention => Some(CostCrafterConfig::new().with_mono_volume(false)),
-        CostCrafterMode::Off => None,
-    };
-    let mdr =
-        m.mdr.then(|| MdrConfig::new().with_iterations(m.mdr_iterations).with_test_iterations(m.mdr_test_iterations));
-    let mut net = M2DepthConfig::new().with_cost_crafter(cost_crafter).with_mdr(mdr);
-    if !m.side_view_attention {
-        net.side_view_attention = None;
-    }
-    if !needs_dfm(config) {
-        net.dfm = None;
-    }
-    net.validate().map_err(model_error)?;
-    Ok(net)
+    config.model.validate().map_err(model_error)?;
+    Ok(config.model.clone())
 }
 
 /// Builds the network on `device` (its weights drawn from the device's seeded RNG).
@@ -47,23 +30,18 @@ pub fn build_network(config: &TrainConfig, device: &Device) -> Result<M2Depth, T
     network_config(config)?.init(device).map_err(model_error)
 }
 
-/// Whether the recipe needs the DFM: for side-view attention's tokens or for D_mono.
-pub fn needs_dfm(config: &TrainConfig) -> bool {
-    config.model.side_view_attention || config.model.mono_prior == PriorSource::Dfm
-}
-
 /// Everything a training worker runs, on `device`: the network (drawn from the device RNG seeded by
-/// `run.seed`; a DFM without `model.dfm_weights` stays randomly initialised — for tests and the quickstart,
+/// `run.seed`; a DFM without `[model.dfm] weights` stays randomly initialised — for tests and the quickstart,
 /// its tokens are then a fixed random feature extractor) and the loss settings.
 pub fn build_training_model(config: &TrainConfig, device: &Device) -> Result<TrainingModel, TrainerError> {
     device.seed(config.run.seed);
     let mut net = build_network(config, device)?;
-    if let Some(path) = &config.model.dfm_weights
+    if let Some(path) = dfm_weights(&config.model)
         && let Some(frozen) = net.dfm.take()
     {
         let field = |e: model::dfm::DfmError| TrainerError::InvalidField {
             file: "config".into(),
-            field: "model.dfm_weights".into(),
+            field: "model.dfm.weights".into(),
             message: format!("{}: {e}", path.display()),
         };
         let (dav2, report) = load_weights(frozen.model, path).map_err(field)?;
@@ -79,25 +57,10 @@ mod tests {
     use crate::config::TrainConfig;
 
     #[test]
-    fn table_five_switches_reach_the_network() {
-        let mut c = TrainConfig::quickstart();
-        let full = network_config(&c).unwrap();
-        let cc = full.cost_crafter.as_ref().unwrap();
-        assert!(cc.mono_volume && cc.bin_attention);
-        assert_eq!(full.mdr.as_ref().unwrap().iterations, c.model.mdr_iterations);
-        assert!(full.side_view_attention.is_some() && full.dfm.is_some() && needs_dfm(&c));
-        c.model.cost_crafter = CostCrafterMode::MonoVolume;
-        let b = network_config(&c).unwrap();
-        assert!(b.cost_crafter.as_ref().is_some_and(|cc| cc.mono_volume && !cc.bin_attention));
-        c.model.cost_crafter = CostCrafterMode::BinAttention;
-        let cc = network_config(&c).unwrap().cost_crafter.unwrap();
-        assert!(!cc.mono_volume && cc.bin_attention);
-        c.model.cost_crafter = CostCrafterMode::Off;
-        c.model.mdr = false;
-        c.model.side_view_attention = false;
-        let a = network_config(&c).unwrap();
-        assert!(a.cost_crafter.is_none() && a.mdr.is_none() && a.side_view_attention.is_none());
-        assert!(!needs_dfm(&c) && a.dfm.is_none(), "precomputed prior and no side-view attention: no DFM");
+    fn the_network_is_the_recipes_model_section() {
+        let c = TrainConfig::quickstart();
+        assert_eq!(network_config(&c).unwrap(), c.model);
+        assert!(needs_dfm(&c.model) && c.model.dfm.is_some(), "side-view attention needs the DFM's tokens");
     }
 
     #[test]
@@ -105,12 +68,12 @@ mod tests {
         let path = std::env::temp_dir().join(format!("m2depth-not-weights-{}.safetensors", std::process::id()));
         std::fs::write(&path, b"not a weights file").unwrap();
         let mut c = TrainConfig::quickstart();
-        c.model.dfm_weights = Some(path.clone());
+        c.model.dfm.as_mut().unwrap().weights = Some(path.clone());
         let err = build_training_model(&c, &Device::flex()).expect_err("garbage weights are refused");
         std::fs::remove_file(&path).unwrap();
         match err {
             TrainerError::InvalidField { field, message, .. } => {
-                assert_eq!(field, "model.dfm_weights");
+                assert_eq!(field, "model.dfm.weights");
                 assert!(message.contains("m2depth-not-weights"), "{message}");
             }
             other => panic!("{other}"),

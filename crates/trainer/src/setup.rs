@@ -65,6 +65,9 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
         eval::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
     }
     eprintln!("run directory: {}", run_dir.display());
+    for warning in config.warnings() {
+        eprintln!("warning: {warning}");
+    }
     if config.run.mdr_recompute {
         eprintln!("MDR is recomputed in the backward pass (run.mdr_recompute)");
     }

@@ -10,9 +10,9 @@ use data::datasets::mono_prior_path;
 use data::formats::pfm;
 use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 
+use crate::config::PriorSource;
 use crate::config::TrainConfig;
 use crate::config::data::has_scenes;
-use crate::config::model::PriorSource;
 use crate::data_pipeline::{Loader, check_manifest, chunks};
 use crate::error::TrainerError;
 use crate::validation::ValMetrics;
@@ -31,7 +31,7 @@ pub fn open_transfer(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Option<
     } else {
         return Err(TrainerError::DataMismatch(format!("{} holds no synthetic scenes", root.display())));
     }
-    let precomputed = config.model.mono_prior == PriorSource::Precomputed;
+    let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
     let Some(dataset) = d.transfer_dataset(config.run.seed, precomputed) else { return Ok(None) };
     Ok(Some(Arc::new(MvsDataset::open(dataset)?)))
 }

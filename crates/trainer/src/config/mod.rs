@@ -18,9 +18,10 @@ pub mod loss;
 pub mod model;
 pub mod optim;
 
+pub use ::model::M2DepthConfig;
+pub use ::model::dfm::PriorSource;
 pub use data::{BadSamplePolicy, DataConfig, DatasetKind};
 pub use loss::{LossConfig, MutualForm};
-pub use model::{CostCrafterMode, ModelConfig, PriorSource};
 pub use optim::{OptimConfig, OptimizerKind, ScheduleConfig, ScheduleKind};
 
 /// The embedded default recipe (`configs/quickstart.toml`).
@@ -34,9 +35,9 @@ pub struct TrainConfig {
     pub run: RunConfig,
     /// Which dataset, at which size.
     pub data: DataConfig,
-    /// The network's switches (Cost-Crafter, MDR, K, prior source).
+    /// The network's configuration, `model::M2DepthConfig` itself (every field: `configs/reference.toml`).
     #[serde(default)]
-    pub model: ModelConfig,
+    pub model: M2DepthConfig,
     /// Loss weights and forms (paper §III-C).
     #[serde(default)]
     pub loss: LossConfig,
@@ -205,11 +206,35 @@ impl TrainConfig {
     /// `base_dir`) merges this text over the base recipe: tables merge key by key, other values replace.
     pub fn from_toml_in(text: &str, file: &str, base_dir: &Path) -> Result<Self, TrainerError> {
         let table = load_table(text, file, base_dir, 0)?;
-        let config: Self = toml::Value::Table(table)
-            .try_into()
-            .map_err(|source: toml::de::Error| TrainerError::ConfigSyntax { file: file.into(), source })?;
+        let config = Self::from_table(table, file)?;
         config.validate().map_err(|e| e.in_file(file))?;
         Ok(config)
+    }
+
+    /// A resolved recipe (no `extends`, e.g. a run directory's `config.toml`) parsed without the value checks:
+    /// old `[model]` keys upgraded, unknown keys refused.
+    pub fn from_toml_unchecked(text: &str, file: &str) -> Result<Self, TrainerError> {
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|source| TrainerError::ConfigSyntax { file: file.into(), source })?;
+        model::upgrade_legacy_keys(&mut table);
+        Self::from_table(table, file)
+    }
+
+    fn from_table(table: toml::Table, file: &str) -> Result<Self, TrainerError> {
+        let mut config: Self = toml::Value::Table(table)
+            .try_into()
+            .map_err(|source: toml::de::Error| TrainerError::ConfigSyntax { file: file.into(), source })?;
+        // The frozen DFM only where something reads it (side-view attention, or D_mono from the DFM): the network
+        // a recipe builds is its `[model]` as loaded, and that is what config.toml and an export record.
+        if !model::needs_dfm(&config.model) {
+            config.model.dfm = None;
+        }
+        Ok(config)
+    }
+
+    /// Warnings about the recipe that do not stop a run (see [`model::warnings`]).
+    pub fn warnings(&self) -> Vec<String> {
+        model::warnings(&self.model)
     }
 
     /// [`from_toml_in`](Self::from_toml_in) with `extends` resolved against the working directory.
@@ -269,7 +294,7 @@ impl TrainConfig {
                  mdr_recompute saves more): switch one off",
             ));
         }
-        if r.mdr_recompute && self.model.mdr && self.loss.lambda_mut == 0.0 {
+        if r.mdr_recompute && self.model.mdr.is_some() && self.loss.lambda_mut == 0.0 {
             return Err(FieldError::new(
                 "run.mdr_recompute",
                 "needs loss.lambda_mut > 0: without L_mut no gradient reaches MDR's iterates, there is nothing to \
@@ -282,7 +307,7 @@ impl TrainConfig {
             return Err(FieldError::new("run.init_from", format!("{} does not exist", p.display())));
         }
         self.data.validate()?;
-        self.model.validate()?;
+        model::validate(&self.model)?;
         self.loss.validate()?;
         self.optim.validate()?;
         let c = &self.checkpoint;
@@ -306,6 +331,7 @@ impl TrainConfig {
 fn load_table(text: &str, file: &str, base_dir: &Path, depth: usize) -> Result<toml::Table, TrainerError> {
     let mut table: toml::Table =
         toml::from_str(text).map_err(|source| TrainerError::ConfigSyntax { file: file.into(), source })?;
+    model::upgrade_legacy_keys(&mut table);
     let Some(parent) = table.remove("extends") else {
         return Ok(table);
     };
@@ -331,11 +357,13 @@ fn load_table(text: &str, file: &str, base_dir: &Path, depth: usize) -> Result<t
     Ok(base)
 }
 
-/// Recursive table merge: `over`'s tables merge into `base`'s, everything else replaces.
+/// Recursive table merge: `over`'s tables merge into `base`'s, everything else replaces, except that `true` over a
+/// table keeps the table (an optional part switched on keeps the base recipe's settings of it).
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {
         match (base.get_mut(&key), value) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (Some(toml::Value::Table(_)), toml::Value::Boolean(true)) => {}
             (_, value) => {
                 base.insert(key, value);
             }
@@ -363,4 +391,4 @@ pub fn resolve_config_in(base: &Path, arg: &Path) -> Result<PathBuf, TrainerErro
 }
 
 #[cfg(test)]
-mod tests;
+pub(crate) mod tests;

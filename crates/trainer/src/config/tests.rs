@@ -1,6 +1,12 @@
 //! Configs parse, every shipped recipe validates, and wrong values fail with the field's name.
 
 use super::*;
+use ::model::cost_crafter::{
+    BinAttentionConfig, BinSpacing, Broadcast, CostCrafterConfig, MultiViewVolume, OrdinalBias, ProjectionActivation,
+};
+use ::model::dfm::{DepthAnythingConfig, PriorRange};
+use ::model::features::{AttentionKind, FpeConfig, FpeDepth, FpePlacement, SideViewAttentionConfig};
+use ::model::mdr::{MdrConfig, MonoInit};
 
 fn repo() -> PathBuf {
     crate::test_support::manifest_dir().join("../..")
@@ -30,7 +36,7 @@ fn field_error(text: &str) -> (String, String) {
 fn embedded_quickstart_is_valid() {
     let c = TrainConfig::quickstart();
     assert_eq!(c.data.kind, DatasetKind::Synthetic);
-    assert!(c.model.mdr);
+    assert!(c.model.mdr.is_some());
     assert_eq!(c.data.height % 64, 0);
     assert_eq!(c.run_dir(), PathBuf::from("runs/quickstart"));
 }
@@ -182,34 +188,227 @@ fn bare_config_names_resolve_into_configs() {
     assert!(missing.contains("configs/no-such-recipe.toml"), "{missing}");
 }
 
+fn recipe(path: &str) -> TrainConfig {
+    let path = repo().join(path);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let table = load_table(&text, "recipe", path.parent().unwrap(), 0).unwrap();
+    TrainConfig::from_table(table, "recipe").unwrap()
+}
+
 #[test]
-fn ablation_rows_inherit_the_dtu_recipe() {
-    let row = |name: &str| {
-        let text = std::fs::read_to_string(repo().join("configs/ablation").join(name)).unwrap();
-        let table = load_table(&text, name, &repo().join("configs/ablation"), 0).unwrap();
-        toml::Value::Table(table).try_into::<TrainConfig>().unwrap()
-    };
-    let a = row("table5-A.toml");
-    assert_eq!((a.model.cost_crafter, a.model.mdr, a.loss.lambda_ord), (CostCrafterMode::Off, false, 0.0));
+fn ablation_rows_add_exactly_the_table_v_components_to_the_prior_free_baseline() {
+    let row = |r: &str| recipe(&format!("configs/ablation/table5-{r}.toml"));
+    let a = row("A");
+    assert!(!a.model.uses_the_prior(), "row A reads D_mono somewhere: {:?}", a.model);
+    assert_eq!(a.model.fpe.as_ref().unwrap().depth, FpeDepth::None);
+    assert!(a.model.cost_crafter.is_none() && a.model.mdr.is_none() && a.loss.lambda_ord == 0.0);
+    assert!(a.model.side_view_attention.is_some(), "side-view attention of the DINO tokens stays in the baseline");
     assert_eq!(a.optim.schedule.milestones, vec![4, 6, 8]);
     assert_eq!((a.data.views, a.data.height, a.run.name.as_str()), (5, 512, "table5-A"));
-    let e = row("table5-E.toml");
-    assert_eq!(e.loss.mutual_form, MutualForm::FinalIterate);
-    let h = row("table5-H.toml");
-    let text = std::fs::read_to_string(repo().join("configs/dtu.toml")).unwrap();
-    let dtu = toml::Value::Table(load_table(&text, "dtu", &repo().join("configs"), 0).unwrap())
-        .try_into::<TrainConfig>()
-        .unwrap();
-    assert_eq!(TrainConfig { run: dtu.run.clone(), ..h.clone() }, dtu);
-    let k = row("table7-k3333.toml");
-    assert_eq!(k.model.mdr_iterations, [3, 3, 3, 3]);
-    let text = std::fs::read_to_string(repo().join("configs/blendedmvs.toml")).unwrap();
-    let b = toml::Value::Table(load_table(&text, "b", &repo().join("configs"), 0).unwrap())
-        .try_into::<TrainConfig>()
-        .unwrap();
+    // Each row = row A with exactly its Table V components: (MV, BM, MDR, L_mut form, λ_ord).
+    let rows = [
+        ("B", Some((true, false)), false, MutualForm::FinalIterate, 0.0),
+        ("C", Some((false, true)), false, MutualForm::FinalIterate, 0.0),
+        ("D", Some((true, true)), false, MutualForm::FinalIterate, 0.0),
+        ("E", None, true, MutualForm::FinalIterate, 0.0),
+        ("F", Some((true, true)), true, MutualForm::FinalIterate, 0.0),
+        ("G", Some((true, true)), true, MutualForm::Decayed, 0.0),
+        ("H", Some((true, true)), true, MutualForm::Decayed, 0.02),
+    ];
+    let dtu = recipe("configs/dtu.toml");
+    for (name, cc, mdr, mutual_form, lambda_ord) in rows {
+        let r = row(name);
+        let mut expect = a.clone();
+        expect.run.name = format!("table5-{name}");
+        expect.model.cost_crafter =
+            cc.map(|(mv, bm)| CostCrafterConfig::new().with_mono_volume(mv).with_bin_attention(bm));
+        expect.model.mdr = mdr.then(|| dtu.model.mdr.clone().unwrap());
+        expect.loss.mutual_form = mutual_form;
+        expect.loss.lambda_ord = lambda_ord;
+        assert_eq!(r, expect, "row {name}");
+        assert!(r.model.uses_the_prior(), "row {name}");
+    }
+    // H is the full recipe but for the FPE's depth coordinate (D_mono in dtu.toml; Table V does not ablate it).
+    let mut h = row("H");
+    h.run = dtu.run.clone();
+    h.model.fpe = dtu.model.fpe.clone();
+    assert_eq!(h, dtu);
+    assert_eq!(dtu.model.fpe.as_ref().unwrap().depth, FpeDepth::Mono);
+    let k = recipe("configs/ablation/table7-k3333.toml");
+    assert_eq!(k.model.mdr.as_ref().unwrap().iterations, [3, 3, 3, 3]);
+    let b = recipe("configs/blendedmvs.toml");
     assert_eq!((b.data.views, b.data.height, b.data.width, b.optim.epochs, b.optim.batch_size), (11, 576, 768, 15, 2));
     assert_eq!(b.optim.schedule.milestones, vec![6, 8, 10, 12]);
-    assert_eq!(b.model.mdr_iterations, [12, 8, 5, 3]);
+    assert_eq!(b.model.mdr.as_ref().unwrap().iterations, [12, 8, 5, 3]);
+}
+
+#[test]
+fn the_old_model_keys_load_as_they_did() {
+    let parse = |model: &str| TrainConfig::from_toml_unchecked(&quickstart_model(model), "old.toml").unwrap().model;
+    let halves = |m: &M2DepthConfig| m.cost_crafter.as_ref().map(|c| (c.mono_volume, c.bin_attention));
+    assert_eq!(halves(&parse("cost_crafter = \"full\"")), Some((true, true)));
+    assert_eq!(halves(&parse("cost_crafter = \"mono_volume\"")), Some((true, false)));
+    assert_eq!(halves(&parse("cost_crafter = \"bin_attention\"")), Some((false, true)));
+    assert_eq!(halves(&parse("cost_crafter = \"off\"")), None);
+    let m = parse("mdr = true\nmdr_iterations = [4, 3, 2, 1]\nmdr_test_iterations = [5, 5, 5, 5]");
+    let mdr = m.mdr.unwrap();
+    assert_eq!((mdr.iterations, mdr.test_iterations), ([4, 3, 2, 1], Some([5; 4])));
+    assert!(parse("mdr = false\nmdr_iterations = [4, 3, 2, 1]").mdr.is_none(), "K of a switched-off MDR");
+    assert!(parse("side_view_attention = false\nmono_prior = \"precomputed\"").dfm.is_none(), "nothing reads the DFM");
+    assert_eq!(parse("mono_prior = \"precomputed\"").mono_prior.source, PriorSource::Precomputed);
+    let m = parse("mono_prior = \"dfm\"\ndfm_weights = \"weights/dav2.pth\"");
+    assert_eq!(m.mono_prior.source, PriorSource::Dfm);
+    assert_eq!(m.dfm.unwrap().weights, Some(PathBuf::from("weights/dav2.pth")));
+    // The quickstart, as the old `[model]` mapped it: the model's defaults with K = 2 and the precomputed prior.
+    let expect = M2DepthConfig::new()
+        .with_mdr(Some(MdrConfig::new().with_iterations([2; 4])))
+        .with_mono_prior(::model::dfm::MonoPriorConfig::new().with_source(PriorSource::Precomputed));
+    assert_eq!(TrainConfig::quickstart().model, expect);
+}
+
+/// The quickstart recipe with `model` as its whole `[model]` section.
+fn quickstart_model(model: &str) -> String {
+    let mut t: toml::Table = toml::from_str(QUICKSTART_TOML).unwrap();
+    t.insert("model".into(), toml::Value::Table(toml::from_str(model).unwrap()));
+    toml::to_string(&t).unwrap()
+}
+
+/// Every switch away from its default (and the optional parts in both states).
+pub(crate) fn every_switch_flipped() -> TrainConfig {
+    let mut c = TrainConfig::quickstart();
+    c.model.fpe = Some(FpeConfig::new().with_placement(FpePlacement::CostVolume).with_depth(FpeDepth::Hypotheses));
+    c.model.side_view_attention =
+        Some(SideViewAttentionConfig::new().with_token_dim(48).with_heads(4).with_attention(AttentionKind::Softmax));
+    c.model.dfm = Some(DepthAnythingConfig::small(48, 4, 16, [8, 8, 16, 16]));
+    let cascade = &mut c.model.cascade;
+    cascade.readout = ::model::cost_volume::DepthReadout::Expectation;
+    cascade.range_schedule = ::model::cost_volume::RangeSchedule::Spacing;
+    cascade.final_confidence = ::model::config::FinalConfidence::ProbabilityMaxMean;
+    cascade.interval_ratio = [0.25, 0.5, 0.75];
+    c.model.mono_prior = c.model.mono_prior.clone().with_range(PriorRange::Depth).with_mad_k(2.5);
+    c.model.cost_crafter = Some(
+        CostCrafterConfig::new()
+            .with_multi_view_volume(MultiViewVolume::Raw)
+            .with_stage1_regularizer(true)
+            .with_projection_activation(ProjectionActivation::None)
+            .with_bin_spacing(BinSpacing::InverseDepth)
+            .with_attention(
+                BinAttentionConfig::new()
+                    .with_ordinal_bias(OrdinalBias::Product)
+                    .with_broadcast(Broadcast::Literal)
+                    .with_mu_init(0.3)
+                    .with_shared_projections(false),
+            ),
+    );
+    c.model.mdr = Some(
+        MdrConfig::new()
+            .with_iterations([3, 2, 2, 2])
+            .with_test_iterations(Some([4, 3, 2, 2]))
+            .with_mono_init(MonoInit::Identity)
+            .with_refine_with_updated_mono(false)
+            .with_normalise_depth(false)
+            .with_detach_iterates(false),
+    );
+    c.loss.lambda_mono = 0.1;
+    c
+}
+
+#[test]
+fn every_switch_round_trips_through_the_recipe_toml() {
+    let flipped = every_switch_flipped();
+    let text = flipped.to_toml();
+    assert_eq!(TrainConfig::from_toml(&text, "config.toml").unwrap(), flipped);
+    // The parts off: `false` in TOML, off again when read back.
+    let mut off = TrainConfig::quickstart();
+    (off.model.fpe, off.model.cost_crafter, off.model.mdr) = (None, None, None);
+    let text = off.to_toml();
+    assert!(text.contains("fpe = false") && text.contains("mdr = false"), "{text}");
+    assert_eq!(TrainConfig::from_toml(&text, "config.toml").unwrap(), off);
+}
+
+#[test]
+fn reference_toml_lists_every_field_and_equals_the_defaults() {
+    let reference = recipe("configs/reference.toml");
+    assert_eq!(reference.model, M2DepthConfig::new());
+    assert_eq!(reference.loss, LossConfig::default());
+    // Every field of the defaults is written out (not merely inherited): compare the keys of the file's own
+    // [model] and [loss] with those of the serialised defaults; a `None` default is a commented-out line.
+    let text = std::fs::read_to_string(repo().join("configs/reference.toml")).unwrap();
+    let own: toml::Table = toml::from_str(&text).unwrap();
+    fn keys(prefix: &str, t: &toml::Table, out: &mut Vec<String>) {
+        for (k, v) in t {
+            let path = format!("{prefix}.{k}");
+            if let toml::Value::Table(inner) = v {
+                keys(&path, inner, out);
+            } else {
+                out.push(path);
+            }
+        }
+    }
+    let (mut want, mut have) = (Vec::new(), Vec::new());
+    for (section, defaults) in [
+        ("model", toml::Table::try_from(M2DepthConfig::new()).unwrap()),
+        ("loss", toml::Table::try_from(LossConfig::default()).unwrap()),
+    ] {
+        keys(section, &defaults, &mut want);
+        keys(section, own[section].as_table().unwrap(), &mut have);
+    }
+    want.sort();
+    have.sort();
+    assert_eq!(have, want);
+    for commented in ["# test_iterations = ", "# weights = "] {
+        assert!(text.contains(commented), "{commented}");
+    }
+}
+
+#[test]
+fn unknown_model_keys_are_rejected_with_their_name() {
+    for (model, name) in [
+        ("readout = \"argmax\"", "readout"),
+        ("[cascade]\nreaduot = \"argmax\"", "readuot"),
+        ("[cost_crafter]\nprojection_activaton = \"none\"", "projection_activaton"),
+        ("[cost_crafter.attention]\nordinal = \"product\"", "ordinal"),
+        ("[mdr]\ndetach = false", "detach"),
+        ("[mono_prior]\nrange_mapping = \"depth\"", "range_mapping"),
+    ] {
+        match TrainConfig::from_toml(&quickstart_model(model), "test.toml").unwrap_err() {
+            TrainerError::ConfigSyntax { source, .. } => {
+                let message = source.to_string();
+                assert!(message.contains(&format!("unknown field `{name}`")), "{model}: {message}");
+            }
+            other => panic!("{model}: {other}"),
+        }
+    }
+    // A misspelt value is refused naming the accepted ones.
+    let err = TrainConfig::from_toml(&quickstart_model("[cost_crafter]\nprojection_activation = \"tanh\""), "t")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("tanh") && err.contains("relu"), "{err}");
+}
+
+#[test]
+fn invalid_networks_name_the_model_field() {
+    for (model, field) in [
+        ("[cascade]\ngroups = [8, 8, 4, 3]", "model.cascade.groups"),
+        ("[mdr]\niterations = [2, 0, 2, 2]", "model.mdr.iterations"),
+        ("[fpe]\nplacement = \"cost_volume\"", "model.fpe.depth"),
+        ("[cost_crafter]\nstage1_regularizer = false", "model.cost_crafter.stage1_regularizer"),
+        ("dfm = false", "model.dfm"),
+    ] {
+        let (got, message) = field_error(&quickstart_model(model));
+        assert_eq!(got, field, "{model}: {message}");
+    }
+}
+
+#[test]
+fn k_of_one_at_a_stage_is_warned_about() {
+    assert!(TrainConfig::quickstart().warnings().is_empty());
+    let one = TrainConfig::from_toml(&quickstart_model("[mdr]\niterations = [2, 1, 2, 1]"), "t").unwrap();
+    let warnings = one.warnings();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(warnings[0].contains("stage 2, 4") && warnings[0].contains("C_0"), "{warnings:?}");
+    assert_eq!(recipe("configs/ablation/table7-k1111.toml").warnings().len(), 1);
+    assert!(recipe("configs/ablation/table5-A.toml").warnings().is_empty(), "no MDR, no warning");
 }
 
 #[test]
