@@ -149,10 +149,10 @@ fn under_row_b_the_prior_reaches_stage_1_only_through_the_monocular_volume() {
     assert_eq!(cv_mono(far1), cv_mono(far2.clone()), "the construction: one CV_mono for both far priors");
     assert_ne!(cv_mono(far2), cv_mono(given), "the construction: the given prior has another CV_mono");
     let (first1, first2, first_given) = (&out1.stages[0], &out2.stages[0], &out_given.stages[0]);
-    assert_eq!(to_vec(&first1.probability_volume), to_vec(&first2.probability_volume), "same CV_mono, same PV");
+    assert_eq!(max_abs_diff(&first1.probability_volume, &first2.probability_volume), 0.0, "same CV_mono, same PV");
     // The given prior, another CV_mono: the multi-view volumes stay bit for bit, the probability volume moves.
-    assert_eq!(to_vec(&first1.cost_volume_raw), to_vec(&first_given.cost_volume_raw));
-    assert_eq!(to_vec(&first1.cost_volume_reg), to_vec(&first_given.cost_volume_reg));
+    assert_eq!(max_abs_diff(&first1.cost_volume_raw, &first_given.cost_volume_raw), 0.0);
+    assert_eq!(max_abs_diff(&first1.cost_volume_reg, &first_given.cost_volume_reg), 0.0);
     assert!(max_abs_diff(&first1.probability_volume, &first_given.probability_volume) > 1e-4);
 }
 
@@ -360,14 +360,14 @@ fn cost_crafter_on_the_raw_volume_with_the_stage_1_regulariser_regularises_its_r
     // CV_raw → Cost-Crafter's refined volume → the stage-1 trunk (CV_reg) → Cost-Crafter's head.
     let refined = cc.refine(first.cost_volume_raw.clone(), first.hypotheses.clone(), prior);
     let regularised = stage1.regularize(refined.clone());
-    assert_eq!(to_vec(&first.cost_volume_reg), to_vec(&regularised));
-    assert_eq!(to_vec(&first.logits), to_vec(&cc.head(regularised)));
+    assert_eq!(max_abs_diff(&first.cost_volume_reg, &regularised), 0.0);
+    assert_eq!(max_abs_diff(&first.logits, &cc.head(regularised)), 0.0);
     // Flipping the switch on the same weights (no trunk: the head on the refined volume) changes the logits.
     let mut without = model.clone();
     without.stages[0].regularizer.trunk = None;
     without.cost_crafter.as_mut().unwrap().regularizer_after = false;
     let out_without = without.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-    assert_eq!(to_vec(&out_without.stages[0].logits), to_vec(&cc.head(refined)));
+    assert_eq!(max_abs_diff(&out_without.stages[0].logits, &cc.head(refined)), 0.0);
     assert!(max_abs_diff(&out_without.stages[0].logits, &first.logits) > 1e-4);
     // The trunk, between Cost-Crafter and its head, learns.
     let ad = Device::flex().autodiff();
