@@ -7,29 +7,46 @@
 //! 3-D point of every stage-1 hypothesis instead and adds the projection to CV_raw of stage 1.
 
 use crate::ops::conv::Convolve;
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::{Device, Tensor};
 
 /// Where the encoding enters the network.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum FpePlacement {
     /// On every view's 1/8 FPN features, before side-view attention (the paper, MonoMVSNet).
+    #[serde(alias = "Features")]
     Features,
     /// On the stage-1 cost volume CV_raw, from each hypothesis' 3-D point (MVSFormer++).
+    #[serde(alias = "CostVolume")]
     CostVolume,
 }
 
+/// What the encoding's depth coordinate z is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FpeDepth {
+    /// The reference view's D_mono, (D_mono − dmin)/(dmax − dmin), zero for the sources (paper App. A-1; the
+    /// `features` placement).
+    Mono,
+    /// Each stage-1 hypothesis' depth: the encoding of every hypothesis' 3-D point, as MonoMVSNet's CVPE and
+    /// MVSFormer++ (the `cost_volume` placement).
+    Hypotheses,
+    /// Zero: rays only, no depth, hence no monocular information (the `features` placement; Table V's row A).
+    None,
+}
+
+crate::settings! {
 /// Configuration of the [`FrustoconicalEncoding`].
-#[derive(Config, Debug)]
 pub struct FpeConfig {
     /// Frequencies per axis; each gives a sin and a cos code (4 → 8 codes per axis, 24 in all).
-    #[config(default = 4)]
-    pub frequencies: usize,
+    pub frequencies: usize = 4 => with_frequencies,
     /// Where the encoding is added.
-    #[config(default = "FpePlacement::Features")]
-    pub placement: FpePlacement,
+    pub placement: FpePlacement = FpePlacement::Features => with_placement,
+    /// The depth coordinate: `mono` or `none` with the `features` placement, `hypotheses` with `cost_volume`.
+    pub depth: FpeDepth = FpeDepth::Mono => with_depth,
+}
 }
 
 /// The FPE: fixed sinusoidal codes of the frustum coordinates and a learnt 1×1 projection.
@@ -42,6 +59,9 @@ pub struct FrustoconicalEncoding {
     /// Where it is added.
     #[module(skip)]
     pub placement: FpePlacement,
+    /// Its depth coordinate.
+    #[module(skip)]
+    pub depth: FpeDepth,
 }
 
 impl FpeConfig {
@@ -51,6 +71,7 @@ impl FpeConfig {
             projection: Conv2dConfig::new([6 * self.frequencies, out_channels], [1, 1]).init(device),
             frequencies: self.frequencies,
             placement: self.placement,
+            depth: self.depth,
         }
     }
 }
