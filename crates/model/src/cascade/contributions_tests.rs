@@ -439,22 +439,35 @@ fn gradient_checkpointing_gives_the_same_gradients() {
     let config = row(Some(CostCrafterConfig::new()), Some(small_mdr()));
     let file = std::env::temp_dir().join(format!("m2depth-ckpt-test-{}.bpk", std::process::id()));
     config.init(&Device::flex()).unwrap().save_file(&file).unwrap();
-    let census = |device: &Device| {
+    let gradients = |device: &Device| {
         let model = config.init(device).unwrap().try_load_file(&file).unwrap();
         let s = scene(2, 64, 64, device);
         let out = model.forward_with_tokens(s.input.clone(), Some(&tokens(64, 64, 48, device))).unwrap();
-        crate::test_support::gradient_census(&model, &loss(&out, &s.depth).backward())
+        crate::test_support::summed_gradients(&model, &[loss(&out, &s.depth).backward()])
     };
-    let (a, b) = (census(&plain), census(&checkpointed));
+    let (a, b) = (gradients(&plain), gradients(&checkpointed));
     let _ = std::fs::remove_file(&file);
     assert_eq!(a.len(), b.len());
-    for ((path, ga), (_, gb)) in a.iter().zip(&b) {
-        let (ga, gb) = (ga.unwrap_or(0.0), gb.unwrap_or(0.0));
-        assert!(
-            (ga - gb).abs() <= 1e-4 * ga.abs().max(1e-6),
-            "{path}: largest |gradient| {ga} without, {gb} with checkpointing"
-        );
+    // Every element of every parameter's gradient, not a summary: a recomputation that drops or doubles a
+    // contribution to some elements (a wrong cut, a reused activation) moves those elements only.
+    let (mut compared, mut bad) = (0, Vec::new());
+    for ((path, ga), (path_b, gb)) in a.iter().zip(&b) {
+        assert_eq!(path, path_b);
+        let (Some(ga), Some(gb)) = (ga, gb) else {
+            assert_eq!(ga.is_some(), gb.is_some(), "{path}: a gradient on one side only");
+            continue;
+        };
+        assert_eq!(ga.len(), gb.len(), "{path}");
+        let scale = ga.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (x, y)) in ga.iter().zip(gb).enumerate() {
+            if (x - y).abs() > 1e-4 * scale + 1e-7 {
+                bad.push(format!("{path}[{i}]: {x} without, {y} with checkpointing (largest |gradient| {scale})"));
+            }
+        }
+        compared += ga.len();
     }
+    assert!(bad.is_empty(), "{} gradient elements differ: {}", bad.len(), bad.iter().take(10).cloned().collect::<Vec<_>>().join("; "));
+    assert!(compared > 10_000, "only {compared} gradient elements compared");
 }
 
 #[test]

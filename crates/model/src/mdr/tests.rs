@@ -108,28 +108,107 @@ fn mae(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
     to_vec(&(a.clone() - b.clone()).abs().mean())[0]
 }
 
+/// D_0^mono by hand in f64: 1/D_mvs ≈ s·(1/D_mono) + t by least squares over the pixels whose confidence is at or
+/// above the ⌊(1 − fraction)·n⌋-th smallest, then 1/(s/D_mono + t) with the inverse depth kept within
+/// [1/(2·dmax), 2/dmin]. `mono`, `mvs`, `conf` are one image's `[H·W]`.
+fn aligned_prior_f64(mono: &[f32], mvs: &[f32], conf: &[f32], fraction: f64, range: (f64, f64)) -> Vec<f64> {
+    let n = mono.len();
+    let mut sorted: Vec<f32> = conf.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let threshold = sorted[(((1.0 - fraction) * n as f64).floor() as usize).min(n - 1)];
+    let used: Vec<usize> = (0..n).filter(|&i| conf[i] >= threshold).collect();
+    let x: Vec<f64> = used.iter().map(|&i| 1.0 / mono[i] as f64).collect();
+    let y: Vec<f64> = used.iter().map(|&i| 1.0 / mvs[i] as f64).collect();
+    let m = used.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / m, y.iter().sum::<f64>() / m);
+    let cov = x.iter().zip(&y).map(|(a, b)| (a - mx) * (b - my)).sum::<f64>() / m;
+    let var = x.iter().map(|a| (a - mx).powi(2)).sum::<f64>() / m;
+    let scale = cov / var;
+    let shift = my - scale * mx;
+    mono.iter().map(|&d| 1.0 / (scale / d as f64 + shift).clamp(0.5 / range.1, 2.0 / range.0)).collect()
+}
+
+fn max_rel_diff(a: &[f32], b: &[f32], scale: f32) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x * scale - y).abs() / y.abs().max(1e-6)).fold(0f32, f32::max)
+}
+
 #[test]
 fn returns_k_iterates_in_depth_units_and_the_aligned_prior() {
     for device in devices() {
         let s = scene(&mut Rng::new(1), 2, 8, 10, &device);
         let mdr = small(6, &device);
+        let run = |mdr: &Mdr, input: &MdrInput, k: usize| mdr.forward(MdrInput { iterations: k, ..input.clone() });
+        let three = run(&mdr, &s.input, 3);
         for k in [0, 1, 3] {
-            let trace = mdr.forward(MdrInput { iterations: k, ..s.input.clone() });
+            let trace = run(&mdr, &s.input, k);
             assert_eq!((trace.mvs.len(), trace.mono.len(), trace.confidence.len()), (k, k, k));
+            // Iteration i does not depend on how many follow: K = 1 and 3 share their first iterates bit for bit.
+            for (i, (a, b)) in trace.mvs.iter().zip(&three.mvs).enumerate() {
+                assert_eq!(to_vec(a), to_vec(b), "K = {k}, D_{}^mvs", i + 1);
+            }
             for t in trace.mvs.iter().chain(&trace.mono).chain(&trace.confidence) {
                 assert_eq!(t.dims(), [2, 8, 10]);
-                assert!(to_vec(t).iter().all(|v| v.is_finite()));
             }
-            // Untrained updates are small next to the range: the iterates stay near the inputs, in depth units.
-            if let Some(last) = trace.mvs.last() {
-                assert!(mae(last, &s.input.depth) < 0.5 * (DMAX - DMIN));
+            for c in &trace.confidence {
+                assert!(to_vec(c).iter().all(|v| (0.0..=1.0).contains(v)));
             }
-            let c = to_vec(&trace.confidence.last().cloned().unwrap_or(s.input.confidence.clone()));
-            assert!(c.iter().all(|v| (0.0..=1.0).contains(v)));
         }
-        // D_0^mono: the global fit removes the global scale, so it is closer to D_mvs's scale than the raw prior.
-        let trace = mdr.forward(s.input.clone());
-        assert!(mae(&trace.mono_initial, &s.gt) < mae(&s.input.mono, &s.gt));
+        // The construction: the untrained updates move the depths (else the checks below see nothing).
+        assert!(mae(three.mvs.last().unwrap(), &s.input.depth) > 1e-3 * (DMAX - DMIN));
+        assert!(mae(three.mono.last().unwrap(), &three.mono_initial) > 1e-3 * (DMAX - DMIN));
+
+        // Depth units: MDR works in u = (d − dmin)/(dmax − dmin), so the same scene in millimetres (every depth and
+        // the range × 1000) gives every iterate × 1000 and the same confidences; a decode that forgets the range
+        // or the offset, or an update added in the wrong units, breaks this.
+        let unit = 1000.0f32;
+        let scaled = MdrInput {
+            depth: s.input.depth.clone().mul_scalar(unit),
+            mono: s.input.mono.clone().mul_scalar(unit),
+            depth_min: s.input.depth_min.clone().mul_scalar(unit),
+            depth_max: s.input.depth_max.clone().mul_scalar(unit),
+            ..s.input.clone()
+        };
+        let in_mm = run(&mdr, &scaled, 3);
+        let pairs = three.mvs.iter().zip(&in_mm.mvs).chain(three.mono.iter().zip(&in_mm.mono));
+        for (i, (m, mm)) in pairs.chain([(&three.mono_initial, &in_mm.mono_initial)]).enumerate() {
+            let rel = max_rel_diff(&to_vec(m), &to_vec(mm), unit);
+            assert!(rel < 1e-4, "iterate {i}: in mm it is not 1000 × the one in m ({rel})");
+        }
+        for (c, c_mm) in three.confidence.iter().zip(&in_mm.confidence) {
+            let diff = to_vec(c).iter().zip(to_vec(c_mm)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(diff < 1e-4, "the confidence depends on the depth unit ({diff})");
+        }
+        // And an offset (every depth and the range + 300) shifts every iterate by 300 when D_0^mono is the prior
+        // itself (the scale–shift fit in inverse depth is not shift-equivariant).
+        let identity = MdrConfig::new().with_hidden([6; 4]).with_mono_init(MonoInit::Identity);
+        let identity = identity.init(0, MdrStageShape { groups: 4, hypotheses: 8, feature_channels: 4 }, &device);
+        let base = run(&identity, &s.input, 3);
+        let shifted = MdrInput {
+            depth: s.input.depth.clone().add_scalar(300.0),
+            mono: s.input.mono.clone().add_scalar(300.0),
+            depth_min: s.input.depth_min.clone().add_scalar(300.0),
+            depth_max: s.input.depth_max.clone().add_scalar(300.0),
+            ..s.input.clone()
+        };
+        let moved = run(&identity, &shifted, 3);
+        for (i, (a, b)) in base.mvs.iter().zip(&moved.mvs).chain(base.mono.iter().zip(&moved.mono)).enumerate() {
+            let diff = to_vec(a).iter().zip(to_vec(b)).map(|(x, y)| (x + 300.0 - y).abs()).fold(0f32, f32::max);
+            assert!(diff < 2e-3, "iterate {i}: the offset is not carried through ({diff})");
+        }
+
+        // D_0^mono is the least-squares fit, as computed by hand in f64 …
+        let (mono, mvs, conf) = (to_vec(&s.input.mono), to_vec(&s.input.depth), to_vec(&s.input.confidence));
+        let got = to_vec(&three.mono_initial);
+        let n = 80;
+        for item in 0..2 {
+            let r = item * n..(item + 1) * n;
+            let want = aligned_prior_f64(&mono[r.clone()], &mvs[r.clone()], &conf[r.clone()], 0.8, (400.0, 800.0));
+            for (p, (g, w)) in got[r].iter().zip(&want).enumerate() {
+                assert!((*g as f64 - w).abs() < 1e-4 * w, "item {item}, pixel {p}: D_0^mono {g}, by hand {w}");
+            }
+        }
+        // … and the global fit removes the prior's global scale error, so it is closer to the GT than the raw prior.
+        assert!(mae(&three.mono_initial, &s.gt) < mae(&s.input.mono, &s.gt));
     }
 }
 
@@ -147,11 +226,42 @@ fn alpha_starts_at_0_2_and_the_confidence_is_an_ema() {
     for c in &trace.confidence {
         assert!(to_vec(c).iter().zip(&c0).all(|(a, b)| (a - b).abs() < 1e-6));
     }
-    // With α = 0.2, C_1 − C_0 = 0.2·(Ĉ − C_0) lies within 0.2·[−C_0, 1 − C_0].
-    let c1 = to_vec(&mdr.forward(MdrInput { iterations: 1, ..s.input }).confidence[0]);
-    for (a, b) in c1.iter().zip(&c0) {
-        assert!(*a >= 0.8 * b - 1e-6 && *a <= 0.8 * b + 0.2 + 1e-6, "{a} from {b}");
+    // The exact EMA C_k = (1 − α)C_{k−1} + α·Ĉ_k, on values computed here.
+    let sigmoid = |x: f64| 1.0 / (1.0 + (-x).exp());
+    let c0: Vec<f64> = c0.iter().map(|&c| c as f64).collect();
+    // (1) A head whose estimate is one known constant: zero the last layer's weights, bias b → Ĉ_k = σ(b) at every
+    // pixel and iteration; with a = 0.7 (α = σ(0.7), not the initial 0.2) C_k = (1 − α)^k C_0 + (1 − (1 − α)^k)σ(b).
+    let (a, b) = (0.7f64, 0.9f64);
+    let mut constant = mdr.clone();
+    constant.alpha_logit = constant.alpha_logit.map(|t| t.full_like(a));
+    let second = &mut constant.confidence_head.second;
+    second.weight = second.weight.clone().map(|w| w.zeros_like());
+    second.bias = second.bias.clone().map(|p| p.map(|t| t.full_like(b)));
+    let (alpha, estimate) = (sigmoid(a), sigmoid(b));
+    assert!((to_vec(&constant.alpha())[0] as f64 - alpha).abs() < 1e-7, "α = sigmoid(a)");
+    let trace = constant.forward(MdrInput { iterations: 4, ..s.input.clone() });
+    for (k, c) in trace.confidence.iter().enumerate() {
+        let keep = (1.0 - alpha).powi(k as i32 + 1);
+        for (p, (got, c0)) in to_vec(c).iter().zip(&c0).enumerate() {
+            let want = keep * c0 + (1.0 - keep) * estimate;
+            assert!((*got as f64 - want).abs() < 2e-6, "C_{} at pixel {p}: {got}, the EMA gives {want}", k + 1);
+        }
     }
+    // (2) The trained head's own estimate Ĉ_1: with α → 1 (a = 40, σ(a) = 1 in f32) C_1 is Ĉ_1 itself, and Ĉ_1 does
+    // not depend on α (iteration 1's hidden states see C_0 only); at the initial α = 0.2, C_1 = 0.8·C_0 + 0.2·Ĉ_1.
+    let mut replaced = mdr.clone();
+    replaced.alpha_logit = replaced.alpha_logit.map(|t| t.full_like(40.0));
+    let input = MdrInput { iterations: 1, ..s.input };
+    let estimate = to_vec(&replaced.forward(input.clone()).confidence[0]);
+    let c1 = to_vec(&mdr.forward(input).confidence[0]);
+    let alpha = to_vec(&mdr.alpha())[0] as f64;
+    let mut moved = 0f64;
+    for (p, ((got, e), c0)) in c1.iter().zip(&estimate).zip(&c0).enumerate() {
+        let want = (1.0 - alpha) * c0 + alpha * *e as f64;
+        assert!((*got as f64 - want).abs() < 2e-6, "C_1 at pixel {p}: {got}, the EMA gives {want}");
+        moved = moved.max((*e as f64 - c0).abs());
+    }
+    assert!(moved > 1e-2, "the construction: Ĉ_1 must differ from C_0 ({moved})");
 }
 
 #[test]

@@ -169,12 +169,50 @@ fn renormalised_broadcast_weights_sum_to_one_per_pixel_and_literal_ones_do_not()
 }
 
 #[test]
-fn separate_projections_differ_from_shared_ones() {
-    let device = Device::flex();
-    let shared = config(OrdinalBias::Quadratic, Broadcast::Renormalised).init(4, &device);
-    assert!(shared.bin_to_pixel.is_none());
-    let separate =
-        config(OrdinalBias::Quadratic, Broadcast::Renormalised).with_shared_projections(false).init(4, &device);
-    assert!(separate.bin_to_pixel.is_some());
-    assert_eq!(separate.num_params(), shared.num_params() + 3 * (4 * 4 + 4));
+fn pass_2_uses_its_own_projections_when_they_are_separate() {
+    for device in devices() {
+        let (c, s, m) = (4, 12, 3);
+        let mut rng = Rng::new(21);
+        let f = rng.tensor([2, s, c], -1.0, 1.0, &device);
+        let bins = ints((0..2 * s).map(|i| (i * 5 % m) as i64).collect(), [2, s], &device);
+        for bias in [OrdinalBias::Quadratic, OrdinalBias::Product] {
+            for broadcast in [Broadcast::Renormalised, Broadcast::Literal] {
+                let shared = config(bias, broadcast).init(c, &device);
+                assert!(shared.bin_to_pixel.is_none());
+                let separate = config(bias, broadcast).with_shared_projections(false).init(c, &device);
+                assert!(separate.bin_to_pixel.is_some());
+                // The separate model with the shared one's weights and a copy of LP_Q/K/V as its pass-2
+                // projections is the shared model, bit for bit.
+                let mut copied = separate.clone();
+                copied.pixel_to_bin = shared.pixel_to_bin.clone();
+                copied.bin_to_pixel = Some(shared.pixel_to_bin.clone());
+                copied.rho = shared.rho.clone();
+                copied.token_norm = shared.token_norm.clone();
+                copied.pixel_norm = shared.pixel_norm.clone();
+                let want = to_vec(&shared.forward(f.clone(), bins.clone(), m));
+                let got = to_vec(&copied.forward(f.clone(), bins.clone(), m));
+                assert_eq!(want, got, "{bias:?}/{broadcast:?}: a copy of the pass-1 projections");
+                // Another pass-2 projection changes the output and pass 2's weights, not pass 1's.
+                for which in ["query", "key", "value"] {
+                    let mut other = copied.clone();
+                    let p = other.bin_to_pixel.as_mut().unwrap();
+                    let linear = match which {
+                        "query" => &mut p.query,
+                        "key" => &mut p.key,
+                        _ => &mut p.value,
+                    };
+                    linear.weight = linear.weight.clone().map(|w| w.mul_scalar(-1.5));
+                    let trace = other.forward_traced(f.clone(), bins.clone(), m);
+                    let base = copied.forward_traced(f.clone(), bins.clone(), m);
+                    let moved = to_vec(&(trace.features - base.features)).iter().fold(0f32, |a, d| a.max(d.abs()));
+                    assert!(moved > 1e-3, "{bias:?}/{broadcast:?}: pass 2's LP_{which} changes nothing ({moved})");
+                    assert_eq!(
+                        to_vec(&trace.pixel_to_bin_weights),
+                        to_vec(&base.pixel_to_bin_weights),
+                        "{bias:?}/{broadcast:?}: pass 2's LP_{which} reached pass 1"
+                    );
+                }
+            }
+        }
+    }
 }
