@@ -13,6 +13,8 @@
 
 pub mod bin_attention;
 pub mod mono_volume;
+#[cfg(test)]
+pub(crate) mod reference;
 
 use burn::module::Module;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
@@ -230,7 +232,7 @@ impl CostCrafter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::test_support::{Rng, assert_all_parameters_learn, devices, to_vec};
+    use crate::test_support::{Rng, assert_all_parameters_learn, devices, to_ints, to_vec};
     use burn::tensor::TensorData;
 
     /// A tiny stage-1 input: B = 2, C = 4, D = 6, 4 × 5, hypotheses uniform in inverse depth on [400, 900],
@@ -265,32 +267,124 @@ mod tests {
         assert!(err.to_string().starts_with("M2DepthConfig.cost_crafter.num_bins"), "{err}");
     }
 
+    /// γ and β of a LayerNorm set to values away from 1 and 0, so a reference that ignores them, or swaps them,
+    /// disagrees.
+    fn jitter(norm: &mut LayerNorm, rng: &mut Rng) {
+        let c = norm.gamma.dims()[0];
+        norm.gamma = norm.gamma.clone().map(|g| rng.tensor([c], 0.5, 1.5, &g.device()));
+        norm.beta = norm.beta.clone().map(|b| b.map(|t| rng.tensor([c], -0.5, 0.5, &t.device())));
+    }
+
+    fn host(t: Vec<f32>) -> Vec<f64> {
+        t.into_iter().map(f64::from).collect()
+    }
+
     #[test]
-    fn logits_have_the_volume_shape_under_every_row() {
+    fn logits_match_a_float64_reference_under_every_row() {
+        use reference::{Settings, Volume};
         for device in devices() {
             let (cv, hyp, mono) = inputs(&device);
+            let cv_host = Volume::new(cv.dims(), host(to_vec(&cv)));
+            let (hyp_host, mono_host) = (host(to_vec(&hyp)), host(to_vec(&mono)));
+            // The construction: some bins of each image are empty (20 pixels, 16 bins), so the masking is seen.
+            let bins = reference::bins(&mono_host, 2, 16);
+            for item in 0..2 {
+                assert!((0..16).any(|j| !bins[item * 20..(item + 1) * 20].contains(&j)), "image {item}: no empty bin");
+            }
+            let mut rng = Rng::new(31);
             for (row, mv, bm) in rows() {
-                let cc =
-                    CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
-                let logits = cc.forward(cv.clone(), hyp.clone(), mono.clone());
-                assert_eq!(logits.dims(), [2, 6, 4, 5], "row {row}");
-                assert!(to_vec(&logits).iter().all(|v| v.is_finite()), "row {row}");
+                for (activation, ordinal_bias, broadcast, shared) in [
+                    (ProjectionActivation::Relu, OrdinalBias::Quadratic, Broadcast::Renormalised, true),
+                    (ProjectionActivation::None, OrdinalBias::Product, Broadcast::Literal, false),
+                ] {
+                    let attention = BinAttentionConfig::new()
+                        .with_ordinal_bias(ordinal_bias)
+                        .with_broadcast(broadcast)
+                        .with_shared_projections(shared)
+                        .with_mu_init(0.8);
+                    let config = CostCrafterConfig::new()
+                        .with_channels(4)
+                        .with_mono_volume(mv)
+                        .with_bin_attention(bm)
+                        .with_projection_activation(activation)
+                        .with_num_bins(16)
+                        .with_attention(attention);
+                    let mut cc = config.init(&device);
+                    jitter(&mut cc.head_norm, &mut rng);
+                    if let Some(a) = cc.bin_attention.as_mut() {
+                        jitter(&mut a.token_norm, &mut rng);
+                        jitter(&mut a.pixel_norm, &mut rng);
+                    }
+                    let logits = cc.forward(cv.clone(), hyp.clone(), mono.clone());
+                    assert_eq!(logits.dims(), [2, 6, 4, 5], "row {row}");
+                    let settings = Settings {
+                        activation,
+                        num_bins: config.num_bins,
+                        sigma_scale: config.sigma_scale,
+                        ordinal_bias,
+                        broadcast,
+                    };
+                    let want = reference::cost_crafter(&cc, settings, &cv_host, &hyp_host, &mono_host);
+                    let got = to_vec(&logits);
+                    let scale = want.iter().fold(0f64, |m, v| m.max(v.abs()));
+                    assert!(scale > 0.1, "row {row}: the construction gives logits near zero ({scale})");
+                    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                        assert!(
+                            (*g as f64 - w).abs() < 1e-4 * scale.max(1.0),
+                            "row {row}, {activation:?}/{ordinal_bias:?}/{broadcast:?}/shared {shared}: logit {i} is \
+                             {g}, the f64 reference {w}"
+                        );
+                    }
+                }
             }
         }
     }
 
+    fn changed(a: &[f32], b: &[f32]) -> bool {
+        a.iter().zip(b).any(|(x, y)| (x - y).abs() > 1e-4)
+    }
+
     #[test]
     fn the_prior_changes_the_logits_only_through_the_enabled_halves() {
-        let device = Device::flex();
-        let (cv, hyp, mono) = inputs(&device);
-        let other_mono = mono.clone().flip([2]);
-        for (row, mv, bm) in rows() {
-            let cc =
-                CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
-            let a = to_vec(&cc.forward(cv.clone(), hyp.clone(), mono.clone()));
-            let b = to_vec(&cc.forward(cv.clone(), hyp.clone(), other_mono.clone()));
-            let diff = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
-            assert!(diff > 1e-4, "row {row}: the prior has no effect ({diff})");
+        for device in devices() {
+            let (cv, hyp, mono) = inputs(&device);
+            // Another prior: other bins and another CV_mono.
+            let flipped = mono.clone().flip([2]);
+            // An increasing affine map of the prior: every pixel keeps its place in its image's D_mono range, hence
+            // its bin (bins uniform over that range), while CV_mono, which reads the values, changes.
+            let affine = mono.clone().mul_scalar(0.5).add_scalar(37.0);
+            let bins = |p: &Tensor<3>| to_ints(&bin_mask(p.clone(), 10, BinSpacing::Depth));
+            assert_eq!(bins(&mono), bins(&affine), "the construction: the affine prior has the same bins");
+            assert_ne!(bins(&mono), bins(&flipped), "the construction: the flipped prior has other bins");
+            let cv_mono = |p: &Tensor<3>| to_vec(&mono_cost_volume(hyp.clone(), p.clone(), 0.5));
+            assert!(changed(&cv_mono(&mono), &cv_mono(&affine)), "the construction: another CV_mono");
+            let logits = |cc: &CostCrafter, prior: &Tensor<3>| to_vec(&cc.forward(cv.clone(), hyp.clone(), prior.clone()));
+            for (row, mv, bm) in rows() {
+                let cc =
+                    CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
+                let base = logits(&cc, &mono);
+                assert!(changed(&base, &logits(&cc, &flipped)), "row {row}: the prior has no effect");
+                let same_bins = logits(&cc, &affine);
+                if mv {
+                    assert!(changed(&base, &same_bins), "row {row}: MV does not see the prior's values");
+                } else {
+                    assert_eq!(base, same_bins, "row {row}: BM only, the same bins must give the same logits");
+                }
+                // With MV's projection of CV_mono zeroed, the prior's values reach nothing: the same bins give the
+                // same logits in every row, and under MV only no prior changes anything.
+                let mut blind = cc.clone();
+                if let Some(p) = blind.mono_projection.as_mut() {
+                    p.weight = p.weight.clone().map(|w| w.zeros_like());
+                    p.bias = p.bias.clone().map(|b| b.map(|t| t.zeros_like()));
+                }
+                let blind_base = logits(&blind, &mono);
+                assert_eq!(blind_base, logits(&blind, &affine), "row {row}: the prior leaks around MV's projection");
+                if bm {
+                    assert!(changed(&blind_base, &logits(&blind, &flipped)), "row {row}: the bins carry no prior");
+                } else {
+                    assert_eq!(blind_base, logits(&blind, &flipped), "row {row}: the prior leaks around MV's projection");
+                }
+            }
         }
     }
 
