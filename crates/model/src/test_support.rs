@@ -116,3 +116,23 @@ pub fn assert_all_parameters_learn<M: Module>(module: &M, grads: &Gradients, wha
         .collect();
     assert!(dead.is_empty(), "{what}: parameters without a usable gradient: {}", dead.join(", "));
 }
+
+/// D_0^mono by hand in f64: 1/D_mvs ≈ s·(1/D_mono) + t by least squares over the pixels whose confidence is at or
+/// above the ⌊(1 − fraction)·n⌋-th smallest, then 1/(s/D_mono + t) with the inverse depth kept within
+/// [1/(2·dmax), 2/dmin]. `mono`, `mvs`, `conf` are one image's `[H·W]`.
+pub fn aligned_prior_f64(mono: &[f32], mvs: &[f32], conf: &[f32], fraction: f64, range: (f64, f64)) -> Vec<f64> {
+    let n = mono.len();
+    let mut sorted: Vec<f32> = conf.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let threshold = sorted[(((1.0 - fraction) * n as f64).floor() as usize).min(n - 1)];
+    let used: Vec<usize> = (0..n).filter(|&i| conf[i] >= threshold).collect();
+    let x: Vec<f64> = used.iter().map(|&i| 1.0 / mono[i] as f64).collect();
+    let y: Vec<f64> = used.iter().map(|&i| 1.0 / mvs[i] as f64).collect();
+    let m = used.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / m, y.iter().sum::<f64>() / m);
+    let cov = x.iter().zip(&y).map(|(a, b)| (a - mx) * (b - my)).sum::<f64>() / m;
+    let var = x.iter().map(|a| (a - mx).powi(2)).sum::<f64>() / m;
+    let scale = cov / var;
+    let shift = my - scale * mx;
+    mono.iter().map(|&d| 1.0 / (scale / d as f64 + shift).clamp(0.5 / range.1, 2.0 / range.0)).collect()
+}

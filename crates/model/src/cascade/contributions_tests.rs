@@ -10,7 +10,6 @@ use super::*;
 use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume, mono_cost_volume};
 use crate::features::{FpeConfig, FpeDepth};
 use crate::mdr::MdrConfig;
-use crate::mdr::scale_shift::align_inverse_scale_shift;
 use crate::recompute::Tape;
 use crate::test_support::{assert_all_parameters_learn, to_vec};
 
@@ -156,8 +155,44 @@ fn under_row_b_the_prior_reaches_stage_1_only_through_the_monocular_volume() {
     assert!(max_abs_diff(&first1.probability_volume, &first_given.probability_volume) > 1e-4);
 }
 
+/// Host ×2 bilinear upsampling with aligned corners (output pixel i samples input i·(n − 1)/(2n − 1)) of one
+/// `[h, w]` map, in f64.
+fn upsample2x_f64(x: &[f64], h: usize, w: usize) -> Vec<f64> {
+    let taps = |i: usize, n: usize| {
+        let pos = i as f64 * (n - 1) as f64 / (2 * n - 1) as f64;
+        let i0 = (pos.floor() as usize).min(n - 1);
+        let i1 = (i0 + 1).min(n - 1);
+        (i0, i1, pos - i0 as f64)
+    };
+    let mut out = Vec::with_capacity(4 * h * w);
+    for y in 0..2 * h {
+        let (y0, y1, fy) = taps(y, h);
+        for xx in 0..2 * w {
+            let (x0, x1, fx) = taps(xx, w);
+            let at = |yy: usize, xq: usize| x[yy * w + xq];
+            let top = at(y0, x0) * (1.0 - fx) + at(y0, x1) * fx;
+            let bottom = at(y1, x0) * (1.0 - fx) + at(y1, x1) * fx;
+            out.push(top * (1.0 - fy) + bottom * fy);
+        }
+    }
+    out
+}
+
+/// The same network whose MDR updates are zero: the last layer of both residual heads f_θ and f_φ zeroed.
+fn without_mdr_updates(model: &M2Depth) -> M2Depth {
+    let mut model = model.clone();
+    for stage in &mut model.stages {
+        let mdr = stage.mdr.as_mut().unwrap();
+        for head in [&mut mdr.alignment.head, &mut mdr.refinement.head] {
+            head.second.weight = head.second.weight.clone().map(|w| w.zeros_like());
+            head.second.bias = head.second.bias.clone().map(|b| b.map(|t| t.zeros_like()));
+        }
+    }
+    model
+}
+
 #[test]
-fn cost_crafter_and_mdr_are_wired_as_the_spec_says() {
+fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
     let device = Device::flex();
     let (h, w) = (64, 64);
     let s = scene(3, h, w, &device);
@@ -168,35 +203,67 @@ fn cost_crafter_and_mdr_are_wired_as_the_spec_says() {
     assert!(full.stages[0].regularizer.head.is_none(), "Cost-Crafter replaces stage 1's head");
     assert!(full.stages[1..].iter().all(|s| s.regularizer.head.is_some()));
     let out = full.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    let values = |t: &Tensor<3>| to_vec(t);
 
-    // Stage 1's logits are Cost-Crafter's, from CV_reg, the hypotheses and the prior.
-    let stage1 = &out.stages[0];
-    let prior = s.input.mono_prior.clone().unwrap().reshape([1, h / 8, w / 8]);
-    let cc = full.cost_crafter.as_ref().unwrap();
-    let expect = cc.forward(stage1.cost_volume_reg.clone(), stage1.hypotheses.clone(), prior.clone());
-    assert_eq!(max_abs_diff(&stage1.logits, &expect), 0.0);
+    // Stage 1's logits are Cost-Crafter's head output itself: its last 1×1×1 conv (no bias) doubled doubles them
+    // exactly, zeroed gives a uniform PV of 1/D; the later stages keep their own heads.
+    let mut doubled = full.clone();
+    let head_out = &mut doubled.cost_crafter.as_mut().unwrap().head_out;
+    head_out.weight = head_out.weight.clone().map(|w| w.mul_scalar(2.0));
+    let out_doubled = doubled.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    let (a, b) = (to_vec(&out.stages[0].logits), to_vec(&out_doubled.stages[0].logits));
+    assert!(a.iter().zip(&b).all(|(x, y)| 2.0 * x == *y), "stage-1 logits are not Cost-Crafter's head output");
+    assert!(a.iter().any(|x| x.abs() > 1e-3));
+    let mut zeroed = full.clone();
+    let head_out = &mut zeroed.cost_crafter.as_mut().unwrap().head_out;
+    head_out.weight = head_out.weight.clone().map(|w| w.zeros_like());
+    let out_zeroed = zeroed.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    assert!(to_vec(&out_zeroed.stages[0].probability_volume).iter().all(|p| (p - 0.125).abs() < 1e-7));
+    assert!(to_vec(&out_zeroed.stages[1].logits).iter().any(|x| x.abs() > 1e-3), "stage 2 keeps its head");
 
-    // A plain-device model is in inference mode: the test K applies.
-    let mut incoming = prior;
+    // A plain-device model is in inference mode: the test K applies; MDR's last iterate is the stage's result,
+    // and it moved the read-out.
     for (l, stage) in out.stages.iter().enumerate() {
         let trace = stage.mdr.as_ref().unwrap();
         assert_eq!(trace.mvs.len(), [3, 1, 1, 2][l], "stage {l}: test-time K");
-        assert_eq!(max_abs_diff(&stage.depth, trace.mvs.last().unwrap()), 0.0);
-        assert_eq!(max_abs_diff(&stage.confidence, trace.confidence.last().unwrap()), 0.0);
-        assert_eq!(max_abs_diff(stage.mono.as_ref().unwrap(), trace.mono.last().unwrap()), 0.0);
-        // D_0^mono = the LS-aligned incoming prior: stage 1's own, later the previous D_K^mono upsampled ×2.
-        let aligned = align_inverse_scale_shift(
-            incoming.clone(),
-            stage.depth_readout.clone(),
-            stage.confidence_readout.clone(),
-            s.input.depth_min.clone(),
-            s.input.depth_max.clone(),
-            0.8,
-        );
-        assert!(max_abs_diff(&trace.mono_initial, &aligned) < 1e-3, "stage {l}: D_mono hand-over");
-        let [b, hl, wl] = trace.mono.last().unwrap().dims();
-        incoming = upsample2x(trace.mono.last().unwrap().clone().reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl]);
+        assert_eq!(values(&stage.depth), values(trace.mvs.last().unwrap()));
+        assert_eq!(values(&stage.confidence), values(trace.confidence.last().unwrap()));
+        assert_eq!(values(stage.mono.as_ref().unwrap()), values(trace.mono.last().unwrap()));
+        assert!(max_abs_diff(&stage.depth, &stage.depth_readout) > 1e-4, "stage {l}: MDR left the read-out");
     }
+
+    // MDR's inputs and hand-over, computed by hand: with both residual heads zeroed every D_k^mvs is the stage's
+    // read-out and every D_k^mono is D_0^mono, which is the least-squares fit (f64, here) of the incoming prior to
+    // the read-out on its most confident 80 %: at stage 1 the given prior, later the previous stage's D_K^mono
+    // upsampled ×2 (bilinear, aligned corners).
+    let still = without_mdr_updates(&full);
+    let out_still = still.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    let mut incoming: Vec<f64> = to_vec(&s.input.mono_prior.clone().unwrap()).into_iter().map(f64::from).collect();
+    let mut size = (h / 8, w / 8);
+    for (l, stage) in out_still.stages.iter().enumerate() {
+        let trace = stage.mdr.as_ref().unwrap();
+        let readout = to_vec(&stage.depth_readout);
+        for (k, (mvs, mono)) in trace.mvs.iter().zip(&trace.mono).enumerate() {
+            let rel = to_vec(mvs).iter().zip(&readout).map(|(a, b)| (a - b).abs() / b).fold(0f32, f32::max);
+            assert!(rel < 1e-5, "stage {l}: D_{}^mvs is not the read-out ({rel})", k + 1);
+            assert!(max_abs_diff(mono, &trace.mono_initial) < 1e-4, "stage {l}: D_{}^mono moved", k + 1);
+        }
+        let mono32: Vec<f32> = incoming.iter().map(|&v| v as f32).collect();
+        let want = crate::test_support::aligned_prior_f64(
+            &mono32,
+            &readout,
+            &to_vec(&stage.confidence_readout),
+            0.8,
+            (2.5, 6.5),
+        );
+        let got = to_vec(&trace.mono_initial);
+        for (p, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((*g as f64 - w).abs() < 1e-4 * w, "stage {l}, pixel {p}: D_0^mono {g}, by hand {w}");
+        }
+        incoming = upsample2x_f64(&to_vec(trace.mono.last().unwrap()).into_iter().map(f64::from).collect::<Vec<_>>(), size.0, size.1);
+        size = (2 * size.0, 2 * size.1);
+    }
+
     // Later hypotheses are centred on the previous stage's final (refined) depth: at the top-left pixel (where the
     // ×2 upsampling samples the coarse map exactly) the middle of the window in inverse depth is 1/D_K^mvs,
     // unless the window had to be shifted to stay inside the depth range.
@@ -217,8 +284,19 @@ fn cost_crafter_and_mdr_are_wired_as_the_spec_says() {
         checked += !shifted as usize;
     }
     assert!(checked > 0, "no stage window was free of the range clamp: the check saw nothing");
-    // The final confidence is the mean of the stages' C_K.
-    assert!(to_vec(&out.confidence).iter().all(|c| (0.0..=1.0).contains(c)));
+    // The final confidence is the mean of the stages' C_K, nearest-upsampled: one full-resolution pixel by hand.
+    let (y, x) = (37, 21);
+    let expect: f32 = out
+        .stages
+        .iter()
+        .enumerate()
+        .map(|(l, st)| {
+            let f = 1 << (3 - l);
+            to_vec(&st.confidence)[(y / f) * (w / f) + x / f]
+        })
+        .sum::<f32>()
+        / 4.0;
+    assert!((to_vec(&out.confidence)[y * w + x] - expect).abs() < 1e-6);
 
     // Without a prior, the contributions cannot run: a clear error instead of a silent baseline.
     let mut no_prior = s.input.clone();
@@ -282,26 +360,196 @@ fn assert_network_learns(model: &M2Depth, grads: &burn::tensor::Gradients, what:
     }
 }
 
+/// How a Table V row supervises MDR's iterates (the row's `loss.mutual_form`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Supervision {
+    /// No MDR.
+    None,
+    /// "Mut off": an L1 on the final iterate D_K^mvs only (rows E, F).
+    FinalIterate,
+    /// L_mut: the decayed L1 on every iterate (rows G, H).
+    Decayed,
+}
+
+/// Paper Table V's rows as `configs/ablation/table5-*.toml` define them, each on row A's FPE (rays only):
+/// (row, MV, BM, MDR, supervision). H's network and MDR supervision are G's; it adds L_ord, a trainer loss.
+fn table_v() -> [(&'static str, bool, bool, bool, Supervision); 8] {
+    use Supervision::*;
+    [
+        ("A", false, false, false, None),
+        ("B", true, false, false, None),
+        ("C", false, true, false, None),
+        ("D", true, true, false, None),
+        ("E", false, false, true, FinalIterate),
+        ("F", true, true, true, FinalIterate),
+        ("G", true, true, true, Decayed),
+        ("H", true, true, true, Decayed),
+    ]
+}
+
+/// The ablation recipes, to check [`table_v`] against.
+const ABLATION_RECIPES: [&str; 8] = [
+    include_str!("../../../../configs/ablation/table5-A.toml"),
+    include_str!("../../../../configs/ablation/table5-B.toml"),
+    include_str!("../../../../configs/ablation/table5-C.toml"),
+    include_str!("../../../../configs/ablation/table5-D.toml"),
+    include_str!("../../../../configs/ablation/table5-E.toml"),
+    include_str!("../../../../configs/ablation/table5-F.toml"),
+    include_str!("../../../../configs/ablation/table5-G.toml"),
+    include_str!("../../../../configs/ablation/table5-H.toml"),
+];
+
+/// Row A's network plus the row's Cost-Crafter halves and MDR.
+fn table_v_config(mv: bool, bm: bool, mdr: bool) -> M2DepthConfig {
+    let cost_crafter = (mv || bm).then(|| CostCrafterConfig::new().with_mono_volume(mv).with_bin_attention(bm));
+    row_a().with_cost_crafter(cost_crafter).with_mdr(mdr.then(small_mdr))
+}
+
+/// CE on the PV of the stages in `stages` plus, with MDR, their iterates' L1 as `supervision` says and an L1 on
+/// D_K^mono (a test loss).
+fn row_loss(out: &CascadeOutput, depth: &[Tensor<3>], supervision: Supervision, stages: usize) -> Tensor<1> {
+    let mut total: Option<Tensor<1>> = None;
+    for (stage, gt) in out.stages.iter().zip(depth).take(stages) {
+        let target = (stage.hypotheses.clone() - gt.clone().unsqueeze_dim::<4>(1)).abs().argmin(1);
+        let mut l = -log_softmax(stage.logits.clone(), 1).gather(1, target).mean();
+        if let Some(trace) = &stage.mdr {
+            let k = trace.mvs.len();
+            let l1 = |d: &Tensor<3>| (d.clone() - gt.clone()).abs().mean();
+            match supervision {
+                Supervision::None => unreachable!("a row with MDR supervises it"),
+                Supervision::FinalIterate => l = l + l1(trace.mvs.last().unwrap()),
+                Supervision::Decayed => {
+                    for (i, d) in trace.mvs.iter().enumerate() {
+                        l = l + l1(d).mul_scalar(0.9f64.powi((k - 1 - i) as i32) / k as f64);
+                    }
+                }
+            }
+            l = l + l1(trace.mono.last().unwrap());
+        }
+        total = Some(match total {
+            Some(t) => t + l,
+            None => l,
+        });
+    }
+    total.unwrap()
+}
+
+/// The model with every float parameter under one of `prefixes` moved by `step` × its gradient in `grads`.
+fn moved_along(model: &M2Depth, grads: &[(String, Option<Vec<f32>>)], prefixes: &[String], step: f32) -> M2Depth {
+    struct Move<'a> {
+        grads: std::collections::HashMap<&'a str, &'a Vec<f32>>,
+        prefixes: &'a [String],
+        step: f32,
+        path: Vec<String>,
+    }
+    impl burn::module::ModuleMapper for Move<'_> {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn map_float<const D: usize>(
+            &mut self,
+            param: burn::module::Param<Tensor<D>>,
+        ) -> burn::module::Param<Tensor<D>> {
+            let path = self.path.join(".");
+            let Some(g) = self.grads.get(path.as_str()).filter(|_| self.prefixes.iter().any(|p| path.starts_with(p)))
+            else {
+                return param;
+            };
+            let (g, step) = (*g, self.step);
+            param.map(|v| {
+                let shape = v.dims();
+                let moved: Vec<f32> = to_vec(&v).iter().zip(g).map(|(x, d)| x + step * d).collect();
+                Tensor::from_data(burn::tensor::TensorData::new(moved, shape), &v.device())
+            })
+        }
+    }
+    let grads = grads.iter().filter_map(|(p, g)| g.as_ref().map(|g| (p.as_str(), g))).collect();
+    model.clone().map(&mut Move { grads, prefixes, step, path: Vec::new() })
+}
+
+/// The loss's central difference along the gradient of the parameters under `prefixes` against the gradient's
+/// squared norm: (L(θ + t·g) − L(θ − t·g))/2t = |g|² up to O(t²) when the gradient is the loss's derivative. A
+/// missing or extra path, a wrong backward, a gradient scaled or given to the wrong parameter breaks it.
+fn assert_gradient_is_the_derivative(
+    model: &M2Depth,
+    loss: &dyn Fn(&M2Depth) -> Tensor<1>,
+    prefixes: &[String],
+    what: &str,
+) {
+    let grads = crate::test_support::summed_gradients(model, &[loss(model).backward()]);
+    let squared: f64 = grads
+        .iter()
+        .filter(|(p, _)| prefixes.iter().any(|q| p.starts_with(q)))
+        .filter_map(|(_, g)| g.as_ref())
+        .flat_map(|g| g.iter().map(|v| (*v as f64).powi(2)))
+        .sum();
+    assert!(squared > 0.0, "{what}: no gradient under {prefixes:?}");
+    // A step of norm 0.02 in parameter space.
+    let step = (0.02 / squared.sqrt()) as f32;
+    let value = |m: &M2Depth| loss(m).into_scalar::<f32>() as f64;
+    let (up, down) = (value(&moved_along(model, &grads, prefixes, step)), value(&moved_along(model, &grads, prefixes, -step)));
+    let slope = (up - down) / (2.0 * step as f64);
+    assert!(
+        (slope - squared).abs() < 0.1 * squared,
+        "{what}: along the gradient of {prefixes:?} the loss changes at {slope}, the gradient says {squared}"
+    );
+}
+
 #[test]
 fn every_parameter_learns_under_every_ablation_row() {
-    let cc = CostCrafterConfig::new;
-    let rows: [(&str, Option<CostCrafterConfig>, bool); 8] = [
-        ("A", None, false),
-        ("B (MV)", Some(cc().with_bin_attention(false)), false),
-        ("C (BM)", Some(cc().with_mono_volume(false)), false),
-        ("D (MV + BM)", Some(cc()), false),
-        ("E (MDR)", None, true),
-        ("F (MV + MDR)", Some(cc().with_bin_attention(false)), true),
-        ("G (BM + MDR)", Some(cc().with_mono_volume(false)), true),
-        ("H (full)", Some(cc()), true),
-    ];
     let flex = Device::flex().autodiff();
     let s = scene(2, 64, 64, &flex);
     let tok = tokens(64, 64, 48, &flex);
-    for (name, cost_crafter, mdr) in rows {
-        let model = row(cost_crafter, mdr.then(small_mdr)).init(&flex).unwrap();
+    for ((name, mv, bm, mdr, supervision), recipe) in table_v().into_iter().zip(ABLATION_RECIPES) {
+        // The rows are the recipes' rows.
+        let has = |line: &str| recipe.lines().any(|l| l.trim() == line);
+        assert!(recipe.starts_with(&format!("# Paper Table V, model {name}:")), "row {name}: another recipe");
+        assert!(has("[model.fpe]") && has("depth = \"none\""), "row {name}: row A's FPE");
+        assert_eq!(has("mdr = true"), mdr, "row {name}: MDR");
+        assert_eq!(has("cost_crafter = false"), !(mv || bm), "row {name}: Cost-Crafter");
+        if mv || bm {
+            assert_eq!(has("mono_volume = true"), mv, "row {name}: MV");
+            assert_eq!(has("bin_attention = true"), bm, "row {name}: BM");
+        }
+        let form = if supervision == Supervision::Decayed { "decayed" } else { "final_iterate" };
+        assert!(has(&format!("mutual_form = \"{form}\"")), "row {name}: the MDR supervision");
+
+        // The network has exactly the row's parts.
+        let model = table_v_config(mv, bm, mdr).init(&flex).unwrap();
+        let cc = model.cost_crafter.as_ref();
+        assert_eq!(cc.is_some(), mv || bm, "row {name}");
+        assert_eq!(cc.is_some_and(|c| c.mono_projection.is_some() && c.fusion.is_some()), mv, "row {name}: MV");
+        assert_eq!(cc.is_some_and(|c| c.bin_attention.is_some()), bm, "row {name}: BM");
+        assert_eq!(model.stages[0].regularizer.head.is_some(), !(mv || bm), "row {name}: stage 1's head");
+        assert!(model.stages.iter().all(|st| st.mdr.is_some() == mdr), "row {name}: MDR at every stage");
+        assert_eq!(model.fpe.as_ref().map(|f| f.depth), Some(FpeDepth::None), "row {name}: rays-only FPE");
+
+        // Every trainable parameter gets a usable gradient from the row's loss …
         let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-        assert_network_learns(&model, &loss(&out, &s.depth).backward(), &format!("row {name}"));
+        assert_network_learns(&model, &row_loss(&out, &s.depth, supervision, 4).backward(), &format!("row {name}"));
+
+        // … and it is the loss's derivative: central differences along the gradient of the last stage (its
+        // regulariser and MDR) and of Cost-Crafter (on stage 1's loss, which the later stages' detached hypotheses
+        // do not enter), on the same row made differentiable end to end (expectation read-out, MDR iterates
+        // attached, D_0^mono the prior itself rather than the detached fit).
+        let mut smooth = table_v_config(mv, bm, mdr);
+        smooth.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
+        smooth.mdr = smooth.mdr.map(|m| m.with_detach_iterates(false).with_mono_init(crate::mdr::MonoInit::Identity));
+        let smooth = smooth.init(&flex).unwrap();
+        let run = |m: &M2Depth| m.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+        let all = |m: &M2Depth| row_loss(&run(m), &s.depth, supervision, 4);
+        let mut last = vec!["stages.3.regularizer".to_string()];
+        if mdr {
+            last.push("stages.3.mdr".to_string());
+        }
+        assert_gradient_is_the_derivative(&smooth, &all, &last, &format!("row {name}"));
+        if mv || bm {
+            let first = |m: &M2Depth| row_loss(&run(m), &s.depth, supervision, 1);
+            assert_gradient_is_the_derivative(&smooth, &first, &["cost_crafter".to_string()], &format!("row {name}"));
+        }
     }
 }
 

@@ -142,14 +142,33 @@ fn mean_abs_error(a: &Tensor<3>, b: &Tensor<3>) -> f32 {
     (a.clone() - b.clone()).abs().mean().into_scalar::<f32>()
 }
 
+/// The batch with the source views in another order (the reference stays first): `order` lists the sources.
+fn reorder_sources(input: &CascadeInput, order: &[usize]) -> CascadeInput {
+    let device = input.images.device();
+    let views: Vec<i64> = std::iter::once(0).chain(order.iter().map(|&v| v as i64)).collect();
+    let index = Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(views, [order.len() + 1]), &device);
+    CascadeInput {
+        images: input.images.clone().select(1, index.clone()),
+        intrinsics: input.intrinsics.clone().select(1, index.clone()),
+        extrinsics: input.extrinsics.clone().select(1, index),
+        ..input.clone()
+    }
+}
+
+fn max_abs_diff<const D: usize>(a: &Tensor<D>, b: &Tensor<D>) -> f32 {
+    (a.clone() - b.clone()).abs().max().into_scalar::<f32>()
+}
+
 #[test]
-fn shapes_of_every_stage_output_for_any_view_count() {
+fn every_stage_output_has_its_shape_and_the_sources_enter_alike_for_any_view_count() {
     for (device, views) in [(crate::test_support::ndarray(), vec![2, 5]), (Device::flex(), vec![2, 3, 5, 7, 10, 11])] {
         let model = small_config().init(&device).unwrap();
+        let (h, w) = (64, 128);
+        let tok = tokens(h, w, 48, &device);
+        let mut stage1_raw: Vec<Tensor<5>> = Vec::new();
         for v in views {
-            let (h, w) = (64, 128);
             let s = scene(v, h, w, &device);
-            let out = model.forward_with_tokens(s.input, Some(&tokens(h, w, 48, &device))).unwrap();
+            let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
             assert_eq!(out.stages.len(), 4);
             for (l, stage) in out.stages.iter().enumerate() {
                 let (hl, wl) = (h >> (3 - l), w >> (3 - l));
@@ -166,8 +185,35 @@ fn shapes_of_every_stage_output_for_any_view_count() {
             }
             assert_eq!(out.depth.dims(), [1, h, w]);
             assert_eq!(out.confidence.dims(), [1, h, w]);
-            let c: Vec<f32> = out.confidence.to_data().try_to_vec().unwrap();
-            assert!(c.iter().all(|x| (0.0..=1.0).contains(x)), "confidence is a mean of probabilities");
+            // Stage 1 samples D = 8 planes uniformly in inverse depth from dmin = 2.5 to dmax = 6.5 at every
+            // pixel, nearest first: d_i = 1/(1/2.5 + (1/6.5 − 1/2.5)·i/7).
+            let hyp: Vec<f32> = out.stages[0].hypotheses.to_data().try_to_vec().unwrap();
+            for (j, got) in hyp.iter().enumerate() {
+                let i = j / (8 * 16);
+                let want = 1.0 / (1.0 / 2.5 + (1.0 / 6.5 - 1.0 / 2.5) * i as f64 / 7.0);
+                assert!((*got as f64 - want).abs() < 1e-5 * want, "plane {i}: {got}, by hand {want}");
+            }
+            // The sources enter alike: the cost volume aggregates over them, so their order changes nothing (a
+            // network that used only the first source, or weighted the sources by position, would fail this).
+            if v >= 3 {
+                let order: Vec<usize> = (1..v).rev().collect();
+                let swapped = model.forward_with_tokens(reorder_sources(&s.input, &order), Some(&tok)).unwrap();
+                for (l, (a, b)) in out.stages.iter().zip(&swapped.stages).enumerate() {
+                    let raw = max_abs_diff(&a.cost_volume_raw, &b.cost_volume_raw);
+                    let pv = max_abs_diff(&a.probability_volume, &b.probability_volume);
+                    assert!(raw < 1e-4 && pv < 1e-4, "V = {v}, stage {l}: the source order moves CV_raw by {raw}, PV by {pv}");
+                }
+                // The final argmax may flip where two hypotheses of the untrained network tie to within rounding.
+                let (a, b): (Vec<f32>, Vec<f32>) =
+                    (out.depth.to_data().try_to_vec().unwrap(), swapped.depth.to_data().try_to_vec().unwrap());
+                let flips = a.iter().zip(&b).filter(|(x, y)| (*x - *y).abs() > 1e-4).count();
+                assert!(flips * 100 < a.len(), "V = {v}: the source order moves the depth at {flips} pixels");
+            }
+            stage1_raw.push(out.stages[0].cost_volume_raw.clone());
+        }
+        // Every added source counts: each view count gives another stage-1 CV_raw.
+        for pair in stage1_raw.windows(2) {
+            assert!(max_abs_diff(&pair[0], &pair[1]) > 1e-3, "another source changed nothing");
         }
     }
 }
@@ -395,16 +441,43 @@ fn the_frozen_dfm_gives_tokens_and_prior_and_receives_no_gradient() {
 #[test]
 fn a_precomputed_prior_is_used_as_given_with_the_dfm_tokens() {
     let device = Device::flex();
+    // small_config reads the prior (D_mono in the FPE), so a prior that is not used would show.
+    assert!(small_config().uses_the_prior());
     let model = small_config().init(&device).unwrap();
     let s = scene(2, 64, 64, &device);
-    let out = model.forward(s.input.clone()).unwrap();
-    let given = s.input.mono_prior.clone().unwrap().reshape([1, 8, 8]);
-    assert!(mean_abs_error(out.mono_prior.as_ref().unwrap(), &given) < 1e-6);
-    // The same as feeding the DFM's tokens by hand.
+    let given = s.input.mono_prior.clone().unwrap();
+    let run = |prior: Option<Tensor<4>>| {
+        let mut input = s.input.clone();
+        input.mono_prior = prior;
+        model.forward(input).unwrap()
+    };
+    let out = run(Some(given.clone()));
+    // As given: the prior that entered stage 1 is the precomputed one, bit for bit.
+    let values = |t: &Tensor<3>| -> Vec<f32> { t.to_data().try_to_vec().unwrap() };
+    let given_values: Vec<f32> = given.to_data().try_to_vec().unwrap();
+    assert_eq!(values(out.mono_prior.as_ref().unwrap()), given_values);
+    // With the DFM's tokens: the same as feeding them and the prior by hand, every output bit for bit.
     let reference = resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, 64, 64]));
-    let tokens = model.dfm.as_ref().unwrap().model.forward_tokens(reference.unwrap());
-    let by_hand = model.forward_with_tokens(s.input, Some(&tokens)).unwrap();
-    assert!(mean_abs_error(&out.depth, &by_hand.depth) < 1e-6);
+    let tok = model.dfm.as_ref().unwrap().model.forward_tokens(reference.unwrap());
+    let by_hand = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+    for (l, (a, b)) in out.stages.iter().zip(&by_hand.stages).enumerate() {
+        assert_eq!(max_abs_diff(&a.cost_volume_raw, &b.cost_volume_raw), 0.0, "stage {l}: CV_raw");
+        assert_eq!(max_abs_diff(&a.probability_volume, &b.probability_volume), 0.0, "stage {l}: PV");
+    }
+    assert_eq!(values(&out.depth), values(&by_hand.depth));
+    assert_eq!(values(&out.confidence), values(&by_hand.confidence));
+    // Used: another precomputed prior is what enters stage 1, and it changes what the prior feeds (CV_raw of
+    // stage 1, through the FPE) …
+    let other = given.clone().flip([3]).mul_scalar(0.8);
+    let out_other = run(Some(other.clone()));
+    assert_eq!(values(out_other.mono_prior.as_ref().unwrap()), other.to_data().try_to_vec::<f32>().unwrap());
+    assert!(max_abs_diff(&out.stages[0].cost_volume_raw, &out_other.stages[0].cost_volume_raw) > 1e-4);
+    // … and the DFM's own prior (no precomputed one) is another D_mono with other outputs: the precomputed prior
+    // replaces it rather than being mixed with it or overridden.
+    let from_dfm = run(None);
+    let dfm_prior = from_dfm.mono_prior.as_ref().unwrap();
+    assert!(max_abs_diff(dfm_prior, &given.reshape([1, 8, 8])) > 1e-2, "the construction: the DFM's prior differs");
+    assert!(max_abs_diff(&out.stages[0].cost_volume_raw, &from_dfm.stages[0].cost_volume_raw) > 1e-4);
     // Without a DFM the network cannot run side-view attention.
     let err = small_config().with_dfm(None).validate().unwrap_err();
     assert!(err.to_string().starts_with("M2DepthConfig.dfm"), "{err}");
