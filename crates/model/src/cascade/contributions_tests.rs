@@ -203,7 +203,6 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
     assert!(full.stages[0].regularizer.head.is_none(), "Cost-Crafter replaces stage 1's head");
     assert!(full.stages[1..].iter().all(|s| s.regularizer.head.is_some()));
     let out = full.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-    let values = |t: &Tensor<3>| to_vec(t);
 
     // Stage 1's logits are Cost-Crafter's head output itself: its last 1×1×1 conv (no bias) doubled doubles them
     // exactly, zeroed gives a uniform PV of 1/D; the later stages keep their own heads.
@@ -226,9 +225,9 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
     for (l, stage) in out.stages.iter().enumerate() {
         let trace = stage.mdr.as_ref().unwrap();
         assert_eq!(trace.mvs.len(), [3, 1, 1, 2][l], "stage {l}: test-time K");
-        assert_eq!(values(&stage.depth), values(trace.mvs.last().unwrap()));
-        assert_eq!(values(&stage.confidence), values(trace.confidence.last().unwrap()));
-        assert_eq!(values(stage.mono.as_ref().unwrap()), values(trace.mono.last().unwrap()));
+        assert_eq!(to_vec(&stage.depth), to_vec(trace.mvs.last().unwrap()));
+        assert_eq!(to_vec(&stage.confidence), to_vec(trace.confidence.last().unwrap()));
+        assert_eq!(to_vec(stage.mono.as_ref().unwrap()), to_vec(trace.mono.last().unwrap()));
         assert!(max_abs_diff(&stage.depth, &stage.depth_readout) > 1e-4, "stage {l}: MDR left the read-out");
     }
 
@@ -260,7 +259,11 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
         for (p, (g, w)) in got.iter().zip(&want).enumerate() {
             assert!((*g as f64 - w).abs() < 1e-4 * w, "stage {l}, pixel {p}: D_0^mono {g}, by hand {w}");
         }
-        incoming = upsample2x_f64(&to_vec(trace.mono.last().unwrap()).into_iter().map(f64::from).collect::<Vec<_>>(), size.0, size.1);
+        incoming = upsample2x_f64(
+            &to_vec(trace.mono.last().unwrap()).into_iter().map(f64::from).collect::<Vec<_>>(),
+            size.0,
+            size.1,
+        );
         size = (2 * size.0, 2 * size.1);
     }
 
@@ -490,7 +493,8 @@ fn assert_gradient_is_the_derivative(
     // A step of norm 0.02 in parameter space.
     let step = (0.02 / squared.sqrt()) as f32;
     let value = |m: &M2Depth| loss(m).into_scalar::<f32>() as f64;
-    let (up, down) = (value(&moved_along(model, &grads, prefixes, step)), value(&moved_along(model, &grads, prefixes, -step)));
+    let (up, down) =
+        (value(&moved_along(model, &grads, prefixes, step)), value(&moved_along(model, &grads, prefixes, -step)));
     let slope = (up - down) / (2.0 * step as f64);
     assert!(
         (slope - squared).abs() < 0.1 * squared,
@@ -714,7 +718,12 @@ fn gradient_checkpointing_gives_the_same_gradients() {
         }
         compared += ga.len();
     }
-    assert!(bad.is_empty(), "{} gradient elements differ: {}", bad.len(), bad.iter().take(10).cloned().collect::<Vec<_>>().join("; "));
+    assert!(
+        bad.is_empty(),
+        "{} gradient elements differ: {}",
+        bad.len(),
+        bad.iter().take(10).cloned().collect::<Vec<_>>().join("; ")
+    );
     assert!(compared > 10_000, "only {compared} gradient elements compared");
 }
 

@@ -201,7 +201,10 @@ fn every_stage_output_has_its_shape_and_the_sources_enter_alike_for_any_view_cou
                 for (l, (a, b)) in out.stages.iter().zip(&swapped.stages).enumerate() {
                     let raw = max_abs_diff(&a.cost_volume_raw, &b.cost_volume_raw);
                     let pv = max_abs_diff(&a.probability_volume, &b.probability_volume);
-                    assert!(raw < 1e-4 && pv < 1e-4, "V = {v}, stage {l}: the source order moves CV_raw by {raw}, PV by {pv}");
+                    assert!(
+                        raw < 1e-4 && pv < 1e-4,
+                        "V = {v}, stage {l}: the source order moves CV_raw by {raw}, PV by {pv}"
+                    );
                 }
                 // The final argmax may flip where two hypotheses of the untrained network tie to within rounding.
                 let (a, b): (Vec<f32>, Vec<f32>) =

@@ -358,7 +358,8 @@ mod tests {
             assert_ne!(bins(&mono), bins(&flipped), "the construction: the flipped prior has other bins");
             let cv_mono = |p: &Tensor<3>| to_vec(&mono_cost_volume(hyp.clone(), p.clone(), 0.5));
             assert!(changed(&cv_mono(&mono), &cv_mono(&affine)), "the construction: another CV_mono");
-            let logits = |cc: &CostCrafter, prior: &Tensor<3>| to_vec(&cc.forward(cv.clone(), hyp.clone(), prior.clone()));
+            let logits =
+                |cc: &CostCrafter, prior: &Tensor<3>| to_vec(&cc.forward(cv.clone(), hyp.clone(), prior.clone()));
             for (row, mv, bm) in rows() {
                 let cc =
                     CostCrafterConfig::new().with_channels(4).with_mono_volume(mv).with_bin_attention(bm).init(&device);
@@ -382,7 +383,11 @@ mod tests {
                 if bm {
                     assert!(changed(&blind_base, &logits(&blind, &flipped)), "row {row}: the bins carry no prior");
                 } else {
-                    assert_eq!(blind_base, logits(&blind, &flipped), "row {row}: the prior leaks around MV's projection");
+                    assert_eq!(
+                        blind_base,
+                        logits(&blind, &flipped),
+                        "row {row}: the prior leaks around MV's projection"
+                    );
                 }
             }
         }

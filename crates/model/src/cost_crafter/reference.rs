@@ -115,8 +115,8 @@ pub fn mono_volume(hypotheses: &[f64], mono: &[f64], dims: [usize; 4], sigma_sca
                 (0..d).map(|i| -(mono[bi * n + p] - hyp(i)).powi(2) / (2.0 * sigma * sigma)).collect();
             let max = scores.iter().copied().fold(f64::MIN, f64::max);
             let z: f64 = scores.iter().map(|s| (s - max).exp()).sum();
-            for i in 0..d {
-                out[(bi * d + i) * n + p] = (scores[i] - max).exp() / z;
+            for (i, score) in scores.iter().enumerate() {
+                out[(bi * d + i) * n + p] = (score - max).exp() / z;
             }
         }
     }
@@ -293,8 +293,14 @@ pub fn cost_crafter(cc: &CostCrafter, settings: Settings, cv: &Volume, hypothese
             let rows: Vec<Vec<f64>> =
                 positions.iter().map(|&(z, y, x)| (0..c).map(|t| fused.at(bi, t, z, y, x)).collect()).collect();
             let row_bins: Vec<usize> = positions.iter().map(|&(_, y, x)| pixel_bins[bi * n + y * w + x]).collect();
-            let out =
-                bin_attention(attention, &rows, &row_bins, settings.num_bins, settings.ordinal_bias, settings.broadcast);
+            let out = bin_attention(
+                attention,
+                &rows,
+                &row_bins,
+                settings.num_bins,
+                settings.ordinal_bias,
+                settings.broadcast,
+            );
             for (&(z, y, x), row) in positions.iter().zip(&out) {
                 for (t, v) in row.iter().enumerate() {
                     fused.data[(((bi * c + t) * d + z) * h + y) * w + x] = *v;

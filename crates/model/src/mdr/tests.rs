@@ -182,7 +182,13 @@ fn returns_k_iterates_in_depth_units_and_the_aligned_prior() {
         let n = 80;
         for item in 0..2 {
             let r = item * n..(item + 1) * n;
-            let want = crate::test_support::aligned_prior_f64(&mono[r.clone()], &mvs[r.clone()], &conf[r.clone()], 0.8, (400.0, 800.0));
+            let want = crate::test_support::aligned_prior_f64(
+                &mono[r.clone()],
+                &mvs[r.clone()],
+                &conf[r.clone()],
+                0.8,
+                (400.0, 800.0),
+            );
             for (p, (g, w)) in got[r].iter().zip(&want).enumerate() {
                 assert!((*g as f64 - w).abs() < 1e-4 * w, "item {item}, pixel {p}: D_0^mono {g}, by hand {w}");
             }
