@@ -216,3 +216,36 @@ fn pass_2_uses_its_own_projections_when_they_are_separate() {
         }
     }
 }
+
+#[test]
+fn forward_matches_a_float64_reference_in_every_form() {
+    for device in devices() {
+        let (c, s, m) = (5, 14, 6);
+        let mut rng = Rng::new(41);
+        let f = rng.tensor([1, s, c], -1.5, 1.5, &device);
+        // Bin 3 stays empty.
+        let bins: Vec<usize> = (0..s).map(|i| [0, 1, 2, 4, 5, 5, 1][i % 7]).collect();
+        let bins_t = ints(bins.iter().map(|&b| b as i64).collect(), [1, s], &device);
+        let host: Vec<f64> = to_vec(&f).into_iter().map(f64::from).collect();
+        let rows: Vec<Vec<f64>> = host.chunks(c).map(<[f64]>::to_vec).collect();
+        for bias in [OrdinalBias::Quadratic, OrdinalBias::Product] {
+            for broadcast in [Broadcast::Renormalised, Broadcast::Literal] {
+                for shared in [true, false] {
+                    let attention =
+                        config(bias, broadcast).with_shared_projections(shared).with_mu_init(0.6).init(c, &device);
+                    let got = to_vec(&attention.forward(f.clone(), bins_t.clone(), m));
+                    let want =
+                        crate::cost_crafter::reference::bin_attention(&attention, &rows, &bins, m, bias, broadcast);
+                    for (i, (g, w)) in got.iter().zip(want.iter().flatten()).enumerate() {
+                        assert!(
+                            (*g as f64 - w).abs() < 1e-4,
+                            "{bias:?}/{broadcast:?}/shared {shared}: F_attn[{}, {}] = {g}, the f64 reference {w}",
+                            i / c,
+                            i % c
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
