@@ -169,12 +169,83 @@ fn renormalised_broadcast_weights_sum_to_one_per_pixel_and_literal_ones_do_not()
 }
 
 #[test]
-fn separate_projections_differ_from_shared_ones() {
-    let device = Device::flex();
-    let shared = config(OrdinalBias::Quadratic, Broadcast::Renormalised).init(4, &device);
-    assert!(shared.bin_to_pixel.is_none());
-    let separate =
-        config(OrdinalBias::Quadratic, Broadcast::Renormalised).with_shared_projections(false).init(4, &device);
-    assert!(separate.bin_to_pixel.is_some());
-    assert_eq!(separate.num_params(), shared.num_params() + 3 * (4 * 4 + 4));
+fn pass_2_uses_its_own_projections_when_they_are_separate() {
+    for device in devices() {
+        let (c, s, m) = (4, 12, 3);
+        let mut rng = Rng::new(21);
+        let f = rng.tensor([2, s, c], -1.0, 1.0, &device);
+        let bins = ints((0..2 * s).map(|i| (i * 5 % m) as i64).collect(), [2, s], &device);
+        for bias in [OrdinalBias::Quadratic, OrdinalBias::Product] {
+            for broadcast in [Broadcast::Renormalised, Broadcast::Literal] {
+                let shared = config(bias, broadcast).init(c, &device);
+                assert!(shared.bin_to_pixel.is_none());
+                let separate = config(bias, broadcast).with_shared_projections(false).init(c, &device);
+                assert!(separate.bin_to_pixel.is_some());
+                // The separate model with the shared one's weights and a copy of LP_Q/K/V as its pass-2
+                // projections is the shared model, bit for bit.
+                let mut copied = separate.clone();
+                copied.pixel_to_bin = shared.pixel_to_bin.clone();
+                copied.bin_to_pixel = Some(shared.pixel_to_bin.clone());
+                copied.rho = shared.rho.clone();
+                copied.token_norm = shared.token_norm.clone();
+                copied.pixel_norm = shared.pixel_norm.clone();
+                let want = to_vec(&shared.forward(f.clone(), bins.clone(), m));
+                let got = to_vec(&copied.forward(f.clone(), bins.clone(), m));
+                assert_eq!(want, got, "{bias:?}/{broadcast:?}: a copy of the pass-1 projections");
+                // Another pass-2 projection changes the output and pass 2's weights, not pass 1's.
+                for which in ["query", "key", "value"] {
+                    let mut other = copied.clone();
+                    let p = other.bin_to_pixel.as_mut().unwrap();
+                    let linear = match which {
+                        "query" => &mut p.query,
+                        "key" => &mut p.key,
+                        _ => &mut p.value,
+                    };
+                    linear.weight = linear.weight.clone().map(|w| w.mul_scalar(-1.5));
+                    let trace = other.forward_traced(f.clone(), bins.clone(), m);
+                    let base = copied.forward_traced(f.clone(), bins.clone(), m);
+                    let moved = to_vec(&(trace.features - base.features)).iter().fold(0f32, |a, d| a.max(d.abs()));
+                    assert!(moved > 1e-3, "{bias:?}/{broadcast:?}: pass 2's LP_{which} changes nothing ({moved})");
+                    assert_eq!(
+                        to_vec(&trace.pixel_to_bin_weights),
+                        to_vec(&base.pixel_to_bin_weights),
+                        "{bias:?}/{broadcast:?}: pass 2's LP_{which} reached pass 1"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn forward_matches_a_float64_reference_in_every_form() {
+    for device in devices() {
+        let (c, s, m) = (5, 14, 6);
+        let mut rng = Rng::new(41);
+        let f = rng.tensor([1, s, c], -1.5, 1.5, &device);
+        // Bin 3 stays empty.
+        let bins: Vec<usize> = (0..s).map(|i| [0, 1, 2, 4, 5, 5, 1][i % 7]).collect();
+        let bins_t = ints(bins.iter().map(|&b| b as i64).collect(), [1, s], &device);
+        let host: Vec<f64> = to_vec(&f).into_iter().map(f64::from).collect();
+        let rows: Vec<Vec<f64>> = host.chunks(c).map(<[f64]>::to_vec).collect();
+        for bias in [OrdinalBias::Quadratic, OrdinalBias::Product] {
+            for broadcast in [Broadcast::Renormalised, Broadcast::Literal] {
+                for shared in [true, false] {
+                    let attention =
+                        config(bias, broadcast).with_shared_projections(shared).with_mu_init(0.6).init(c, &device);
+                    let got = to_vec(&attention.forward(f.clone(), bins_t.clone(), m));
+                    let want =
+                        crate::cost_crafter::reference::bin_attention(&attention, &rows, &bins, m, bias, broadcast);
+                    for (i, (g, w)) in got.iter().zip(want.iter().flatten()).enumerate() {
+                        assert!(
+                            (*g as f64 - w).abs() < 1e-4,
+                            "{bias:?}/{broadcast:?}/shared {shared}: F_attn[{}, {}] = {g}, the f64 reference {w}",
+                            i / c,
+                            i % c
+                        );
+                    }
+                }
+            }
+        }
+    }
 }
