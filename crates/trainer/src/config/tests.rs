@@ -157,7 +157,7 @@ fn every_shipped_recipe_parses() {
     // Parsing and value checks only: the real datasets are not on this machine, so a missing `data.root` is
     // the one error accepted.
     let mut seen = 0;
-    let dirs = [repo().join("configs"), repo().join("configs/ablation")];
+    let dirs = [repo().join("configs"), repo().join("configs/ablation"), repo().join("configs/experiments")];
     for path in dirs.iter().flat_map(|d| std::fs::read_dir(d).unwrap()).map(|e| e.unwrap().path()) {
         if path.extension().is_none_or(|e| e != "toml") {
             continue;
@@ -169,7 +169,44 @@ fn every_shipped_recipe_parses() {
             Err(e) => panic!("{e}"),
         }
     }
-    assert!(seen >= 3 + 8 + 5, "{seen} recipes");
+    assert!(seen >= 3 + 8 + 5 + 5, "{seen} recipes");
+}
+
+#[test]
+fn experiment_recipes_are_the_quickstart_with_exactly_their_rows_switches() {
+    // Issue 13 §4 (configs/experiments): the quickstart's data, optimiser, seed and steps; the model and loss
+    // switches of the Table V row; the variants of row H change only what their names say.
+    let quickstart = recipe("configs/quickstart.toml");
+    let qs = |name: &str| recipe(&format!("configs/experiments/qs-row-{name}.toml"));
+    for name in ["A", "D", "H"] {
+        let (r, t5) = (qs(name), recipe(&format!("configs/ablation/table5-{name}.toml")));
+        assert_eq!((&r.data, &r.optim, r.run.seed), (&quickstart.data, &quickstart.optim, quickstart.run.seed));
+        assert_eq!(r.run.name, format!("qs-row-{name}"));
+        assert_eq!((&r.model.fpe, &r.model.cost_crafter), (&t5.model.fpe, &t5.model.cost_crafter), "row {name}");
+        assert_eq!(r.model.mdr.is_some(), t5.model.mdr.is_some(), "row {name}");
+        if r.model.mdr.is_some() {
+            assert_eq!(r.model.mdr, quickstart.model.mdr, "row {name}: the quickstart's K");
+        }
+        assert_eq!((r.loss.mutual_form, r.loss.lambda_ord), (t5.loss.mutual_form, t5.loss.lambda_ord), "row {name}");
+        assert_eq!(r.model.mono_prior, quickstart.model.mono_prior, "row {name}");
+    }
+    let h = qs("H");
+    let mut expect = quickstart.clone();
+    expect.run.name = "qs-row-H".into();
+    expect.model.fpe = recipe("configs/ablation/table5-H.toml").model.fpe;
+    assert_eq!(h, expect, "row H is the quickstart but for the FPE's depth coordinate");
+    let mut expect = h.clone();
+    expect.run.name = "qs-row-H-literal".into();
+    expect.model.mono_prior = expect.model.mono_prior.clone().with_range(PriorRange::Depth);
+    let cc = expect.model.cost_crafter.take().unwrap();
+    let attention = cc.attention.clone().with_ordinal_bias(OrdinalBias::Product).with_broadcast(Broadcast::Literal);
+    expect.model.cost_crafter =
+        Some(cc.with_projection_activation(ProjectionActivation::None).with_attention(attention));
+    assert_eq!(qs("H-literal"), expect);
+    let mut expect = h.clone();
+    expect.run.name = "qs-row-H-lambda-mono".into();
+    expect.loss.lambda_mono = 0.1;
+    assert_eq!(qs("H-lambda-mono"), expect);
 }
 
 #[test]
