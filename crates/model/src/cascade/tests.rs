@@ -199,8 +199,32 @@ fn every_stage_output_has_its_shape_and_the_sources_enter_alike_for_any_view_cou
                 let order: Vec<usize> = (1..v).rev().collect();
                 let swapped = model.forward_with_tokens(reorder_sources(&s.input, &order), Some(&tok)).unwrap();
                 for (l, (a, b)) in out.stages.iter().zip(&swapped.stages).enumerate() {
-                    let raw = max_abs_diff(&a.cost_volume_raw, &b.cost_volume_raw);
-                    let pv = max_abs_diff(&a.probability_volume, &b.probability_volume);
+                    // From stage 2 on the hypotheses follow the previous stage's argmax, which may flip at a
+                    // near-tie (rounding differs with the order of the sum over sources, and with how the threads
+                    // split reductions): compare the pixels whose hypotheses agree, and require nearly all to.
+                    let host = |t: &Tensor<4>| -> Vec<f32> { t.to_data().try_to_vec().unwrap() };
+                    let (ha, hb) = (host(&a.hypotheses), host(&b.hypotheses));
+                    let [_, d, hl, wl] = a.hypotheses.dims();
+                    let n = hl * wl;
+                    let same: Vec<bool> = (0..n)
+                        .map(|p| (0..d).all(|k| (ha[k * n + p] - hb[k * n + p]).abs() <= 1e-6 * ha[k * n + p].abs()))
+                        .collect();
+                    let agreeing = same.iter().filter(|s| **s).count();
+                    assert!(
+                        if l == 0 { agreeing == n } else { agreeing * 100 >= 95 * n },
+                        "V = {v}, stage {l}: the hypotheses agree at only {agreeing} of {n} pixels"
+                    );
+                    let worst = |x: Vec<f32>, y: Vec<f32>| {
+                        let at = |i: usize| same[i % n];
+                        x.iter()
+                            .zip(&y)
+                            .enumerate()
+                            .filter(|(i, _)| at(*i))
+                            .fold(0f32, |m, (_, (p, q))| m.max((p - q).abs()))
+                    };
+                    let host5 = |t: &Tensor<5>| -> Vec<f32> { t.to_data().try_to_vec().unwrap() };
+                    let raw = worst(host5(&a.cost_volume_raw), host5(&b.cost_volume_raw));
+                    let pv = worst(host(&a.probability_volume), host(&b.probability_volume));
                     assert!(
                         raw < 1e-4 && pv < 1e-4,
                         "V = {v}, stage {l}: the source order moves CV_raw by {raw}, PV by {pv}"
