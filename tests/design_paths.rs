@@ -58,7 +58,8 @@ fn layout_paths(design: &str) -> Vec<String> {
     paths
 }
 
-/// Backticked repository paths under crates/, configs/, tests/, tools/ or docs/, without placeholders.
+/// Backticked repository paths under crates/, configs/, tests/, tools/ or docs/; a quoted pattern (`{a,b}`, `<name>`,
+/// `*`, `$VAR`) or a command with spaces is not a path and is left out.
 fn quoted_paths(design: &str) -> Vec<String> {
     design
         .split('`')

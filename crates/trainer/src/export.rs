@@ -93,13 +93,12 @@ pub fn load_weights(path: &Path, net: M2Depth) -> Result<M2Depth, TrainerError> 
 
 #[cfg(test)]
 mod tests {
-    use std::collections::BTreeMap;
 
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
-    use crate::checkpoint::{CheckpointDir, RngState, TrainState};
+    use crate::checkpoint::{CheckpointDir, TrainState};
     use crate::optimizer::build_optimizer;
     use crate::schedule::build_schedule;
 
@@ -120,17 +119,9 @@ mod tests {
             let net = build_network(&config, &device).unwrap();
             let state = TrainState {
                 step: 1,
-                epoch: 0,
                 batches_in_epoch: 1,
                 samples_seen: 1,
-                rng: RngState::capture(&ChaCha8Rng::seed_from_u64(0)),
-                consecutive_nonfinite: 0,
-                skipped_total: 0,
-                best: None,
-                initial_val: None,
-                last_val: None,
-                bad_samples: Vec::new(),
-                files: BTreeMap::new(),
+                ..TrainState::fresh(&ChaCha8Rng::seed_from_u64(0))
             };
             let (optim, sched) = (build_optimizer(&config.optim), build_schedule(&config.optim, 100).unwrap());
             CheckpointDir::new(&run).save("step-000000001", &net, &optim, &sched, &state).unwrap();

@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use runtime::BackendError;
 
-use crate::checkpoint::{self, CheckpointDir, RngState, TrainState};
+use crate::checkpoint::{self, CheckpointDir, TrainState};
 use crate::config::TrainConfig;
 use crate::data_pipeline::{open_splits, preflight};
 use crate::error::{CheckpointError, LoadStage, TrainerError};
@@ -138,20 +138,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
         }
         false => {
             let rng = ChaCha8Rng::seed_from_u64(config.run.seed);
-            let state = TrainState {
-                step: 0,
-                epoch: 0,
-                batches_in_epoch: 0,
-                samples_seen: 0,
-                rng: RngState::capture(&rng),
-                consecutive_nonfinite: 0,
-                skipped_total: 0,
-                best: None,
-                initial_val: None,
-                last_val: None,
-                bad_samples: Vec::new(),
-                files: Default::default(),
-            };
+            let state = TrainState::fresh(&rng);
             (model, optimizer, scheduler, state, rng)
         }
     };

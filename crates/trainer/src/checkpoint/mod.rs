@@ -157,6 +157,26 @@ pub struct TrainState {
     pub files: BTreeMap<String, FileSum>,
 }
 
+impl TrainState {
+    /// The state of a run before its first step, with the trainer's RNG `rng`.
+    pub fn fresh(rng: &ChaCha8Rng) -> Self {
+        Self {
+            step: 0,
+            epoch: 0,
+            batches_in_epoch: 0,
+            samples_seen: 0,
+            rng: RngState::capture(rng),
+            consecutive_nonfinite: 0,
+            skipped_total: 0,
+            best: None,
+            initial_val: None,
+            last_val: None,
+            bad_samples: Vec::new(),
+            files: BTreeMap::new(),
+        }
+    }
+}
+
 fn rec_err(path: &Path, e: burn::store::RecordError) -> TrainerError {
     TrainerError::checkpoint(path, CheckpointError::Record(e))
 }

@@ -35,20 +35,7 @@ fn config() -> OptimConfig {
 }
 
 fn state(step: u64, rng: &ChaCha8Rng) -> TrainState {
-    TrainState {
-        step,
-        epoch: 0,
-        batches_in_epoch: step as usize,
-        samples_seen: step,
-        rng: RngState::capture(rng),
-        consecutive_nonfinite: 0,
-        skipped_total: 0,
-        best: None,
-        initial_val: None,
-        last_val: None,
-        bad_samples: Vec::new(),
-        files: BTreeMap::new(),
-    }
+    TrainState { step, batches_in_epoch: step as usize, samples_seen: step, ..TrainState::fresh(rng) }
 }
 
 fn tmp_run(tag: &str) -> PathBuf {
