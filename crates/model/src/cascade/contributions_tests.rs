@@ -267,24 +267,34 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
         size = (2 * size.0, 2 * size.1);
     }
 
-    // Later hypotheses are centred on the previous stage's final (refined) depth: at the top-left pixel (where the
-    // ×2 upsampling samples the coarse map exactly) the middle of the window in inverse depth is 1/D_K^mvs,
-    // unless the window had to be shifted to stay inside the depth range.
+    // Later hypotheses are centred on the previous stage's final (refined) depth: at the four corner pixels (where
+    // the aligned-corners ×2 upsampling samples the coarse map exactly) the middle of the window in inverse depth is
+    // 1/D_K^mvs, unless the window had to be shifted to stay inside the depth range. (Four corners, not one: the
+    // untrained network's depth at one pixel can sit at the range limit, depending on rounding.)
     let (lo, hi) = (2.5f32, 6.5f32);
     let mut checked = 0;
     for l in 1..4 {
-        let prev = to_vec(&out.stages[l - 1].depth)[0];
-        let hyp = &out.stages[l].hypotheses;
-        let d = hyp.dims()[1];
-        let (near, far) = (to_vec(&hyp.clone().narrow(1, 0, 1))[0], to_vec(&hyp.clone().narrow(1, d - 1, 1))[0]);
-        let centre = 0.5 * (1.0 / near + 1.0 / far);
-        let shifted = (1.0 / near - 1.0 / lo).abs() < 1e-5 || (1.0 / far - 1.0 / hi).abs() < 1e-5;
-        assert!(
-            shifted || (centre * prev - 1.0).abs() < 1e-3,
-            "stage {l}: window centre 1/{} vs D_K^mvs {prev}",
-            1.0 / centre
-        );
-        checked += !shifted as usize;
+        let prev_depth = to_vec(&out.stages[l - 1].depth);
+        let [_, d, hl, wl] = out.stages[l].hypotheses.dims();
+        let [_, hp, wp] = out.stages[l - 1].depth.dims();
+        let hyp = to_vec(&out.stages[l].hypotheses);
+        for ((y, x), (yp, xp)) in [
+            ((0, 0), (0, 0)),
+            ((0, wl - 1), (0, wp - 1)),
+            ((hl - 1, 0), (hp - 1, 0)),
+            ((hl - 1, wl - 1), (hp - 1, wp - 1)),
+        ] {
+            let prev = prev_depth[yp * wp + xp];
+            let (near, far) = (hyp[y * wl + x], hyp[((d - 1) * hl + y) * wl + x]);
+            let centre = 0.5 * (1.0 / near + 1.0 / far);
+            let shifted = (1.0 / near - 1.0 / lo).abs() < 1e-5 || (1.0 / far - 1.0 / hi).abs() < 1e-5;
+            assert!(
+                shifted || (centre * prev - 1.0).abs() < 1e-3,
+                "stage {l}, pixel ({y}, {x}): window centre 1/{} vs D_K^mvs {prev}",
+                1.0 / centre
+            );
+            checked += !shifted as usize;
+        }
     }
     assert!(checked > 0, "no stage window was free of the range clamp: the check saw nothing");
     // The final confidence is the mean of the stages' C_K, nearest-upsampled: one full-resolution pixel by hand.
