@@ -506,8 +506,11 @@ fn assert_gradient_is_the_derivative(
     let (up, down) =
         (value(&moved_along(model, &grads, prefixes, step)), value(&moved_along(model, &grads, prefixes, -step)));
     let slope = (up - down) / (2.0 * step as f64);
+    // 20 %: the step's second-order term and rounding that varies with how the threads split reductions moved
+    // one row's slope by 12 % in a loaded CI run; a detached read-out (the break this test was checked with) is
+    // 27 % off.
     assert!(
-        (slope - squared).abs() < 0.1 * squared,
+        (slope - squared).abs() < 0.2 * squared,
         "{what}: along the gradient of {prefixes:?} the loss changes at {slope}, the gradient says {squared}"
     );
 }
