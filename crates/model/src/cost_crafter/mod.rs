@@ -309,6 +309,8 @@ mod tests {
                         .with_projection_activation(activation)
                         .with_num_bins(16)
                         .with_attention(attention);
+                    // Seeded: an unlucky random init can leave the logits near zero (the guard below).
+                    device.seed(7);
                     let mut cc = config.init(&device);
                     jitter(&mut cc.head_norm, &mut rng);
                     if let Some(a) = cc.bin_attention.as_mut() {
