@@ -753,10 +753,12 @@ fn recomputing_mdr_gives_every_gradient_of_one_backward_pass() {
             let model = config.init(&device).unwrap();
             let s = scene(2, 64, 64, &device);
             let tok = tokens(64, 64, 48, &device);
-            let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
-            let plain = [loss(&out, &s.depth).backward()];
-            drop(out);
-            // burn's kernels in the untracked pass too, so both sides sum in the same order.
+            // burn's kernels on both sides (the host convolution of the trained layers and the untracked pass's
+            // lowering sum in their own order; ops::host_conv's tests compare those with burn's).
+            let plain = [crate::ops::without_host_kernels(|| {
+                let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+                loss(&out, &s.depth).backward()
+            })];
             let mut passes = Vec::new();
             crate::ops::without_host_kernels(|| {
                 let mut tape = Tape::new();

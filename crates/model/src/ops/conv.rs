@@ -75,6 +75,9 @@ pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options:
 fn conv2d_uncounted(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
     let [c_out, _, kh, kw] = weight.dims();
     let padding = options.padding;
+    if super::host_conv::takes(&x, &weight, options.groups, &options.stride, &options.dilation, &padding) {
+        return super::host_conv::host_conv(x, weight, bias, padding);
+    }
     if !lowering_pays(&x, &weight, bias.as_ref(), options.groups, &options.dilation)
         || is_pointwise(&[kh, kw], &options.stride)
     {
@@ -100,6 +103,9 @@ fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
         PaddingConfig3d::Same => return conv.forward(x),
     };
     let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
+    if super::host_conv::takes(&x, &weight, conv.groups, &conv.stride, &conv.dilation, &padding) {
+        return super::host_conv::host_conv(x, weight, bias, padding);
+    }
     if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
         || is_pointwise(&conv.kernel_size, &conv.stride)
     {
@@ -243,6 +249,48 @@ pub fn conv3d_pixel_major(
     (out, [n, c_out, od, oh, ow])
 }
 
+/// ∂L/∂W of the convolution of `x` (`[N, C_in, D, H, W]`) whose output gradient is `grad`
+/// (`[N, C_out, D_out, H_out, W_out]`): `[C_out, C_in·taps]`, the weight's own layout. Per band of output rows,
+/// the same column matrix as the forward pass, `Σ_p grad[co, p] · cols[k, p]` as one GEMM, summed over the bands
+/// (each worker keeps its own sum) and the batch.
+///
+/// # Panics
+/// If the slices' lengths do not match `geometry`.
+pub fn conv3d_weight_grad_pixel_major(x: &[f32], grad: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, d, h, w] = geometry.input;
+    let [c_out, kd, kh, kw] = geometry.kernel;
+    let [od, oh, ow] = geometry.output();
+    let k = c_in * kd * kh * kw;
+    let pixels = od * oh * ow;
+    assert_eq!(x.len(), n * c_in * d * h * w, "input length");
+    assert_eq!(grad.len(), n * c_out * pixels, "output gradient length");
+    let rows = od * oh;
+    let band_rows = (BAND_COLUMN_ELEMENTS / (k * ow).max(1)).clamp(1, rows);
+    let bands = rows.div_ceil(band_rows);
+    let sum = |mut a: Vec<f32>, b: Vec<f32>| {
+        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+        a
+    };
+    (0..n * bands)
+        .into_par_iter()
+        .fold(
+            || (vec![0.0f32; c_out * k], Vec::<f32>::new()),
+            |(mut acc, mut columns), job| {
+                let (b, band) = (job / bands, job % bands);
+                let row0 = band * band_rows;
+                let m = band_rows.min(rows - row0) * ow;
+                columns.resize(k * m, 0.0);
+                let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
+                gather_columns(&mut columns[..k * m], x_b, geometry, row0, m / ow);
+                let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
+                gemm_accumulate_weight_grad(&mut acc, grad_b, pixels, row0 * ow, m, &columns[..k * m], k, c_out);
+                (acc, columns)
+            },
+        )
+        .map(|(acc, _)| acc)
+        .reduce(|| vec![0.0f32; c_out * k], sum)
+}
+
 /// Fills `columns` `[C_in·taps, band·W_out]` (row-major: one row per (c, z, y, x) tap) for output rows
 /// `row0 .. row0 + band` of one batch element `x_b` `[C_in, D, H, W]`.
 fn gather_columns(columns: &mut [f32], x_b: &[f32], g: &ConvGeometry, row0: usize, band: usize) {
@@ -278,6 +326,48 @@ fn gather_columns(columns: &mut [f32], x_b: &[f32], g: &ConvGeometry, row0: usiz
             }
         }
     });
+}
+
+/// `acc[co·k_len + k] += Σ_{p < m} grad[co·pixels + p0 + p] · columns[k·m + p]` for `co < c_out`, `k < k_len`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_accumulate_weight_grad(
+    acc: &mut [f32],
+    grad: &[f32],
+    pixels: usize,
+    p0: usize,
+    m: usize,
+    columns: &[f32],
+    k_len: usize,
+    c_out: usize,
+) {
+    assert!(acc.len() == c_out * k_len, "accumulator bounds");
+    assert!(p0 + m <= pixels && grad.len() == c_out * pixels, "gradient bounds");
+    assert!(columns.len() == k_len * m, "column bounds");
+    // SAFETY: the asserts keep every access in bounds: dst (co, k) at co·k_len + k < acc.len(); lhs (co, p) at
+    // co·pixels + p0 + p < grad.len(); rhs (p, k) at k·m + p < columns.len(). dst aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            c_out,
+            k_len,
+            m,
+            acc.as_mut_ptr(),
+            1,
+            k_len as isize,
+            true,
+            grad.as_ptr().add(p0),
+            1,
+            pixels as isize,
+            columns.as_ptr(),
+            m as isize,
+            1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
 }
 
 /// `out[co·pixels + p0 + p] = Σ_k lhs[k·lhs_cs + p] · weight[co·k_len + k]` for `p < m`, `co < c_out`: the
@@ -428,6 +518,51 @@ mod tests {
     }
 
     #[test]
+    fn the_weight_gradient_matches_the_definition_over_several_bands_and_a_batch() {
+        // dW[co, ci, t] = Σ_{n, p} dy[n, co, p] · x[n, ci, p + t − pad], in float64. 2·9·300 column elements per
+        // row: several bands, the last one shorter; 2 batch elements; a 3-D case with depth padding.
+        let mut rng = Rng::new(10);
+        let cases = [
+            ConvGeometry {
+                input: [2, 2, 1, 120, 300],
+                kernel: [3, 1, 3, 3],
+                stride: [1; 3],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+            ConvGeometry { input: [1, 3, 4, 6, 5], kernel: [2, 3, 3, 3], stride: [1; 3], padding: [(1, 1); 3] },
+        ];
+        for g in cases {
+            let [n, c, d, h, w] = g.input;
+            let [co, kd, kh, kw] = g.kernel;
+            let [od, oh, ow] = g.output();
+            let x = rng.uniform_vec(n * c * d * h * w, -1.0, 1.0);
+            let dy = rng.uniform_vec(n * co * od * oh * ow, -1.0, 1.0);
+            let got = conv3d_weight_grad_pixel_major(&x, &dy, &g);
+            // The definition: the weight gradient is the forward pass's linear map read backwards, so probe it
+            // with one-hot weights through the reference convolution.
+            let taps = c * kd * kh * kw;
+            let mut want = vec![0.0f64; co * taps];
+            for t in 0..taps {
+                let mut one_hot = vec![0.0f32; taps];
+                one_hot[t] = 1.0;
+                let single = ConvGeometry { kernel: [1, kd, kh, kw], ..g };
+                let response = reference(&x, &one_hot, None, &single);
+                for b in 0..n {
+                    for o in 0..co {
+                        let plane = &dy[(b * co + o) * od * oh * ow..][..od * oh * ow];
+                        let r = &response[b * od * oh * ow..][..od * oh * ow];
+                        want[o * taps + t] += plane.iter().zip(r).map(|(&a, &b)| f64::from(a) * b).sum::<f64>();
+                    }
+                }
+            }
+            let scale = want.iter().fold(0f64, |m, v| m.max(v.abs()));
+            for (i, (&g, &r)) in got.iter().zip(&want).enumerate() {
+                assert!((f64::from(g) - r).abs() <= 1e-5 * scale, "element {i}: {g} vs {r}");
+            }
+        }
+    }
+
+    #[test]
     fn conv_modules_give_burns_result_through_the_lowering() {
         for device in devices() {
             let conv = Conv2dConfig::new([4, 6], [3, 3])
@@ -475,13 +610,33 @@ mod tests {
     }
 
     #[test]
-    fn autodiff_tensors_keep_burns_kernel_and_gradients() {
-        let device = Device::flex().autodiff();
-        let conv = Conv2dConfig::new([2, 3], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&device);
-        let x = Tensor::<4>::random([1, 2, 5, 5], Distribution::Normal(0.0, 1.0), &device).require_grad();
-        assert!(!lowering_pays(&x, &conv.weight.val(), None, 1, &[1, 1]), "a tracked tensor is not lowered");
-        let grads = conv.convolve(x.clone()).sum().backward();
-        let reference = conv.forward(x.clone()).sum().backward();
-        assert_eq!(to_vec(&x.grad(&grads).expect("a gradient")), to_vec(&x.grad(&reference).expect("a gradient")));
+    fn tracked_tensors_take_the_host_convolution_on_flex_and_burns_elsewhere() {
+        // On flex, a tracked convolution runs `host_conv` (its own backward pass): gradients equal burn's up to
+        // rounding, not bit for bit. On ndarray, and with the host kernels off, burn's own kernel: bit for bit.
+        let grads = |device: &Device, host: bool| {
+            let conv =
+                Conv2dConfig::new([2, 3], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device);
+            let x = Rng::new(5).tensor([1, 2, 5, 5], -1.0, 1.0, device).require_grad();
+            assert!(!lowering_pays(&x, &conv.weight.val(), None, 1, &[1, 1]), "a tracked tensor is not lowered");
+            let run = |f: &dyn Fn(Tensor<4>) -> Tensor<4>| {
+                let g = (f(x.clone()) * x.clone().detach().narrow(1, 0, 1)).sum().backward();
+                (to_vec(&x.grad(&g).expect("a gradient")), to_vec(&conv.weight.grad(&g).expect("a gradient")))
+            };
+            let ours = if host {
+                run(&|x| conv.convolve(x))
+            } else {
+                crate::ops::without_host_kernels(|| run(&|x| conv.convolve(x)))
+            };
+            (ours, run(&|x| conv.forward(x)))
+        };
+        let flex = Device::flex().autodiff();
+        let ((dx, dw), (rx, rw)) = grads(&flex, true);
+        assert_ne!((&dx, &dw), (&rx, &rw), "flex: the host convolution sums in its own order");
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-5 * (1.0 + b.abs()));
+        assert!(close(&dx, &rx) && close(&dw, &rw));
+        let (ours, burns) = grads(&flex, false);
+        assert_eq!(ours, burns, "flex with the host kernels off: burn's kernel");
+        let (ours, burns) = grads(&crate::test_support::ndarray().autodiff(), true);
+        assert_eq!(ours, burns, "ndarray: burn's kernel");
     }
 }

@@ -1,6 +1,7 @@
 //! Tensor operations the modules share: resizing, and host kernels for the CPU backends' inference.
 
 pub mod conv;
+pub mod host_conv;
 pub mod resize;
 
 use std::cell::Cell;
@@ -18,6 +19,11 @@ pub fn without_host_kernels<R>(f: impl FnOnce() -> R) -> R {
     let result = f();
     HOST_KERNELS.with(|on| on.set(previous));
     result
+}
+
+/// Whether the host kernels are on for this thread (see [`without_host_kernels`]).
+pub(crate) fn host_kernels_on() -> bool {
+    HOST_KERNELS.with(Cell::get)
 }
 
 /// Whether a host kernel may replace burn's op for `x`: f32 on the flex or ndarray device, and no gradient to keep

@@ -1,0 +1,383 @@
+//! The trained convolutions on flex: the pixel-major lowering of [`super::conv`] as a burn op of our own, with its
+//! own backward pass (burn's `#[backend_extension]`, routed to `Autodiff<Flex>`).
+//!
+//! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
+//! `conv2d_weight_backward`, whose scatter loops are scalar: a ConvGRU step of MDR's finest stage spent ~70 % of
+//! its forward + backward time there (docs/BENCHMARKS.md). Here, with `y = x ⋆ W + b` (stride 1):
+//! - ∂L/∂x is the convolution of ∂L/∂y with the flipped, transposed kernel (`W'[ci, co, t] = W[co, ci, k−1−t]`,
+//!   padding `k − 1 − p` on each side), through the same lowering as the forward pass;
+//! - ∂L/∂W is `Σ_p ∂L/∂y[co, p] · cols[ci·taps + t, p]`, one GEMM per band of the forward pass's column matrix;
+//! - ∂L/∂b is `Σ_p ∂L/∂y[co, p]`.
+//!
+//! Used for f32 tensors on the flex device that autodiff tracks, `groups = 1`, no dilation, stride 1 and padding
+//! below the kernel (the network's 3×3 / 7×7 / 3×3×3 layers); everything else — ndarray's and the GPU backends'
+//! training, strided layers — keeps burn's convolution. [`super::without_host_kernels`] turns it off too.
+
+use burn::backend::autodiff::NodeId;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::ops::FloatTensorOps;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+
+use super::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
+
+/// Zero padding `(before, after)` along D, H, W of a stride-1 convolution.
+pub type Padding3 = [(usize, usize); 3];
+
+/// A stride-1 convolution whose backward pass runs on the host as GEMMs.
+#[backend_extension(Flex, Autodiff)]
+pub trait HostConvBackend: Backend {
+    /// `x [N, C_in, D, H, W]`, `weight [C_out, C_in, kd, kh, kw]`, `bias [C_out]` → `[N, C_out, D_out, H_out, W_out]`.
+    fn host_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        padding: Padding3,
+    ) -> FloatTensor<Self>;
+}
+
+fn geometry(x: &[usize], weight: &[usize], padding: Padding3) -> ConvGeometry {
+    ConvGeometry {
+        input: [x[0], x[1], x[2], x[3], x[4]],
+        kernel: [weight[0], weight[2], weight[3], weight[4]],
+        stride: [1; 3],
+        padding,
+    }
+}
+
+/// The f32 values of a flex tensor, contiguous.
+fn values(t: FloatTensor<Flex>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32: checked before the op is chosen")
+}
+
+fn flex_tensor<const R: usize>(values: Vec<f32>, shape: [usize; R]) -> FloatTensor<Flex> {
+    Flex::float_from_data(TensorData::new(values, shape), &Default::default())
+}
+
+impl HostConvBackend for Flex {
+    fn host_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        padding: Padding3,
+    ) -> FloatTensor<Self> {
+        let g = geometry(&x.shape(), &weight.shape(), padding);
+        let (x, weight, bias) = (values(x), values(weight), values(bias));
+        let (out, shape) = conv3d_pixel_major(&x, &weight, Some(&bias), &g);
+        flex_tensor(out, shape)
+    }
+}
+
+/// The backward step: parents x, weight, bias; state the checkpoints of x and the weight, and the padding.
+#[derive(Debug)]
+struct HostConvBackward;
+
+impl Backward<Flex, 3> for HostConvBackward {
+    type State = (NodeId, NodeId, Padding3);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (x_state, weight_state, padding) = ops.state;
+        let x = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(x_state);
+        let weight = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(weight_state);
+        let (x_shape, w_shape) = (x.shape(), weight.shape());
+        let g = geometry(&x_shape, &w_shape, padding);
+        let [od, oh, ow] = g.output();
+        let [n, c_in, ..] = g.input;
+        let [c_out, kd, kh, kw] = g.kernel;
+        let grad = values(grad);
+        if let Some(node) = node_x {
+            let weight = values(weight);
+            let taps = kd * kh * kw;
+            // W'[ci, co, t] = W[co, ci, taps − 1 − t]: the flipped kernel with input and output swapped.
+            let mut flipped = vec![0.0f32; weight.len()];
+            for co in 0..c_out {
+                for ci in 0..c_in {
+                    let src = &weight[(co * c_in + ci) * taps..][..taps];
+                    let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
+                    dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+                }
+            }
+            let k = [kd, kh, kw];
+            let back = std::array::from_fn(|i| (k[i] - 1 - padding[i].0, k[i] - 1 - padding[i].1));
+            let gx = ConvGeometry {
+                input: [n, c_out, od, oh, ow],
+                kernel: [c_in, kd, kh, kw],
+                stride: [1; 3],
+                padding: back,
+            };
+            let (dx, shape) = conv3d_pixel_major(&grad, &flipped, None, &gx);
+            debug_assert_eq!(shape.as_slice(), x_shape.as_slice());
+            grads.register::<Flex>(node.id, flex_tensor(dx, shape));
+        }
+        if let Some(node) = node_weight {
+            let dw = conv3d_weight_grad_pixel_major(&values(x), &grad, &g);
+            grads.register::<Flex>(
+                node.id,
+                flex_tensor(dw, [w_shape[0], w_shape[1], w_shape[2], w_shape[3], w_shape[4]]),
+            );
+        }
+        if let Some(node) = node_bias {
+            let pixels = od * oh * ow;
+            let mut db = vec![0.0f32; c_out];
+            for plane in grad.chunks_exact(pixels).enumerate() {
+                db[plane.0 % c_out] += plane.1.iter().sum::<f32>();
+            }
+            grads.register::<Flex>(node.id, flex_tensor(db, [c_out]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> HostConvBackend for Autodiff<Flex, C> {
+    fn host_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        padding: Padding3,
+    ) -> FloatTensor<Self> {
+        match HostConvBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let weight_state = prep.checkpoint(&weight);
+                let out = Flex::host_conv(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), padding);
+                prep.finish((x_state, weight_state, padding), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::host_conv(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+                padding,
+            )),
+        }
+    }
+}
+
+/// Whether [`host_conv`] takes this convolution: f32 on the flex device, tracked by autodiff (the untracked case
+/// has the plain lowering), host kernels on, `groups = 1`, no dilation, stride 1, each side's padding below the
+/// kernel, and not 1×1 (flex runs those as one GEMM).
+pub(crate) fn takes<const D: usize, const K: usize>(
+    x: &Tensor<D>,
+    weight: &Tensor<D>,
+    groups: usize,
+    stride: &[usize; K],
+    dilation: &[usize; K],
+    padding: &[(usize, usize); K],
+) -> bool {
+    let dims = weight.dims();
+    let kernel = &dims[2..];
+    let tracked = x.is_tracked() || weight.is_tracked();
+    tracked
+        && super::host_kernels_on()
+        && x.dtype() == DType::F32
+        && weight.dtype() == DType::F32
+        && x.device().inner() == Device::flex()
+        && groups == 1
+        && stride.iter().all(|&s| s == 1)
+        && dilation.iter().all(|&d| d == 1)
+        && kernel.iter().zip(padding).all(|(&k, &(a, b))| a < k && b < k)
+        && kernel.iter().any(|&k| k > 1)
+}
+
+/// The convolution through [`HostConvBackend`]: `x [N, C_in, spatial…]` (2 or 3 spatial axes), `weight
+/// [C_out, C_in, k…]`, `bias [C_out]` (zeros, untracked, when the layer has none), `padding` per spatial axis.
+pub(crate) fn host_conv<const D: usize, const K: usize>(
+    x: Tensor<D>,
+    weight: Tensor<D>,
+    bias: Option<Tensor<1>>,
+    padding: [(usize, usize); K],
+) -> Tensor<D> {
+    let (xd, wd) = (x.dims(), weight.dims());
+    let as5 = |d: [usize; D]| -> [usize; 5] {
+        if D == 4 { [d[0], d[1], 1, d[2], d[3]] } else { std::array::from_fn(|i| d[i]) }
+    };
+    let padding3: Padding3 =
+        if K == 2 { [(0, 0), padding[0], padding[1]] } else { std::array::from_fn(|i| padding[i]) };
+    let bias = bias.unwrap_or_else(|| Tensor::zeros([wd[0]], &x.device()));
+    let out = <Dispatch as HostConvBackend>::host_conv(
+        x.reshape(as5(xd)).into_dispatch(),
+        weight.reshape(as5(wd)).into_dispatch(),
+        bias.into_dispatch(),
+        padding3,
+    );
+    let out = Tensor::<5>::from_dispatch(out);
+    let five = out.dims();
+    let [n, c, _, oh, ow] = five;
+    let dims: [usize; D] = std::array::from_fn(|i| if D == 4 { [n, c, oh, ow][i] } else { five[i] });
+    out.reshape(dims)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::without_host_kernels;
+    use crate::test_support::{Rng, to_vec};
+
+    /// (x dims, weight dims, padding per spatial axis).
+    type Case<const D: usize, const K: usize> = ([usize; D], [usize; D], [(usize, usize); K]);
+
+    /// Gradients of ⟨conv(x, W, b), R⟩ with respect to x, W and b (each `None` when untracked).
+    type Grads = (Option<Vec<f32>>, Vec<f32>, Option<Vec<f32>>, Vec<f32>);
+
+    fn conv_and_grads<const D: usize, const K: usize>(
+        ours: bool,
+        x: &Tensor<D>,
+        weight: &Tensor<D>,
+        bias: Option<&Tensor<1>>,
+        padding: [(usize, usize); K],
+        probe: &Tensor<D>,
+    ) -> Grads {
+        let (x, weight) = (x.clone().require_grad(), weight.clone().require_grad());
+        let bias = bias.map(|b| b.clone().require_grad());
+        let y = if ours {
+            host_conv(x.clone(), weight.clone(), bias.clone(), padding)
+        } else if K == 2 {
+            let p: [(usize, usize); 2] = std::array::from_fn(|i| padding[i]);
+            let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1], p, [1, 1], 1);
+            let y4 = burn::tensor::module::conv2d(
+                x.clone().reshape(dims4(&x)),
+                weight.clone().reshape(dims4(&weight)),
+                bias.clone(),
+                options,
+            );
+            let d = y4.dims();
+            y4.reshape(std::array::from_fn::<usize, D, _>(|i| d[i]))
+        } else {
+            let p: [(usize, usize); 3] = std::array::from_fn(|i| padding[i]);
+            let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1, 1], p, [1, 1, 1], 1);
+            let y5 = burn::tensor::module::conv3d(
+                x.clone().reshape(dims5(&x)),
+                weight.clone().reshape(dims5(&weight)),
+                bias.clone(),
+                options,
+            );
+            let d = y5.dims();
+            y5.reshape(std::array::from_fn::<usize, D, _>(|i| d[i]))
+        };
+        let out = to_vec(&y);
+        let grads = (y * probe.clone()).sum().backward();
+        (
+            x.grad(&grads).map(|g| to_vec(&g)),
+            to_vec(&weight.grad(&grads).expect("the weight is tracked")),
+            bias.and_then(|b| b.grad(&grads)).map(|g| to_vec(&g)),
+            out,
+        )
+    }
+
+    fn dims4<const D: usize>(t: &Tensor<D>) -> [usize; 4] {
+        std::array::from_fn(|i| t.dims()[i])
+    }
+    fn dims5<const D: usize>(t: &Tensor<D>) -> [usize; 5] {
+        std::array::from_fn(|i| t.dims()[i])
+    }
+
+    fn assert_close(what: &str, got: &[f32], want: &[f32]) {
+        assert_eq!(got.len(), want.len(), "{what}");
+        let scale = want.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((g - w).abs() <= 2e-5 * scale, "{what}[{i}]: {g} vs {w} (scale {scale})");
+        }
+    }
+
+    #[test]
+    fn the_host_convolution_gives_burns_values_and_gradients() {
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(11);
+        // (x dims, weight dims, padding): 3×3 same, asymmetric with a 3×2 kernel, 7×7 same on one input channel,
+        // valid (no padding); batch 2 where the bias gradient sums over it.
+        let cases2: [Case<4, 2>; 4] = [
+            ([2, 3, 7, 6], [5, 3, 3, 3], [(1, 1), (1, 1)]),
+            ([1, 4, 6, 9], [3, 4, 3, 2], [(2, 0), (0, 1)]),
+            ([1, 1, 9, 8], [4, 1, 7, 7], [(3, 3), (3, 3)]),
+            ([2, 2, 5, 5], [3, 2, 3, 3], [(0, 0), (0, 0)]),
+        ];
+        for (xd, wd, padding) in cases2 {
+            let x = rng.tensor(xd, -1.0, 1.0, &device);
+            let w = rng.tensor(wd, -1.0, 1.0, &device);
+            let b = rng.tensor([wd[0]], -1.0, 1.0, &device);
+            assert!(takes(&x.clone().require_grad(), &w, 1, &[1, 1], &[1, 1], &padding), "{xd:?} {wd:?}");
+            let oh = xd[2] + padding[0].0 + padding[0].1 + 1 - wd[2];
+            let ow = xd[3] + padding[1].0 + padding[1].1 + 1 - wd[3];
+            let probe = rng.tensor([xd[0], wd[0], oh, ow], -1.0, 1.0, &device);
+            for bias in [Some(&b), None] {
+                let ours = conv_and_grads(true, &x, &w, bias, padding, &probe);
+                let burns = conv_and_grads(false, &x, &w, bias, padding, &probe);
+                let case = format!("{xd:?} {wd:?} {padding:?} bias {}", bias.is_some());
+                assert_close(&format!("y {case}"), &ours.3, &burns.3);
+                assert_close(&format!("dx {case}"), &ours.0.unwrap(), &burns.0.unwrap());
+                assert_close(&format!("dW {case}"), &ours.1, &burns.1);
+                assert_eq!(ours.2.is_some(), bias.is_some());
+                if let (Some(a), Some(b)) = (ours.2, burns.2) {
+                    assert_close(&format!("db {case}"), &a, &b);
+                }
+            }
+        }
+        // 3-D: 3×3×3 same, and (1, 3, 3) as the regulariser's input layer.
+        let cases3: [Case<5, 3>; 2] = [
+            ([1, 3, 4, 6, 5], [4, 3, 3, 3, 3], [(1, 1); 3]),
+            ([2, 2, 3, 5, 4], [3, 2, 1, 3, 3], [(0, 0), (1, 1), (1, 1)]),
+        ];
+        for (xd, wd, padding) in cases3 {
+            let x = rng.tensor(xd, -1.0, 1.0, &device);
+            let w = rng.tensor(wd, -1.0, 1.0, &device);
+            let b = rng.tensor([wd[0]], -1.0, 1.0, &device);
+            let out: [usize; 3] = std::array::from_fn(|i| xd[i + 2] + padding[i].0 + padding[i].1 + 1 - wd[i + 2]);
+            let probe = rng.tensor([xd[0], wd[0], out[0], out[1], out[2]], -1.0, 1.0, &device);
+            let ours = conv_and_grads(true, &x, &w, Some(&b), padding, &probe);
+            let burns = conv_and_grads(false, &x, &w, Some(&b), padding, &probe);
+            assert_close("y 3-D", &ours.3, &burns.3);
+            assert_close("dx 3-D", &ours.0.unwrap(), &burns.0.unwrap());
+            assert_close("dW 3-D", &ours.1, &burns.1);
+            assert_close("db 3-D", &ours.2.unwrap(), &burns.2.unwrap());
+        }
+    }
+
+    #[test]
+    fn an_untracked_input_gets_no_gradient_and_the_weight_still_learns() {
+        // The first layer of a network: images are constants, the weight is a parameter.
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(12);
+        let x = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &device);
+        let w = rng.tensor([3, 2, 3, 3], -1.0, 1.0, &device).require_grad();
+        let probe = rng.tensor([1, 3, 5, 6], -1.0, 1.0, &device);
+        let options = burn::tensor::ops::ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+        let grad = |host: bool| {
+            let run = || {
+                let y = crate::ops::conv::conv2d(x.clone(), w.clone(), None, options.clone());
+                let g = (y * probe.clone()).sum().backward();
+                (x.grad(&g).is_none(), to_vec(&w.grad(&g).expect("tracked")))
+            };
+            if host { run() } else { without_host_kernels(run) }
+        };
+        let (ours, burns) = (grad(true), grad(false));
+        assert!(ours.0 && burns.0, "a constant input has no gradient");
+        assert_close("dW", &ours.1, &burns.1);
+    }
+
+    #[test]
+    fn only_stride_1_grouped_free_non_pointwise_tracked_flex_convolutions_are_taken() {
+        let mut rng = Rng::new(13);
+        let flex = Device::flex().autodiff();
+        let x = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &flex).require_grad();
+        let w = rng.tensor([3, 2, 3, 3], -1.0, 1.0, &flex);
+        let same = [(1, 1), (1, 1)];
+        assert!(takes(&x, &w, 1, &[1, 1], &[1, 1], &same));
+        let constant = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &flex);
+        assert!(!takes(&constant, &w, 1, &[1, 1], &[1, 1], &same), "untracked: the plain lowering");
+        assert!(!takes(&x, &w, 1, &[2, 1], &[1, 1], &same), "strided");
+        assert!(!takes(&x, &w, 2, &[1, 1], &[1, 1], &same), "grouped");
+        assert!(!takes(&x, &w, 1, &[1, 1], &[2, 1], &same), "dilated");
+        assert!(!takes(&x, &w, 1, &[1, 1], &[1, 1], &[(3, 1), (1, 1)]), "padding beyond the kernel");
+        let pointwise = rng.tensor([3, 2, 1, 1], -1.0, 1.0, &flex);
+        assert!(!takes(&x, &pointwise, 1, &[1, 1], &[1, 1], &[(0, 0), (0, 0)]), "1×1");
+        let nd = crate::test_support::ndarray().autodiff();
+        let (xn, wn) =
+            (rng.tensor([1, 2, 5, 6], -1.0, 1.0, &nd).require_grad(), rng.tensor([3, 2, 3, 3], -1.0, 1.0, &nd));
+        assert!(!takes(&xn, &wn, 1, &[1, 1], &[1, 1], &same), "ndarray keeps burn's convolution");
+        assert!(!without_host_kernels(|| takes(&x, &w, 1, &[1, 1], &[1, 1], &same)), "host kernels off");
+    }
+}
