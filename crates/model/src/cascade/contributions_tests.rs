@@ -555,6 +555,9 @@ fn every_parameter_learns_under_every_ablation_row() {
         let mut smooth = table_v_config(mv, bm, mdr);
         smooth.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
         smooth.mdr = smooth.mdr.map(|m| m.with_detach_iterates(false).with_mono_init(crate::mdr::MonoInit::Identity));
+        // Seeded: an unseeded init gave gradients from 2.5 to 276 between runs, and with them slopes from the
+        // finite differences that crossed the bound in random rows.
+        flex.seed(17);
         let smooth = smooth.init(&flex).unwrap();
         let run = |m: &M2Depth| m.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
         let all = |m: &M2Depth| row_loss(&run(m), &s.depth, supervision, 4);

@@ -24,6 +24,7 @@ use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_e
 use burn::tensor::{DType, Device, Tensor, TensorData};
 
 use super::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
+use super::resize::{resize_planes, resize_planes_adjoint};
 
 /// Zero padding `(before, after)` along D, H, W of a stride-1 convolution.
 pub type Padding3 = [(usize, usize); 3];
@@ -49,9 +50,15 @@ fn geometry(x: &[usize], weight: &[usize], padding: Padding3) -> ConvGeometry {
     }
 }
 
-/// The f32 values of a flex tensor, contiguous.
-fn values(t: FloatTensor<Flex>) -> Vec<f32> {
-    t.into_data().try_into_vec::<f32>().expect("f32: checked before the op is chosen")
+/// A flex tensor whose f32 values are one contiguous slice ([`slice`]); no copy when they already are (the
+/// checkpointed inputs are shared with autodiff's graph: `into_data` would copy them).
+fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    if t.as_slice::<f32>().is_some() { t } else { t.to_contiguous() }
+}
+
+/// The values of a tensor from [`contiguous`].
+fn slice(t: &FloatTensor<Flex>) -> &[f32] {
+    t.as_slice::<f32>().expect("f32 (checked before the op is chosen) and contiguous")
 }
 
 fn flex_tensor<const R: usize>(values: Vec<f32>, shape: [usize; R]) -> FloatTensor<Flex> {
@@ -66,8 +73,8 @@ impl HostConvBackend for Flex {
         padding: Padding3,
     ) -> FloatTensor<Self> {
         let g = geometry(&x.shape(), &weight.shape(), padding);
-        let (x, weight, bias) = (values(x), values(weight), values(bias));
-        let (out, shape) = conv3d_pixel_major(&x, &weight, Some(&bias), &g);
+        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+        let (out, shape) = conv3d_pixel_major(slice(&x), slice(&weight), Some(slice(&bias)), &g);
         flex_tensor(out, shape)
     }
 }
@@ -90,9 +97,11 @@ impl Backward<Flex, 3> for HostConvBackward {
         let [od, oh, ow] = g.output();
         let [n, c_in, ..] = g.input;
         let [c_out, kd, kh, kw] = g.kernel;
-        let grad = values(grad);
+        let grad = contiguous(grad);
+        let grad = slice(&grad);
         if let Some(node) = node_x {
-            let weight = values(weight);
+            let weight = contiguous(weight);
+            let weight = slice(&weight);
             let taps = kd * kh * kw;
             // W'[ci, co, t] = W[co, ci, taps − 1 − t]: the flipped kernel with input and output swapped.
             let mut flipped = vec![0.0f32; weight.len()];
@@ -111,12 +120,12 @@ impl Backward<Flex, 3> for HostConvBackward {
                 stride: [1; 3],
                 padding: back,
             };
-            let (dx, shape) = conv3d_pixel_major(&grad, &flipped, None, &gx);
+            let (dx, shape) = conv3d_pixel_major(grad, &flipped, None, &gx);
             debug_assert_eq!(shape.as_slice(), x_shape.as_slice());
             grads.register::<Flex>(node.id, flex_tensor(dx, shape));
         }
         if let Some(node) = node_weight {
-            let dw = conv3d_weight_grad_pixel_major(&values(x), &grad, &g);
+            let dw = conv3d_weight_grad_pixel_major(slice(&contiguous(x)), grad, &g);
             grads.register::<Flex>(
                 node.id,
                 flex_tensor(dw, [w_shape[0], w_shape[1], w_shape[2], w_shape[3], w_shape[4]]),
@@ -155,6 +164,62 @@ impl<C: CheckpointStrategy> HostConvBackend for Autodiff<Flex, C> {
             )),
         }
     }
+}
+
+/// Bilinear resizing of `[B, C, H, W]` maps with its own backward pass (the adjoint of the same host pass;
+/// burn's form, two gathers per axis, pays a scatter-add into a zeroed full-size gradient per gather).
+#[backend_extension(Flex, Autodiff)]
+pub trait HostResizeBackend: Backend {
+    /// `x [B, C, H, W]` → `[B, C, size[0], size[1]]`, as [`super::resize::bilinear_resize`].
+    fn host_resize(x: FloatTensor<Self>, size: [usize; 2], align_corners: bool) -> FloatTensor<Self>;
+}
+
+impl HostResizeBackend for Flex {
+    fn host_resize(x: FloatTensor<Self>, size: [usize; 2], align_corners: bool) -> FloatTensor<Self> {
+        let [b, c, h, w] = x.shape().dims::<4>();
+        let out = resize_planes(slice(&contiguous(x)), [h, w], size, align_corners);
+        flex_tensor(out, [b, c, size[0], size[1]])
+    }
+}
+
+/// The resize's backward step: its input's shape, the output size and the corner alignment.
+#[derive(Debug)]
+struct HostResizeBackward;
+
+impl Backward<Flex, 1> for HostResizeBackward {
+    type State = ([usize; 4], [usize; 2], bool);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let ([b, c, h, w], size, align) = ops.state;
+        if let Some(node) = node_x {
+            let dx = resize_planes_adjoint(slice(&contiguous(grad)), [h, w], size, align);
+            grads.register::<Flex>(node.id, flex_tensor(dx, [b, c, h, w]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> HostResizeBackend for Autodiff<Flex, C> {
+    fn host_resize(x: FloatTensor<Self>, size: [usize; 2], align_corners: bool) -> FloatTensor<Self> {
+        let shape = x.primitive().shape().dims::<4>();
+        match HostResizeBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                prep.finish((shape, size, align_corners), Flex::host_resize(x.into_primitive(), size, align_corners))
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::host_resize(x.into_primitive(), size, align_corners)),
+        }
+    }
+}
+
+/// Whether [`host_resize`] takes this map: f32 on the flex device, tracked by autodiff, host kernels on.
+pub(crate) fn takes_map<const D: usize>(x: &Tensor<D>) -> bool {
+    x.is_tracked() && super::host_kernels_on() && x.dtype() == DType::F32 && x.device().inner() == Device::flex()
+}
+
+/// The resize through [`HostResizeBackend`].
+pub(crate) fn host_resize(x: Tensor<4>, size: [usize; 2], align_corners: bool) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as HostResizeBackend>::host_resize(x.into_dispatch(), size, align_corners))
 }
 
 /// Whether [`host_conv`] takes this convolution: f32 on the flex device, tracked by autodiff (the untracked case
@@ -333,6 +398,31 @@ mod tests {
             assert_close("dx 3-D", &ours.0.unwrap(), &burns.0.unwrap());
             assert_close("dW 3-D", &ours.1, &burns.1);
             assert_close("db 3-D", &ours.2.unwrap(), &burns.2.unwrap());
+        }
+    }
+
+    #[test]
+    fn the_host_resize_gives_the_gathers_values_and_gradients() {
+        // Against burn's differentiable form (two gathers per axis, host kernels off): up, down, mixed, one axis
+        // kept, both corner conventions.
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(14);
+        let x = rng.tensor([2, 3, 5, 7], -1.0, 1.0, &device);
+        for size in [[10, 14], [3, 4], [10, 4], [5, 12]] {
+            for align in [true, false] {
+                let probe = rng.tensor([2, 3, size[0], size[1]], -1.0, 1.0, &device);
+                let run = || {
+                    let x = x.clone().require_grad();
+                    let y = crate::ops::resize::bilinear_resize(x.clone(), size[0], size[1], align);
+                    let values = to_vec(&y);
+                    let g = (y * probe.clone()).sum().backward();
+                    (values, to_vec(&x.grad(&g).expect("tracked")))
+                };
+                assert!(takes_map(&x.clone().require_grad()));
+                let (ours, gathers) = (run(), without_host_kernels(run));
+                assert_close(&format!("y {size:?} {align}"), &ours.0, &gathers.0);
+                assert_close(&format!("dx {size:?} {align}"), &ours.1, &gathers.1);
+            }
         }
     }
 

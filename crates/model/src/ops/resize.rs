@@ -71,6 +71,9 @@ pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: 
     if super::runs_on_host(&x) {
         return bilinear_resize_on_host(x, out_h, out_w, align_corners);
     }
+    if super::host_conv::takes_map(&x) {
+        return super::host_conv::host_resize(x, [out_h, out_w], align_corners);
+    }
     bilinear_resize_with_gathers(x, out_h, out_w, align_corners)
 }
 
@@ -95,11 +98,18 @@ fn bilinear_resize_with_gathers(x: Tensor<4>, out_h: usize, out_w: usize, align_
 fn bilinear_resize_on_host(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
     let [b, c, h, w] = x.dims();
     let device = x.device();
-    let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align_corners);
-    let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align_corners);
     let data = x.into_data();
     let src = data.as_slice::<f32>().expect("f32, checked by runs_on_host");
-    let mut out = vec![0.0f32; b * c * out_h * out_w];
+    let out = resize_planes(src, [h, w], [out_h, out_w], align_corners);
+    Tensor::from_data(TensorData::new(out, [b, c, out_h, out_w]), &device)
+}
+
+/// [`bilinear_resize_on_host`] on host planes: `src` holds `[h, w]` planes one after the other → `[out_h, out_w]`
+/// planes.
+pub(crate) fn resize_planes(src: &[f32], [h, w]: [usize; 2], [out_h, out_w]: [usize; 2], align: bool) -> Vec<f32> {
+    let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align);
+    let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align);
+    let mut out = vec![0.0f32; src.len() / (h * w) * out_h * out_w];
     let rows_first = out_h < h;
     out.par_chunks_mut(out_h * out_w).zip(src.par_chunks(h * w)).for_each(|(dst, plane)| {
         for (i, row) in dst.chunks_exact_mut(out_w).enumerate() {
@@ -115,7 +125,37 @@ fn bilinear_resize_on_host(x: Tensor<4>, out_h: usize, out_w: usize, align_corne
             }
         }
     });
-    Tensor::from_data(TensorData::new(out, [b, c, out_h, out_w]), &device)
+    out
+}
+
+/// The adjoint of [`resize_planes`] (its backward pass): `dy` holds `[out_h, out_w]` planes → `[h, w]` planes,
+/// `dx = R_hᵀ · dy · R_w` with the same taps, each output's gradient scattered onto its four inputs.
+pub(crate) fn resize_planes_adjoint(
+    dy: &[f32],
+    [h, w]: [usize; 2],
+    [out_h, out_w]: [usize; 2],
+    align: bool,
+) -> Vec<f32> {
+    let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align);
+    let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align);
+    let mut dx = vec![0.0f32; dy.len() / (out_h * out_w) * h * w];
+    dx.par_chunks_mut(h * w).zip(dy.par_chunks(out_h * out_w)).for_each_init(
+        || vec![0.0f32; w],
+        |row_grad, (dst, plane)| {
+            for (i, dy_row) in plane.chunks_exact(out_w).enumerate() {
+                // dy_row · R_w: the gradient of this output row's source row (both source rows share it).
+                row_grad.fill(0.0);
+                for (j, &g) in dy_row.iter().enumerate() {
+                    row_grad[c0[j]] += cw0[j] * g;
+                    row_grad[c1[j]] += cw1[j] * g;
+                }
+                let (wt, wb) = (rw0[i], rw1[i]);
+                dst[r0[i] * w..][..w].iter_mut().zip(row_grad.iter()).for_each(|(d, g)| *d += wt * g);
+                dst[r1[i] * w..][..w].iter_mut().zip(row_grad.iter()).for_each(|(d, g)| *d += wb * g);
+            }
+        },
+    );
+    dx
 }
 
 /// The taps of one axis as indices and weights; an axis that keeps its size is the identity (weights 1 and 0 on the
