@@ -10,7 +10,8 @@ use crate::ops::conv::{Convolve, conv2d};
 use burn::tensor::activation::{sigmoid, tanh};
 
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// Configuration of a [`ConvGru`].
 #[derive(Config, Debug)]
@@ -119,10 +120,58 @@ impl ConvGru {
     fn forward_gates(&self, h: Tensor<4>, from_x: Tensor<4>) -> Tensor<4> {
         let n = self.hidden;
         let from_h = self.hidden_gates.convolve(h.clone());
+        if crate::ops::runs_on_host(&h) && crate::ops::runs_on_host(&from_x) && crate::ops::runs_on_host(&from_h) {
+            return self.gates_on_host(h, from_x, from_h);
+        }
         let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
         let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
         let candidate = tanh(self.hidden_candidate.convolve(r * h.clone()) + from_x.narrow(1, 2 * n, n));
         h.clone() - z.clone() * h + z * candidate
+    }
+}
+
+impl ConvGru {
+    /// [`Self::forward_gates`] without autodiff on the CPU backends: the gate arithmetic in two passes over the host
+    /// data (z and r ⊙ h; then h') around the candidate's convolution, instead of a dozen burn ops over full-size
+    /// maps. Same formulas, so the same values up to the rounding of `exp`/`tanh`.
+    fn gates_on_host(&self, h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>) -> Tensor<4> {
+        let n = self.hidden;
+        let [b, _, height, width] = h.dims();
+        let plane = height * width;
+        let device = h.device();
+        let host = |t: Tensor<4>| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+        let (h, from_x, from_h) = (host(h), host(from_x), host(from_h));
+        let sigmoid = |v: f32| 1.0 / (1.0 + (-v).exp());
+        // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
+        let mut z = vec![0.0f32; b * n * plane];
+        let mut rh = vec![0.0f32; b * n * plane];
+        let item = |i: usize, k: usize, len: usize| i * k * plane..i * k * plane + len;
+        z.par_chunks_mut(plane).zip(rh.par_chunks_mut(plane)).enumerate().for_each(|(bc, (z, rh))| {
+            let (i, c) = (bc / n, bc % n);
+            let fx = &from_x[item(i, 3 * n, 3 * n * plane)];
+            let fh = &from_h[item(i, 2 * n, 2 * n * plane)];
+            let hp = &h[(i * n + c) * plane..][..plane];
+            let (xz, xr) = (&fx[c * plane..][..plane], &fx[(n + c) * plane..][..plane]);
+            let (hz, hr) = (&fh[c * plane..][..plane], &fh[(n + c) * plane..][..plane]);
+            for p in 0..plane {
+                z[p] = sigmoid(hz[p] + xz[p]);
+                rh[p] = sigmoid(hr[p] + xr[p]) * hp[p];
+            }
+        });
+        let rh = Tensor::<4>::from_data(TensorData::new(rh, [b, n, height, width]), &device);
+        let candidate = host(self.hidden_candidate.convolve(rh));
+        // h' = h − z ⊙ h + z ⊙ tanh(W_hh·(r ⊙ h) + x's candidate part), in the burn path's order.
+        let mut out = vec![0.0f32; b * n * plane];
+        out.par_chunks_mut(plane).enumerate().for_each(|(bc, o)| {
+            let (i, c) = (bc / n, bc % n);
+            let xh = &from_x[item(i, 3 * n, 3 * n * plane)][(2 * n + c) * plane..][..plane];
+            let off = (i * n + c) * plane;
+            let (hp, zp, cp) = (&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane]);
+            for p in 0..plane {
+                o[p] = hp[p] - zp[p] * hp[p] + zp[p] * (cp[p] + xh[p]).tanh();
+            }
+        });
+        Tensor::from_data(TensorData::new(out, [b, n, height, width]), &device)
     }
 }
 
@@ -153,6 +202,24 @@ mod tests {
                 let expect = (1.0 - z) * h + z * cand;
                 assert!((g - expect).abs() < 1e-5, "{g} vs {expect}");
             }
+        }
+    }
+
+    #[test]
+    fn the_host_gate_pass_gives_the_burn_ops_values() {
+        // Two items, three hidden channels: the plane and channel offsets of both passes are exercised.
+        for device in devices() {
+            device.seed(3);
+            let gru = ConvGruConfig::new(3, 4).init(&device);
+            let mut rng = Rng::new(21);
+            let h = rng.tensor([2, 3, 6, 5], -2.0, 2.0, &device);
+            let x = rng.tensor([2, 4, 6, 5], -2.0, 2.0, &device);
+            assert!(crate::ops::runs_on_host(&h));
+            let host = to_vec(&gru.forward(h.clone(), x.clone()));
+            let burn = to_vec(&crate::ops::without_host_kernels(|| gru.forward(h, x)));
+            let worst = host.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(worst < 1e-5, "{worst}");
+            assert!(burn.iter().any(|v| v.abs() > 0.1), "a non-trivial step");
         }
     }
 
