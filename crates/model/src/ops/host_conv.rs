@@ -21,7 +21,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 
 use super::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
 use super::resize::{resize_planes, resize_planes_adjoint};
@@ -133,9 +133,10 @@ impl Backward<Flex, 3> for HostConvBackward {
         }
         if let Some(node) = node_bias {
             let pixels = od * oh * ow;
+            // grad's planes are (item, channel) in order: channel = plane index mod C_out.
             let mut db = vec![0.0f32; c_out];
-            for plane in grad.chunks_exact(pixels).enumerate() {
-                db[plane.0 % c_out] += plane.1.iter().sum::<f32>();
+            for (i, plane) in grad.chunks_exact(pixels).enumerate() {
+                db[i % c_out] += plane.iter().sum::<f32>();
             }
             grads.register::<Flex>(node.id, flex_tensor(db, [c_out]));
         }
@@ -212,11 +213,6 @@ impl<C: CheckpointStrategy> HostResizeBackend for Autodiff<Flex, C> {
     }
 }
 
-/// Whether [`host_resize`] takes this map: f32 on the flex device, tracked by autodiff, host kernels on.
-pub(crate) fn takes_map<const D: usize>(x: &Tensor<D>) -> bool {
-    x.is_tracked() && super::host_kernels_on() && x.dtype() == DType::F32 && x.device().inner() == Device::flex()
-}
-
 /// The resize through [`HostResizeBackend`].
 pub(crate) fn host_resize(x: Tensor<4>, size: [usize; 2], align_corners: bool) -> Tensor<4> {
     Tensor::from_dispatch(<Dispatch as HostResizeBackend>::host_resize(x.into_dispatch(), size, align_corners))
@@ -235,12 +231,10 @@ pub(crate) fn takes<const D: usize, const K: usize>(
 ) -> bool {
     let dims = weight.dims();
     let kernel = &dims[2..];
-    let tracked = x.is_tracked() || weight.is_tracked();
-    tracked
-        && super::host_kernels_on()
-        && x.dtype() == DType::F32
-        && weight.dtype() == DType::F32
-        && x.device().inner() == Device::flex()
+    // A constant input (the images) with a trained weight is taken too: either operand tracked, both f32 on flex.
+    (x.is_tracked() || weight.is_tracked())
+        && super::on_a_host_device(x, false)
+        && super::on_a_host_device(weight, false)
         && groups == 1
         && stride.iter().all(|&s| s == 1)
         && dilation.iter().all(|&d| d == 1)
@@ -281,6 +275,7 @@ mod tests {
     use super::*;
     use crate::ops::without_host_kernels;
     use crate::test_support::{Rng, to_vec};
+    use burn::tensor::Device;
 
     /// (x dims, weight dims, padding per spatial axis).
     type Case<const D: usize, const K: usize> = ([usize; D], [usize; D], [(usize, usize); K]);
@@ -298,30 +293,29 @@ mod tests {
     ) -> Grads {
         let (x, weight) = (x.clone().require_grad(), weight.clone().require_grad());
         let bias = bias.map(|b| b.clone().require_grad());
+        // burn's functional convolution of the same rank (its conv3d has no asymmetric padding).
         let y = if ours {
             host_conv(x.clone(), weight.clone(), bias.clone(), padding)
         } else if K == 2 {
             let p: [(usize, usize); 2] = std::array::from_fn(|i| padding[i]);
             let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1], p, [1, 1], 1);
-            let y4 = burn::tensor::module::conv2d(
+            let dims4 = |t: &Tensor<D>| -> [usize; 4] { std::array::from_fn(|i| t.dims()[i]) };
+            as_rank(burn::tensor::module::conv2d(
                 x.clone().reshape(dims4(&x)),
                 weight.clone().reshape(dims4(&weight)),
                 bias.clone(),
                 options,
-            );
-            let d = y4.dims();
-            y4.reshape(std::array::from_fn::<usize, D, _>(|i| d[i]))
+            ))
         } else {
             let p: [(usize, usize); 3] = std::array::from_fn(|i| padding[i]);
             let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1, 1], p, [1, 1, 1], 1);
-            let y5 = burn::tensor::module::conv3d(
+            let dims5 = |t: &Tensor<D>| -> [usize; 5] { std::array::from_fn(|i| t.dims()[i]) };
+            as_rank(burn::tensor::module::conv3d(
                 x.clone().reshape(dims5(&x)),
                 weight.clone().reshape(dims5(&weight)),
                 bias.clone(),
                 options,
-            );
-            let d = y5.dims();
-            y5.reshape(std::array::from_fn::<usize, D, _>(|i| d[i]))
+            ))
         };
         let out = to_vec(&y);
         let grads = (y * probe.clone()).sum().backward();
@@ -333,11 +327,10 @@ mod tests {
         )
     }
 
-    fn dims4<const D: usize>(t: &Tensor<D>) -> [usize; 4] {
-        std::array::from_fn(|i| t.dims()[i])
-    }
-    fn dims5<const D: usize>(t: &Tensor<D>) -> [usize; 5] {
-        std::array::from_fn(|i| t.dims()[i])
+    /// A tensor of rank `R` as rank `D` (the same rank, for the generic test body).
+    fn as_rank<const R: usize, const D: usize>(t: Tensor<R>) -> Tensor<D> {
+        let d = t.dims();
+        t.reshape(std::array::from_fn::<usize, D, _>(|i| d[i]))
     }
 
     fn assert_close(what: &str, got: &[f32], want: &[f32]) {
@@ -418,7 +411,7 @@ mod tests {
                     let g = (y * probe.clone()).sum().backward();
                     (values, to_vec(&x.grad(&g).expect("tracked")))
                 };
-                assert!(takes_map(&x.clone().require_grad()));
+                assert!(crate::ops::tracked_on_flex(&x.clone().require_grad()));
                 let (ours, gathers) = (run(), without_host_kernels(run));
                 assert_close(&format!("y {size:?} {align}"), &ours.0, &gathers.0);
                 assert_close(&format!("dx {size:?} {align}"), &ours.1, &gathers.1);

@@ -71,7 +71,7 @@ pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: 
     if super::runs_on_host(&x) {
         return bilinear_resize_on_host(x, out_h, out_w, align_corners);
     }
-    if super::host_conv::takes_map(&x) {
+    if super::tracked_on_flex(&x) {
         return super::host_conv::host_resize(x, [out_h, out_w], align_corners);
     }
     bilinear_resize_with_gathers(x, out_h, out_w, align_corners)
