@@ -9,6 +9,15 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::activation::{leaky_relu, relu, silu};
 use burn::tensor::{Device, Tensor};
 
+/// The running-statistics momentum of every batch norm in the network (burn's and PyTorch's default). The trainer's
+/// statistics recomputation (`trainer::batch_norm`) reads each layer's batch statistics back through it.
+pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
+
+/// A batch norm over `channels` with [`BATCH_NORM_MOMENTUM`].
+pub fn batch_norm(channels: usize, device: &Device) -> BatchNorm {
+    BatchNormConfig::new(channels).with_momentum(BATCH_NORM_MOMENTUM).init(device)
+}
+
 /// The non-linearity after a batch norm.
 #[derive(Config, Debug, Copy, PartialEq)]
 pub enum Activation {
@@ -74,7 +83,7 @@ impl ConvBnAct2dConfig {
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
                 .with_bias(self.bias)
                 .init(device),
-            norm: BatchNormConfig::new(self.channels[1]).init(device),
+            norm: batch_norm(self.channels[1], device),
             activation: self.activation,
         }
     }
@@ -124,7 +133,7 @@ impl ConvBnAct3dConfig {
                 .with_padding(PaddingConfig3d::Explicit(kd / 2, kh / 2, kw / 2))
                 .with_bias(false)
                 .init(device),
-            norm: BatchNormConfig::new(self.channels[1]).init(device),
+            norm: batch_norm(self.channels[1], device),
             activation: self.activation,
         }
     }
@@ -170,7 +179,7 @@ impl DeconvBnAct3dConfig {
                 .with_padding_out([0, 1, 1])
                 .with_bias(false)
                 .init(device),
-            norm: BatchNormConfig::new(self.channels[1]).init(device),
+            norm: batch_norm(self.channels[1], device),
             activation: self.activation,
         }
     }

@@ -1,6 +1,7 @@
 //! M2Depth training: losses (paper §III-C), TOML recipes, the training loop with checkpoints and resume,
 //! TensorBoard logs, and model export.
 
+pub mod batch_norm;
 pub mod checkpoint;
 pub mod config;
 pub mod data_pipeline;

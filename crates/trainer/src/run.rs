@@ -231,6 +231,10 @@ impl Run {
 
     /// Validates, logs, and keeps the best checkpoint; `None` without a validation split.
     pub(crate) fn validate(&mut self) -> Result<Option<ValMetrics>, TrainerError> {
+        if self.splits.val.is_none() {
+            return Ok(None);
+        }
+        self.recompute_batch_norm()?;
         let started = Instant::now();
         let Some((metrics, pictures)) = self.evaluate(self.config.validation.samples)? else { return Ok(None) };
         self.log(&format!(
@@ -545,6 +549,26 @@ impl Run {
 }
 
 impl Run {
+    /// `validation.batch_norm_samples`: the BatchNorm statistics recomputed at the current weights.
+    fn recompute_batch_norm(&mut self) -> Result<(), TrainerError> {
+        let samples = self.config.validation.batch_norm_samples;
+        if samples == 0 {
+            return Ok(());
+        }
+        let started = Instant::now();
+        let train = self.splits.train.clone();
+        let indices = crate::batch_norm::spread_indices(train.len(), samples);
+        let device = self.main_device().clone();
+        let (batch, workers) = (self.config.optim.batch_size, self.config.data.workers);
+        let batches = crate::batch_norm::recompute_statistics(&self.model, &train, &indices, batch, workers, &device)?;
+        self.log(&format!(
+            "BatchNorm statistics recomputed over {} training samples ({batches} batches, {:.1} s)",
+            indices.len(),
+            started.elapsed().as_secs_f64()
+        ));
+        Ok(())
+    }
+
     /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
     pub(crate) fn validate_transfer(
         &mut self,

@@ -6,7 +6,7 @@
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::tensor::activation::silu;
 use burn::tensor::{Device, Tensor};
 
@@ -53,7 +53,7 @@ impl DecoderOut {
             conv: Conv2dConfig::new(channels, [kernel, kernel])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
                 .init(device),
-            norm: BatchNormConfig::new(channels[1]).init(device),
+            norm: crate::layers::batch_norm(channels[1], device),
         }
     }
 

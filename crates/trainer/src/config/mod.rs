@@ -144,11 +144,15 @@ pub struct ValidationConfig {
     pub at_start: bool,
     /// Metric that picks the best checkpoint: `absrel` (lower is better), `mae` (lower) or `inlier_1.03` (higher).
     pub best_metric: BestMetric,
+    /// Before each validation, recompute every BatchNorm's running statistics at the current weights as the mean
+    /// over this many training samples ("precise BN", `trainer::batch_norm`; 0 = keep training's running
+    /// averages). The checkpoints saved after a validation carry the recomputed statistics.
+    pub batch_norm_samples: usize,
 }
 
 impl Default for ValidationConfig {
     fn default() -> Self {
-        Self { every_steps: 0, samples: 0, at_start: true, best_metric: BestMetric::Absrel }
+        Self { every_steps: 0, samples: 0, at_start: true, best_metric: BestMetric::Absrel, batch_norm_samples: 0 }
     }
 }
 
