@@ -4,9 +4,7 @@
 use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::activation::{elu, gelu};
-use burn::tensor::module::attention;
-use burn::tensor::ops::AttentionModuleOptions;
+use burn::tensor::activation::elu;
 use burn::tensor::{Device, Tensor};
 
 /// How queries are matched to keys.
@@ -84,7 +82,7 @@ impl MultiHeadAttention {
                 let norm = q.clone().matmul(k.sum_dim(2).swap_dims(2, 3)).add_scalar(1e-6);
                 q.matmul(kv).div(norm)
             }
-            AttentionKind::Softmax => attention(q, k, v, None, None, AttentionModuleOptions::default()),
+            AttentionKind::Softmax => crate::ops::attention::attention_any(q, k, v),
         };
         self.output.forward(out.swap_dims(1, 2).reshape([b, nq, c]))
     }
@@ -162,7 +160,7 @@ impl AttentionBlock {
         };
         let gamma1 = self.scale_attention.val().unsqueeze::<3>();
         let x = x + self.attention.forward(q, ctx).mul(gamma1);
-        let hidden = gelu(self.fc1.forward(self.norm_mlp.forward(x.clone())));
+        let hidden = crate::ops::attention::gelu_any(self.fc1.forward(self.norm_mlp.forward(x.clone())));
         let gamma2 = self.scale_mlp.val().unsqueeze::<3>();
         x + self.fc2.forward(hidden).mul(gamma2)
     }

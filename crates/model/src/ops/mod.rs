@@ -1,6 +1,7 @@
 //! Tensor operations the modules share: resizing, and host kernels for the CPU backends (inference, and on flex the
 //! trained convolutions and resizes with their own backward pass: [`host_conv`]).
 
+pub mod attention;
 pub mod conv;
 pub mod host_conv;
 pub mod resize;

@@ -1,0 +1,393 @@
+//! Scaled dot-product attention and GELU as host kernels on the CPU backends when no gradient is kept (the frozen
+//! DFM always, in training too; the side-view attention in inference).
+//!
+//! flex's fused attention runs its softmax one scalar `expf` at a time (`perf`, DAv2-S at 392×518: 43 % of the ViT
+//! encoder in attention, 11 % in GELU's scalar `erff`). Here each (batch, head, block of queries) is two GEMMs —
+//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows ([`exp_in_place`]),
+//! and GELU is evaluated with a vectorisable erf ([`gelu_in_place`]). The operands are read in place through
+//! their strides, so the ViT's fused `qkv` projection is used without splitting or permuting it into heads.
+//! Results agree with burn's ops to float rounding (tests below, and the DAv2 parity test against the official code).
+
+#![allow(unsafe_code)] // `gemm::gemm` (pointer + strides API); every call's bounds are checked in `gemm_strided`.
+
+use burn::tensor::activation::gelu;
+use burn::tensor::module::attention as burn_attention;
+use burn::tensor::ops::AttentionModuleOptions;
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+use super::runs_on_host;
+
+/// Query rows per job: the score block `[QUERY_BLOCK, N_kv]` stays in the core's cache for both GEMMs.
+const QUERY_BLOCK: usize = 64;
+
+/// Where one operand's rows lie in a host buffer: element `(batch, head, row, col)` is at
+/// `offset + batch·batch_stride + head·head_stride + row·row_stride + col` (columns contiguous).
+#[derive(Clone, Copy, Debug)]
+pub struct Layout {
+    pub offset: usize,
+    pub batch_stride: usize,
+    pub head_stride: usize,
+    pub row_stride: usize,
+}
+
+impl Layout {
+    /// A contiguous `[B, H, rows, cols]` tensor.
+    pub fn contiguous(heads: usize, rows: usize, cols: usize) -> Self {
+        Self { offset: 0, batch_stride: heads * rows * cols, head_stride: rows * cols, row_stride: cols }
+    }
+
+    fn at(&self, batch: usize, head: usize, row: usize) -> usize {
+        self.offset + batch * self.batch_stride + head * self.head_stride + row * self.row_stride
+    }
+}
+
+/// The shapes of one attention call: `batch × heads` independent problems of `queries` rows attending over `keys`
+/// rows, head dimension `dim` (queries, keys and values alike), scores scaled by `scale`.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem {
+    pub batch: usize,
+    pub heads: usize,
+    pub queries: usize,
+    pub keys: usize,
+    pub dim: usize,
+    pub scale: f32,
+}
+
+/// `softmax(scale · Q·Kᵀ)·V` for every (batch, head), reading `q`, `k` and `v` from `data` through their layouts and
+/// writing `out` through its layout (every output element is written).
+pub fn attention_host(data: &[f32], [q, k, v]: [Layout; 3], out: &mut [f32], out_layout: Layout, p: Problem) {
+    let blocks = p.queries.div_ceil(QUERY_BLOCK);
+    let jobs: Vec<(usize, usize, usize)> =
+        (0..p.batch).flat_map(|b| (0..p.heads).flat_map(move |h| (0..blocks).map(move |j| (b, h, j)))).collect();
+    let results: Vec<Vec<f32>> = jobs
+        .par_iter()
+        .map(|&(b, h, j)| {
+            let (r0, rows) = (j * QUERY_BLOCK, QUERY_BLOCK.min(p.queries - j * QUERY_BLOCK));
+            attention_block(data, [q, k, v], b, h, r0, rows, p)
+        })
+        .collect();
+    for (&(b, h, j), block) in jobs.iter().zip(results) {
+        for (r, row) in block.chunks_exact(p.dim).enumerate() {
+            let at = out_layout.at(b, h, j * QUERY_BLOCK + r);
+            out[at..at + p.dim].copy_from_slice(row);
+        }
+    }
+}
+
+/// One block of `rows` queries from row `r0` of (batch `b`, head `h`): `[rows, dim]`, row-major.
+#[allow(clippy::too_many_arguments)]
+fn attention_block(
+    data: &[f32],
+    [q, k, v]: [Layout; 3],
+    b: usize,
+    h: usize,
+    r0: usize,
+    rows: usize,
+    p: Problem,
+) -> Vec<f32> {
+    let n = p.keys;
+    let mut scores = vec![0.0f32; rows * n];
+    // S[i, j] = Σ_c Q[r0 + i, c]·K[j, c]
+    gemm_strided(
+        &mut scores,
+        [rows, n, p.dim],
+        (n, 1),
+        (data, q.at(b, h, r0), q.row_stride, 1),
+        (data, k.at(b, h, 0), 1, k.row_stride),
+    );
+    let mut sums = vec![0.0f32; rows];
+    for (row, sum) in scores.chunks_exact_mut(n).zip(&mut sums) {
+        let max = row_max(row);
+        row.iter_mut().for_each(|s| *s = (*s - max) * p.scale);
+        exp_in_place(row);
+        *sum = row_sum(row);
+    }
+    let mut out = vec![0.0f32; rows * p.dim];
+    // O[i, c] = Σ_j P[i, j]·V[j, c]
+    gemm_strided(&mut out, [rows, p.dim, n], (p.dim, 1), (&scores, 0, n, 1), (data, v.at(b, h, 0), v.row_stride, 1));
+    for (row, sum) in out.chunks_exact_mut(p.dim).zip(sums) {
+        let inv = 1.0 / sum;
+        row.iter_mut().for_each(|o| *o *= inv);
+    }
+    out
+}
+
+/// `dst[i·rs + j·cs] = Σ_l lhs[i, l]·rhs[l, j]` for `[m, n, k]`, each operand `(buffer, offset, row stride,
+/// column stride)`; single-threaded (the callers run jobs in parallel).
+fn gemm_strided(
+    dst: &mut [f32],
+    [m, n, k]: [usize; 3],
+    (dst_rs, dst_cs): (usize, usize),
+    (lhs, lhs_at, lhs_rs, lhs_cs): (&[f32], usize, usize, usize),
+    (rhs, rhs_at, rhs_rs, rhs_cs): (&[f32], usize, usize, usize),
+) {
+    let last = |at: usize, rs: usize, cs: usize, rows: usize, cols: usize| at + (rows - 1) * rs + (cols - 1) * cs;
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(k > 0, "empty inner dimension");
+    assert!(last(0, dst_rs, dst_cs, m, n) < dst.len(), "output bounds");
+    assert!(last(lhs_at, lhs_rs, lhs_cs, m, k) < lhs.len(), "left operand bounds");
+    assert!(last(rhs_at, rhs_rs, rhs_cs, k, n) < rhs.len(), "right operand bounds");
+    // SAFETY: the asserts keep every access in bounds (the largest index of each operand is checked, strides are
+    // non-negative). `dst` is a distinct mutable borrow, so it aliases neither operand; `read_dst = false`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            dst_cs as isize,
+            dst_rs as isize,
+            false,
+            lhs.as_ptr().add(lhs_at),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr().add(rhs_at),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+const LANES: usize = 8;
+
+fn row_max(row: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a = a.max(*x);
+        }
+    }
+    tail.iter().fold(acc.iter().copied().fold(f32::NEG_INFINITY, f32::max), |m, x| m.max(*x))
+}
+
+fn row_sum(row: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x;
+        }
+    }
+    acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
+}
+
+/// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6
+/// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7.
+pub fn exp_in_place(xs: &mut [f32]) {
+    for x in xs.iter_mut() {
+        *x = exp_approx(*x);
+    }
+}
+
+#[inline(always)]
+fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5·2²³: adding and subtracting it rounds to the nearest integer without a branch.
+    const ROUND: f32 = 12_582_912.0;
+    let clamped = x.clamp(-87.0, 88.0);
+    let n = (clamped * LOG2E + ROUND) - ROUND;
+    let r = clamped - n * LN2_HI - n * LN2_LO;
+    let poly = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let er = r * r * poly + r + 1.0;
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let y = er * scale;
+    if x < -87.3 {
+        0.0
+    } else if x > 88.7 {
+        f32::INFINITY
+    } else {
+        y
+    }
+}
+
+/// GELU with the exact (erf) form, `x·½(1 + erf(x/√2))`, in place; erf by Abramowitz & Stegun 7.1.26 (absolute
+/// error ≤ 1.5·10⁻⁷) with the vectorised exponential.
+pub fn gelu_in_place(xs: &mut [f32]) {
+    for x in xs.iter_mut() {
+        let z = *x * std::f32::consts::FRAC_1_SQRT_2;
+        let a = z.abs();
+        let t = 1.0 / (1.0 + 0.327_591_1 * a);
+        let poly = ((((1.061_405_4 * t - 1.453_152_1) * t + 1.421_413_7) * t - 0.284_496_74) * t + 0.254_829_6) * t;
+        let erf_abs = 1.0 - poly * exp_approx(-a * a);
+        let erf = if z < 0.0 { -erf_abs } else { erf_abs };
+        *x *= 0.5 * (1.0 + erf);
+    }
+}
+
+/// GELU (erf form) on any tensor: the host kernel where no gradient is kept on a CPU backend, burn's op elsewhere.
+pub fn gelu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !runs_on_host(&x) {
+        return gelu(x);
+    }
+    let (shape, device) = (x.dims(), x.device());
+    let mut values = x.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    values.par_chunks_mut(1 << 14).for_each(gelu_in_place);
+    Tensor::from_data(TensorData::new(values, shape), &device)
+}
+
+/// `softmax(q·kᵀ/√dim)·v` for `q [B, H, Nq, dim]`, `k`, `v [B, H, Nk, dim]` (burn's `attention` without mask or
+/// bias): the host kernel where no gradient is kept on a CPU backend, burn's op elsewhere.
+pub fn attention_any(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
+    if !(runs_on_host(&q) && runs_on_host(&k) && runs_on_host(&v)) {
+        return burn_attention(q, k, v, None, None, AttentionModuleOptions::default());
+    }
+    let ([batch, heads, queries, dim], [_, _, keys, _]) = (q.dims(), k.dims());
+    let device = q.device();
+    let data: Vec<f32> = [q, k, v]
+        .into_iter()
+        .flat_map(|t| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host"))
+        .collect();
+    let lq = Layout::contiguous(heads, queries, dim);
+    let lk = Layout { offset: batch * heads * queries * dim, ..Layout::contiguous(heads, keys, dim) };
+    let lv = Layout { offset: lk.offset + batch * heads * keys * dim, ..lk };
+    let mut out = vec![0.0f32; batch * heads * queries * dim];
+    let scale = 1.0 / (dim as f32).sqrt();
+    attention_host(&data, [lq, lk, lv], &mut out, lq, Problem { batch, heads, queries, keys, dim, scale });
+    Tensor::from_data(TensorData::new(out, [batch, heads, queries, dim]), &device)
+}
+
+/// Self-attention from a fused projection `qkv [B, N, 3D]` laid out (q | k | v), each split into `heads` heads of
+/// D/heads (the ViT's `attn.qkv`), to the merged heads `[B, N, D]`, read and written in place on the host; `None`
+/// where the host kernel does not apply (the caller takes burn's ops).
+pub fn fused_self_attention_host(qkv: &Tensor<3>, heads: usize) -> Option<Tensor<3>> {
+    if !runs_on_host(qkv) {
+        return None;
+    }
+    let [batch, n, three_d] = qkv.dims();
+    let (d, device) = (three_d / 3, qkv.device());
+    let dim = d / heads;
+    let data = qkv.clone().into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    let input =
+        |part: usize| Layout { offset: part * d, batch_stride: n * three_d, head_stride: dim, row_stride: three_d };
+    let out_layout = Layout { offset: 0, batch_stride: n * d, head_stride: dim, row_stride: d };
+    let mut out = vec![0.0f32; batch * n * d];
+    let scale = 1.0 / (dim as f32).sqrt();
+    let problem = Problem { batch, heads, queries: n, keys: n, dim, scale };
+    attention_host(&data, [input(0), input(1), input(2)], &mut out, out_layout, problem);
+    Some(Tensor::from_data(TensorData::new(out, [batch, n, d]), &device))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Device;
+
+    fn f64_attention(q: &[f32], k: &[f32], v: &[f32], nq: usize, nk: usize, dim: usize) -> Vec<f64> {
+        let scale = 1.0 / (dim as f64).sqrt();
+        let mut out = vec![0.0; nq * dim];
+        for i in 0..nq {
+            let s: Vec<f64> = (0..nk)
+                .map(|j| (0..dim).map(|c| q[i * dim + c] as f64 * k[j * dim + c] as f64).sum::<f64>() * scale)
+                .collect();
+            let m = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = s.iter().map(|x| (x - m).exp()).collect();
+            let z: f64 = e.iter().sum();
+            for c in 0..dim {
+                out[i * dim + c] = (0..nk).map(|j| e[j] * v[j * dim + c] as f64).sum::<f64>() / z;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_exponential_is_within_two_ulp_and_saturates() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
+            let (got, want) = (exp_approx(x) as f64, (x as f64).exp());
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 2.5e-7, "relative error {worst:e}");
+        assert_eq!(exp_approx(-100.0), 0.0);
+        assert_eq!(exp_approx(0.0), 1.0);
+        assert!(exp_approx(100.0).is_infinite());
+    }
+
+    #[test]
+    fn gelu_matches_the_erf_form() {
+        let mut xs: Vec<f32> = (0..4001).map(|i| -10.0 + i as f32 * 0.005).collect();
+        let want: Vec<f64> =
+            xs.iter().map(|&x| 0.5 * x as f64 * (1.0 + libm::erf(x as f64 / std::f64::consts::SQRT_2))).collect();
+        gelu_in_place(&mut xs);
+        for (g, w) in xs.iter().zip(&want) {
+            assert!((*g as f64 - w).abs() < 2e-6 * (1.0 + w.abs()), "{g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn attention_matches_a_float64_reference_and_burns_op() {
+        let device = Device::flex();
+        let mut rng = crate::test_support::Rng::new(5);
+        // Query count above one block and not a multiple of it; keys ≠ queries (cross-attention).
+        let (b, h, nq, nk, dim) = (2, 3, 70, 45, 16);
+        let q = rng.tensor([b, h, nq, dim], -2.0, 2.0, &device);
+        let k = rng.tensor([b, h, nk, dim], -2.0, 2.0, &device);
+        let v = rng.tensor([b, h, nk, dim], -1.0, 1.0, &device);
+        let got = crate::test_support::to_vec(&attention_any(q.clone(), k.clone(), v.clone()));
+        let burn = crate::test_support::to_vec(&burn_attention(
+            q.clone(),
+            k.clone(),
+            v.clone(),
+            None,
+            None,
+            AttentionModuleOptions::default(),
+        ));
+        let (qv, kv, vv) =
+            (crate::test_support::to_vec(&q), crate::test_support::to_vec(&k), crate::test_support::to_vec(&v));
+        for p in 0..b * h {
+            let want = f64_attention(
+                &qv[p * nq * dim..][..nq * dim],
+                &kv[p * nk * dim..][..nk * dim],
+                &vv[p * nk * dim..][..nk * dim],
+                nq,
+                nk,
+                dim,
+            );
+            for (i, w) in want.iter().enumerate() {
+                let at = p * nq * dim + i;
+                assert!((got[at] as f64 - w).abs() < 1e-5, "problem {p} element {i}: {} vs {w}", got[at]);
+                assert!((burn[at] - got[at]).abs() < 1e-5, "burn's op: {} vs {}", burn[at], got[at]);
+            }
+        }
+    }
+
+    #[test]
+    fn the_fused_projection_is_read_in_place() {
+        let device = Device::flex();
+        let mut rng = crate::test_support::Rng::new(8);
+        let (b, n, heads, dim) = (2, 67, 4, 8);
+        let d = heads * dim;
+        let qkv = rng.tensor([b, n, 3 * d], -2.0, 2.0, &device);
+        let got = crate::test_support::to_vec(&fused_self_attention_host(&qkv, heads).expect("flex f32: host"));
+        // The same through an explicit split into heads and burn's op.
+        let split = qkv.reshape([b, n, 3, heads, dim]).permute([2, 0, 3, 1, 4]);
+        let parts: Vec<Tensor<4>> = split.chunk(3, 0).into_iter().map(|t| t.squeeze_dim(0)).collect();
+        let [q, k, v]: [Tensor<4>; 3] = parts.try_into().unwrap();
+        let want = burn_attention(q, k, v, None, None, AttentionModuleOptions::default());
+        let want = crate::test_support::to_vec(&want.swap_dims(1, 2).reshape([b, n, d]));
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-5, "{g} vs {w}");
+        }
+        assert!(fused_self_attention_host(&qkv_tracked(&device), heads).is_none(), "tracked: burn's ops");
+    }
+
+    fn qkv_tracked(device: &Device) -> Tensor<3> {
+        Tensor::<3>::zeros([1, 2, 6], &device.clone().autodiff()).require_grad()
+    }
+}
