@@ -6,7 +6,7 @@ use burn::config::Config;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d, PaddingConfig3d};
-use burn::tensor::activation::{leaky_relu, relu, silu};
+use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::{Device, Tensor};
 
 /// The running-statistics momentum of every batch norm in the network (burn's and PyTorch's default). The trainer's
@@ -37,7 +37,7 @@ impl Activation {
         match self {
             Activation::Relu => relu(x),
             Activation::LeakyRelu(slope) => leaky_relu(x, *slope),
-            Activation::Silu => silu(x),
+            Activation::Silu => crate::ops::fast_math::silu_any(x),
             Activation::Identity => x,
         }
     }

@@ -99,7 +99,7 @@ pub struct Mlp {
 impl Mlp {
     /// `[B, N, D] -> [B, N, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2.forward(crate::ops::attention::gelu_any(self.fc1.forward(x)))
+        self.fc2.forward(crate::ops::fast_math::gelu_any(self.fc1.forward(x)))
     }
 }
 

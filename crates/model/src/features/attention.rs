@@ -160,7 +160,7 @@ impl AttentionBlock {
         };
         let gamma1 = self.scale_attention.val().unsqueeze::<3>();
         let x = x + self.attention.forward(q, ctx).mul(gamma1);
-        let hidden = crate::ops::attention::gelu_any(self.fc1.forward(self.norm_mlp.forward(x.clone())));
+        let hidden = crate::ops::fast_math::gelu_any(self.fc1.forward(self.norm_mlp.forward(x.clone())));
         let gamma2 = self.scale_mlp.val().unsqueeze::<3>();
         x + self.fc2.forward(hidden).mul(gamma2)
     }

@@ -7,7 +7,6 @@
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, PaddingConfig2d};
-use burn::tensor::activation::silu;
 use burn::tensor::{Device, Tensor};
 
 use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
@@ -58,7 +57,7 @@ impl DecoderOut {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        silu(self.norm.forward(self.conv.convolve(x)))
+        crate::ops::fast_math::silu_any(self.norm.forward(self.conv.convolve(x)))
     }
 }
 

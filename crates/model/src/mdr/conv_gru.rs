@@ -141,7 +141,7 @@ impl ConvGru {
         let device = h.device();
         let host = |t: Tensor<4>| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
         let (h, from_x, from_h) = (host(h), host(from_x), host(from_h));
-        let sigmoid = |v: f32| 1.0 / (1.0 + (-v).exp());
+        let sigmoid = crate::ops::fast_math::sigmoid_approx;
         // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
         let mut z = vec![0.0f32; b * n * plane];
         let mut rh = vec![0.0f32; b * n * plane];
@@ -168,7 +168,7 @@ impl ConvGru {
             let off = (i * n + c) * plane;
             let (hp, zp, cp) = (&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane]);
             for p in 0..plane {
-                o[p] = hp[p] - zp[p] * hp[p] + zp[p] * (cp[p] + xh[p]).tanh();
+                o[p] = hp[p] - zp[p] * hp[p] + zp[p] * crate::ops::fast_math::tanh_approx(cp[p] + xh[p]);
             }
         });
         Tensor::from_data(TensorData::new(out, [b, n, height, width]), &device)

@@ -3,19 +3,19 @@
 //!
 //! flex's fused attention runs its softmax one scalar `expf` at a time (`perf`, DAv2-S at 392×518: 43 % of the ViT
 //! encoder in attention, 11 % in GELU's scalar `erff`). Here each (batch, head, block of queries) is two GEMMs —
-//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows ([`exp_in_place`]),
-//! and GELU is evaluated with a vectorisable erf ([`gelu_in_place`]). The operands are read in place through
+//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows (`ops::fast_math`),
+//! and GELU is evaluated with a vectorisable erf (`ops::fast_math`). The operands are read in place through
 //! their strides, so the ViT's fused `qkv` projection is used without splitting or permuting it into heads.
 //! Results agree with burn's ops to float rounding (tests below, and the DAv2 parity test against the official code).
 
 #![allow(unsafe_code)] // `gemm::gemm` (pointer + strides API); every call's bounds are checked in `gemm_strided`.
 
-use burn::tensor::activation::gelu;
 use burn::tensor::module::attention as burn_attention;
 use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
+use super::fast_math::exp_in_place;
 use super::runs_on_host;
 
 /// Query rows per job: the score block `[QUERY_BLOCK, N_kv]` stays in the core's cache for both GEMMs.
@@ -183,64 +183,6 @@ fn row_sum(row: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail.iter().sum::<f32>()
 }
 
-/// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6
-/// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7.
-pub fn exp_in_place(xs: &mut [f32]) {
-    for x in xs.iter_mut() {
-        *x = exp_approx(*x);
-    }
-}
-
-#[inline(always)]
-fn exp_approx(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // 1.5·2²³: adding and subtracting it rounds to the nearest integer without a branch.
-    const ROUND: f32 = 12_582_912.0;
-    let clamped = x.clamp(-87.0, 88.0);
-    let n = (clamped * LOG2E + ROUND) - ROUND;
-    let r = clamped - n * LN2_HI - n * LN2_LO;
-    let poly = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1)
-        * r
-        + 0.5;
-    let er = r * r * poly + r + 1.0;
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
-    let y = er * scale;
-    if x < -87.3 {
-        0.0
-    } else if x > 88.7 {
-        f32::INFINITY
-    } else {
-        y
-    }
-}
-
-/// GELU with the exact (erf) form, `x·½(1 + erf(x/√2))`, in place; erf by Abramowitz & Stegun 7.1.26 (absolute
-/// error ≤ 1.5·10⁻⁷) with the vectorised exponential.
-pub fn gelu_in_place(xs: &mut [f32]) {
-    for x in xs.iter_mut() {
-        let z = *x * std::f32::consts::FRAC_1_SQRT_2;
-        let a = z.abs();
-        let t = 1.0 / (1.0 + 0.327_591_1 * a);
-        let poly = ((((1.061_405_4 * t - 1.453_152_1) * t + 1.421_413_7) * t - 0.284_496_74) * t + 0.254_829_6) * t;
-        let erf_abs = 1.0 - poly * exp_approx(-a * a);
-        let erf = if z < 0.0 { -erf_abs } else { erf_abs };
-        *x *= 0.5 * (1.0 + erf);
-    }
-}
-
-/// GELU (erf form) on any tensor: the host kernel where no gradient is kept on a CPU backend, burn's op elsewhere.
-pub fn gelu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if !runs_on_host(&x) {
-        return gelu(x);
-    }
-    let (shape, device) = (x.dims(), x.device());
-    let mut values = x.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
-    values.par_chunks_mut(1 << 14).for_each(gelu_in_place);
-    Tensor::from_data(TensorData::new(values, shape), &device)
-}
-
 /// `softmax(q·kᵀ/√dim)·v` for `q [B, H, Nq, dim]`, `k`, `v [B, H, Nk, dim]` (burn's `attention` without mask or
 /// bias): the host kernel where no gradient is kept on a CPU backend, burn's op elsewhere.
 pub fn attention_any(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
@@ -303,31 +245,6 @@ mod tests {
             }
         }
         out
-    }
-
-    #[test]
-    fn the_exponential_is_within_two_ulp_and_saturates() {
-        let mut worst = 0.0f64;
-        for i in 0..200_000 {
-            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
-            let (got, want) = (exp_approx(x) as f64, (x as f64).exp());
-            worst = worst.max(((got - want) / want).abs());
-        }
-        assert!(worst < 2.5e-7, "relative error {worst:e}");
-        assert_eq!(exp_approx(-100.0), 0.0);
-        assert_eq!(exp_approx(0.0), 1.0);
-        assert!(exp_approx(100.0).is_infinite());
-    }
-
-    #[test]
-    fn gelu_matches_the_erf_form() {
-        let mut xs: Vec<f32> = (0..4001).map(|i| -10.0 + i as f32 * 0.005).collect();
-        let want: Vec<f64> =
-            xs.iter().map(|&x| 0.5 * x as f64 * (1.0 + libm::erf(x as f64 / std::f64::consts::SQRT_2))).collect();
-        gelu_in_place(&mut xs);
-        for (g, w) in xs.iter().zip(&want) {
-            assert!((*g as f64 - w).abs() < 2e-6 * (1.0 + w.abs()), "{g} vs {w}");
-        }
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 pub mod attention;
 pub mod conv;
+pub mod fast_math;
 pub mod host_conv;
 pub mod resize;
 

@@ -1,0 +1,142 @@
+//! Element-wise exp, sigmoid, tanh and GELU written so the compiler vectorises them (no libm call per element):
+//! the host kernels' softmax (`ops::attention`), activations and ConvGRU gates. flex and libm evaluate these one
+//! scalar call at a time (`perf`: `expf`, `tanhf`, `erff` together 6–11 % of an inference).
+
+use burn::tensor::activation::{gelu, silu};
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+use super::runs_on_host;
+
+/// `f` over the values of `x` on the host (in parallel chunks), or `fallback` (burn's op) where no host kernel
+/// applies (a tracked tensor, a GPU backend).
+fn on_host_or<const D: usize>(x: Tensor<D>, f: fn(&mut [f32]), fallback: fn(Tensor<D>) -> Tensor<D>) -> Tensor<D> {
+    if !runs_on_host(&x) {
+        return fallback(x);
+    }
+    let (shape, device) = (x.dims(), x.device());
+    let mut values = x.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    values.par_chunks_mut(1 << 14).for_each(f);
+    Tensor::from_data(TensorData::new(values, shape), &device)
+}
+
+/// GELU (erf form) on any tensor: [`gelu_in_place`] where no gradient is kept on a CPU backend, burn's op elsewhere.
+pub fn gelu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    on_host_or(x, gelu_in_place, gelu)
+}
+
+/// SiLU on any tensor: [`silu_in_place`] where no gradient is kept on a CPU backend, burn's op elsewhere.
+pub fn silu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    on_host_or(x, silu_in_place, silu)
+}
+
+/// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6
+/// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7.
+pub fn exp_in_place(xs: &mut [f32]) {
+    for x in xs.iter_mut() {
+        *x = exp_approx(*x);
+    }
+}
+
+#[inline(always)]
+pub fn exp_approx(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // 1.5·2²³: adding and subtracting it rounds to the nearest integer without a branch.
+    const ROUND: f32 = 12_582_912.0;
+    let clamped = x.clamp(-87.0, 88.0);
+    let n = (clamped * LOG2E + ROUND) - ROUND;
+    let r = clamped - n * LN2_HI - n * LN2_LO;
+    let poly = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let er = r * r * poly + r + 1.0;
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let y = er * scale;
+    if x < -87.3 {
+        0.0
+    } else if x > 88.7 {
+        f32::INFINITY
+    } else {
+        y
+    }
+}
+
+/// GELU with the exact (erf) form, `x·½(1 + erf(x/√2))`, in place; erf by Abramowitz & Stegun 7.1.26 (absolute
+/// error ≤ 1.5·10⁻⁷) with the vectorised exponential.
+pub fn gelu_in_place(xs: &mut [f32]) {
+    for x in xs.iter_mut() {
+        let z = *x * std::f32::consts::FRAC_1_SQRT_2;
+        let a = z.abs();
+        let t = 1.0 / (1.0 + 0.327_591_1 * a);
+        let poly = ((((1.061_405_4 * t - 1.453_152_1) * t + 1.421_413_7) * t - 0.284_496_74) * t + 0.254_829_6) * t;
+        let erf_abs = 1.0 - poly * exp_approx(-a * a);
+        let erf = if z < 0.0 { -erf_abs } else { erf_abs };
+        *x *= 0.5 * (1.0 + erf);
+    }
+}
+
+/// σ(x) = 1 / (1 + e^−x) with [`exp_approx`].
+#[inline(always)]
+pub fn sigmoid_approx(x: f32) -> f32 {
+    1.0 / (1.0 + exp_approx(-x))
+}
+
+/// tanh(x) = 1 − 2 / (e^{2x} + 1) with [`exp_approx`] (absolute error ~10⁻⁷; ±1 in the limits).
+#[inline(always)]
+pub fn tanh_approx(x: f32) -> f32 {
+    1.0 - 2.0 / (exp_approx(2.0 * x) + 1.0)
+}
+
+/// x·σ(x) (SiLU, Swish) in place.
+pub fn silu_in_place(xs: &mut [f32]) {
+    for x in xs.iter_mut() {
+        *x *= sigmoid_approx(*x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_exponential_is_within_two_ulp_and_saturates() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -87.0 + 175.0 * i as f32 / 200_000.0;
+            let (got, want) = (exp_approx(x) as f64, (x as f64).exp());
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 2.5e-7, "relative error {worst:e}");
+        assert_eq!(exp_approx(-100.0), 0.0);
+        assert_eq!(exp_approx(0.0), 1.0);
+        assert!(exp_approx(100.0).is_infinite());
+    }
+
+    #[test]
+    fn gelu_matches_the_erf_form() {
+        let mut xs: Vec<f32> = (0..4001).map(|i| -10.0 + i as f32 * 0.005).collect();
+        let want: Vec<f64> =
+            xs.iter().map(|&x| 0.5 * x as f64 * (1.0 + libm::erf(x as f64 / std::f64::consts::SQRT_2))).collect();
+        gelu_in_place(&mut xs);
+        for (g, w) in xs.iter().zip(&want) {
+            assert!((*g as f64 - w).abs() < 2e-6 * (1.0 + w.abs()), "{g} vs {w}");
+        }
+    }
+
+    #[test]
+    fn sigmoid_tanh_and_silu_match_float64() {
+        let xs: Vec<f32> = (0..8001).map(|i| -20.0 + i as f32 * 0.005).collect();
+        let mut silu = xs.clone();
+        silu_in_place(&mut silu);
+        for (&x, s) in xs.iter().zip(&silu) {
+            let xd = x as f64;
+            let sig = 1.0 / (1.0 + (-xd).exp());
+            assert!((sigmoid_approx(x) as f64 - sig).abs() < 2e-7, "sigmoid({x})");
+            assert!((tanh_approx(x) as f64 - xd.tanh()).abs() < 3e-7, "tanh({x}): {}", tanh_approx(x));
+            assert!((*s as f64 - xd * sig).abs() < 2e-6 * (1.0 + xd.abs()), "silu({x})");
+        }
+        assert_eq!((tanh_approx(100.0), tanh_approx(-100.0)), (1.0, -1.0));
+    }
+}
