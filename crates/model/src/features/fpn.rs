@@ -36,6 +36,14 @@ pub struct FpnLevels {
     pub eighth: Tensor<4>,
 }
 
+impl FpnLevels {
+    /// Image `i` of the batch, each level `[1, C, h, w]`.
+    fn image(&self, i: usize) -> Self {
+        let one = |t: &Tensor<4>| t.clone().narrow(0, i, 1);
+        Self { full: one(&self.full), half: one(&self.half), quarter: one(&self.quarter), eighth: one(&self.eighth) }
+    }
+}
+
 /// One decoder output: Conv → BN → Swish.
 #[derive(Module, Debug)]
 pub struct DecoderOut {
@@ -121,7 +129,21 @@ impl Fpn {
 
     /// The decoder from the encoder levels and the (fused) 1/8 map `top [N, 64, H/8, W/8]`:
     /// F_FPN^l for l = 1..4, `[N, 64, H/8, W/8]`, `[N, 32, H/4, W/4]`, `[N, 16, H/2, W/2]`, `[N, 8, H, W]`.
+    ///
+    /// Without autodiff, one image at a time: BatchNorm then uses its running statistics and every op is per image,
+    /// so the result is the same, and the 64-channel full-size maps (upsampled, lateral and their sum) exist for one
+    /// image instead of N (at 832×1152, N = 5: 3 × 1.2 GB → 3 × 0.25 GB at the peak).
     pub fn decode(&self, levels: &FpnLevels, top: Tensor<4>) -> Vec<Tensor<4>> {
+        let images = top.dims()[0];
+        if images < 2 || top.device().is_autodiff() {
+            return self.decode_batch(levels, top);
+        }
+        let per_image: Vec<Vec<Tensor<4>>> =
+            (0..images).map(|i| self.decode_batch(&levels.image(i), top.clone().narrow(0, i, 1))).collect();
+        (0..per_image[0].len()).map(|l| Tensor::cat(per_image.iter().map(|o| o[l].clone()).collect(), 0)).collect()
+    }
+
+    fn decode_batch(&self, levels: &FpnLevels, top: Tensor<4>) -> Vec<Tensor<4>> {
         let mut outputs = vec![self.out0.forward(top.clone())];
         let laterals = [&levels.quarter, &levels.half, &levels.full];
         let mut intra = top;
@@ -144,6 +166,35 @@ impl Fpn {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decoding_one_image_at_a_time_keeps_each_image_in_its_place() {
+        // Without autodiff the decoder runs image by image; its result must be the batch's, image for image, at
+        // every level: each image decoded alone (a batch of one takes the batched path) is the reference.
+        for device in crate::test_support::devices() {
+            let fpn = FpnConfig::new().init(&device);
+            let mut rng = crate::test_support::Rng::new(3);
+            // Independent random levels, so that every image's features differ everywhere.
+            let mut level = |c, h, w| rng.tensor([3, c, h, w], -3.0, 3.0, &device);
+            let levels = FpnLevels {
+                full: level(8, 32, 48),
+                half: level(16, 16, 24),
+                quarter: level(32, 8, 12),
+                eighth: level(64, 4, 6),
+            };
+            let top = level(64, 4, 6);
+            let batched = fpn.decode(&levels, top.clone());
+            for i in 0..3 {
+                let alone = fpn.decode_batch(&levels.image(i), top.clone().narrow(0, i, 1));
+                for (l, (b, a)) in batched.iter().zip(&alone).enumerate() {
+                    let (b, a) =
+                        (crate::test_support::to_vec(&b.clone().narrow(0, i, 1)), crate::test_support::to_vec(a));
+                    let worst = b.iter().zip(&a).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                    assert!(worst < 1e-5, "image {i}, level {l}: differs by {worst}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn pyramid_shapes_and_parameter_count() {
