@@ -7,6 +7,7 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use std::ops::Range;
 
 use crate::ops::conv::{Convolve, conv2d};
+use crate::ops::fast_math::{sigmoid_approx, tanh_approx, wide_simd};
 use burn::tensor::activation::{sigmoid, tanh};
 
 use burn::tensor::ops::ConvOptions;
@@ -141,7 +142,6 @@ impl ConvGru {
         let device = h.device();
         let host = |t: Tensor<4>| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
         let (h, from_x, from_h) = (host(h), host(from_x), host(from_h));
-        let sigmoid = crate::ops::fast_math::sigmoid_approx;
         // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
         let mut z = vec![0.0f32; b * n * plane];
         let mut rh = vec![0.0f32; b * n * plane];
@@ -153,10 +153,7 @@ impl ConvGru {
             let hp = &h[(i * n + c) * plane..][..plane];
             let (xz, xr) = (&fx[c * plane..][..plane], &fx[(n + c) * plane..][..plane]);
             let (hz, hr) = (&fh[c * plane..][..plane], &fh[(n + c) * plane..][..plane]);
-            for p in 0..plane {
-                z[p] = sigmoid(hz[p] + xz[p]);
-                rh[p] = sigmoid(hr[p] + xr[p]) * hp[p];
-            }
+            update_and_reset(z, rh, [hz, xz, hr, xr, hp]);
         });
         let rh = Tensor::<4>::from_data(TensorData::new(rh, [b, n, height, width]), &device);
         let candidate = host(self.hidden_candidate.convolve(rh));
@@ -167,12 +164,36 @@ impl ConvGru {
             let xh = &from_x[item(i, 3 * n, 3 * n * plane)][(2 * n + c) * plane..][..plane];
             let off = (i * n + c) * plane;
             let (hp, zp, cp) = (&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane]);
-            for p in 0..plane {
-                o[p] = hp[p] - zp[p] * hp[p] + zp[p] * crate::ops::fast_math::tanh_approx(cp[p] + xh[p]);
-            }
+            blend(o, [hp, zp, cp, xh]);
         });
         Tensor::from_data(TensorData::new(out, [b, n, height, width]), &device)
     }
+}
+
+wide_simd! {
+/// One plane of the update gate `z = σ(h_z + x_z)` and the reset hidden state `r ⊙ h = σ(h_r + x_r) ⊙ h`.
+fn update_and_reset(z: &mut [f32], rh: &mut [f32], inputs: [&[f32]; 5]) {
+    let [hz, xz, hr, xr, h] = inputs;
+    // Every slice cut to one length, so the loop has no bounds checks and vectorises.
+    let n = z.len();
+    let (rh, hz, xz, hr, xr, h) = (&mut rh[..n], &hz[..n], &xz[..n], &hr[..n], &xr[..n], &h[..n]);
+    for p in 0..n {
+        z[p] = sigmoid_approx(hz[p] + xz[p]);
+        rh[p] = sigmoid_approx(hr[p] + xr[p]) * h[p];
+    }
+}
+}
+
+wide_simd! {
+/// One plane of `h' = h − z ⊙ h + z ⊙ tanh(candidate + x's candidate part)`.
+fn blend(out: &mut [f32], inputs: [&[f32]; 4]) {
+    let [h, z, candidate, x] = inputs;
+    let n = out.len();
+    let (h, z, candidate, x) = (&h[..n], &z[..n], &candidate[..n], &x[..n]);
+    for p in 0..n {
+        out[p] = h[p] - z[p] * h[p] + z[p] * tanh_approx(candidate[p] + x[p]);
+    }
+}
 }
 
 #[cfg(test)]

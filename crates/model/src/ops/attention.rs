@@ -15,7 +15,7 @@ use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::fast_math::exp_in_place;
+use super::fast_math::{exp_approx, wide_simd};
 use super::runs_on_host;
 
 /// Query rows per job: the score block `[QUERY_BLOCK, N_kv]` stays in the core's cache for both GEMMs.
@@ -98,10 +98,7 @@ fn attention_block(
     );
     let mut sums = vec![0.0f32; rows];
     for (row, sum) in scores.chunks_exact_mut(n).zip(&mut sums) {
-        let max = row_max(row);
-        row.iter_mut().for_each(|s| *s = (*s - max) * p.scale);
-        exp_in_place(row);
-        *sum = row_sum(row);
+        *sum = softmax_numerators(row, p.scale);
     }
     let mut out = vec![0.0f32; rows * p.dim];
     // O[i, c] = Σ_j P[i, j]·V[j, c]
@@ -157,8 +154,18 @@ fn gemm_strided(
     }
 }
 
+wide_simd! {
+/// `row ← e^{(row − max)·scale}` in place; returns the sum (the softmax's denominator).
+fn softmax_numerators(row: &mut [f32], scale: f32) -> f32 {
+    let max = row_max(row);
+    row.iter_mut().for_each(|s| *s = exp_approx((*s - max) * scale));
+    row_sum(row)
+}
+}
+
 const LANES: usize = 8;
 
+#[inline(always)]
 fn row_max(row: &[f32]) -> f32 {
     let mut acc = [f32::NEG_INFINITY; LANES];
     let chunks = row.chunks_exact(LANES);
@@ -171,6 +178,7 @@ fn row_max(row: &[f32]) -> f32 {
     tail.iter().fold(acc.iter().copied().fold(f32::NEG_INFINITY, f32::max), |m, x| m.max(*x))
 }
 
+#[inline(always)]
 fn row_sum(row: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let chunks = row.chunks_exact(LANES);

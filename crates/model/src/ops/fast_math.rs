@@ -8,6 +8,34 @@ use rayon::prelude::*;
 
 use super::runs_on_host;
 
+/// Defines `fn name(args) -> ret { body }` that runs `body` compiled for AVX2 where the CPU has it (checked at run
+/// time, like gemm's kernels), so its loops vectorise 8 lanes wide instead of x86-64's baseline 4 (SSE2). Same
+/// operations in the same order (no FMA contraction), so both versions give bit-identical results; anything the
+/// body calls must be `#[inline(always)]` to be compiled into the AVX2 version.
+macro_rules! wide_simd {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    body($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2, checked just above.
+                    #[allow(unsafe_code)]
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+pub(crate) use wide_simd;
+
 /// `f` over the values of `x` on the host (in parallel chunks), or `fallback` (burn's op) where no host kernel
 /// applies (a tracked tensor, a GPU backend).
 fn on_host_or<const D: usize>(x: Tensor<D>, f: fn(&mut [f32]), fallback: fn(Tensor<D>) -> Tensor<D>) -> Tensor<D> {
@@ -30,12 +58,14 @@ pub fn silu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     on_host_or(x, silu_in_place, silu)
 }
 
+wide_simd! {
 /// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6
 /// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7.
 pub fn exp_in_place(xs: &mut [f32]) {
     for x in xs.iter_mut() {
         *x = exp_approx(*x);
     }
+}
 }
 
 #[inline(always)]
@@ -63,6 +93,7 @@ pub fn exp_approx(x: f32) -> f32 {
     }
 }
 
+wide_simd! {
 /// GELU with the exact (erf) form, `x·½(1 + erf(x/√2))`, in place; erf by Abramowitz & Stegun 7.1.26 (absolute
 /// error ≤ 1.5·10⁻⁷) with the vectorised exponential.
 pub fn gelu_in_place(xs: &mut [f32]) {
@@ -75,6 +106,7 @@ pub fn gelu_in_place(xs: &mut [f32]) {
         let erf = if z < 0.0 { -erf_abs } else { erf_abs };
         *x *= 0.5 * (1.0 + erf);
     }
+}
 }
 
 /// σ(x) = 1 / (1 + e^−x) with [`exp_approx`].
@@ -89,11 +121,13 @@ pub fn tanh_approx(x: f32) -> f32 {
     1.0 - 2.0 / (exp_approx(2.0 * x) + 1.0)
 }
 
+wide_simd! {
 /// x·σ(x) (SiLU, Swish) in place.
 pub fn silu_in_place(xs: &mut [f32]) {
     for x in xs.iter_mut() {
         *x *= sigmoid_approx(*x);
     }
+}
 }
 
 #[cfg(test)]
@@ -112,6 +146,20 @@ mod tests {
         assert_eq!(exp_approx(-100.0), 0.0);
         assert_eq!(exp_approx(0.0), 1.0);
         assert!(exp_approx(100.0).is_infinite());
+    }
+
+    #[test]
+    fn the_wide_builds_give_the_baseline_bits() {
+        // Where the CPU has AVX2 the slice functions run their AVX2 build; the scalar functions called here are
+        // compiled for the x86-64 baseline: same operations, same order, so the same bits.
+        let xs: Vec<f32> = (0..10_007).map(|i| -30.0 + i as f32 * 0.006).collect();
+        let (mut e, mut s) = (xs.clone(), xs.clone());
+        exp_in_place(&mut e);
+        silu_in_place(&mut s);
+        for (i, &x) in xs.iter().enumerate() {
+            assert_eq!(e[i].to_bits(), exp_approx(x).to_bits(), "exp({x})");
+            assert_eq!(s[i].to_bits(), (x * sigmoid_approx(x)).to_bits(), "silu({x})");
+        }
     }
 
     #[test]
