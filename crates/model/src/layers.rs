@@ -18,6 +18,12 @@ pub fn batch_norm(channels: usize, device: &Device) -> BatchNorm {
     BatchNormConfig::new(channels).with_momentum(BATCH_NORM_MOMENTUM).init(device)
 }
 
+/// Whether a parameter's field name is one of the running statistics burn's `BatchNorm` visits as parameters
+/// (`running_mean`, `running_var`): state, not trained values.
+pub fn is_running_stat(field: &str) -> bool {
+    matches!(field, "running_mean" | "running_var")
+}
+
 /// The non-linearity after a batch norm.
 #[derive(Config, Debug, Copy, PartialEq)]
 pub enum Activation {
@@ -207,7 +213,7 @@ pub fn trainable_parameter_count<M: Module>(module: &M) -> usize {
             self.field.pop();
         }
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let running = self.field.last().is_some_and(|f| f.starts_with("running_"));
+            let running = self.field.last().is_some_and(|f| is_running_stat(f));
             if !running {
                 self.total += param.lazy_shape().num_elements();
             }

@@ -25,9 +25,6 @@ use crate::data_pipeline::{LoadFailure, Loader};
 use crate::error::TrainerError;
 use crate::train_step::{TrainingModel, forward};
 
-/// The field names burn's `BatchNorm` gives its running statistics.
-const RUNNING_STATS: [&str; 2] = ["running_mean", "running_var"];
-
 /// Every BatchNorm running statistic of a module, by parameter id (host copies, f64).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RunningStats(HashMap<ParamId, Stat>);
@@ -87,7 +84,7 @@ impl RunningStats {
 }
 
 pub(crate) fn is_running_stat(path: &[String]) -> bool {
-    path.last().is_some_and(|name| RUNNING_STATS.contains(&name.as_str()))
+    path.last().is_some_and(|name| model::layers::is_running_stat(name))
 }
 
 struct Reader {

@@ -140,7 +140,7 @@ impl ConvGru {
         let [b, _, height, width] = h.dims();
         let plane = height * width;
         let device = h.device();
-        let host = |t: Tensor<4>| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+        let host = crate::ops::host_values::<4>;
         let (h, from_x, from_h) = (host(h), host(from_x), host(from_h));
         // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
         let mut z = vec![0.0f32; b * n * plane];

@@ -1,14 +1,12 @@
-//! Scaled dot-product attention and GELU as host kernels on the CPU backends when no gradient is kept (the frozen
-//! DFM always, in training too; the side-view attention in inference).
+//! Scaled dot-product attention as a host kernel on the CPU backends when no gradient is kept (the frozen DFM
+//! always, in training too; the side-view attention in inference).
 //!
 //! flex's fused attention runs its softmax one scalar `expf` at a time (`perf`, DAv2-S at 392×518: 43 % of the ViT
 //! encoder in attention, 11 % in GELU's scalar `erff`). Here each (batch, head, block of queries) is two GEMMs —
-//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows (`ops::fast_math`),
-//! and GELU is evaluated with a vectorisable erf (`ops::fast_math`). The operands are read in place through
+//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows (`ops::fast_math`,
+//! which also has the vectorisable erf for GELU). The operands are read in place through
 //! their strides, so the ViT's fused `qkv` projection is used without splitting or permuting it into heads.
 //! Results agree with burn's ops to float rounding (tests below, and the DAv2 parity test against the official code).
-
-#![allow(unsafe_code)] // `gemm::gemm` (pointer + strides API); every call's bounds are checked in `gemm_strided`.
 
 use burn::tensor::module::attention as burn_attention;
 use burn::tensor::ops::AttentionModuleOptions;
@@ -16,7 +14,7 @@ use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::fast_math::{exp_approx, wide_simd};
-use super::runs_on_host;
+use super::{gemm_strided, host_values, runs_on_host};
 
 /// Query rows per job: the score block `[QUERY_BLOCK, N_kv]` stays in the core's cache for both GEMMs.
 const QUERY_BLOCK: usize = 64;
@@ -95,6 +93,8 @@ fn attention_block(
         (n, 1),
         (data, q.at(b, h, r0), q.row_stride, 1),
         (data, k.at(b, h, 0), 1, k.row_stride),
+        false,
+        gemm::Parallelism::None,
     );
     let mut sums = vec![0.0f32; rows];
     for (row, sum) in scores.chunks_exact_mut(n).zip(&mut sums) {
@@ -102,56 +102,20 @@ fn attention_block(
     }
     let mut out = vec![0.0f32; rows * p.dim];
     // O[i, c] = Σ_j P[i, j]·V[j, c]
-    gemm_strided(&mut out, [rows, p.dim, n], (p.dim, 1), (&scores, 0, n, 1), (data, v.at(b, h, 0), v.row_stride, 1));
+    gemm_strided(
+        &mut out,
+        [rows, p.dim, n],
+        (p.dim, 1),
+        (&scores, 0, n, 1),
+        (data, v.at(b, h, 0), v.row_stride, 1),
+        false,
+        gemm::Parallelism::None,
+    );
     for (row, sum) in out.chunks_exact_mut(p.dim).zip(sums) {
         let inv = 1.0 / sum;
         row.iter_mut().for_each(|o| *o *= inv);
     }
     out
-}
-
-/// `dst[i·rs + j·cs] = Σ_l lhs[i, l]·rhs[l, j]` for `[m, n, k]`, each operand `(buffer, offset, row stride,
-/// column stride)`; single-threaded (the callers run jobs in parallel).
-fn gemm_strided(
-    dst: &mut [f32],
-    [m, n, k]: [usize; 3],
-    (dst_rs, dst_cs): (usize, usize),
-    (lhs, lhs_at, lhs_rs, lhs_cs): (&[f32], usize, usize, usize),
-    (rhs, rhs_at, rhs_rs, rhs_cs): (&[f32], usize, usize, usize),
-) {
-    let last = |at: usize, rs: usize, cs: usize, rows: usize, cols: usize| at + (rows - 1) * rs + (cols - 1) * cs;
-    if m == 0 || n == 0 {
-        return;
-    }
-    assert!(k > 0, "empty inner dimension");
-    assert!(last(0, dst_rs, dst_cs, m, n) < dst.len(), "output bounds");
-    assert!(last(lhs_at, lhs_rs, lhs_cs, m, k) < lhs.len(), "left operand bounds");
-    assert!(last(rhs_at, rhs_rs, rhs_cs, k, n) < rhs.len(), "right operand bounds");
-    // SAFETY: the asserts keep every access in bounds (the largest index of each operand is checked, strides are
-    // non-negative). `dst` is a distinct mutable borrow, so it aliases neither operand; `read_dst = false`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            dst_cs as isize,
-            dst_rs as isize,
-            false,
-            lhs.as_ptr().add(lhs_at),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr().add(rhs_at),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
 }
 
 wide_simd! {
@@ -199,10 +163,7 @@ pub fn attention_any(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
     }
     let ([batch, heads, queries, dim], [_, _, keys, _]) = (q.dims(), k.dims());
     let device = q.device();
-    let data: Vec<f32> = [q, k, v]
-        .into_iter()
-        .flat_map(|t| t.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host"))
-        .collect();
+    let data: Vec<f32> = [q, k, v].into_iter().flat_map(host_values).collect();
     let lq = Layout::contiguous(heads, queries, dim);
     let lk = Layout { offset: batch * heads * queries * dim, ..Layout::contiguous(heads, keys, dim) };
     let lv = Layout { offset: lk.offset + batch * heads * keys * dim, ..lk };
@@ -222,7 +183,7 @@ pub fn fused_self_attention_host(qkv: &Tensor<3>, heads: usize) -> Option<Tensor
     let [batch, n, three_d] = qkv.dims();
     let (d, device) = (three_d / 3, qkv.device());
     let dim = d / heads;
-    let data = qkv.clone().into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    let data = host_values(qkv.clone());
     let input =
         |part: usize| Layout { offset: part * d, batch_stride: n * three_d, head_stride: dim, row_stride: three_d };
     let out_layout = Layout { offset: 0, batch_stride: n * d, head_stride: dim, row_stride: d };

@@ -14,7 +14,6 @@
 //! DFM during training; a tensor tracked by autodiff goes through burn, whose backward pass needs its own kernel),
 //! `groups = 1`, no dilation, explicit or no padding. Everything else — the GPU backends, the trained layers in
 //! training — runs burn's own convolution, so results and gradients there are unchanged.
-#![allow(unsafe_code)] // one call to `gemm::gemm` (pointer + strides API); its bounds are checked in `gemm_into`.
 
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv3d};
@@ -23,7 +22,9 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::runs_on_host;
+use gemm::Parallelism;
+
+use super::{gemm_strided, runs_on_host};
 
 /// Target size of one band's column matrix (1 MiB of f32, at least one output row): small enough to stay in cache
 /// between the gather and the GEMM, large enough for the GEMM's rows.
@@ -343,31 +344,15 @@ fn gemm_accumulate_weight_grad(
     assert!(acc.len() == c_out * k_len, "accumulator bounds");
     assert!(p0 + m <= pixels && grad.len() == c_out * pixels, "gradient bounds");
     assert!(columns.len() == k_len * m, "column bounds");
-    // SAFETY: the asserts keep every access in bounds: dst (co, k) at co·k_len + k < acc.len(); lhs (co, p) at
-    // co·pixels + p0 + p < grad.len(); rhs (p, k) at k·m + p < columns.len(). dst aliases neither operand.
-    unsafe {
-        gemm::gemm(
-            c_out,
-            k_len,
-            m,
-            acc.as_mut_ptr(),
-            1,
-            k_len as isize,
-            true,
-            grad.as_ptr().add(p0),
-            1,
-            pixels as isize,
-            columns.as_ptr(),
-            m as isize,
-            1,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    gemm_strided(
+        acc,
+        [c_out, k_len, m],
+        (k_len, 1),
+        (grad, p0, pixels, 1),
+        (columns, 0, 1, m),
+        true,
+        Parallelism::None,
+    );
 }
 
 /// `out[co·pixels + p0 + p] = Σ_k lhs[k·lhs_cs + p] · weight[co·k_len + k]` for `p < m`, `co < c_out`: the
@@ -386,36 +371,17 @@ fn gemm_into(
     parallel: bool,
 ) {
     assert!(p0 + m <= pixels && out.len() == c_out * pixels, "output bounds");
-    assert!(k_len == 0 || (k_len - 1) * lhs_cs + m <= lhs.len(), "column bounds");
     assert!(weight.len() == c_out * k_len, "weight bounds");
-    let parallelism =
-        if parallel && m * k_len * c_out >= 1 << 20 { gemm::Parallelism::Rayon(0) } else { gemm::Parallelism::None };
-    // SAFETY: the asserts above keep every access in bounds: dst (p, co) at co·pixels + p0 + p < out.len(); lhs
-    // (p, k) at k·lhs_cs + p < lhs.len(); rhs (k, co) at co·k_len + k < weight.len(). dst does not alias lhs or rhs
-    // (distinct borrows), and `read_dst = false`, so `out` need not be initialised.
-    unsafe {
-        gemm::gemm(
-            m,
-            c_out,
-            k_len,
-            out.as_mut_ptr().add(p0),
-            pixels as isize,
-            1,
-            false,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            1,
-            weight.as_ptr(),
-            k_len as isize,
-            1,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-    }
+    let parallelism = if parallel && m * k_len * c_out >= 1 << 20 { Parallelism::Rayon(0) } else { Parallelism::None };
+    gemm_strided(
+        &mut out[p0..],
+        [m, c_out, k_len],
+        (1, pixels),
+        (lhs, 0, 1, lhs_cs),
+        (weight, 0, 1, k_len),
+        false,
+        parallelism,
+    );
 }
 
 #[cfg(test)]

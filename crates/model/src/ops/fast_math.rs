@@ -6,7 +6,7 @@ use burn::tensor::activation::{gelu, silu};
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::runs_on_host;
+use super::{host_values, runs_on_host};
 
 /// Defines `fn name(args) -> ret { body }` that runs `body` compiled for AVX2 where the CPU has it (checked at run
 /// time, like gemm's kernels), so its loops vectorise 8 lanes wide instead of x86-64's baseline 4 (SSE2). Same
@@ -43,7 +43,7 @@ fn on_host_or<const D: usize>(x: Tensor<D>, f: fn(&mut [f32]), fallback: fn(Tens
         return fallback(x);
     }
     let (shape, device) = (x.dims(), x.device());
-    let mut values = x.into_data().try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    let mut values = host_values(x);
     values.par_chunks_mut(1 << 14).for_each(f);
     Tensor::from_data(TensorData::new(values, shape), &device)
 }
