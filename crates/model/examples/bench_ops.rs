@@ -125,6 +125,7 @@ fn main() {
 
     // FPN on five views: 3x3 convs at full resolution (8 channels) and at 1/8 (64 channels).
     conv2("fpn_full", &device, [5, 8, 8, h, w, 3]);
+    conv2("fpn_decoder_out", &device, [1, 64, 8, h, w, 3]);
     conv2("fpn_eighth", &device, [5, 64, 64, h8, w8, 3]);
     // Regulariser: (1,3,3) and 3x3x3 convs, stage 1 (G = 8, D = 32, 1/8) and stage 4 (G = 4, D = 8, full size).
     conv3("reg_s1_plane", &device, [1, 8, 8, 8, h8, w8, 1]);

@@ -10,10 +10,12 @@
 //! `cols [P, C·taps] × Wᵀ [C·taps, C_out]`, in bands of output rows that stay in cache, each band's product copied
 //! into the NCHW output as `C_out` contiguous runs. 1×1 convolutions stay with flex's own single GEMM.
 //!
-//! Only where it pays: on the flex and ndarray devices, f32, where no gradient is needed (inference, and the frozen
-//! DFM during training; a tensor tracked by autodiff goes through burn, whose backward pass needs its own kernel),
-//! `groups = 1`, no dilation, explicit or no padding. Everything else — the GPU backends, the trained layers in
-//! training — runs burn's own convolution, so results and gradients there are unchanged.
+//! Only where it pays: on the flex and ndarray devices, f32, `groups = 1`, no dilation, explicit or no padding.
+//! On flex, stride-1 convolutions go through [`super::host_conv`]'s op (this lowering with its own backward pass,
+//! reading flex's buffers in place), tracked or not; the rest — strided layers, and on ndarray everything where no
+//! gradient is needed (inference, the frozen DFM during training) — through the tensor-to-host copy here.
+//! Everything else — the GPU backends, ndarray's trained layers — runs burn's own convolution, so results and
+//! gradients there are unchanged.
 
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv3d};
@@ -146,8 +148,8 @@ fn is_pointwise<const K: usize>(kernel: &[usize; K], stride: &[usize; K]) -> boo
     kernel.iter().chain(stride).all(|&v| v == 1)
 }
 
-/// Reads the operands as host slices (flex hands over a contiguous tensor nobody else holds without a copy), runs
-/// the lowering and returns the output and its shape.
+/// Reads the operands as host slices (`into_data`: a copy on flex, where the input is aligned anew), runs the
+/// lowering and returns the output and its shape.
 fn run_lowered<const D: usize>(
     x: Tensor<D>,
     weight: Tensor<D>,

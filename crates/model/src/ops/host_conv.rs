@@ -218,9 +218,10 @@ pub(crate) fn host_resize(x: Tensor<4>, size: [usize; 2], align_corners: bool) -
     Tensor::from_dispatch(<Dispatch as HostResizeBackend>::host_resize(x.into_dispatch(), size, align_corners))
 }
 
-/// Whether [`host_conv`] takes this convolution: f32 on the flex device, tracked by autodiff (the untracked case
-/// has the plain lowering), host kernels on, `groups = 1`, no dilation, stride 1, each side's padding below the
-/// kernel, and not 1×1 (flex runs those as one GEMM).
+/// Whether [`host_conv`] takes this convolution: f32 on the flex device, host kernels on, `groups = 1`, no
+/// dilation, stride 1, each side's padding below the kernel, and not 1×1 (flex runs those as one GEMM). Tracked
+/// or not: untracked, the op reads flex's buffers in place, where the plain lowering's `into_data` copied the
+/// input (twice: out of flex's storage, then into an aligned buffer; 2.8 % of an inference forward).
 pub(crate) fn takes<const D: usize, const K: usize>(
     x: &Tensor<D>,
     weight: &Tensor<D>,
@@ -231,9 +232,7 @@ pub(crate) fn takes<const D: usize, const K: usize>(
 ) -> bool {
     let dims = weight.dims();
     let kernel = &dims[2..];
-    // A constant input (the images) with a trained weight is taken too: either operand tracked, both f32 on flex.
-    (x.is_tracked() || weight.is_tracked())
-        && super::on_a_host_device(x, false)
+    super::on_a_host_device(x, false)
         && super::on_a_host_device(weight, false)
         && groups == 1
         && stride.iter().all(|&s| s == 1)
@@ -442,7 +441,7 @@ mod tests {
     }
 
     #[test]
-    fn only_stride_1_grouped_free_non_pointwise_tracked_flex_convolutions_are_taken() {
+    fn only_stride_1_grouped_free_non_pointwise_flex_convolutions_are_taken() {
         let mut rng = Rng::new(13);
         let flex = Device::flex().autodiff();
         let x = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &flex).require_grad();
@@ -450,7 +449,10 @@ mod tests {
         let same = [(1, 1), (1, 1)];
         assert!(takes(&x, &w, 1, &[1, 1], &[1, 1], &same));
         let constant = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &flex);
-        assert!(!takes(&constant, &w, 1, &[1, 1], &[1, 1], &same), "untracked: the plain lowering");
+        assert!(takes(&constant, &w, 1, &[1, 1], &[1, 1], &same), "untracked on the autodiff device");
+        let plain = Device::flex();
+        let (xp, wp) = (rng.tensor([1, 2, 5, 6], -1.0, 1.0, &plain), rng.tensor([3, 2, 3, 3], -1.0, 1.0, &plain));
+        assert!(takes(&xp, &wp, 1, &[1, 1], &[1, 1], &same), "inference on plain flex");
         assert!(!takes(&x, &w, 1, &[2, 1], &[1, 1], &same), "strided");
         assert!(!takes(&x, &w, 2, &[1, 1], &[1, 1], &same), "grouped");
         assert!(!takes(&x, &w, 1, &[1, 1], &[2, 1], &same), "dilated");
