@@ -17,6 +17,8 @@
 //! Everything else — the GPU backends, ndarray's trained layers — runs burn's own convolution, so results and
 //! gradients there are unchanged.
 
+use std::cell::RefCell;
+
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
@@ -230,23 +232,19 @@ pub fn conv3d_pixel_major(
                 targets[band].push(run);
             }
         }
-        // Each worker reuses its two buffers across bands: both are overwritten whole (gather, `read_dst = false`).
-        let buffers = || (Vec::<f32>::new(), Vec::<f32>::new());
-        targets.into_par_iter().enumerate().for_each_init(buffers, |(columns, product), (band, mut planes)| {
+        targets.into_par_iter().enumerate().for_each(|(band, mut planes)| {
             let row0 = band * band_rows;
             let m = band_rows.min(rows - row0) * ow;
-            product.resize(c_out * m, 0.0);
-            let product = &mut product[..c_out * m];
-            columns.resize(k * m, 0.0);
-            let columns = &mut columns[..k * m];
-            gather_columns(columns, x_b, geometry, row0, m / ow);
-            gemm_into(product, m, 0, m, columns, m, weight, k, c_out, bands == 1);
-            for (co, (run, result)) in planes.iter_mut().zip(product.chunks_exact(m)).enumerate() {
-                match bias {
-                    Some(bias) => run.iter_mut().zip(result).for_each(|(o, &r)| *o = r + bias[co]),
-                    None => run.copy_from_slice(result),
+            with_scratch([k * m, c_out * m], |[columns, product]| {
+                gather_columns(columns, x_b, geometry, row0, m / ow);
+                gemm_into(product, m, 0, m, columns, m, weight, k, c_out, bands == 1);
+                for (co, (run, result)) in planes.iter_mut().zip(product.chunks_exact(m)).enumerate() {
+                    match bias {
+                        Some(bias) => run.iter_mut().zip(result).for_each(|(o, &r)| *o = r + bias[co]),
+                        None => run.copy_from_slice(result),
+                    }
                 }
-            }
+            });
         });
     }
     (out, [n, c_out, od, oh, ow])
@@ -277,21 +275,49 @@ pub fn conv3d_weight_grad_pixel_major(x: &[f32], grad: &[f32], geometry: &ConvGe
     (0..n * bands)
         .into_par_iter()
         .fold(
-            || (vec![0.0f32; c_out * k], Vec::<f32>::new()),
-            |(mut acc, mut columns), job| {
+            || vec![0.0f32; c_out * k],
+            |mut acc, job| {
                 let (b, band) = (job / bands, job % bands);
                 let row0 = band * band_rows;
                 let m = band_rows.min(rows - row0) * ow;
-                columns.resize(k * m, 0.0);
-                let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
-                gather_columns(&mut columns[..k * m], x_b, geometry, row0, m / ow);
-                let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
-                gemm_accumulate_weight_grad(&mut acc, grad_b, pixels, row0 * ow, m, &columns[..k * m], k, c_out);
-                (acc, columns)
+                with_scratch([k * m, 0], |[columns, _]| {
+                    let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
+                    gather_columns(columns, x_b, geometry, row0, m / ow);
+                    let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
+                    gemm_accumulate_weight_grad(&mut acc, grad_b, pixels, row0 * ow, m, columns, k, c_out);
+                });
+                acc
             },
         )
-        .map(|(acc, _)| acc)
         .reduce(|| vec![0.0f32; c_out * k], sum)
+}
+
+thread_local! {
+    /// Each thread's column matrix and product buffers, kept across bands and calls. Allocated per band (or per
+    /// rayon job: `for_each_init` runs its `init` once per split, not once per thread) they were zero-filled each
+    /// time: 3.3 % of an inference forward in `memset` (perf, 256×320).
+    static SCRATCH: RefCell<[Vec<f32>; 2]> = const { RefCell::new([Vec::new(), Vec::new()]) };
+}
+
+/// `f` on two scratch buffers of `lens` values each, every value of which `f` must overwrite before reading
+/// (they hold an earlier band's values): this thread's [`SCRATCH`], or fresh buffers where it is in use (a
+/// thread that waits in a nested parallel GEMM may run another band meanwhile).
+fn with_scratch<R>(lens: [usize; 2], f: impl FnOnce([&mut [f32]; 2]) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buffers) => {
+            let [a, b] = &mut *buffers;
+            for (buffer, &len) in [&mut *a, &mut *b].into_iter().zip(&lens) {
+                if buffer.len() < len {
+                    buffer.resize(len, 0.0);
+                }
+            }
+            f([&mut a[..lens[0]], &mut b[..lens[1]]])
+        }
+        Err(_) => {
+            let (mut a, mut b) = (vec![0.0f32; lens[0]], vec![0.0f32; lens[1]]);
+            f([&mut a, &mut b])
+        }
+    })
 }
 
 /// Fills `columns` `[C_in·taps, band·W_out]` (row-major: one row per (c, z, y, x) tap) for output rows
