@@ -260,9 +260,16 @@ fn the_transfer_family_is_validated_and_reported_next_to_the_prior() {
     );
     assert!(stdout.contains("given prior") && stdout.contains("before training"), "{stdout}");
     let s = summary(&dir.join("transfer"));
+    assert!(stdout.contains("after a per-image median scale (structure alone): network"), "{stdout}");
     for key in ["final_val_prior", "transfer_val_prior"] {
         let prior = s[key]["absrel"].as_f64().unwrap();
         assert!(prior > 0.0 && prior < 50.0, "{key}: {prior}");
+        // The synthetic prior's global scale error is gone after the median scale: less error, never more.
+        let aligned = s[format!("{key}_median_aligned")]["absrel"].as_f64().unwrap();
+        assert!(aligned > 0.0 && aligned < prior, "{key}: {aligned} after the median scale, {prior} as given");
+    }
+    for key in ["final_val", "transfer_val"] {
+        assert!(s[key]["final_median_aligned"]["absrel"].as_f64().unwrap().is_finite(), "{key}");
     }
     for key in ["initial_transfer_val", "transfer_val"] {
         assert!(s[key]["absrel"].as_f64().unwrap().is_finite(), "{key}");

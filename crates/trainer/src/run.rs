@@ -55,12 +55,17 @@ pub struct Summary {
     pub final_val: Option<ValMetrics>,
     /// The given monocular prior on `final_val`'s pixels.
     pub final_val_prior: Option<DepthMetrics>,
+    /// The same after a per-image median scale (its structure alone; `final_val.final_median_aligned` is the
+    /// network's).
+    pub final_val_prior_median_aligned: Option<DepthMetrics>,
     /// The transfer family (`data.synthetic.transfer_scenes`) before the first step (when `validation.at_start`).
     pub initial_transfer_val: Option<ValMetrics>,
     /// The transfer family after the last step.
     pub transfer_val: Option<ValMetrics>,
     /// The given monocular prior on `transfer_val`'s pixels.
     pub transfer_val_prior: Option<DepthMetrics>,
+    /// The same after a per-image median scale.
+    pub transfer_val_prior_median_aligned: Option<DepthMetrics>,
     /// The last checkpoint folder.
     pub checkpoint: PathBuf,
     /// The best checkpoint folder, when validation ran.
@@ -396,10 +401,12 @@ impl Run {
         let summary = Summary {
             initial_val: self.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
             final_val,
-            final_val_prior,
+            final_val_prior: final_val_prior.map(|p| p.given),
+            final_val_prior_median_aligned: final_val_prior.map(|p| p.median_aligned),
             initial_transfer_val,
             transfer_val,
-            transfer_val_prior: transfer_prior,
+            transfer_val_prior: transfer_prior.map(|p| p.given),
+            transfer_val_prior_median_aligned: transfer_prior.map(|p| p.median_aligned),
             checkpoint: last,
             best_checkpoint: best.is_dir().then_some(best),
             run_dir: self.run_dir.clone(),
@@ -572,7 +579,7 @@ impl Run {
     /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
     pub(crate) fn validate_transfer(
         &mut self,
-        prior: Option<&DepthMetrics>,
+        prior: Option<&crate::transfer::PriorMetrics>,
     ) -> Result<Option<ValMetrics>, TrainerError> {
         let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
         let (metrics, _) = validate(

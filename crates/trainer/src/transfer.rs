@@ -36,18 +36,28 @@ pub fn open_transfer(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Option<
     Ok(Some(Arc::new(MvsDataset::open(dataset)?)))
 }
 
+/// The given prior's error as it is and after a per-image median scale (its structure alone: what is left once
+/// its unknown global scale is right, as for the network's `final_median_aligned`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PriorMetrics {
+    pub given: DepthMetrics,
+    pub median_aligned: DepthMetrics,
+}
+
 /// The given prior's metrics on the first `limit` samples of `dataset` (0 = all), on the pixels the network's
-/// final stage is scored on (full-resolution ground truth and mask, `DepthEvalOptions::default`): the prior file
-/// the loader samples at 1/8 for the network, read whole and sampled bilinearly at every output pixel (the
-/// resize convention), times the sample's depth scale. `None` when the split has no prior files.
+/// final stage is scored on (full-resolution ground truth and mask, `DepthEvalOptions::default`, and again with
+/// `median_align`): the prior file the loader samples at 1/8 for the network, read whole and sampled bilinearly at
+/// every output pixel (the resize convention), times the sample's depth scale. `None` when the split has no prior
+/// files.
 pub fn prior_metrics(
     dataset: &Arc<MvsDataset>,
     limit: usize,
     workers: usize,
-) -> Result<Option<DepthMetrics>, TrainerError> {
+) -> Result<Option<PriorMetrics>, TrainerError> {
     let n = if limit == 0 { dataset.len() } else { limit.min(dataset.len()) };
     let order: Vec<usize> = (0..n).collect();
-    let mut mean = DepthMetricsMean::default();
+    let aligned_options = DepthEvalOptions { median_align: true, ..DepthEvalOptions::default() };
+    let (mut mean, mut aligned) = (DepthMetricsMean::default(), DepthMetricsMean::default());
     for samples in Loader::start(dataset.clone(), chunks(&order, 1, true), workers) {
         for s in samples? {
             let path = mono_prior_path(&dataset.config().root, &s.scan, s.ref_view);
@@ -62,20 +72,31 @@ pub fn prior_metrics(
             if let Some(m) = depth_metrics(&prior, &gt.data, Some(&mask.data), &DepthEvalOptions::default()) {
                 mean.add(&m);
             }
+            if let Some(m) = depth_metrics(&prior, &gt.data, Some(&mask.data), &aligned_options) {
+                aligned.add(&m);
+            }
         }
     }
-    Ok(mean.mean())
+    Ok(mean.mean().zip(aligned.mean()).map(|(given, median_aligned)| PriorMetrics { given, median_aligned }))
 }
 
-/// A validation next to the given prior's error on the same pixels (and, as the network gets it, at 1/8).
-pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&DepthMetrics>) -> String {
+/// A validation next to the given prior's error on the same pixels (and, as the network gets it, at 1/8); then
+/// both after a per-image median scale, which tells a wrong global scale from wrong structure.
+pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&PriorMetrics>) -> String {
     let at_eighth = network.mono_before_mdr.map_or_else(String::new, |p| format!(", at 1/8 {:.3}%", p.absrel));
-    let prior = prior.map_or_else(String::new, |p| {
-        let verdict = if network.final_stage.absrel < p.absrel { "beats" } else { "does not beat" };
-        format!("  (given prior {:.3}%{at_eighth}: the network {verdict} it)", p.absrel)
+    let versus = prior.map_or_else(String::new, |p| {
+        let verdict = if network.final_stage.absrel < p.given.absrel { "beats" } else { "does not beat" };
+        format!("  (given prior {:.3}%{at_eighth}: the network {verdict} it)", p.given.absrel)
     });
+    let structure = match (network.final_median_aligned, prior) {
+        (Some(n), Some(p)) => format!(
+            "; after a per-image median scale (structure alone): network {:.3}%, prior {:.3}%",
+            n.absrel, p.median_aligned.absrel
+        ),
+        _ => String::new(),
+    };
     format!(
-        "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){prior}",
+        "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){versus}{structure}",
         network.final_stage.absrel, network.final_stage.inlier_1_03, network.samples
     )
 }
@@ -139,10 +160,16 @@ mod tests {
             prior_metrics(&Arc::new(dataset), 0, 1).unwrap().unwrap()
         };
         let exact = score(PriorErrors::exact());
-        assert!(exact.absrel < 0.01, "an exact prior scores (almost) no error: {exact:?}");
+        assert!(exact.given.absrel < 0.01, "an exact prior scores (almost) no error: {exact:?}");
+        assert!(exact.median_aligned.absrel < 0.01, "{exact:?}");
         let noisy = score(PriorErrors::default());
-        assert!(noisy.absrel > 1.0 && noisy.absrel < 30.0, "{noisy:?}");
+        assert!(noisy.given.absrel > 1.0 && noisy.given.absrel < 30.0, "{noisy:?}");
         assert_eq!(noisy, score(PriorErrors::default()), "reproducible");
+        // A prior wrong only by its global scale (a₀ ∈ [0.8, 1.2] per view): off as given, exact after the median
+        // scale; the realistic one keeps some error after it (its smooth fields, blobs and noise).
+        let scaled = score(PriorErrors { global_scale: 0.2, ..PriorErrors::exact() });
+        assert!(scaled.given.absrel > 1.0 && scaled.median_aligned.absrel < 0.01, "{scaled:?}");
+        assert!(noisy.median_aligned.absrel > 0.1 && noisy.median_aligned.absrel < noisy.given.absrel, "{noisy:?}");
         let _ = std::fs::remove_dir_all(&root);
     }
 
@@ -154,13 +181,16 @@ mod tests {
             stages: vec![m(3.0); 4],
             mono_before_mdr: Some(m(4.5)),
             mono_after_mdr: None,
+            final_median_aligned: Some(m(2.0)),
             loss: 1.0,
             samples: 8,
         };
-        let line = versus_prior("transfer family", 128, &network, Some(&m(4.0)));
+        let prior = |given, aligned| PriorMetrics { given: m(given), median_aligned: m(aligned) };
+        let line = versus_prior("transfer family", 128, &network, Some(&prior(4.0, 1.5)));
         assert!(line.contains("absrel 3.000%") && line.contains("given prior 4.000%, at 1/8 4.500%"), "{line}");
         assert!(line.contains("the network beats it"), "{line}");
-        assert!(versus_prior("x", 1, &network, Some(&m(2.5))).contains("does not beat"));
+        assert!(line.contains("median scale (structure alone): network 2.000%, prior 1.500%"), "{line}");
+        assert!(versus_prior("x", 1, &network, Some(&prior(2.5, 1.0))).contains("does not beat"));
         assert!(!versus_prior("x", 1, &network, None).contains("prior"));
     }
 }

@@ -31,6 +31,10 @@ pub struct ValMetrics {
     pub mono_before_mdr: Option<DepthMetrics>,
     /// D_K^mono after the last stage's MDR, against the full-resolution ground truth.
     pub mono_after_mdr: Option<DepthMetrics>,
+    /// Stage 4 after a per-image median scale (`DepthEvalOptions::median_align`): its error once the global scale
+    /// is right, the structure alone (absent from summaries written before it existed).
+    #[serde(default)]
+    pub final_median_aligned: Option<DepthMetrics>,
     /// Mean L_total over the validation batches.
     pub loss: f64,
     /// Images evaluated.
@@ -52,6 +56,7 @@ fn host(t: Tensor<3>) -> Vec<f32> {
 #[derive(Default)]
 struct Accumulator {
     stages: [DepthMetricsMean; 4],
+    final_aligned: DepthMetricsMean,
     mono_before: DepthMetricsMean,
     mono_after: DepthMetricsMean,
     loss_sum: f64,
@@ -59,12 +64,22 @@ struct Accumulator {
 }
 
 fn add_images(acc: &mut DepthMetricsMean, pred: &[f32], gt: &[f32], mask: &[f32], b: usize) {
+    add_images_with(acc, pred, gt, mask, b, &DepthEvalOptions::default());
+}
+
+fn add_images_with(
+    acc: &mut DepthMetricsMean,
+    pred: &[f32],
+    gt: &[f32],
+    mask: &[f32],
+    b: usize,
+    opts: &DepthEvalOptions,
+) {
     let per = gt.len() / b;
-    let opts = DepthEvalOptions::default();
     for i in 0..b {
         let r = i * per..(i + 1) * per;
         let valid: Vec<bool> = mask[r.clone()].iter().map(|m| *m > 0.5).collect();
-        if let Some(m) = depth_metrics(&pred[r.clone()], &gt[r], Some(&valid), &opts) {
+        if let Some(m) = depth_metrics(&pred[r.clone()], &gt[r], Some(&valid), opts) {
             acc.add(&m);
         }
     }
@@ -78,6 +93,8 @@ impl Accumulator {
         for (l, stage) in out.stages.iter().enumerate().take(4) {
             add_images(&mut self.stages[l], &host(stage.depth.clone()), &gts[l], &masks[l], b);
         }
+        let aligned = DepthEvalOptions { median_align: true, ..DepthEvalOptions::default() };
+        add_images_with(&mut self.final_aligned, &host(out.depth.clone()), &gts[3], &masks[3], b, &aligned);
         if let Some(prior) = &out.mono_prior {
             add_images(&mut self.mono_before, &host(prior.clone()), &gts[0], &masks[0], b);
         }
@@ -94,6 +111,7 @@ impl Accumulator {
             stages,
             mono_before_mdr: self.mono_before.mean(),
             mono_after_mdr: self.mono_after.mean(),
+            final_median_aligned: self.final_aligned.mean(),
             loss: self.loss_sum / self.batches.max(1) as f64,
         })
     }
