@@ -65,7 +65,18 @@ pub struct MdrConfig {
     /// Detach D^mvs and D^mono between iterations, so each update learns from its own residual (RAFT/MonSter
     /// practice; the paper does not say). The hidden states and the confidence stay attached.
     pub detach_iterates: bool = true => with_detach_iterates,
+    /// Both branches' update heads (f_θ of ΔD^mono and of ΔD^mvs) start with a zero output layer, so MDR starts as
+    /// the identity on both depths (zero-initialised residual updates; the paper does not say); off: the layers'
+    /// default initialisation, under which the untrained updates move the depths by a seed-dependent amount.
+    pub zero_init_updates: bool = false => with_zero_init_updates,
 }
+}
+
+/// `head` with its output layer's weight and bias zero: its output is 0 until training moves them.
+fn zeroed_output(mut head: TwoLayerCnn) -> TwoLayerCnn {
+    head.second.weight = head.second.weight.map(|w| w.zeros_like().require_grad());
+    head.second.bias = head.second.bias.map(|b| b.map(|b| b.zeros_like().require_grad()));
+    head
 }
 
 /// The sizes of one stage that MDR's layers depend on (from the cascade's configuration).
@@ -165,9 +176,15 @@ impl MdrConfig {
     pub fn init(&self, stage: usize, shape: MdrStageShape, device: &Device) -> Mdr {
         let h = self.hidden[stage];
         let alpha = self.alpha_init.clamp(1e-6, 1.0 - 1e-6);
+        let mut alignment = MvsGuidedAlignmentConfig::new(shape.groups, shape.hypotheses, h).init(device);
+        let mut refinement = MonoGuidedRefinementConfig::new(shape.feature_channels, h).init(device);
+        if self.zero_init_updates {
+            alignment.head = zeroed_output(alignment.head);
+            refinement.head = zeroed_output(refinement.head);
+        }
         Mdr {
-            alignment: MvsGuidedAlignmentConfig::new(shape.groups, shape.hypotheses, h).init(device),
-            refinement: MonoGuidedRefinementConfig::new(shape.feature_channels, h).init(device),
+            alignment,
+            refinement,
             context: Conv2dConfig::new([shape.feature_channels, 2 * h], [3, 3])
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                 .init(device),

@@ -299,6 +299,37 @@ fn every_parameter_gets_a_gradient_with_and_without_the_mutual_loss() {
     }
 }
 
+#[test]
+fn zero_initialised_updates_start_as_the_identity_and_still_learn() {
+    for device in devices() {
+        let device = device.autodiff();
+        let s = scene(&mut Rng::new(5), 2, 6, 8, &device);
+        let shape = MdrStageShape { groups: 4, hypotheses: 8, feature_channels: 4 };
+        let mdr = MdrConfig::new().with_hidden([4; 4]).with_zero_init_updates(true).init(0, shape, &device);
+        let trace = mdr.forward(MdrInput { iterations: 3, ..s.input.clone() });
+        // Every iterate is the initial depth (up to the codec's round trip); the default init moves them (above).
+        for (d, want) in
+            trace.mvs.iter().map(|d| (d, &s.input.depth)).chain(trace.mono.iter().map(|d| (d, &trace.mono_initial)))
+        {
+            assert!(mae(d, want) < 1e-5 * (DMAX - DMIN), "an update moved a depth: {}", mae(d, want));
+        }
+        // The zeroed output layers get a gradient, so they leave zero at the first step.
+        let loss = trace
+            .mvs
+            .iter()
+            .chain(&trace.mono)
+            .map(|d| (d.clone() - s.gt.clone()).abs().mean())
+            .reduce(|a, b| a + b)
+            .unwrap();
+        let grads = loss.backward();
+        for (name, head) in [("ΔD^mvs", &mdr.refinement.head), ("ΔD^mono", &mdr.alignment.head)] {
+            let g = head.second.weight.grad(&grads).expect("the output layer is trained");
+            assert!(to_vec(&g).iter().any(|v| v.abs() > 0.0), "{name}: no gradient");
+            assert!(to_vec(&head.second.weight.val()).iter().all(|v| *v == 0.0), "{name}: starts at zero");
+        }
+    }
+}
+
 /// Trains MDR for a few hundred steps on fresh synthetic scenes; returns (read-out, final D_mvs, initial D_mono,
 /// refined D_mono) mean absolute errors in depth units on held-out scenes.
 fn train_and_evaluate(mono_weight: f32) -> [f32; 4] {
