@@ -25,7 +25,7 @@ use crate::optimizer::{clip_global_norm, global_grad_norm};
 use crate::progress::{Progress, ProgressUpdate};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
-use crate::transfer::{prior_metrics, versus_prior};
+use crate::transfer::{PriorMetrics, prior_metrics, versus_prior};
 use crate::validation::{ValMetrics, ValPictures, validate};
 
 /// The resolved recipe of a run, kept in its directory for `--resume` and `export`.
@@ -90,6 +90,22 @@ pub struct Summary {
     pub samples_per_sec: f64,
     /// Wall time of the whole invocation, seconds.
     pub wall_seconds: f64,
+}
+
+impl Summary {
+    /// The given prior on the held-out split, as given and median-aligned (`None` unless both are known).
+    pub fn final_prior(&self) -> Option<PriorMetrics> {
+        prior_of(self.final_val_prior, self.final_val_prior_median_aligned)
+    }
+
+    /// The given prior on the transfer family, as given and median-aligned.
+    pub fn transfer_prior(&self) -> Option<PriorMetrics> {
+        prior_of(self.transfer_val_prior, self.transfer_val_prior_median_aligned)
+    }
+}
+
+fn prior_of(given: Option<DepthMetrics>, median_aligned: Option<DepthMetrics>) -> Option<PriorMetrics> {
+    given.zip(median_aligned).map(|(given, median_aligned)| PriorMetrics { given, median_aligned })
 }
 
 pub(crate) fn unique_run_dir(base: &Path) -> PathBuf {
@@ -579,7 +595,7 @@ impl Run {
     /// Validates on the transfer family (logged, and under `transfer/` in TensorBoard); `None` without one.
     pub(crate) fn validate_transfer(
         &mut self,
-        prior: Option<&crate::transfer::PriorMetrics>,
+        prior: Option<&PriorMetrics>,
     ) -> Result<Option<ValMetrics>, TrainerError> {
         let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
         let (metrics, _) = validate(

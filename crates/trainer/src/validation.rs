@@ -90,11 +90,13 @@ impl Accumulator {
         let b = out.depth.dims()[0];
         let gts: Vec<Vec<f32>> = gt.iter().map(|t| host(t.clone())).collect();
         let masks: Vec<Vec<f32>> = mask.iter().map(|t| host(t.clone())).collect();
-        for (l, stage) in out.stages.iter().enumerate().take(4) {
-            add_images(&mut self.stages[l], &host(stage.depth.clone()), &gts[l], &masks[l], b);
+        let depths: Vec<Vec<f32>> = out.stages.iter().take(4).map(|s| host(s.depth.clone())).collect();
+        for (l, depth) in depths.iter().enumerate() {
+            add_images(&mut self.stages[l], depth, &gts[l], &masks[l], b);
         }
+        // Stage 4's depth is the network's output (`out.depth`): the host copy above, scored again after the scale.
         let aligned = DepthEvalOptions { median_align: true, ..DepthEvalOptions::default() };
-        add_images_with(&mut self.final_aligned, &host(out.depth.clone()), &gts[3], &masks[3], b, &aligned);
+        add_images_with(&mut self.final_aligned, &depths[3], &gts[3], &masks[3], b, &aligned);
         if let Some(prior) = &out.mono_prior {
             add_images(&mut self.mono_before, &host(prior.clone()), &gts[0], &masks[0], b);
         }

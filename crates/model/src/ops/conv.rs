@@ -305,12 +305,12 @@ thread_local! {
 fn with_scratch<R>(lens: [usize; 2], f: impl FnOnce([&mut [f32]; 2]) -> R) -> R {
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
         Ok(mut buffers) => {
-            let [a, b] = &mut *buffers;
-            for (buffer, &len) in [&mut *a, &mut *b].into_iter().zip(&lens) {
+            for (buffer, len) in buffers.iter_mut().zip(lens) {
                 if buffer.len() < len {
                     buffer.resize(len, 0.0);
                 }
             }
+            let [a, b] = &mut *buffers;
             f([&mut a[..lens[0]], &mut b[..lens[1]]])
         }
         Err(_) => {

@@ -67,17 +67,14 @@ pub fn run(args: TrainArgs) -> Result<()> {
     show("initial validation", &summary.initial_val);
     show("final validation", &summary.final_val);
     if let Some(m) = &summary.final_val {
-        let prior = summary.final_val_prior.zip(summary.final_val_prior_median_aligned);
-        let prior = prior.map(|(given, median_aligned)| trainer::transfer::PriorMetrics { given, median_aligned });
-        println!("{}", trainer::transfer::versus_prior("held-out", summary.steps, m, prior.as_ref()));
+        println!("{}", trainer::transfer::versus_prior("held-out", summary.steps, m, summary.final_prior().as_ref()));
     }
     if let Some(m) = &summary.transfer_val {
         let before = summary
             .initial_transfer_val
             .as_ref()
             .map_or_else(String::new, |b| format!("; before training {:.3}%", b.final_stage.absrel));
-        let prior = summary.transfer_val_prior.zip(summary.transfer_val_prior_median_aligned);
-        let prior = prior.map(|(given, median_aligned)| trainer::transfer::PriorMetrics { given, median_aligned });
+        let prior = summary.transfer_prior();
         println!("{}{before}", trainer::transfer::versus_prior("transfer family", summary.steps, m, prior.as_ref()));
     }
     println!(
