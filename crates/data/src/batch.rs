@@ -25,7 +25,7 @@ pub struct MvsBatch {
     pub depth_gt: Option<Vec<Tensor<3>>>,
     /// 4 × `[B, H_l, W_l]`, 1.0 = valid, 0.0 = not.
     pub mask: Option<Vec<Tensor<3>>>,
-    /// `[B, 1, H/8, W/8]`, precomputed monocular prior in depth units.
+    /// `[B, 1, H, W]`, precomputed monocular prior in depth units.
     pub mono_prior: Option<Tensor<4>>,
     /// `[B, 3, H, W]` in [0, 1].
     pub ref_rgb: Tensor<4>,
@@ -113,7 +113,7 @@ impl MvsBatcher {
         let mono_prior = (with_prior == b).then(|| {
             let data: Vec<f32> =
                 items.iter().flat_map(|s| s.mono_prior.iter().flat_map(|p| p.data.iter().copied())).collect();
-            Tensor::<4>::from_data(TensorData::new(data, [b, 1, h / 8, w / 8]), device)
+            Tensor::<4>::from_data(TensorData::new(data, [b, 1, h, w]), device)
         });
         Ok(MvsBatch {
             images: Tensor::<5>::from_data(TensorData::new(images, [b, v, 3, h, w]), device),

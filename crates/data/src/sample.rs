@@ -30,7 +30,7 @@ pub struct MvsSample {
     /// Stage 1..4 ground truth, nearest-downsampled from H × W; 0 where invalid.
     pub depth_gt: Option<[DepthMap; 4]>,
     pub mask: Option<[MaskMap; 4]>,
-    /// Precomputed monocular prior at H/8 × W/8, in (scaled) depth units.
+    /// Precomputed monocular prior at H × W, in (scaled) depth units.
     pub mono_prior: Option<DepthMap>,
     /// Factor applied to the dataset's depths and translations: BlendedMVS 100/depth_min (paper §III-C) times the
     /// scene-scale augmentation (paper §IV-A); 1 otherwise. Divide by it to return to the files' units.

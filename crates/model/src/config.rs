@@ -6,6 +6,7 @@ use crate::cost_volume::{DepthReadout, RangeSchedule};
 use crate::dfm::{DepthAnythingConfig, MonoPriorConfig};
 use crate::error::ModelError;
 use crate::features::{FpeConfig, FpeDepth, FpePlacement, FpnConfig, SideViewAttentionConfig};
+use crate::layers::BatchNormStatistics;
 use crate::mdr::MdrConfig;
 
 /// Which confidence map the cascade returns (the one fusion thresholds; our choice, DESIGN.md "Choices").
@@ -73,6 +74,9 @@ pub struct M2DepthConfig {
     /// read-out is each stage's final depth (ablation rows A–D).
     #[serde(with = "crate::settings::switch")]
     pub mdr: Option<MdrConfig> = Some(MdrConfig::new()) => with_mdr,
+    /// What the network's batch norms normalise with outside training: the running statistics (default) or each
+    /// batch's own, as in training (DESIGN.md "Choices"). The frozen DFM has none.
+    pub batch_norm: BatchNormStatistics = BatchNormStatistics::Running => with_batch_norm,
 }
 }
 

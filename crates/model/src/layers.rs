@@ -1,6 +1,8 @@
 //! Convolution + batch norm + activation blocks shared by the FPN (paper App. A-1), the side-view attention's
 //! projection and the cost-volume regulariser (paper §III, App. A-1).
 
+use std::cell::Cell;
+
 use crate::ops::conv::Convolve;
 use burn::config::Config;
 use burn::module::{Module, ModuleVisitor, Param};
@@ -16,6 +18,51 @@ pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
 /// A batch norm over `channels` with [`BATCH_NORM_MOMENTUM`].
 pub fn batch_norm(channels: usize, device: &Device) -> BatchNorm {
     BatchNormConfig::new(channels).with_momentum(BATCH_NORM_MOMENTUM).init(device)
+}
+
+/// What a batch norm normalises with where it is not training (inference, validation).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BatchNormStatistics {
+    /// The running statistics gathered in training (the standard use).
+    #[default]
+    #[serde(alias = "Running")]
+    Running,
+    /// The statistics of the batch it is given, as in training (the running statistics are kept but not read):
+    /// trained with one sample per batch, the network then normalises at test time exactly as it learnt to, each
+    /// scene by its own statistics (our choice for small-batch recipes, DESIGN.md "Choices").
+    #[serde(alias = "Batch")]
+    Batch,
+}
+
+thread_local! {
+    /// Whether [`normalise`] uses the batch's statistics outside training on this thread.
+    static BATCH_STATISTICS: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with [`normalise`] reading `statistics` outside training on this thread (the network sets it around its
+/// forward pass from its configuration).
+pub(crate) fn with_batch_norm_statistics<R>(statistics: BatchNormStatistics, f: impl FnOnce() -> R) -> R {
+    let previous = BATCH_STATISTICS.with(|on| on.replace(statistics == BatchNormStatistics::Batch));
+    let result = f();
+    BATCH_STATISTICS.with(|on| on.set(previous));
+    result
+}
+
+/// Whether batch norms outside training read the batch's own statistics on this thread.
+pub(crate) fn batch_statistics_at_inference() -> bool {
+    BATCH_STATISTICS.with(Cell::get)
+}
+
+/// `norm` on `x`: burn's forward (on an autodiff device the batch's statistics, which also update the running
+/// ones; elsewhere the running statistics), except that under [`BatchNormStatistics::Batch`] a forward without
+/// autodiff normalises with the batch's statistics too, without touching the running ones.
+pub fn normalise<const D: usize>(norm: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
+    if batch_statistics_at_inference() && !x.device().is_autodiff() {
+        burn::tensor::module::batch_norm_train(x, norm.gamma.val(), norm.beta.val(), norm.epsilon).output
+    } else {
+        norm.forward(x)
+    }
 }
 
 /// Whether a parameter's field name is one of the running statistics burn's `BatchNorm` visits as parameters
@@ -98,7 +145,7 @@ impl ConvBnAct2dConfig {
 impl ConvBnAct2d {
     /// `[N, C_in, H, W] -> [N, C_out, H/s, W/s]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.activation.forward(self.norm.forward(self.conv.convolve(x)))
+        self.activation.forward(normalise(&self.norm, self.conv.convolve(x)))
     }
 }
 
@@ -148,7 +195,7 @@ impl ConvBnAct3dConfig {
 impl ConvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D/s_d, H/s_h, W/s_w]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(self.norm.forward(self.conv.convolve(x)))
+        self.activation.forward(normalise(&self.norm, self.conv.convolve(x)))
     }
 }
 
@@ -194,7 +241,7 @@ impl DeconvBnAct3dConfig {
 impl DeconvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(self.norm.forward(self.conv.forward(x)))
+        self.activation.forward(normalise(&self.norm, self.conv.forward(x)))
     }
 }
 
@@ -227,6 +274,55 @@ pub fn trainable_parameter_count<M: Module>(module: &M) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn outside_training_batch_statistics_normalise_each_channel_by_the_batchs_own_mean_and_variance() {
+        for device in crate::test_support::devices() {
+            // [N = 2, C = 2, 2, 3], γ = (2, 0.5), β = (1, −1), running statistics (10, 4) that must not be read.
+            let x: Vec<f32> = (0..24).map(|i| ((i * 7) % 11) as f32 - 3.0).collect();
+            let mut norm = batch_norm(2, &device);
+            norm.gamma = Param::from_tensor(Tensor::from_data(TensorData::new(vec![2.0f32, 0.5], [2]), &device));
+            norm.beta = Param::from_tensor(Tensor::from_data(TensorData::new(vec![1.0f32, -1.0], [2]), &device));
+            norm.running_mean = burn::module::RunningState::new(Tensor::full([2], 10.0, &device));
+            norm.running_var = burn::module::RunningState::new(Tensor::full([2], 4.0, &device));
+            let input = || Tensor::<4>::from_data(TensorData::new(x.clone(), [2, 2, 2, 3]), &device);
+            // By hand (f64): per channel c, the mean and the biased variance over (N, H, W).
+            let channel = |c: usize| -> Vec<(usize, f64)> {
+                (0..24).filter(|i| (i / 6) % 2 == c).map(|i| (i, f64::from(x[i]))).collect()
+            };
+            let (gamma, beta) = ([2.0, 0.5], [1.0, -1.0]);
+            let mut batch = vec![0f64; 24];
+            let mut running = vec![0f64; 24];
+            for c in 0..2 {
+                let v = channel(c);
+                let mean = v.iter().map(|(_, x)| x).sum::<f64>() / v.len() as f64;
+                let var = v.iter().map(|(_, x)| (x - mean).powi(2)).sum::<f64>() / v.len() as f64;
+                for (i, xi) in v {
+                    batch[i] = (xi - mean) / (var + 1e-5).sqrt() * gamma[c] + beta[c];
+                    running[i] = (xi - 10.0) / (4.0f64 + 1e-5).sqrt() * gamma[c] + beta[c];
+                }
+            }
+            let close = |got: Tensor<4>, want: &[f64], what: &str| {
+                for (g, w) in crate::test_support::to_vec(&got).iter().zip(want) {
+                    assert!((f64::from(*g) - w).abs() < 1e-4, "{what}: {g} vs {w}");
+                }
+            };
+            close(
+                with_batch_norm_statistics(BatchNormStatistics::Running, || normalise(&norm, input())),
+                &running,
+                "running",
+            );
+            close(
+                with_batch_norm_statistics(BatchNormStatistics::Batch, || normalise(&norm, input())),
+                &batch,
+                "batch",
+            );
+            // Outside the scope the default, running statistics, is back; the running statistics were not moved.
+            close(normalise(&norm, input()), &running, "after the scope");
+            assert_eq!(crate::test_support::to_vec(&norm.running_mean.value()), vec![10.0, 10.0]);
+        }
+    }
 
     #[test]
     fn blocks_keep_or_halve_or_double_the_size() {

@@ -19,8 +19,9 @@ pub struct CascadeInput {
     pub depth_min: Tensor<1>,
     /// `[B]`, farthest plausible depth.
     pub depth_max: Tensor<1>,
-    /// `[B, 1, H/8, W/8]`, a precomputed monocular prior in depth units (paper §III, `precomputed` source);
-    /// `None` makes the network run its own DFM on the reference image.
+    /// `[B, 1, H/8, W/8]` or `[B, 1, H, W]`, a precomputed monocular prior in depth units (paper §III,
+    /// `precomputed` source); at H × W, stage l reads it at its pixels (every 2^(3−l)-th input pixel, the data
+    /// loader's sampling). `None` makes the network run its own DFM on the reference image.
     pub mono_prior: Option<Tensor<4>>,
 }
 
@@ -67,7 +68,14 @@ impl CascadeInput {
         shape("CascadeInput.depth_min", &self.depth_min.dims(), &[b])?;
         shape("CascadeInput.depth_max", &self.depth_max.dims(), &[b])?;
         if let Some(prior) = &self.mono_prior {
-            shape("CascadeInput.mono_prior", &prior.dims(), &[b, 1, h / 8, w / 8])?;
+            let (eighth, full) = ([b, 1, h / 8, w / 8], [b, 1, h, w]);
+            if prior.dims() != eighth && prior.dims() != full {
+                return Err(ModelError::Shape {
+                    field: "CascadeInput.mono_prior",
+                    got: prior.dims().to_vec(),
+                    expected: format!("{eighth:?} or {full:?}"),
+                });
+            }
         }
         let lo: Vec<f32> = self.depth_min.to_data().convert::<f32>().try_to_vec().expect("float data");
         let hi: Vec<f32> = self.depth_max.to_data().convert::<f32>().try_to_vec().expect("float data");

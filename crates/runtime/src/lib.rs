@@ -12,7 +12,7 @@ pub use backend::{Backend, BackendError, ndarray_device};
 pub use export::WeightsError;
 
 /// The network's inputs from a batch (`[B, V, 3, H, W]` images, `[B, V, 3, 3]` intrinsics, `[B, V, 4, 4]`
-/// extrinsics, `[B]` depth range, the optional `[B, 1, H/8, W/8]` prior): the batch's tensors, shared, not copied.
+/// extrinsics, `[B]` depth range, the optional `[B, 1, H, W]` prior): the batch's tensors, shared, not copied.
 pub fn cascade_input(batch: &MvsBatch) -> CascadeInput {
     CascadeInput {
         images: batch.images.clone(),

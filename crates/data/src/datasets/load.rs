@@ -5,7 +5,7 @@
 //! scale to the translation, jitter the colours with the sample's one draw, ImageNet-normalise. For the reference
 //! also: the depth range from its cam, the ground truth warped by nearest neighbour with the reference's map (a
 //! random crop is redrawn up to 10 times until stage 1 holds a valid pixel, as MVSFormer++ does), the per-stage
-//! pyramid, and the precomputed prior sampled at H/8 × W/8.
+//! pyramid, and the precomputed prior sampled at every pixel of the H × W input.
 //!
 //! burn's `Dataset::get` is [`MvsDataset::load`] with the shape check that makes burn's batching infallible.
 
@@ -141,9 +141,10 @@ pub(super) fn load_sources(
     })
 }
 
-/// Samples a precomputed prior (any resolution with the stored image's aspect ratio) at the stage-1 pixels of
-/// the reference: stage-1 pixel (x, y) is output pixel (8x, 8y), mapped back to the stored image and then to the
-/// prior's grid (u_prior = u · W_prior / W_image, the MVSNet resize convention); bilinear; times `scale`.
+/// Samples a precomputed prior (any resolution with the stored image's aspect ratio) at every output pixel of
+/// the reference: output pixel (x, y) mapped back to the stored image and then to the prior's grid
+/// (u_prior = u · W_prior / W_image, the MVSNet resize convention); bilinear; times `scale`. Stage l reads it at
+/// every 2^(3−l)-th pixel (stage-1 pixel (x, y) is output pixel (8x, 8y)).
 fn load_prior(
     path: &std::path::Path,
     w: usize,
@@ -181,10 +182,10 @@ fn load_prior(
             expected: format!("the aspect ratio of the {w}×{h} image"),
         });
     }
-    let mut out = DepthMap::new(ow / 8, oh / 8, 0.0);
-    for y in 0..oh / 8 {
-        for x in 0..ow / 8 {
-            let (u, v) = map.to_input((8 * x) as f64, (8 * y) as f64);
+    let mut out = DepthMap::new(ow, oh, 0.0);
+    for y in 0..oh {
+        for x in 0..ow {
+            let (u, v) = map.to_input(x as f64, y as f64);
             out.set(x, y, prior.bilinear(u * sx, v * sy) * scale);
         }
     }

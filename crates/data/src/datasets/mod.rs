@@ -97,7 +97,7 @@ pub enum MonoPriorSource {
 /// The precomputed-prior convention, one rule for every layout: `{root}/mono_priors/{scan}/{view:08}.pfm`, a
 /// one-channel depth map (dataset units) over the whole stored image (any resolution of the same aspect ratio;
 /// DTU training: the 640×512 `Rectified` frame). The loader applies the reference view's resize and crop to it
-/// and samples it at H/8 × W/8.
+/// and samples it at every pixel of the H × W input (bilinear).
 pub fn mono_prior_path(root: &Path, scan: &str, view: usize) -> PathBuf {
     root.join("mono_priors").join(scan).join(format!("{view:08}.pfm"))
 }

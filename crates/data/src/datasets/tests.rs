@@ -118,11 +118,13 @@ fn synthetic_dtu_round_trips_through_the_training_loader() {
     let range = file.depth_range(&DepthRangeRule::default(), Path::new("c")).unwrap();
     assert!((s.depth_min as f64 - range.min).abs() < 1e-3 && (s.depth_max as f64 - range.max).abs() < 1e-2);
     assert!(gt.data.iter().filter(|d| **d > 0.0).all(|d| (*d as f64) > range.min && (*d as f64) < range.max));
-    // Exact priors: stage-1 prior = stage-1 ground truth wherever it is valid.
+    // Exact priors, kept at the input size: read at the stage-1 pixels (every 8th) it is the stage-1 ground truth
+    // wherever that is valid.
     let prior = s.mono_prior.as_ref().unwrap();
     let gt1 = &s.depth_gt.as_ref().unwrap()[0];
-    assert_eq!((prior.width, prior.height), (10, 8));
-    for (p, g) in prior.data.iter().zip(&gt1.data) {
+    assert_eq!((prior.width, prior.height), (80, 64));
+    for (i, g) in gt1.data.iter().enumerate() {
+        let p = prior.at(8 * (i % gt1.width), 8 * (i / gt1.width));
         if *g > 0.0 {
             assert!((p - g).abs() < 1e-3 * g, "{p} vs {g}");
         }
@@ -378,7 +380,7 @@ fn burn_dataloader_batches_on_worker_threads() {
             gt.iter().map(burn::Tensor::dims).collect::<Vec<_>>(),
             vec![[b, 8, 10], [b, 16, 20], [b, 32, 40], [b, 64, 80]]
         );
-        assert_eq!(batch.mono_prior.as_ref().unwrap().dims(), [b, 1, 8, 10]);
+        assert_eq!(batch.mono_prior.as_ref().unwrap().dims(), [b, 1, 64, 80]);
         assert_eq!(batch.ref_rgb.dims(), [b, 3, 64, 80]);
         // Row-major K: fx at [0,0], cx at [0,2], 1 at [2,2].
         let k: Vec<f32> = batch.intrinsics.clone().to_data().try_to_vec::<f32>().unwrap();

@@ -3,13 +3,13 @@
 
 use burn::module::Module;
 use burn::tensor::activation::log_softmax;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 
 use super::tests::{scene, small_config, tokens};
 use super::*;
 use crate::cost_crafter::{BinSpacing, CostCrafterConfig, MultiViewVolume, mono_cost_volume};
 use crate::features::{FpeConfig, FpeDepth};
-use crate::mdr::MdrConfig;
+use crate::mdr::{MdrConfig, MonoInit, MonoUpsampling};
 use crate::recompute::Tape;
 use crate::test_support::{assert_all_parameters_learn, to_vec};
 
@@ -319,6 +319,78 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
 }
 
 #[test]
+fn prior_guided_upsampling_hands_on_mdrs_correction_and_the_priors_own_detail() {
+    let device = Device::flex();
+    let (h, w) = (64, 64);
+    let s = scene(3, h, w, &device);
+    let tok = tokens(h, w, 48, &device);
+    // A prior at the input resolution with detail at every scale: uniform noise inside the depth range.
+    let full = crate::test_support::Rng::new(11).uniform_vec(h * w, 3.0, 6.0);
+    let at_input = Tensor::<4>::from_data(TensorData::new(full.clone(), [1, 1, h, w]), &device);
+    // Stage l's pixels are every (8 >> l)-th input pixel, from 0.
+    let at_stage = |l: usize| -> Vec<f64> {
+        let (stride, wl) = (8 >> l, w >> (3 - l));
+        (0..(h >> (3 - l)) * wl).map(|i| f64::from(full[(i / wl) * stride * w + (i % wl) * stride])).collect()
+    };
+    let with_prior = |prior: Tensor<4>| CascadeInput { mono_prior: Some(prior), ..s.input.clone() };
+
+    // Bilinear, the paper's reading: a prior given at H × W is the same input as its stage-1 pixels given at 1/8.
+    let plain = row(Some(CostCrafterConfig::new()), Some(small_mdr())).init(&device).unwrap();
+    let eighth: Vec<f32> = at_stage(0).into_iter().map(|v| v as f32).collect();
+    let eighth = Tensor::<4>::from_data(TensorData::new(eighth, [1, 1, h / 8, w / 8]), &device);
+    let plain_out = plain.forward_with_tokens(with_prior(at_input.clone()), Some(&tok)).unwrap();
+    let changed = differing(&plain_out, &plain.forward_with_tokens(with_prior(eighth.clone()), Some(&tok)).unwrap());
+    assert!(changed.is_empty(), "a prior at H × W under bilinear hand-over changed {changed:?}");
+
+    // Prior-guided needs the prior at H × W, and says so.
+    let guided_config = small_mdr().with_mono_upsampling(MonoUpsampling::PriorGuided);
+    let guided = row(Some(CostCrafterConfig::new()), Some(guided_config)).init(&device).unwrap();
+    let err = guided.forward_with_tokens(with_prior(eighth), Some(&tok)).unwrap_err();
+    assert!(matches!(err, ModelError::Missing { field: "CascadeInput.mono_prior", .. }), "{err}");
+
+    // With MDR's updates zeroed, D_K^mono is D_0^mono, the fit (f64, by hand) of the incoming prior to the read-out;
+    // stage l + 1's incoming prior is, by hand, up×2(D_K^mono / p_l) · p_(l+1) with p_l the prior at stage l.
+    let out = without_mdr_updates(&guided).forward_with_tokens(with_prior(at_input.clone()), Some(&tok)).unwrap();
+    let mut incoming = at_stage(0);
+    for (l, stage) in out.stages.iter().enumerate() {
+        let trace = stage.mdr.as_ref().unwrap();
+        let incoming32: Vec<f32> = incoming.iter().map(|&v| v as f32).collect();
+        let readout = to_vec(&stage.depth_readout);
+        let confidence = to_vec(&stage.confidence_readout);
+        let want = crate::test_support::aligned_prior_f64(&incoming32, &readout, &confidence, 0.8, (2.5, 6.5));
+        let got = to_vec(&trace.mono_initial);
+        for (p, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!((*g as f64 - w).abs() < 1e-4 * w, "stage {l}, pixel {p}: D_0^mono {g}, by hand {w}");
+        }
+        if l < 3 {
+            let [_, hl, wl] = stage.depth.dims();
+            let mono = to_vec(trace.mono.last().unwrap());
+            let ratio: Vec<f64> = mono.iter().zip(at_stage(l)).map(|(m, p)| f64::from(*m) / p).collect();
+            incoming = upsample2x_f64(&ratio, hl, wl).into_iter().zip(at_stage(l + 1)).map(|(r, p)| r * p).collect();
+        }
+    }
+    // Where MDR leaves D_mono as it came (D_0^mono the incoming prior, updates zero), the guided hand-over gives
+    // every stage the prior itself at its pixels (ratio 1 carried up), detail and all; the bilinear one gives stage 4
+    // an 8×8 map upsampled, nowhere near the prior's pixel noise.
+    let unchanged = |upsampling| {
+        let config = small_mdr().with_mono_init(MonoInit::Identity).with_mono_upsampling(upsampling);
+        let model = without_mdr_updates(&row(Some(CostCrafterConfig::new()), Some(config)).init(&device).unwrap());
+        let out = model.forward_with_tokens(with_prior(at_input.clone()), Some(&tok)).unwrap();
+        let incoming: Vec<Vec<f32>> =
+            out.stages.iter().map(|s| to_vec(&s.mdr.as_ref().unwrap().mono_initial)).collect();
+        incoming
+    };
+    let largest_rel = |got: &[f32], want: &[f64]| {
+        got.iter().zip(want).map(|(g, w)| (f64::from(*g) - w).abs() / w).fold(0f64, f64::max)
+    };
+    for (l, incoming) in unchanged(MonoUpsampling::PriorGuided).iter().enumerate() {
+        assert!(largest_rel(incoming, &at_stage(l)) < 1e-5, "stage {l}: not the prior at its pixels");
+    }
+    let bilinear = unchanged(MonoUpsampling::Bilinear);
+    assert!(largest_rel(&bilinear[3], &at_stage(3)) > 0.1, "bilinear: stage 4 would follow the prior's noise");
+}
+
+#[test]
 fn training_mode_uses_the_trained_k() {
     let device = Device::flex().autodiff();
     let (h, w) = (64, 64);
@@ -475,7 +547,7 @@ fn moved_along(model: &M2Depth, grads: &[(String, Option<Vec<f32>>)], prefixes: 
             param.map(|v| {
                 let shape = v.dims();
                 let moved: Vec<f32> = to_vec(&v).iter().zip(g).map(|(x, d)| x + step * d).collect();
-                Tensor::from_data(burn::tensor::TensorData::new(moved, shape), &v.device())
+                Tensor::from_data(TensorData::new(moved, shape), &v.device())
             })
         }
     }
@@ -554,7 +626,7 @@ fn every_parameter_learns_under_every_ablation_row() {
         // attached, D_0^mono the prior itself rather than the detached fit).
         let mut smooth = table_v_config(mv, bm, mdr);
         smooth.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
-        smooth.mdr = smooth.mdr.map(|m| m.with_detach_iterates(false).with_mono_init(crate::mdr::MonoInit::Identity));
+        smooth.mdr = smooth.mdr.map(|m| m.with_detach_iterates(false).with_mono_init(MonoInit::Identity));
         // Seeded: an unseeded init gave gradients from 2.5 to 276 between runs, and with them slopes from the
         // finite differences that crossed the bound in random rows.
         flex.seed(17);

@@ -3,8 +3,9 @@
 //! Per forward pass: FPN on all views; FPE and side-view attention on the 1/8 map; then for l = 1..4:
 //! hypotheses → warping → group-wise correlation → visibility-weighted aggregation (CV_raw) → regulariser trunk
 //! (CV_reg) → probability head (logits) → PV → read-out and confidence; D_mono is carried from stage to stage
-//! (×2 bilinear). Cost-Crafter replaces the stage-1 probability head and MDR refines each stage's read-out; both
-//! enter in [`M2Depth::stage_logits`] and [`M2Depth::refine_stage`].
+//! (×2 bilinear, or guided by the prior at the input resolution: `M2Depth::hand_over_mono`). Cost-Crafter replaces
+//! the stage-1 probability head and MDR refines each stage's read-out; both enter in [`M2Depth::stage_logits`] and
+//! [`M2Depth::refine_stage`].
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
@@ -19,8 +20,8 @@ use crate::dfm::preprocess::resize_for_dfm;
 use crate::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use crate::error::ModelError;
 use crate::features::{FpeDepth, FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
-use crate::layers::trainable_parameter_count;
-use crate::mdr::{Mdr, MdrInput, MdrStageShape};
+use crate::layers::{BatchNormStatistics, trainable_parameter_count, with_batch_norm_statistics};
+use crate::mdr::{Mdr, MdrInput, MdrStageShape, MonoUpsampling};
 use crate::ops::resize::upsample2x;
 use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
 use crate::profile::section;
@@ -62,6 +63,9 @@ pub struct M2Depth {
     /// How D_mono is formed from the DFM output or a precomputed prior.
     #[module(skip)]
     pub mono_prior: MonoPriorConfig,
+    /// What the batch norms normalise with outside training.
+    #[module(skip)]
+    pub batch_norm: BatchNormStatistics,
 }
 
 impl M2DepthConfig {
@@ -107,6 +111,7 @@ impl M2DepthConfig {
             dfm: self.dfm.as_ref().map(|c| FrozenDepthAnything::new(c.init(device))),
             cascade: self.cascade.clone(),
             mono_prior: self.mono_prior.clone(),
+            batch_norm: self.batch_norm,
         })
     }
 }
@@ -118,6 +123,19 @@ fn nearest_upsample(x: Tensor<3>, factor: usize) -> Tensor<3> {
     }
     let [b, h, w] = x.dims();
     x.reshape([b, h, 1, w, 1]).expand([b, h, factor, w, factor]).reshape([b, h * factor, w * factor])
+}
+
+/// The prior at the input resolution `[B, H, W]` read at stage `l`'s pixels: every 2^(3−l)-th input pixel in
+/// each direction, starting at 0 (stage pixel i is input pixel 2^(3−l)·i, as the intrinsics are scaled and as the
+/// data loader samples the prior) → `[B, H_l, W_l]`.
+fn prior_at_stage(prior: &Tensor<3>, l: usize) -> Tensor<3> {
+    let stride = 1 << (STAGE_SCALES.len() - 1 - l);
+    if stride == 1 {
+        return prior.clone();
+    }
+    let [b, h, w] = prior.dims();
+    let (hl, wl) = (h / stride, w / stride);
+    prior.clone().reshape([b, hl, stride, wl, stride]).narrow(2, 0, 1).narrow(4, 0, 1).reshape([b, hl, wl])
 }
 
 /// The per-forward-pass context every stage reads.
@@ -187,7 +205,11 @@ impl M2Depth {
                 } else {
                     let (tokens, inverse_depth) = section("dfm", &reference.device(), || dfm.forward(reference));
                     let (lo, hi) = (input.depth_min.clone(), input.depth_max.clone());
-                    input.mono_prior = Some(self.mono_prior.from_dfm(inverse_depth, (h, w), lo, hi)?);
+                    input.mono_prior = Some(if self.prior_guided_upsampling() {
+                        self.mono_prior.from_dfm_at_input(inverse_depth, (h, w), lo, hi)?
+                    } else {
+                        self.mono_prior.from_dfm(inverse_depth, (h, w), lo, hi)?
+                    });
                     Some(tokens)
                 }
             }
@@ -216,6 +238,16 @@ impl M2Depth {
         &'a self,
         input: CascadeInput,
         tokens: Option<&DinoTokens>,
+        tape: Option<&mut Tape<'a>>,
+    ) -> Result<CascadeOutput, ModelError> {
+        with_batch_norm_statistics(self.batch_norm, || self.cascade_with_statistics(input, tokens, tape))
+    }
+
+    /// [`Self::cascade_validated`] once the batch norms' statistics are chosen.
+    fn cascade_with_statistics<'a>(
+        &'a self,
+        input: CascadeInput,
+        tokens: Option<&DinoTokens>,
         mut tape: Option<&mut Tape<'a>>,
     ) -> Result<CascadeOutput, ModelError> {
         let cameras = BatchCameras::from_tensors(&input.intrinsics, &input.extrinsics)?;
@@ -224,11 +256,23 @@ impl M2Depth {
         if let (Some(sva), Some(tokens)) = (&self.side_view_attention, tokens) {
             sva.check_tokens(tokens, b)?;
         }
-        let mono_prior = input.mono_prior.clone().map(|p| p.reshape([b, h / 8, w / 8]));
+        // A prior at the input resolution is read at each stage's pixels; one at 1/8 serves stage 1 only.
+        let prior_at_input =
+            input.mono_prior.as_ref().filter(|p| p.dims()[2..] == [h, w]).map(|p| p.clone().reshape([b, h, w]));
+        let mono_prior = match &prior_at_input {
+            Some(full) => Some(prior_at_stage(full, 0)),
+            None => input.mono_prior.clone().map(|p| p.reshape([b, h / 8, w / 8])),
+        };
         if mono_prior.is_none() && (self.cost_crafter.is_some() || self.stages.iter().any(|s| s.mdr.is_some())) {
             return Err(ModelError::Missing {
                 field: "CascadeInput.mono_prior",
                 reason: "Cost-Crafter and MDR need the monocular prior D_mono",
+            });
+        }
+        if prior_at_input.is_none() && self.prior_guided_upsampling() {
+            return Err(ModelError::Missing {
+                field: "CascadeInput.mono_prior",
+                reason: "mono_upsampling = \"prior_guided\" reads the prior at every stage: give it at H × W",
             });
         }
 
@@ -243,16 +287,36 @@ impl M2Depth {
                 let stage = StageContext { views: v, cameras: &cameras, input: &input, device: &device };
                 self.forward_stage(l, feature, &stage, stages.last(), mono.clone(), tape.as_deref_mut())
             });
-            mono = output.mono.clone().map(|m| {
-                let [b, hl, wl] = m.dims();
-                upsample2x(m.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl])
-            });
+            if l + 1 < STAGE_SCALES.len() {
+                mono = output.mono.clone().map(|m| self.hand_over_mono(l, m, prior_at_input.as_ref()));
+            }
             stages.push(output);
         }
 
         let confidence = self.final_confidence(&stages);
         let depth = stages.last().expect("four stages").depth.clone();
         Ok(CascadeOutput { stages, depth, confidence, mono_prior })
+    }
+
+    /// Whether MDR hands D_K^mono on by [`MonoUpsampling::PriorGuided`] (one setting for every stage).
+    fn prior_guided_upsampling(&self) -> bool {
+        self.stages.iter().any(|s| s.mdr.as_ref().is_some_and(|m| m.mono_upsampling() == MonoUpsampling::PriorGuided))
+    }
+
+    /// Stage `l`'s D_mono `[B, H_l, W_l]` → stage l + 1's incoming prior `[B, 2·H_l, 2·W_l]` (paper §III-B,
+    /// "D_K^mono is upsampled"): ×2 bilinear, or with [`MonoUpsampling::PriorGuided`] ×2 bilinear of
+    /// D_mono / D_prior^l times D_prior^(l+1), the prior at the input resolution `[B, H, W]` read at each stage's
+    /// pixels.
+    fn hand_over_mono(&self, l: usize, mono: Tensor<3>, prior_at_input: Option<&Tensor<3>>) -> Tensor<3> {
+        let up = |m: Tensor<3>| {
+            let [b, hl, wl] = m.dims();
+            upsample2x(m.reshape([b, 1, hl, wl])).reshape([b, 2 * hl, 2 * wl])
+        };
+        let guided = self.stages[l].mdr.as_ref().is_some_and(|m| m.mono_upsampling() == MonoUpsampling::PriorGuided);
+        match prior_at_input.filter(|_| guided) {
+            Some(full) => up(mono / prior_at_stage(full, l)) * prior_at_stage(full, l + 1),
+            None => up(mono),
+        }
     }
 
     /// F_FPN^l for l = 1..4, `[B·V, C_l, H_l, W_l]` (item-major views), with FPE and side-view attention at 1/8.

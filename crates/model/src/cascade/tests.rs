@@ -509,3 +509,73 @@ fn a_precomputed_prior_is_used_as_given_with_the_dfm_tokens() {
     let err = small_config().with_dfm(None).validate().unwrap_err();
     assert!(err.to_string().starts_with("M2DepthConfig.dfm"), "{err}");
 }
+
+#[test]
+fn with_prior_guided_upsampling_the_dfms_prior_is_formed_at_the_input_resolution() {
+    let device = Device::flex();
+    let (h, w) = (64, 64);
+    let mdr = crate::mdr::MdrConfig::new().with_hidden([8; 4]).with_iterations([1; 4]);
+    let s = scene(2, h, w, &device);
+    let input = CascadeInput { mono_prior: None, ..s.input.clone() };
+    let reference = resize_for_dfm(s.input.images.clone().narrow(1, 0, 1).reshape([1, 3, h, w])).unwrap();
+    let (lo, hi) = (s.input.depth_min.clone(), s.input.depth_max.clone());
+    // One network (one random DFM) for both hand-overs: only the MDRs, which hold the setting, are swapped.
+    let mut guided = small_config()
+        .with_mdr(Some(mdr.clone().with_mono_upsampling(MonoUpsampling::PriorGuided)))
+        .init(&device)
+        .unwrap();
+    // The random DFM's last ReLU may zero its whole output (a constant prior, the same either way): a positive bias
+    // on the last conv keeps it varied.
+    let last = &mut guided.dfm.as_mut().unwrap().model.depth_head.scratch.output_conv2.conv1x1;
+    last.bias = last.bias.clone().map(|b| b.map(|t| t.add_scalar(1.0)));
+    let with_bilinear = small_config().with_mdr(Some(mdr.clone())).init(&device).unwrap();
+    let mut bilinear = guided.clone();
+    for (stage, other) in bilinear.stages.iter_mut().zip(with_bilinear.stages) {
+        stage.mdr = other.mdr;
+    }
+    let mut seen = Vec::new();
+    for (model, at_input) in [(&bilinear, false), (&guided, true)] {
+        let out = model.forward(input.clone()).unwrap();
+        let (_, inverse_depth) = model.dfm.as_ref().unwrap().forward(reference.clone());
+        let prior = &model.mono_prior;
+        // Stage 1's prior, by hand: the DFM's map at 1/8, or at H × W read at every 8th pixel.
+        let want = if at_input {
+            let full = prior.from_dfm_at_input(inverse_depth, (h, w), lo.clone(), hi.clone()).unwrap();
+            full.reshape([1, h / 8, 8, w / 8, 8]).narrow(2, 0, 1).narrow(4, 0, 1).reshape([1, h / 8, w / 8])
+        } else {
+            prior.from_dfm(inverse_depth, (h, w), lo.clone(), hi.clone()).unwrap().reshape([1, h / 8, w / 8])
+        };
+        assert_eq!(max_abs_diff(out.mono_prior.as_ref().unwrap(), &want), 0.0, "prior-guided: {at_input}");
+        seen.push(want);
+    }
+    // The construction: the two ways give different stage-1 priors (resized to 8×8, or to 64×64 and sampled).
+    assert!(max_abs_diff(&seen[0], &seen[1]) > 1e-4);
+}
+
+#[test]
+fn under_batch_statistics_inference_normalises_as_training_does() {
+    let device = Device::flex();
+    let (h, w) = (64, 64);
+    let s = scene(3, h, w, &device);
+    let tok = tokens(h, w, 48, &device);
+    // Training mode: on the autodiff device every batch norm reads the batch's statistics.
+    let trainable = small_config().init(&device.clone().autodiff()).unwrap();
+    let in_training = trainable.forward_with_tokens(s.input.clone().to_device(&device.clone().autodiff()), Some(&tok));
+    let in_training = in_training.unwrap();
+    let pv = |out: &CascadeOutput, l: usize| -> Vec<f32> {
+        out.stages[l].probability_volume.clone().to_data().convert::<f32>().try_to_vec().unwrap()
+    };
+    let largest = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    for (statistics, same) in [(BatchNormStatistics::Batch, true), (BatchNormStatistics::Running, false)] {
+        let mut inference = trainable.valid();
+        inference.batch_norm = statistics;
+        let out = inference.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
+        // Stage 1 (the later stages' hypotheses follow argmax read-outs, which rounding may flip at ties).
+        let gap = largest(&pv(&out, 0), &pv(&in_training, 0));
+        if same {
+            assert!(gap < 1e-4, "{statistics:?}: stage-1 PV differs from training mode's by {gap}");
+        } else {
+            assert!(gap > 1e-2, "{statistics:?}: the construction: running statistics give another PV ({gap})");
+        }
+    }
+}

@@ -126,7 +126,28 @@ impl MonoPriorConfig {
         depth_min: Tensor<1>,
         depth_max: Tensor<1>,
     ) -> Result<Tensor<4>, DfmError> {
-        let (ph, pw) = self.prior_size(input_hw);
+        self.dfm_prior_at(inv_depth, self.prior_size(input_hw), depth_min, depth_max)
+    }
+
+    /// [`Self::from_dfm`] at the input resolution, `-> [B, 1, H, W]`: the same steps on the DFM output resized to
+    /// H × W, for a cascade that reads the prior at every stage's pixels ([`crate::mdr::MonoUpsampling`]).
+    pub fn from_dfm_at_input(
+        &self,
+        inv_depth: Tensor<4>,
+        input_hw: (usize, usize),
+        depth_min: Tensor<1>,
+        depth_max: Tensor<1>,
+    ) -> Result<Tensor<4>, DfmError> {
+        self.dfm_prior_at(inv_depth, input_hw, depth_min, depth_max)
+    }
+
+    fn dfm_prior_at(
+        &self,
+        inv_depth: Tensor<4>,
+        (ph, pw): (usize, usize),
+        depth_min: Tensor<1>,
+        depth_max: Tensor<1>,
+    ) -> Result<Tensor<4>, DfmError> {
         let [b, _, _, _] = inv_depth.dims();
         let device = inv_depth.device();
         let (dmin, dmax) = (host(depth_min), host(depth_max));
@@ -154,11 +175,18 @@ impl MonoPriorConfig {
         Ok(Tensor::from_data(TensorData::new(values, [b, 1, ph, pw]), &device))
     }
 
-    /// The `precomputed` source (paper §III): a prior in depth units, `[B, 1, h, w]` at any size `->
-    /// [B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite and positive.
+    /// The `precomputed` source (paper §III): a prior in depth units, `[B, 1, h, w]` at any size. At the input
+    /// size H × W it is kept as it is (the cascade reads it at each stage's pixels, as the data loader samples
+    /// it); any other size becomes `[B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite and
+    /// positive.
     pub fn precomputed(&self, depth: Tensor<4>, input_hw: (usize, usize)) -> Result<Tensor<4>, DfmError> {
-        let (ph, pw) = self.prior_size(input_hw);
-        let resized = bilinear_resize(depth.detach(), ph, pw, self.align_corners);
+        let [_, _, h, w] = depth.dims();
+        let (ph, pw) = if (h, w) == input_hw { input_hw } else { self.prior_size(input_hw) };
+        let resized = if (h, w) == (ph, pw) {
+            depth.detach()
+        } else {
+            bilinear_resize(depth.detach(), ph, pw, self.align_corners)
+        };
         let values: Vec<f32> = resized.to_data().convert::<f32>().try_to_vec().expect("f32 data");
         for (i, image) in values.chunks_exact(ph * pw).enumerate() {
             if let Some(bad) = image.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
@@ -264,12 +292,38 @@ mod tests {
     }
 
     #[test]
+    fn the_prior_at_the_input_resolution_takes_the_same_steps() {
+        let device = crate::test_support::ndarray();
+        // Columns of inverse depth 1..28 over [2, 4], resized to the 16×32 input itself (not 2×4): after the clamp
+        // (k = 3 keeps the ramp) and min–max, the first column is the far end, the last the near end, and between
+        // them 1/D is linear in the resized column (aligned corners: column j samples 1 + 27·j/31).
+        let vals: Vec<f32> = (0..14 * 28).map(|i| ((i % 28) as f32) + 1.0).collect();
+        let inv = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 14, 28]), &device);
+        let range = |r| Tensor::<1>::from_data(TensorData::new(vec![r], [1]), &device);
+        let prior = MonoPriorConfig::new().from_dfm_at_input(inv, (16, 32), range(2.0), range(4.0)).unwrap();
+        assert_eq!(prior.dims(), [1, 1, 16, 32]);
+        let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();
+        for (j, got) in p[32 * 5..32 * 6].iter().enumerate() {
+            let m_hat = j as f64 / 31.0;
+            let want = 1.0 / (0.25 + (0.5 - 0.25) * m_hat);
+            assert!((f64::from(*got) - want).abs() < 1e-4, "column {j}: {got} vs {want}");
+        }
+    }
+
+    #[test]
     fn precomputed_prior_is_resized_and_validated() {
         for device in crate::dfm::test_devices() {
-            let depth = Tensor::<4>::full([1, 1, 16, 32], 500.0, &device);
+            // Neither the input size nor 1/8: resized to 1/8.
+            let depth = Tensor::<4>::full([1, 1, 8, 16], 500.0, &device);
             let prior = MonoPriorConfig::new().precomputed(depth, (16, 32)).unwrap();
             assert_eq!(prior.dims(), [1, 1, 2, 4]);
             assert!(prior.to_data().try_to_vec::<f32>().unwrap().iter().all(|v| (v - 500.0).abs() < 1e-3));
+            // At the input size: kept, value for value (the cascade samples it at each stage's pixels).
+            let ramp: Vec<f32> = (0..16 * 32).map(|i| 100.0 + i as f32).collect();
+            let full = Tensor::<4>::from_data(TensorData::new(ramp.clone(), [1, 1, 16, 32]), &device);
+            let kept = MonoPriorConfig::new().precomputed(full, (16, 32)).unwrap();
+            assert_eq!(kept.dims(), [1, 1, 16, 32]);
+            assert_eq!(kept.to_data().try_to_vec::<f32>().unwrap(), ramp);
             let at_eighth = Tensor::<4>::full([1, 1, 2, 4], 7.0, &device);
             assert_eq!(MonoPriorConfig::new().precomputed(at_eighth, (16, 32)).unwrap().dims(), [1, 1, 2, 4]);
             let zeros = Tensor::<4>::zeros([1, 1, 2, 4], &device);

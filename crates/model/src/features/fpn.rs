@@ -65,7 +65,7 @@ impl DecoderOut {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::ops::fast_math::silu_any(self.norm.forward(self.conv.convolve(x)))
+        crate::ops::fast_math::silu_any(crate::layers::normalise(&self.norm, self.conv.convolve(x)))
     }
 }
 
@@ -130,12 +130,14 @@ impl Fpn {
     /// The decoder from the encoder levels and the (fused) 1/8 map `top [N, 64, H/8, W/8]`:
     /// F_FPN^l for l = 1..4, `[N, 64, H/8, W/8]`, `[N, 32, H/4, W/4]`, `[N, 16, H/2, W/2]`, `[N, 8, H, W]`.
     ///
-    /// Without autodiff, one image at a time: BatchNorm then uses its running statistics and every op is per image,
-    /// so the result is the same, and the 64-channel full-size maps (upsampled, lateral and their sum) exist for one
-    /// image instead of N (at 832×1152, N = 5: 3 × 1.2 GB → 3 × 0.25 GB at the peak).
+    /// Without autodiff, one image at a time (unless batch norms read the batch's statistics at inference,
+    /// [`crate::layers::BatchNormStatistics::Batch`]): BatchNorm then uses its running statistics and every op is per
+    /// image, so the result is the same, and the 64-channel full-size maps (upsampled, lateral and their sum) exist
+    /// for one image instead of N (at 832×1152, N = 5: 3 × 1.2 GB → 3 × 0.25 GB at the peak).
     pub fn decode(&self, levels: &FpnLevels, top: Tensor<4>) -> Vec<Tensor<4>> {
         let images = top.dims()[0];
-        if images < 2 || top.device().is_autodiff() {
+        // Under batch statistics the images share them, as in training: one batch.
+        if images < 2 || top.device().is_autodiff() || crate::layers::batch_statistics_at_inference() {
             return self.decode_batch(levels, top);
         }
         let per_image: Vec<Vec<Tensor<4>>> =

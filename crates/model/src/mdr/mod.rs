@@ -38,6 +38,34 @@ pub enum MonoInit {
     Identity,
 }
 
+/// How D_K^mono becomes the next stage's monocular prior (paper §III-B: "D_K^mono is upsampled and reused as the
+/// monocular prior"; the upsampling is not specified).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MonoUpsampling {
+    /// ×2 bilinear of D_K^mono: the prior's detail finer than stage 1's grid never reaches a later stage.
+    #[serde(alias = "Bilinear")]
+    Bilinear,
+    /// ×2 bilinear of the correction D_K^mono / D_prior^l, times the prior sampled at the next stage's pixels: the
+    /// scale MDR found is carried up smoothly and the prior's own detail at every resolution (our choice; needs the
+    /// prior at the input resolution, DESIGN.md "Choices").
+    #[serde(alias = "PriorGuided")]
+    PriorGuided,
+}
+
+/// Where MDR's working depth u is centred (with `normalise_depth`; the scale is always dmax − dmin).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthCentre {
+    /// u = (d − dmin)/(dmax − dmin): the encoders see where in the scene range each pixel lies.
+    #[serde(alias = "RangeMin")]
+    RangeMin,
+    /// u = (d − m)/(dmax − dmin) with m the median of the stage's read-out D_0^mvs (detached): the encoders see
+    /// depth relative to the image's own level, not its place in the range (our choice, DESIGN.md "Choices").
+    #[serde(alias = "ReadoutMedian")]
+    ReadoutMedian,
+}
+
 crate::settings! {
 /// Configuration of MDR at every stage (paper §III-B). Each detail we chose (DESIGN.md "Choices") is a field.
 pub struct MdrConfig {
@@ -62,6 +90,8 @@ pub struct MdrConfig {
     pub refine_with_updated_mono: bool = true => with_refine_with_updated_mono,
     /// Work in u = (d − dmin)/(dmax − dmin) (our choice, DESIGN.md "Choices"); off: in dataset units.
     pub normalise_depth: bool = true => with_normalise_depth,
+    /// Where u is centred when `normalise_depth` is on: at dmin (our default) or at the read-out's median.
+    pub depth_centre: DepthCentre = DepthCentre::RangeMin => with_depth_centre,
     /// Detach D^mvs and D^mono between iterations, so each update learns from its own residual (RAFT/MonSter
     /// practice; the paper does not say). The hidden states and the confidence stay attached.
     pub detach_iterates: bool = true => with_detach_iterates,
@@ -69,6 +99,8 @@ pub struct MdrConfig {
     /// the identity on both depths (zero-initialised residual updates; the paper does not say); off: the layers'
     /// default initialisation, under which the untrained updates move the depths by a seed-dependent amount.
     pub zero_init_updates: bool = false => with_zero_init_updates,
+    /// How D_K^mono is upsampled into the next stage's incoming prior (the paper: upsampled; our default bilinear).
+    pub mono_upsampling: MonoUpsampling = MonoUpsampling::Bilinear => with_mono_upsampling,
 }
 }
 
@@ -124,7 +156,11 @@ pub struct Mdr {
     #[module(skip)]
     normalise_depth: bool,
     #[module(skip)]
+    depth_centre: DepthCentre,
+    #[module(skip)]
     detach_iterates: bool,
+    #[module(skip)]
+    mono_upsampling: MonoUpsampling,
 }
 
 /// The inputs of MDR at one stage (DESIGN.md "Model"). Depths are in dataset units.
@@ -199,12 +235,19 @@ impl MdrConfig {
             anchor_factor: self.anchor_factor,
             refine_with_updated_mono: self.refine_with_updated_mono,
             normalise_depth: self.normalise_depth,
+            depth_centre: self.depth_centre,
             detach_iterates: self.detach_iterates,
+            mono_upsampling: self.mono_upsampling,
         }
     }
 }
 
 impl Mdr {
+    /// How this stage's D_K^mono is handed to the next stage.
+    pub fn mono_upsampling(&self) -> MonoUpsampling {
+        self.mono_upsampling
+    }
+
     /// K for a forward pass: the training K with autodiff, the test K without.
     pub fn iterations(&self, autodiff: bool) -> usize {
         if autodiff { self.train_iterations } else { self.test_iterations }
@@ -316,7 +359,16 @@ impl Mdr {
         if self.normalise_depth {
             let lo = input.depth_min.clone().reshape([b, 1, 1, 1]);
             let hi = input.depth_max.clone().reshape([b, 1, 1, 1]);
-            DepthCodec { offset: lo.clone(), range: hi - lo }
+            let offset = match self.depth_centre {
+                DepthCentre::RangeMin => lo.clone(),
+                DepthCentre::ReadoutMedian => {
+                    // The lower median over the image, as `torch.median`.
+                    let [_, h, w] = input.depth.dims();
+                    let sorted = input.depth.clone().detach().reshape([b, h * w]).sort(1);
+                    sorted.narrow(1, (h * w - 1) / 2, 1).reshape([b, 1, 1, 1])
+                }
+            };
+            DepthCodec { offset, range: hi - lo }
         } else {
             let device = input.depth.device();
             DepthCodec { offset: Tensor::zeros([b, 1, 1, 1], &device), range: Tensor::ones([b, 1, 1, 1], &device) }

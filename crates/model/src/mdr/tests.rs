@@ -427,3 +427,32 @@ fn defaults_are_the_spec_values_and_the_test_k_may_differ() {
     let err = MdrConfig::new().with_hidden([64, 0, 32, 16]).validate().unwrap_err();
     assert!(err.to_string().starts_with("M2DepthConfig.mdr.hidden"), "{err}");
 }
+
+#[test]
+fn centred_on_the_readout_median_mdr_does_not_see_where_the_depths_sit_in_the_range() {
+    for device in devices() {
+        let s = scene(&mut Rng::new(4), 2, 8, 10, &device);
+        let shape = MdrStageShape { groups: 4, hypotheses: 8, feature_channels: 4 };
+        // The scene range moved by 100 with its width (400) kept; the depths and volumes stay.
+        let moved = MdrInput {
+            depth_min: s.input.depth_min.clone().add_scalar(100.0),
+            depth_max: s.input.depth_max.clone().add_scalar(100.0),
+            ..s.input.clone()
+        };
+        // One set of weights for both centres; D_0^mono as given (the least-squares fit would clamp to the range).
+        let weights = MdrConfig::new().with_hidden([6; 4]).with_mono_init(MonoInit::Identity).init(0, shape, &device);
+        let run = |centre: DepthCentre, input: &MdrInput| {
+            let mdr = Mdr { depth_centre: centre, ..weights.clone() };
+            let trace = mdr.forward(input.clone());
+            [to_vec(trace.mvs.last().unwrap()), to_vec(trace.mono.last().unwrap())]
+        };
+        // Centred on the read-out's median: u = (d − m)/(dmax − dmin) is the same, so is every iterate, bit for bit.
+        assert_eq!(run(DepthCentre::ReadoutMedian, &s.input), run(DepthCentre::ReadoutMedian, &moved));
+        // Centred at dmin (the default): u moves by 100/400 = 0.25 and the untrained updates move with it.
+        let (a, b) = (run(DepthCentre::RangeMin, &s.input), run(DepthCentre::RangeMin, &moved));
+        let largest = a[0].iter().zip(&b[0]).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(largest > 1e-3 * (DMAX - DMIN), "range_min: the iterates did not move ({largest})");
+        // The two centres are different codecs on the same input.
+        assert_ne!(run(DepthCentre::ReadoutMedian, &s.input), a);
+    }
+}
