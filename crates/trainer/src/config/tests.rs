@@ -194,7 +194,8 @@ fn experiment_recipes_are_the_quickstart_with_exactly_their_rows_switches() {
     let mut expect = quickstart.clone();
     expect.run.name = "qs-row-H".into();
     expect.model.fpe = recipe("configs/ablation/table5-H.toml").model.fpe;
-    assert_eq!(h, expect, "row H is the quickstart but for the FPE's depth coordinate");
+    expect.loss.lambda_mono = 0.0;
+    assert_eq!(h, expect, "row H is the quickstart but for the FPE's depth coordinate and the paper's losses");
     let mut expect = h.clone();
     expect.run.name = "qs-row-H-literal".into();
     expect.model.mono_prior = expect.model.mono_prior.clone().with_range(PriorRange::Depth);
@@ -296,10 +297,13 @@ fn the_old_model_keys_load_as_they_did() {
     let m = parse("mono_prior = \"dfm\"\ndfm_weights = \"weights/dav2.pth\"");
     assert_eq!(m.mono_prior.source, PriorSource::Dfm);
     assert_eq!(m.dfm.unwrap().weights, Some(PathBuf::from("weights/dav2.pth")));
-    // The quickstart, as the old `[model]` mapped it: the model's defaults with K = 2 and the precomputed prior.
+    // The quickstart, as the old `[model]` mapped it: the model's defaults with K = 2 and the precomputed prior;
+    // since issue 18 also batch statistics at test time and stage 2's wider window.
     let expect = M2DepthConfig::new()
         .with_mdr(Some(MdrConfig::new().with_iterations([2; 4])))
-        .with_mono_prior(::model::dfm::MonoPriorConfig::new().with_source(PriorSource::Precomputed));
+        .with_mono_prior(::model::dfm::MonoPriorConfig::new().with_source(PriorSource::Precomputed))
+        .with_batch_norm(::model::layers::BatchNormStatistics::Batch)
+        .with_cascade(::model::config::CascadeConfig::new().with_interval_ratio([2.0, 0.5, 0.5]));
     assert_eq!(TrainConfig::quickstart().model, expect);
 }
 
