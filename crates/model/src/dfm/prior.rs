@@ -271,13 +271,22 @@ mod tests {
         }
     }
 
+    /// A 14×28 relative inverse depth whose columns are 1, 2, …, 28.
+    fn column_ramp(device: &burn::tensor::Device) -> Tensor<4> {
+        let vals: Vec<f32> = (0..14 * 28).map(|i| ((i % 28) as f32) + 1.0).collect();
+        Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 14, 28]), device)
+    }
+
+    /// `[1]` holding `r`.
+    fn one(r: f32, device: &burn::tensor::Device) -> Tensor<1> {
+        Tensor::<1>::from_data(TensorData::new(vec![r], [1]), device)
+    }
+
     #[test]
     fn the_linear_range_maps_the_ramp_linearly_in_depth() {
         let device = crate::test_support::ndarray();
         // Columns of m̂ = 0, ⅓, ⅔, 1 over [2, 4]: linear gives 4, 10/3, 8/3, 2; inverse depth gives 4, 3, 2.4, 2.
-        let vals: Vec<f32> = (0..14 * 28).map(|i| ((i % 28) as f32) + 1.0).collect();
-        let inv = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 14, 28]), &device);
-        let range = |r| Tensor::<1>::from_data(TensorData::new(vec![r], [1]), &device);
+        let (inv, range) = (column_ramp(&device), |r| one(r, &device));
         let prior = |mapping| -> Vec<f32> {
             let config = MonoPriorConfig::new().with_range(mapping);
             config.from_dfm(inv.clone(), (16, 32), range(2.0), range(4.0)).unwrap().to_data().try_to_vec().unwrap()
@@ -297,9 +306,7 @@ mod tests {
         // Columns of inverse depth 1..28 over [2, 4], resized to the 16×32 input itself (not 2×4): after the clamp
         // (k = 3 keeps the ramp) and min–max, the first column is the far end, the last the near end, and between
         // them 1/D is linear in the resized column (aligned corners: column j samples 1 + 27·j/31).
-        let vals: Vec<f32> = (0..14 * 28).map(|i| ((i % 28) as f32) + 1.0).collect();
-        let inv = Tensor::<4>::from_data(TensorData::new(vals, [1, 1, 14, 28]), &device);
-        let range = |r| Tensor::<1>::from_data(TensorData::new(vec![r], [1]), &device);
+        let (inv, range) = (column_ramp(&device), |r| one(r, &device));
         let prior = MonoPriorConfig::new().from_dfm_at_input(inv, (16, 32), range(2.0), range(4.0)).unwrap();
         assert_eq!(prior.dims(), [1, 1, 16, 32]);
         let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();
