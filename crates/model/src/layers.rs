@@ -43,10 +43,7 @@ thread_local! {
 /// Runs `f` with [`normalise`] reading `statistics` outside training on this thread (the network sets it around its
 /// forward pass from its configuration).
 pub(crate) fn with_batch_norm_statistics<R>(statistics: BatchNormStatistics, f: impl FnOnce() -> R) -> R {
-    let previous = BATCH_STATISTICS.with(|on| on.replace(statistics == BatchNormStatistics::Batch));
-    let result = f();
-    BATCH_STATISTICS.with(|on| on.set(previous));
-    result
+    crate::ops::with_thread_flag(&BATCH_STATISTICS, statistics == BatchNormStatistics::Batch, f)
 }
 
 /// Whether batch norms outside training read the batch's own statistics on this thread.

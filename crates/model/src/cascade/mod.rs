@@ -187,6 +187,10 @@ impl M2Depth {
     ) -> Result<CascadeOutput, ModelError> {
         input.validate()?;
         let [b, _, c, h, w] = input.images.dims();
+        // A given prior is checked here; the DFM's own is made in range.
+        if let Some(prior) = input.mono_prior.take() {
+            input.mono_prior = Some(self.mono_prior.precomputed(prior, (h, w))?);
+        }
         let needs_tokens = self.side_view_attention.is_some();
         let tokens = match (&self.dfm, needs_tokens || input.mono_prior.is_none()) {
             (_, false) => None,
@@ -205,18 +209,13 @@ impl M2Depth {
                 } else {
                     let (tokens, inverse_depth) = section("dfm", &reference.device(), || dfm.forward(reference));
                     let (lo, hi) = (input.depth_min.clone(), input.depth_max.clone());
-                    input.mono_prior = Some(if self.prior_guided_upsampling() {
-                        self.mono_prior.from_dfm_at_input(inverse_depth, (h, w), lo, hi)?
-                    } else {
-                        self.mono_prior.from_dfm(inverse_depth, (h, w), lo, hi)?
-                    });
+                    // At 1/8, or at H × W where every stage reads the prior.
+                    let size = if self.prior_guided_upsampling() { (h, w) } else { self.mono_prior.prior_size((h, w)) };
+                    input.mono_prior = Some(self.mono_prior.from_dfm_at(inverse_depth, size, lo, hi)?);
                     Some(tokens)
                 }
             }
         };
-        if let Some(prior) = input.mono_prior.take() {
-            input.mono_prior = Some(self.mono_prior.precomputed(prior, (h, w))?);
-        }
         self.cascade_validated(input, tokens.as_ref().filter(|_| needs_tokens), tape)
     }
 

@@ -540,7 +540,7 @@ fn with_prior_guided_upsampling_the_dfms_prior_is_formed_at_the_input_resolution
         let prior = &model.mono_prior;
         // Stage 1's prior, by hand: the DFM's map at 1/8, or at H × W read at every 8th pixel.
         let want = if at_input {
-            let full = prior.from_dfm_at_input(inverse_depth, (h, w), lo.clone(), hi.clone()).unwrap();
+            let full = prior.from_dfm_at(inverse_depth, (h, w), lo.clone(), hi.clone()).unwrap();
             full.reshape([1, h / 8, 8, w / 8, 8]).narrow(2, 0, 1).narrow(4, 0, 1).reshape([1, h / 8, w / 8])
         } else {
             prior.from_dfm(inverse_depth, (h, w), lo.clone(), hi.clone()).unwrap().reshape([1, h / 8, w / 8])

@@ -126,22 +126,12 @@ impl MonoPriorConfig {
         depth_min: Tensor<1>,
         depth_max: Tensor<1>,
     ) -> Result<Tensor<4>, DfmError> {
-        self.dfm_prior_at(inv_depth, self.prior_size(input_hw), depth_min, depth_max)
+        self.from_dfm_at(inv_depth, self.prior_size(input_hw), depth_min, depth_max)
     }
 
-    /// [`Self::from_dfm`] at the input resolution, `-> [B, 1, H, W]`: the same steps on the DFM output resized to
-    /// H × W, for a cascade that reads the prior at every stage's pixels ([`crate::mdr::MonoUpsampling`]).
-    pub fn from_dfm_at_input(
-        &self,
-        inv_depth: Tensor<4>,
-        input_hw: (usize, usize),
-        depth_min: Tensor<1>,
-        depth_max: Tensor<1>,
-    ) -> Result<Tensor<4>, DfmError> {
-        self.dfm_prior_at(inv_depth, input_hw, depth_min, depth_max)
-    }
-
-    fn dfm_prior_at(
+    /// [`Self::from_dfm`] at any size `(ph, pw)`, `-> [B, 1, ph, pw]`: the same steps on the DFM output resized to
+    /// it (at H × W for a cascade that reads the prior at every stage's pixels, [`crate::mdr::MonoUpsampling`]).
+    pub fn from_dfm_at(
         &self,
         inv_depth: Tensor<4>,
         (ph, pw): (usize, usize),
@@ -307,7 +297,7 @@ mod tests {
         // (k = 3 keeps the ramp) and min–max, the first column is the far end, the last the near end, and between
         // them 1/D is linear in the resized column (aligned corners: column j samples 1 + 27·j/31).
         let (inv, range) = (column_ramp(&device), |r| one(r, &device));
-        let prior = MonoPriorConfig::new().from_dfm_at_input(inv, (16, 32), range(2.0), range(4.0)).unwrap();
+        let prior = MonoPriorConfig::new().from_dfm_at(inv, (16, 32), range(2.0), range(4.0)).unwrap();
         assert_eq!(prior.dims(), [1, 1, 16, 32]);
         let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();
         for (j, got) in p[32 * 5..32 * 6].iter().enumerate() {

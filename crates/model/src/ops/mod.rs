@@ -8,6 +8,7 @@ pub mod host_conv;
 pub mod resize;
 
 use std::cell::Cell;
+use std::thread::LocalKey;
 
 use burn::tensor::{DType, Device, Tensor};
 
@@ -18,9 +19,14 @@ thread_local! {
 /// Runs `f` with the host kernels off on this thread, burn's ops everywhere: for comparisons that must not depend
 /// on float summation order (the host kernels agree with burn's only up to rounding).
 pub fn without_host_kernels<R>(f: impl FnOnce() -> R) -> R {
-    let previous = HOST_KERNELS.with(|on| on.replace(false));
+    with_thread_flag(&HOST_KERNELS, false, f)
+}
+
+/// Runs `f` with this thread's `flag` set to `value`, and restores it after.
+pub(crate) fn with_thread_flag<R>(flag: &'static LocalKey<Cell<bool>>, value: bool, f: impl FnOnce() -> R) -> R {
+    let previous = flag.with(|on| on.replace(value));
     let result = f();
-    HOST_KERNELS.with(|on| on.set(previous));
+    flag.with(|on| on.set(previous));
     result
 }
 
