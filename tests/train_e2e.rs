@@ -469,7 +469,7 @@ fn dtu_layout_trains_and_blendedmvs_fine_tunes_from_it() {
     assert!(out.status.success());
     let s = summary(&dir.join("blendedmvs"));
     assert_eq!(s["steps"].as_u64(), Some(2));
-    // BlendedMVS depths are rescaled per scan to depth_min = 100 (paper §III-C): errors in those units are finite.
+    // BlendedMVS depths are rescaled per scan to depth_min = 100 (as MonoMVSNet): errors in those units are finite.
     assert!(
         s["initial_val"]["mae"].as_f64().unwrap().is_finite() && s["final_val"]["absrel"].as_f64().unwrap().is_finite()
     );
@@ -733,5 +733,40 @@ fn write_failures_end_naming_the_file_and_keep_the_previous_checkpoint() {
         .filter(|n| n.to_string_lossy().contains("safetensors"))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn print_config_prints_the_resolved_recipe_and_touches_nothing() {
+    // configs/dtu.toml's data root does not exist here: --print-config must not look at it, nor create anything.
+    let dir = scratch("print-config");
+    let row_h = support::repo_root().join("configs/ablation/table5-H.toml");
+    let out = Command::new(TRAINER)
+        .current_dir(&dir)
+        .args(["--config", row_h.to_str().unwrap(), "--backend", "ndarray", "--print-config"])
+        .output()
+        .expect("the trainer binary runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let printed = String::from_utf8(out.stdout).unwrap();
+    // `extends` applied (the DTU recipe's data and optimiser), the row's own keys, --backend, and defaults that no
+    // recipe in the chain names.
+    for line in [
+        "name = \"table5-H\"",
+        "root = \"datasets/dtu_training\"",
+        "milestones = [4, 6, 8]",
+        "backend = \"ndarray\"",
+        "lambda_ord = 0.02",
+        "[model.fpe]",
+        "depth = \"frustum\"",
+        "frustum_depths = 8",
+        "[model.cascade]",
+    ] {
+        assert!(printed.lines().any(|l| l.trim() == line), "missing `{line}` in:\n{printed}");
+    }
+    let got = trainer::config::TrainConfig::from_toml_unchecked(&printed, "printed").unwrap();
+    let mut want = trainer::config::TrainConfig::resolve(&row_h).unwrap();
+    want.run.backend = "ndarray".parse().unwrap();
+    assert_eq!(got, want, "the printed recipe reads back as the resolved one");
+    assert!(std::fs::read_dir(&dir).unwrap().next().is_none(), "--print-config wrote into the working folder");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -59,12 +59,12 @@ pub struct M2DepthConfig {
     pub side_view_attention: Option<SideViewAttentionConfig> = Some(SideViewAttentionConfig::new()) => with_side_view_attention,
     /// The cost-volume stages.
     pub cascade: CascadeConfig = CascadeConfig::new() => with_cascade,
-    /// The frozen depth foundation model run on the reference view (paper §III): the DINOv2 tokens of side-view
-    /// attention and, when a batch has no precomputed prior, D_mono. `None`: every batch must bring its prior and
-    /// side-view attention must be off.
+    /// The frozen depth foundation model run on the reference view (paper §III, App. A-1; frozen: App. A-2): the
+    /// DINOv2 tokens of side-view attention and, when a batch has no precomputed prior, D_mono. `None`: every batch
+    /// must bring its prior and side-view attention must be off.
     #[serde(with = "crate::settings::switch")]
     pub dfm: Option<DepthAnythingConfig> = Some(DepthAnythingConfig::vits()) => with_dfm,
-    /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (paper §III).
+    /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (paper §III, App. A-2).
     pub mono_prior: MonoPriorConfig = MonoPriorConfig::new() => with_mono_prior,
     /// Cost-Crafter at stage 1 (paper §III-A); its `mono_volume` and `bin_attention` are the ablation's MV and BM
     /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
@@ -180,14 +180,20 @@ impl M2DepthConfig {
                 return bad("fpe.frequencies", "must be positive".into());
             }
             let fits = match fpe.placement {
-                FpePlacement::Features => matches!(fpe.depth, FpeDepth::Mono | FpeDepth::None),
+                FpePlacement::Features => matches!(fpe.depth, FpeDepth::Frustum | FpeDepth::Mono | FpeDepth::None),
                 FpePlacement::CostVolume => fpe.depth == FpeDepth::Hypotheses,
             };
+            if fpe.depth == FpeDepth::Frustum && fpe.frustum_depths < 2 {
+                return bad(
+                    "fpe.frustum_depths",
+                    format!("{}: the frustum needs at least 2 depths", fpe.frustum_depths),
+                );
+            }
             if !fits {
                 return bad(
                     "fpe.depth",
                     format!(
-                        "{:?} does not go with the {:?} placement (features: mono or none; cost_volume: hypotheses)",
+                        "{:?} does not go with the {:?} placement (features: frustum, mono or none; cost_volume: hypotheses)",
                         fpe.depth, fpe.placement
                     ),
                 );

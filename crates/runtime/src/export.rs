@@ -21,8 +21,9 @@ const FLAT_ATTENTION_KEYS: [&str; 4] = ["ordinal_bias", "broadcast", "mu_init", 
 /// they were meant: fields added since take their defaults (which are the behaviour before they existed), enum
 /// values in CamelCase and `null` for a part switched off are read as such, the attention settings once flat in
 /// `cost_crafter` are nested, and the two switches whose default differs from what an old file meant are set:
-/// Cost-Crafter on CV_raw had no stage-1 regulariser (`stage1_regularizer = false`), and the FPE on the cost volume
-/// encoded the hypotheses (`fpe.depth = "hypotheses"`).
+/// Cost-Crafter on CV_raw had no stage-1 regulariser (`stage1_regularizer = false`), and an FPE without a depth key
+/// encoded the hypotheses on the cost volume (`fpe.depth = "hypotheses"`) and D_mono on the features (`"mono"`, the
+/// default before `"frustum"`).
 pub fn load_config(path: &Path) -> Result<M2DepthConfig, ConfigReadError> {
     let text = std::fs::read_to_string(path)?;
     let mut value: serde_json::Value = serde_json::from_str(&text)?;
@@ -37,9 +38,9 @@ pub fn load_config(path: &Path) -> Result<M2DepthConfig, ConfigReadError> {
     }
     if let Some(fpe) = value.get_mut("fpe").and_then(serde_json::Value::as_object_mut)
         && !fpe.contains_key("depth")
-        && is(fpe.get("placement"), ["CostVolume", "cost_volume"])
     {
-        fpe.insert("depth".into(), "hypotheses".into());
+        let on_the_volume = is(fpe.get("placement"), ["CostVolume", "cost_volume"]);
+        fpe.insert("depth".into(), if on_the_volume { "hypotheses" } else { "mono" }.into());
     }
     if let Some(cost_crafter) = value.get_mut("cost_crafter").and_then(serde_json::Value::as_object_mut)
         && !cost_crafter.contains_key("attention")
@@ -167,6 +168,21 @@ mod tests {
             ..d
         };
         assert_eq!(got.unwrap(), expect);
+    }
+
+    #[test]
+    fn an_export_from_before_the_frustum_depth_keeps_d_mono_in_its_fpe() {
+        use model::features::FpeDepth;
+        let mut value = serde_json::to_value(M2DepthConfig::new()).unwrap();
+        value["fpe"].as_object_mut().unwrap().remove("depth");
+        value["fpe"].as_object_mut().unwrap().remove("frustum_depths");
+        let path = std::env::temp_dir().join(format!("m2depth-runtime-fpe-{}.json", std::process::id()));
+        std::fs::write(&path, serde_json::to_string(&value).unwrap()).unwrap();
+        let got = load_config(&path);
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(got.unwrap().fpe.unwrap().depth, FpeDepth::Mono);
+        // A file that names its depth keeps it.
+        assert_eq!(M2DepthConfig::new().fpe.unwrap().depth, FpeDepth::Frustum);
     }
 
     #[test]

@@ -27,10 +27,10 @@ fn max_abs_diff<const D: usize>(a: &Tensor<D>, b: &Tensor<D>) -> f32 {
     to_vec(a).iter().zip(to_vec(b)).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-/// Table V's row A, the MVS baseline: no D_mono in the FPE (rays only), no Cost-Crafter, no MDR. Side-view
-/// attention of the DINOv2 reference tokens stays, as in MVSFormer++ and MonoMVSNet.
+/// Table V's row A, the MVS baseline: the full model's FPE (the frustum's depths, no D_mono), no Cost-Crafter,
+/// no MDR. Side-view attention of the DINOv2 reference tokens stays, as in MVSFormer++ and MonoMVSNet.
 fn row_a() -> M2DepthConfig {
-    small_config().with_fpe(Some(FpeConfig::new().with_depth(FpeDepth::None)))
+    small_config().with_fpe(Some(FpeConfig::new().with_depth(FpeDepth::Frustum)))
 }
 
 /// Every tensor the network computes for a batch (not D_mono's hand-over, `StageOutput::mono`, which only carries
@@ -95,9 +95,11 @@ fn row_a_is_exactly_the_mvs_baseline() {
             let changed = differing(&out, &run(prior));
             assert!(changed.is_empty(), "row A, {what}: {changed:?} changed");
         }
-        // The same comparison sees the prior where the network reads it: D_mono in the FPE changes stage 1's CV_raw.
-        let with_fpe_depth = small_config().init(&device).unwrap();
-        assert!(small_config().uses_the_prior());
+        // The same comparison sees the prior where the network reads it: D_mono in the FPE (`mono`, ours) changes
+        // stage 1's CV_raw.
+        let mono_fpe = || small_config().with_fpe(Some(FpeConfig::new().with_depth(FpeDepth::Mono)));
+        let with_fpe_depth = mono_fpe().init(&device).unwrap();
+        assert!(mono_fpe().uses_the_prior());
         let run_fpe = |prior: Tensor<4>| {
             let mut input = s.input.clone();
             input.mono_prior = Some(prior);
@@ -596,7 +598,7 @@ fn every_parameter_learns_under_every_ablation_row() {
         // The rows are the recipes' rows.
         let has = |line: &str| recipe.lines().any(|l| l.trim() == line);
         assert!(recipe.starts_with(&format!("# Paper Table V, model {name}:")), "row {name}: another recipe");
-        assert!(has("[model.fpe]") && has("depth = \"none\""), "row {name}: row A's FPE");
+        assert!(!has("[model.fpe]"), "row {name}: the full model's FPE (configs/dtu.toml's), not one of its own");
         assert_eq!(has("mdr = true"), mdr, "row {name}: MDR");
         assert_eq!(has("cost_crafter = false"), !(mv || bm), "row {name}: Cost-Crafter");
         if mv || bm {
@@ -614,7 +616,7 @@ fn every_parameter_learns_under_every_ablation_row() {
         assert_eq!(cc.is_some_and(|c| c.bin_attention.is_some()), bm, "row {name}: BM");
         assert_eq!(model.stages[0].regularizer.head.is_some(), !(mv || bm), "row {name}: stage 1's head");
         assert!(model.stages.iter().all(|st| st.mdr.is_some() == mdr), "row {name}: MDR at every stage");
-        assert_eq!(model.fpe.as_ref().map(|f| f.depth), Some(FpeDepth::None), "row {name}: rays-only FPE");
+        assert_eq!(model.fpe.as_ref().map(|f| f.depth), Some(FpeDepth::Frustum), "row {name}: the frustum's FPE");
 
         // Every trainable parameter gets a usable gradient from the row's loss …
         let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();

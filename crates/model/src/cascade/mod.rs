@@ -19,7 +19,7 @@ use crate::cost_volume::{
 use crate::dfm::preprocess::resize_for_dfm;
 use crate::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use crate::error::ModelError;
-use crate::features::{FpeDepth, FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention};
+use crate::features::{FpeDepth, FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention, ViewDepth};
 use crate::layers::{BatchNormStatistics, trainable_parameter_count, with_batch_norm_statistics};
 use crate::mdr::{Mdr, MdrInput, MdrStageShape, MonoUpsampling};
 use crate::ops::resize::upsample2x;
@@ -332,14 +332,20 @@ impl M2Depth {
             section("fpn_encoder", &device, || self.fpn.encode(input.images.clone().reshape([b * v, c, h, w])));
         let mut top = levels.eighth.clone();
         if let Some(fpe) = self.fpe.as_ref().filter(|f| f.placement == FpePlacement::Features) {
-            // z of the reference = (D_mono − dmin)/(dmax − dmin) (paper App. A-1); zero with `FpeDepth::None`.
-            let reference_z = mono_prior.filter(|_| fpe.depth == FpeDepth::Mono).map(|m| {
-                let lo = input.depth_min.clone().reshape([b, 1, 1]);
-                let range = input.depth_max.clone().reshape([b, 1, 1]) - lo.clone();
-                (m - lo).div(range)
-            });
+            let depth = match fpe.depth {
+                FpeDepth::Frustum => {
+                    ViewDepth::Frustum { depth_min: input.depth_min.clone(), depth_max: input.depth_max.clone() }
+                }
+                // z of the reference = (D_mono − dmin)/(dmax − dmin) (ours); zero without a prior.
+                FpeDepth::Mono => mono_prior.map_or(ViewDepth::None, |m| {
+                    let lo = input.depth_min.clone().reshape([b, 1, 1]);
+                    let range = input.depth_max.clone().reshape([b, 1, 1]) - lo.clone();
+                    ViewDepth::Reference((m - lo).div(range))
+                }),
+                FpeDepth::None | FpeDepth::Hypotheses => ViewDepth::None,
+            };
             let inverse_k = cameras.inverse_intrinsics(STAGE_SCALES[0], &device);
-            top = top + section("fpe", &device, || fpe.encode_views(inverse_k, reference_z, v, h / 8, w / 8));
+            top = top + section("fpe", &device, || fpe.encode_views(inverse_k, depth, v, h / 8, w / 8));
         }
         if let Some(sva) = &self.side_view_attention {
             let tokens = tokens.ok_or(ModelError::Missing {

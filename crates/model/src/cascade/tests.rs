@@ -116,8 +116,11 @@ pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTok
 
 /// The MVS baseline (ablation row A: no Cost-Crafter, no MDR) with a narrow side-view attention, so the tests
 /// stay fast.
+/// A small network that reads the prior through its FPE (`mono`, ours: so that a prior that is not used shows, and
+/// one-scene training converges fast); the frustum FPE of the full model is tested through the Table V rows.
 pub(crate) fn small_config() -> M2DepthConfig {
     M2DepthConfig::new()
+        .with_fpe(Some(crate::features::FpeConfig::new().with_depth(crate::features::FpeDepth::Mono)))
         .with_side_view_attention(Some(SideViewAttentionConfig::new().with_token_dim(48).with_heads(4)))
         .with_dfm(Some(DepthAnythingConfig::small(48, 4, 16, [8, 8, 16, 16])))
         .with_cost_crafter(None)
@@ -449,7 +452,7 @@ fn the_frozen_dfm_gives_tokens_and_prior_and_receives_no_gradient() {
         let mut s = scene(2, 64, 64, &device);
         s.input.mono_prior = None;
         let out = model.forward(s.input.clone()).unwrap();
-        // D_mono from the DFM lies in the scene range (the mapping of paper §III).
+        // D_mono from the DFM lies in the scene range (the mapping of paper App. A-2).
         let prior = out.mono_prior.clone().expect("the DFM's prior");
         assert_eq!(prior.dims(), [1, 8, 8]);
         let p: Vec<f32> = prior.to_data().try_to_vec().unwrap();

@@ -7,6 +7,6 @@ pub mod fpn;
 pub mod side_view_attention;
 
 pub use attention::AttentionKind;
-pub use fpe::{FpeConfig, FpeDepth, FpePlacement, FrustoconicalEncoding};
+pub use fpe::{FpeConfig, FpeDepth, FpePlacement, FrustoconicalEncoding, ViewDepth};
 pub use fpn::{Fpn, FpnConfig, FpnLevels};
 pub use side_view_attention::{SideViewAttention, SideViewAttentionConfig};

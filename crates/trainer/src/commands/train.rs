@@ -31,10 +31,35 @@ pub struct TrainArgs {
     /// Skip the start-up pre-flight (existence and header of every file the training and validation lists name).
     #[arg(long)]
     pub no_preflight: bool,
+    /// Print the resolved recipe (`extends` applied, every default filled in, `--backend` applied) as TOML and
+    /// exit without touching data or the run directory.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+/// The recipe a run with these arguments would use, resolved but not checked against the disk.
+fn resolved_recipe(args: &TrainArgs) -> Result<TrainConfig> {
+    let mut config = match (&args.resume, &args.config) {
+        (Some(dir), _) => {
+            let path = dir.join(trainer::run::RUN_CONFIG);
+            let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+            TrainConfig::from_toml_unchecked(&text, &path.display().to_string())?
+        }
+        (None, Some(path)) => TrainConfig::resolve(&resolve_config_path(path)?)?,
+        (None, None) => TrainConfig::quickstart(),
+    };
+    if let Some(backend) = args.backend {
+        config.run.backend = backend;
+    }
+    Ok(config)
 }
 
 /// Runs training and prints the summary.
 pub fn run(args: TrainArgs) -> Result<()> {
+    if args.print_config {
+        print!("{}", resolved_recipe(&args)?.to_toml());
+        return Ok(());
+    }
     let start = match (&args.resume, &args.config) {
         (Some(dir), _) => RunStart::Resume(dir.clone()),
         (None, Some(path)) => RunStart::New(Box::new(TrainConfig::load(&resolve_config_path(path)?)?)),

@@ -253,6 +253,14 @@ impl TrainConfig {
         Self::from_toml_in(&text, &path.display().to_string(), dir)
     }
 
+    /// The recipe at `path` resolved (`extends` applied, old keys upgraded, every default filled in) but not
+    /// checked against the disk: what `trainer --print-config` prints, so it never touches a dataset.
+    pub fn resolve(path: &Path) -> Result<Self, TrainerError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrainerError::io(path, e))?;
+        let file = path.display().to_string();
+        Self::from_table(load_table(&text, &file, path.parent().unwrap_or(Path::new(".")), 0)?, &file)
+    }
+
     /// The recipe as TOML (what a run directory's `config.toml` holds).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a TrainConfig always serialises")

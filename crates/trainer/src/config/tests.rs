@@ -238,7 +238,7 @@ fn ablation_rows_add_exactly_the_table_v_components_to_the_prior_free_baseline()
     let row = |r: &str| recipe(&format!("configs/ablation/table5-{r}.toml"));
     let a = row("A");
     assert!(!a.model.uses_the_prior(), "row A reads D_mono somewhere: {:?}", a.model);
-    assert_eq!(a.model.fpe.as_ref().unwrap().depth, FpeDepth::None);
+    assert_eq!(a.model.fpe.as_ref().unwrap().depth, FpeDepth::Frustum);
     assert!(a.model.cost_crafter.is_none() && a.model.mdr.is_none() && a.loss.lambda_ord == 0.0);
     assert!(a.model.side_view_attention.is_some(), "side-view attention of the DINO tokens stays in the baseline");
     assert_eq!(a.optim.schedule.milestones, vec![4, 6, 8]);
@@ -266,12 +266,14 @@ fn ablation_rows_add_exactly_the_table_v_components_to_the_prior_free_baseline()
         assert_eq!(r, expect, "row {name}");
         assert!(r.model.uses_the_prior(), "row {name}");
     }
-    // H is the full recipe but for the FPE's depth coordinate (D_mono in dtu.toml; Table V does not ablate it).
-    let mut h = row("H");
-    h.run = dtu.run.clone();
-    h.model.fpe = dtu.model.fpe.clone();
+    // H is the full model: configs/dtu.toml in every [model] and [loss] key (and everything else but its name).
+    let h = row("H");
+    assert_eq!(h.model, dtu.model, "row H's [model] is configs/dtu.toml's");
+    assert_eq!(h.loss, dtu.loss, "row H's [loss] is configs/dtu.toml's");
+    let mut h = h;
+    h.run.name = dtu.run.name.clone();
     assert_eq!(h, dtu);
-    assert_eq!(dtu.model.fpe.as_ref().unwrap().depth, FpeDepth::Mono);
+    assert_eq!(dtu.model.fpe.as_ref().unwrap().depth, FpeDepth::Frustum);
     let k = recipe("configs/ablation/table7-k3333.toml");
     assert_eq!(k.model.mdr.as_ref().unwrap().iterations, [3, 3, 3, 3]);
     let b = recipe("configs/blendedmvs.toml");
@@ -298,8 +300,10 @@ fn the_old_model_keys_load_as_they_did() {
     assert_eq!(m.mono_prior.source, PriorSource::Dfm);
     assert_eq!(m.dfm.unwrap().weights, Some(PathBuf::from("weights/dav2.pth")));
     // The quickstart, as the old `[model]` mapped it: the model's defaults with K = 2 and the precomputed prior;
-    // since issue 18 also batch statistics at test time and stage 2's wider window.
+    // since issue 18 also batch statistics at test time and stage 2's wider window; since issue 31 D_mono in the
+    // FPE said out loud (the default became the frustum's depths).
     let expect = M2DepthConfig::new()
+        .with_fpe(Some(::model::features::FpeConfig::new().with_depth(FpeDepth::Mono)))
         .with_mdr(Some(MdrConfig::new().with_iterations([2; 4])))
         .with_mono_prior(::model::dfm::MonoPriorConfig::new().with_source(PriorSource::Precomputed))
         .with_batch_norm(::model::layers::BatchNormStatistics::Batch)
