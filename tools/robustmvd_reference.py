@@ -30,6 +30,7 @@ import zlib
 
 import numpy as np
 
+sys.dont_write_bytecode = True  # no tools/__pycache__ in the checkout from the tests
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import export_robustmvd as ex  # noqa: E402
 
