@@ -317,7 +317,8 @@ mod tests {
 
     #[test]
     fn view_map_matches_the_dtu_test_protocol() {
-        // Spec §9: 1200×1600 → ×0.72 → 864×1152 → centre crop to 832 rows (cy − 16).
+        // DTU at the paper's 832×1152 (§IV-A), our way (DESIGN.md "Choices"): 1200×1600 → ×0.72 → 864×1152 →
+        // centre crop to 832 rows (cy − 16).
         let m = view_map(1600, 1200, 1152, 832, 1.0, Crop::Centre);
         assert_relative_eq!(m.sx, 0.72, epsilon = 1e-12);
         assert_eq!((m.ox, m.oy), (0.0, 16.0));

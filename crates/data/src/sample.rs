@@ -32,8 +32,9 @@ pub struct MvsSample {
     pub mask: Option<[MaskMap; 4]>,
     /// Precomputed monocular prior at H × W, in (scaled) depth units.
     pub mono_prior: Option<DepthMap>,
-    /// Factor applied to the dataset's depths and translations: BlendedMVS 100/depth_min (paper §III-C) times the
-    /// scene-scale augmentation (paper §IV-A); 1 otherwise. Divide by it to return to the files' units.
+    /// Factor applied to the dataset's depths and translations: BlendedMVS 100/depth_min (as MonoMVSNet; not in the
+    /// paper) times the scene-scale augmentation (MVSFormer++'s, paper §IV-A); 1 otherwise. Divide by it to return to
+    /// the files' units.
     pub depth_scale: f32,
 }
 
@@ -69,8 +70,8 @@ impl MvsSample {
     }
 }
 
-/// Stage 1..4 ground truth from the full-resolution depth and mask by nearest down-sampling (paper §III-C); depth is
-/// zeroed where the mask is false so that both say the same.
+/// Stage 1..4 ground truth from the full-resolution depth and mask by nearest down-sampling (as MVSFormer++ and
+/// MonoMVSNet; the paper does not say); depth is zeroed where the mask is false so that both say the same.
 pub fn stage_pyramid(depth: &DepthMap, mask: &MaskMap) -> ([DepthMap; 4], [MaskMap; 4]) {
     let mut masked = depth.clone();
     for (d, &m) in masked.data.iter_mut().zip(&mask.data) {

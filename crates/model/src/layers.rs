@@ -1,5 +1,5 @@
 //! Convolution + batch norm + activation blocks shared by the FPN (paper App. A-1), the side-view attention's
-//! projection and the cost-volume regulariser (paper §III, App. A-1).
+//! projection and the cost-volume regulariser (paper §III).
 
 use std::cell::Cell;
 

@@ -19,9 +19,10 @@ pub struct CascadeInput {
     pub depth_min: Tensor<1>,
     /// `[B]`, farthest plausible depth.
     pub depth_max: Tensor<1>,
-    /// `[B, 1, H/8, W/8]` or `[B, 1, H, W]`, a precomputed monocular prior in depth units (paper §III,
-    /// `precomputed` source); at H × W, stage l reads it at its pixels (every 2^(3−l)-th input pixel, the data
-    /// loader's sampling). `None` makes the network run its own DFM on the reference image.
+    /// `[B, 1, H/8, W/8]` or `[B, 1, H, W]`, a precomputed monocular prior in depth units (§III's D_mono given
+    /// instead of the DFM's: the `precomputed` source, ours); at H × W, stage l reads it at its pixels (every
+    /// 2^(3−l)-th input pixel, the data loader's sampling). `None` makes the network run its own DFM on the
+    /// reference image.
     pub mono_prior: Option<Tensor<4>>,
 }
 

@@ -7,8 +7,9 @@
 //! {PID}/rendered_depth_maps/{id:08}.pfm
 //! ```
 //!
-//! Scenes come in arbitrary units, so depths and translations are rescaled per scan by 100 / depth_min (paper §III-C,
-//! as MonoMVSNet), which makes the depth-unit losses comparable with DTU's millimetres. MonoMVSNet takes depth_min
+//! Scenes come in arbitrary units, so depths and translations are rescaled per scan by 100 / depth_min (as
+//! MonoMVSNet's `datasets/blendedmvs.py`; the paper does not say), which makes the depth-unit losses comparable with
+//! DTU's millimetres. MonoMVSNet takes depth_min
 //! from whichever cam it reads first; this loader fixes it to the scan's first reference view in `pair.txt`, so
 //! the factor does not depend on the sample order. The mask keeps pixels whose depth lies in the reference's range.
 

@@ -10,7 +10,7 @@
 //! ```
 //!
 //! The 640×512 ground truth is the raw map ×0.5 nearest (800×600) centre-cropped to the image size (offsets
-//! (80, 44)), the same crop the images had (paper §III-C, CasMVSNet / MVSFormer++).
+//! (80, 44)), the same crop the images had (CasMVSNet / MVSFormer++ / MonoMVSNet; the paper does not say).
 
 use std::path::{Path, PathBuf};
 

@@ -1,4 +1,5 @@
-//! Loading one sample: the same steps on every layout (paper §III-C, §IV-A).
+//! Loading one sample: the same steps on every layout (the training augmentation of paper §IV-A, MVSFormer++'s; the
+//! other steps as MVSFormer++ and MonoMVSNet load their data).
 //!
 //! For each view: read the image and cam (DTU training K ×4 to the stored 640×512 frame), resize-and-crop to the
 //! output H × W ([`view_map`]: cover, optional random zoom and crop), update K by the same map, apply the scene

@@ -79,7 +79,8 @@ pub enum SourceChoice {
     /// The V − 1 best-scored (evaluation).
     #[default]
     Best,
-    /// V − 1 drawn at random among all paired sources (training, paper §IV-A).
+    /// V − 1 drawn at random among all paired sources (training, as MVSFormer++ and MonoMVSNet; the paper does not
+    /// say).
     Random,
 }
 
@@ -164,7 +165,8 @@ impl DatasetConfig {
         }
     }
 
-    /// Training defaults on top of `new`: random sources, paper §IV-A augmentation, ground truth required.
+    /// Training defaults on top of `new`: random sources (MVSFormer++/MonoMVSNet), the augmentation of paper §IV-A
+    /// (MVSFormer++'s), ground truth required.
     pub fn training(kind: DatasetKind, root: impl Into<PathBuf>) -> Self {
         Self {
             sources: SourceChoice::Random,
@@ -210,7 +212,7 @@ pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScanInfo {
     pub name: String,
-    /// BlendedMVS: 100 / depth_min of the scan's first reference view (paper §III-C); 1 elsewhere.
+    /// BlendedMVS: 100 / depth_min of the scan's first reference view (as MonoMVSNet; not in the paper); 1 elsewhere.
     pub depth_scale: f64,
 }
 

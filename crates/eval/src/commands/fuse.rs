@@ -1,4 +1,4 @@
-//! `m2depth fuse`: one scan's predicted depth maps → one coloured PLY (paper §IV-B).
+//! `m2depth fuse`: one scan's predicted depth maps → one coloured PLY (paper §IV-A, "Testing").
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -1,4 +1,4 @@
-//! `m2depth infer`: an exported checkpoint on every reference view of a test set (paper §IV-B).
+//! `m2depth infer`: an exported checkpoint on every reference view of a test set (paper §IV-A, "Testing").
 
 use std::path::PathBuf;
 
@@ -42,7 +42,8 @@ pub struct InferArgs {
     /// Input size HxW, multiples of 64. Default: the protocol's size for images stored at the protocol's size
     /// (DTU 1200x1600 -> 832x1152, Tanks and Temples 1080x1920 -> 1088x1920, BlendedMVS 576x768), otherwise the
     /// stored size rounded down to multiples of 64 (never upscaled). Images are resized to cover it and
-    /// centre-cropped, K updated alike (paper §IV-B); the first line printed says which size and scale.
+    /// centre-cropped, K updated alike (the sizes are the paper's, §IV-A; the crop is ours, DESIGN.md "Choices");
+    /// the first line printed says which size and scale.
     #[arg(long)]
     pub size: Option<String>,
     /// Sparse-view protocol: exactly these views, each the reference in turn with the others as sources

@@ -1,4 +1,4 @@
-//! Depth-map fusion into one coloured point cloud (paper §IV-B).
+//! Depth-map fusion into one coloured point cloud (paper §IV-A, "Testing": the dynamic fusion of D2HC-RMVSNet).
 //!
 //! For every reference pixel with depth d and confidence above the photometric threshold, each source view is
 //! checked by forward–backward reprojection (MVSNet's `reproject_with_depth`): the pixel is lifted at d, projected
@@ -47,7 +47,8 @@ pub enum FusionMethod {
     Geometric,
 }
 
-/// Thresholds of both rules (defaults: paper §IV-B, DTU).
+/// Thresholds of both rules (the paper gives none; defaults: the dynamic rule's as MVSFormer++'s `test.py` runs DTU,
+/// `--conf 0.5` and `--rel_diff_base 1300`; the geometric rule's MVSNet's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FusionOptions {
     pub method: FusionMethod,

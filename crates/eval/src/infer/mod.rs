@@ -1,6 +1,6 @@
-//! Inference on test scenes (paper §IV-B): samples from the loaders at the evaluation size (DTU: 1200×1600 resized
-//! by 0.72 and centre-cropped to 832×1152, K adjusted by the same map), the network, and the per-view outputs in
-//! the layout of [`crate::predictions`].
+//! Inference on test scenes (paper §IV-A, "Testing"): samples from the loaders at the evaluation size (DTU: the
+//! paper's 832×1152, reached by resizing 1200×1600 by 0.72 and centre-cropping, K adjusted by the same map: our
+//! choice, DESIGN.md "Choices"), the network, and the per-view outputs in the layout of [`crate::predictions`].
 //!
 //! The loop is independent of how the network is built: it calls a forward function on one-sample batches, so the
 //! `infer` command plugs in the exported checkpoint and tests plug in a known function.

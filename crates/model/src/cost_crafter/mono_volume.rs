@@ -21,8 +21,9 @@ const MIN_SIGMA: f64 = 1e-6;
 /// Smallest D_mono range of an image for the bin mask: a constant prior puts every pixel in bin 0.
 const MIN_RANGE: f64 = 1e-12;
 
-/// CV_mono = exp(−(D_mono − d_i)²/2σ²)/Z over the hypotheses d_i (§III-A), σ = `sigma_scale` × the mean adjacent
-/// hypothesis interval of the pixel (by default half of it: `sigma_scale = 0.5`).
+/// CV_mono = exp(−(D_mono − d_i)²/2σ²)/Z over the hypotheses d_i (§III-A's soft one-hot, written out in App. A-2),
+/// σ = `sigma_scale` × the mean adjacent hypothesis interval of the pixel (by default half of it, as App. A-2:
+/// `sigma_scale = 0.5`).
 ///
 /// Computed as a softmax over D (log-sum-exp), so a prior far outside the hypotheses gives a one-hot at the
 /// nearest end, never 0/0.

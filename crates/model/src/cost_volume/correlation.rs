@@ -1,4 +1,5 @@
-//! Group-wise correlation and the visibility-weighted aggregation over source views (paper App. A-1), giving CV_raw.
+//! Group-wise correlation and the visibility-weighted aggregation over source views, giving CV_raw: the paper's
+//! CV_multi from the reference and warped source features (§III), built as MonoMVSNet's `stagenet` builds it.
 //!
 //! corr_i = mean over the C/G channels of each group of ref·warped_i → `[B, G, D, H, W]`;
 //! w_i = softmax_D(Σ_G corr_i / T)/√C per pixel (T = 2); CV_raw = Σ_i w_i·corr_i / (Σ_i w_i + 1e-8).

@@ -6,7 +6,7 @@
 //! cost volume time (`docs/BENCHMARKS.md`). Here every reference pixel is finished in registers: its C features,
 //! for each source the D bilinear samples, their group-wise correlations, the softmax over D and the running
 //! visibility-weighted sums; rows of pixels in parallel. Same formulas and order of operations per value as the
-//! burn path (paper App. A-1, [`super::correlation`]), so the results agree up to float rounding (tested).
+//! burn path ([`super::correlation`]), so the results agree up to float rounding (tested).
 //!
 //! Only where no gradient is needed: tracked tensors (training) keep the burn path and its backward pass.
 

@@ -1,5 +1,6 @@
-//! Depth hypotheses (paper §III): stage 1 samples D_1 planes uniformly in inverse depth over [dmin, dmax]; later
-//! stages centre a per-pixel window on the previous stage's final depth (detached), in inverse depth.
+//! Depth hypotheses (paper §IV-A: "inverse depth sampling" of 8, 8, 4, 4 hypotheses): stage 1 samples D_1 planes
+//! uniformly in inverse depth over [dmin, dmax]; later stages centre a per-pixel window on the previous stage's final
+//! depth (detached, as MonoMVSNet), in inverse depth (the window: DESIGN.md "Choices").
 //!
 //! Hypotheses are always returned in ascending depth along D (`[B, D, H, W]`), so index 0 is the nearest plane.
 

@@ -1,5 +1,6 @@
-//! Cascade cost volumes (paper §III, App. A-1): depth hypotheses, differentiable warping, group-wise correlation with
-//! visibility-weighted aggregation (CV_raw), the regulariser (trunk → CV_reg, head → logits) and the read-out.
+//! Cascade cost volumes (paper §III; MVSFormer++'s and MonoMVSNet's cascade): depth hypotheses, differentiable
+//! warping, group-wise correlation with visibility-weighted aggregation (CV_raw), the regulariser (trunk → CV_reg,
+//! head → logits) and the read-out.
 
 pub mod correlation;
 pub mod fused;

@@ -1,5 +1,6 @@
-//! Cost-volume regularisation (paper §III, App. A-1; MonoMVSNet `reg2d`), split into a trunk that yields CV_reg
-//! (Cost-Crafter's CV_multi at stage 1, paper §III-A) and a probability head that turns it into logits.
+//! Cost-volume regularisation (paper §III: the 3D U-Net that refines the raw volume; MonoMVSNet `reg2d`), split into
+//! a trunk that yields CV_reg (what Cost-Crafter refines as CV_multi at stage 1 by default: our choice, DESIGN.md
+//! "Choices"; the paper's CV_multi is the raw volume, §III-B) and a probability head that turns it into logits.
 //!
 //! Trunk: (1,3,3) conv G→8; three levels of a (1,3,3) stride-(1,2,2) conv doubling the channels (8→16→32→64)
 //! each followed by a 3×3×3 conv; three (1,3,3) transposed convs back up with skip-adds. H_l and W_l must

@@ -1,4 +1,4 @@
-//! Differentiable warping of source features onto the reference hypotheses (paper §III, App. A-1).
+//! Differentiable warping of source features onto the reference hypotheses (paper §III).
 //!
 //! For reference pixel (u, v) and hypothesis d the source pixel is π(M·[d·(u, v, 1); 1]) with M = P_src·P_ref⁻¹
 //! (see [`crate::cameras::BatchCameras::warp_matrices`]). Per-pixel hypotheses make this a per-pixel, per-plane
@@ -26,7 +26,7 @@ pub struct WarpGrid {
 
 /// The grid for source images of size `src_h × src_w`: `matrix [B, 3, 4]` (M = P_src·P_ref⁻¹ at this stage),
 /// `hypotheses [B, D, H, W]` (reference depths) → [`WarpGrid`]. Built from detached inputs: no gradient flows
-/// into cameras or hypotheses (paper §III-C: next-stage hypotheses are detached).
+/// into cameras or hypotheses (next-stage hypotheses are detached, as in MonoMVSNet; the paper does not say).
 pub fn warp_grid(matrix: Tensor<3>, hypotheses: Tensor<4>, src_h: usize, src_w: usize) -> WarpGrid {
     let [b, d, h, w] = hypotheses.dims();
     let device = hypotheses.device();

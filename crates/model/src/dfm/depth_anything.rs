@@ -109,7 +109,7 @@ impl DepthAnything {
     }
 }
 
-/// The DFM as M2Depth holds it inside the trainable network (paper §III: frozen while training, so it has no
+/// The DFM as M2Depth holds it inside the trainable network (paper App. A-2: frozen while training, so it has no
 /// gradients, no optimizer state, and runs in eval mode).
 ///
 /// Built with burn's `Module::freeze` (no parameter requires a gradient, training flags off; a later

@@ -1,4 +1,5 @@
-//! The depth foundation model: Depth Anything V2-Small (paper §III) and the monocular prior it yields (paper §III).
+//! The depth foundation model: Depth Anything V2-Small (paper §III, App. A-1) and the monocular prior it yields
+//! (paper §III, App. A-2).
 //!
 //! `vit` (DINOv2 encoder) and `dpt` (DPT head) make `depth_anything::DepthAnything`; `weights` loads the
 //! official and Hugging Face checkpoints; `preprocess` holds the official `infer_image` path and the M2Depth

@@ -1,9 +1,9 @@
-//! The monocular prior D_mono at 1/8 of the input (paper §III), from the DFM or precomputed.
+//! The monocular prior D_mono at 1/8 of the input (paper §III; formed as App. A-2 says), from the DFM or precomputed.
 //!
 //! From the DFM: relative inverse depth → bilinear resize to H/8 × W/8 → asymmetric MAD clamp → min–max
 //! normalise → map into the scene range: in inverse depth, 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂ (our choice,
 //! `PriorRange::InverseDepth`), or linearly in depth, D = dmax − (dmax − dmin)·m̂, as the paper's text reads
-//! (`PriorRange::Depth`).
+//! (App. A-2: "normalized to the range [0, 1] and linearly rescaled" to [d_min, d_max]; `PriorRange::Depth`).
 //! Precomputed (PFM files from any external DFM, in depth units): resized to H/8 × W/8 and validated.
 //! The prior is a fixed input (no gradient flows into it), so the order statistics run on the host.
 
@@ -12,8 +12,9 @@ use burn::tensor::{Tensor, TensorData};
 use super::error::DfmError;
 use crate::ops::resize::bilinear_resize;
 
-/// Where D_mono comes from (paper §III). The network uses a batch's precomputed prior whenever it brings one and
-/// runs the DFM otherwise; this says which one a recipe feeds (the trainer loads the data accordingly).
+/// Where D_mono comes from (the paper's is the DFM, §III; precomputed maps are ours). The network uses a batch's
+/// precomputed prior whenever it brings one and runs the DFM otherwise; this says which one a recipe feeds (the
+/// trainer loads the data accordingly).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PriorSource {
@@ -31,12 +32,12 @@ pub enum PriorRange {
     /// 1/D = 1/dmax + (1/dmin − 1/dmax)·m̂: m̂ stays an inverse depth (our choice, DESIGN.md "Choices").
     #[default]
     InverseDepth,
-    /// D = dmax − (dmax − dmin)·m̂: linear in depth, as the paper's text reads (§III).
+    /// D = dmax − (dmax − dmin)·m̂: linear in depth, as the paper's text reads (App. A-2).
     Depth,
 }
 
 crate::settings! {
-/// How the prior is formed (paper §III).
+/// How the prior is formed (paper App. A-2).
 pub struct MonoPriorConfig {
     /// Where D_mono comes from: `dfm` or `precomputed`.
     pub source: PriorSource = PriorSource::Dfm => with_source,
@@ -62,7 +63,7 @@ pub fn lower_median(values: &[f32]) -> Option<f32> {
     Some(*m)
 }
 
-/// The asymmetric MAD clamp (paper §III): m = median(x), MAD_lo = median(m − x | x < m),
+/// The asymmetric MAD clamp (paper App. A-2, which gives no k): m = median(x), MAD_lo = median(m − x | x < m),
 /// MAD_hi = median(x − m | x > m); x is clamped to [m − k·MAD_lo, m + k·MAD_hi]. A side without values
 /// (e.g. a constant map) has MAD 0 and clamps to m.
 pub fn asymmetric_mad_clamp(values: &mut [f32], k: f32) {
@@ -117,7 +118,7 @@ impl MonoPriorConfig {
         (input_hw.0 / self.downsample, input_hw.1 / self.downsample)
     }
 
-    /// D_mono from the DFM output (paper §III). `inv_depth [B, 1, h, w]` relative inverse depth,
+    /// D_mono from the DFM output (paper App. A-2). `inv_depth [B, 1, h, w]` relative inverse depth,
     /// `depth_min`, `depth_max` `[B]`, input size H×W `-> [B, 1, H/8, W/8]` in depth units, within [dmin, dmax].
     pub fn from_dfm(
         &self,
@@ -165,10 +166,10 @@ impl MonoPriorConfig {
         Ok(Tensor::from_data(TensorData::new(values, [b, 1, ph, pw]), &device))
     }
 
-    /// The `precomputed` source (paper §III): a prior in depth units, `[B, 1, h, w]` at any size. At the input
-    /// size H × W it is kept as it is (the cascade reads it at each stage's pixels, as the data loader samples
-    /// it); any other size becomes `[B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite and
-    /// positive.
+    /// The `precomputed` source (ours; the paper runs the DFM): a prior in depth units, `[B, 1, h, w]` at any size.
+    /// At the input size H × W it is kept as it is (the cascade reads it at each stage's pixels, as the data loader
+    /// samples it); any other size becomes `[B, 1, H/8, W/8]` (bilinear, as `from_dfm`). Every value must be finite
+    /// and positive.
     pub fn precomputed(&self, depth: Tensor<4>, input_hw: (usize, usize)) -> Result<Tensor<4>, DfmError> {
         let [_, _, h, w] = depth.dims();
         let (ph, pw) = if (h, w) == input_hw { input_hw } else { self.prior_size(input_hw) };

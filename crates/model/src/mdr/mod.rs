@@ -69,10 +69,10 @@ pub enum DepthCentre {
 crate::settings! {
 /// Configuration of MDR at every stage (paper §III-B). Each detail we chose (DESIGN.md "Choices") is a field.
 pub struct MdrConfig {
-    /// K_l: refinement iterations per stage in training (the paper: 12, 8, 5, 3).
+    /// K_l: refinement iterations per stage in training (the paper, §IV-A: 12, 8, 5, 3).
     pub iterations: [usize; 4] = [12, 8, 5, 3] => with_iterations,
-    /// K_l at test time, i.e. in forward passes without autodiff (the paper's Table VII varies it); `None`: as
-    /// in training.
+    /// K_l at test time, i.e. in forward passes without autodiff (the paper's Table VII varies K, as a trade of
+    /// accuracy against inference time); `None`: as in training.
     pub test_iterations: Option<[usize; 4]> = None => with_test_iterations,
     /// Width of both hidden states and of every encoder, per stage (our choice, DESIGN.md "Choices").
     pub hidden: [usize; 4] = [64, 48, 32, 16] => with_hidden,

@@ -38,7 +38,7 @@ fn smooth_field(rng: &mut Rng, h: usize, w: usize) -> Vec<f32> {
 /// Smooth GT depth; D = 8 hypotheses uniform in inverse depth; where the scene is "textured" (about 60%) a PV
 /// peaked at the GT with a sub-bin jitter, elsewhere a flat PV with a random peak; CV_raw = noisy log PV per group;
 /// a prior = GT × a smooth spatially varying scale error (±15%) × a global scale; features = the texture map and
-/// noise. Read-out = argmax PV, confidence = max PV (paper §III, App. A-1).
+/// noise. Read-out = argmax PV (paper §III), confidence = max PV (C_0 "obtained from PV", §III-B).
 fn scene(rng: &mut Rng, b: usize, h: usize, w: usize, device: &Device) -> Scene {
     let (d, g, c) = (8usize, 4usize, 4usize);
     let n = h * w;

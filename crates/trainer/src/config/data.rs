@@ -14,7 +14,8 @@ use crate::error::FieldError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DatasetKind {
-    /// DTU training set in the MVSNet layout (`Cameras/`, `Rectified/`, `Depths_raw/`), paper §III-C, §IV-A.
+    /// DTU training set in the MVSNet layout (`Cameras/`, `Rectified/`; paper §IV-A: the standard splits) with the
+    /// full-resolution `Depths_raw/` that MVSFormer++ and MonoMVSNet train on.
     Dtu,
     /// BlendedMVS low-res (`<scan>/{blended_images,cams,rendered_depth_maps}`), depths rescaled per scan.
     Blendedmvs,
@@ -43,11 +44,12 @@ pub struct DataConfig {
     pub height: usize,
     /// Input width (a multiple of 64).
     pub width: usize,
-    /// Training augmentation of paper §IV-A (colour jitter, gamma, resize-and-crop, scene scale) and random source
-    /// views; validation never augments.
+    /// Training augmentation of paper §IV-A, MVSFormer++'s (colour jitter, gamma, resize-and-crop, scene scale),
+    /// and random source views (MVSFormer++/MonoMVSNet); validation never augments.
     #[serde(default = "yes")]
     pub augment: bool,
-    /// DTU lighting indices of the training samples (each light is its own sample; paper §IV-A: all 7).
+    /// DTU lighting indices of the training samples (each light is its own sample; all 7, as MVSNet, MVSFormer++
+    /// and MonoMVSNet train; the paper does not say).
     #[serde(default = "all_lights")]
     pub lights: Vec<usize>,
     /// DTU lighting indices of the validation samples (MVSNet validates on light 3).

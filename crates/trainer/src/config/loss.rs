@@ -13,13 +13,15 @@ pub struct LossConfig {
     pub lambda_mut: f64,
     /// λ_ord, the weight of the order-preserving loss (paper: 0.02; 0 switches it off).
     pub lambda_ord: f64,
-    /// λ_mono, the weight of the auxiliary L1 on MDR's D_k^mono iterates (§III-C; 0 = off, a documented deviation).
+    /// λ_mono, the weight of an auxiliary L1 on MDR's D_k^mono iterates (not in the paper: §III-C's losses have no
+    /// such term; 0 = off, the paper's losses; DESIGN.md "Choices").
     pub lambda_mono: f64,
     /// r, the per-iterate decay of L_mut (paper: 0.9).
     pub mutual_decay: f64,
     /// `decayed` (the paper) or `final_iterate` (the ablation's "Mut off").
     pub mutual_form: MutualForm,
-    /// N_pair, the pixel pairs sampled per image for L_ord (paper §III-C: 4096).
+    /// N_pair, the pixel pairs sampled per image for L_ord (§III-C names N_pair without a value; 4096 is our
+    /// choice, DESIGN.md "Choices").
     pub ordinal_pairs: usize,
     /// Per-stage weights w_l of the four stages' sums (the paper: all 1).
     pub stage_weights: [f64; 4],

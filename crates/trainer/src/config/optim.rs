@@ -1,5 +1,6 @@
 //! `[optim]` and `[optim.schedule]`: optimizer, epochs, batch size, accumulation, clipping and the learning-rate
-//! schedule (the recipes of paper §IV-A).
+//! schedule (the recipes of paper §IV-A; its optimiser, learning rate and milestones are in commented-out lines
+//! of the paper's source, DESIGN.md "Choices").
 
 use serde::{Deserialize, Serialize};
 
@@ -61,7 +62,7 @@ fn one() -> usize {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OptimizerKind {
-    /// Adam (the paper's recipe, §IV-A).
+    /// Adam (the paper's recipe: a commented-out line of §IV-A in the paper's source).
     #[default]
     Adam,
     /// AdamW (decoupled weight decay).
@@ -81,10 +82,11 @@ pub struct ScheduleConfig {
     /// The warm-up's starting fraction of `lr`.
     #[serde(default = "default_warmup_start")]
     pub warmup_start_factor: f64,
-    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (paper §IV-A DTU: 4, 6, 8).
+    /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (DTU 4, 6, 8: a commented-out line of the
+    /// paper's source).
     #[serde(default)]
     pub milestones: Vec<usize>,
-    /// `multistep`: the decay factor (paper §IV-A: 0.5).
+    /// `multistep`: the decay factor (0.5: a commented-out line of the paper's source).
     #[serde(default = "default_gamma")]
     pub gamma: f64,
     /// `cosine`: the final learning rate.

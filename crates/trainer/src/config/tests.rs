@@ -461,3 +461,93 @@ fn round_trips_through_toml() {
     let c = TrainConfig::quickstart();
     assert_eq!(TrainConfig::from_toml(&c.to_toml(), "rt").unwrap(), c);
 }
+
+/// Every leaf of a recipe as (dotted key, value).
+fn leaves(config: &TrainConfig) -> std::collections::BTreeMap<String, toml::Value> {
+    fn walk(prefix: &str, t: &toml::Table, out: &mut std::collections::BTreeMap<String, toml::Value>) {
+        for (k, v) in t {
+            let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+            match v {
+                toml::Value::Table(inner) => walk(&path, inner, out),
+                other => {
+                    out.insert(path, other.clone());
+                }
+            }
+        }
+    }
+    let mut out = std::collections::BTreeMap::new();
+    walk("", &toml::Table::try_from(config).unwrap(), &mut out);
+    out
+}
+
+#[test]
+fn the_paper_literal_recipe_is_the_dtu_recipe_with_exactly_the_literal_forms() {
+    // configs/experiments/dtu-literal.toml: configs/dtu.toml with the raw Cost-Crafter input (§III-A/B), linear
+    // projections and the product ordinal bias and literal broadcast (§III-A), the prior linear in depth (App. A-2).
+    let dtu = recipe("configs/dtu.toml");
+    let literal = recipe("configs/experiments/dtu-literal.toml");
+    literal.model.validate().unwrap();
+    let (a, b) = (leaves(&dtu), leaves(&literal));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same keys");
+    let differ: Vec<(&str, &str)> = a
+        .iter()
+        .filter(|(k, v)| b[*k] != **v)
+        .map(|(k, _)| (k.as_str(), b[k].as_str().unwrap_or("(not a string)")))
+        .collect();
+    assert_eq!(
+        differ,
+        [
+            ("model.cost_crafter.attention.broadcast", "literal"),
+            ("model.cost_crafter.attention.ordinal_bias", "product"),
+            ("model.cost_crafter.multi_view_volume", "raw"),
+            ("model.cost_crafter.projection_activation", "none"),
+            ("model.mono_prior.range", "depth"),
+            ("run.name", "dtu-literal"),
+        ]
+    );
+    let mut expect = dtu.clone();
+    expect.run.name = "dtu-literal".into();
+    expect.model.mono_prior = expect.model.mono_prior.clone().with_range(PriorRange::Depth);
+    let cc = expect.model.cost_crafter.take().unwrap();
+    let attention = cc.attention.clone().with_ordinal_bias(OrdinalBias::Product).with_broadcast(Broadcast::Literal);
+    expect.model.cost_crafter = Some(
+        cc.with_multi_view_volume(MultiViewVolume::Raw)
+            .with_projection_activation(ProjectionActivation::None)
+            .with_attention(attention),
+    );
+    assert_eq!(literal, expect);
+    assert!(literal.model.cost_crafter.as_ref().unwrap().stage1_regularizer, "the stage-1 trunk stays");
+}
+
+#[test]
+fn the_paper_literal_network_trains_a_step_on_synthetic_scenes() {
+    // The literal recipe's whole [model] (every literal form at once, K = [12, 8, 5, 3], D_mono from the DFM
+    // through the linear-in-depth mapping; the DFM random, the official weights not being in the repository) on
+    // tiny synthetic scenes: one optimizer step and the validation after it.
+    let root = std::env::temp_dir().join(format!("m2depth-literal-step-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let literal = recipe("configs/experiments/dtu-literal.toml");
+    let mut config = TrainConfig::quickstart();
+    config.model = literal.model;
+    config.model.dfm.as_mut().unwrap().weights = None;
+    assert_eq!(config.model.mono_prior.source, PriorSource::Dfm);
+    config.run.name = "dtu-literal".into();
+    config.run.out_dir = root.join("runs");
+    config.data.root = root.join("scenes");
+    let synthetic = &mut config.data.synthetic;
+    (synthetic.train_scenes, synthetic.views_per_scene, synthetic.supersampling) = (1, 3, 1);
+    synthetic.transfer_scenes = 0;
+    config.optim.max_steps = Some(1);
+    config.optim.schedule.warmup_steps = 0;
+    config.validation.at_start = false;
+    config.validation.samples = 1;
+    config.logging.image_every = 0;
+    config.logging.progress = ProgressMode::Plain;
+    config.validate().unwrap();
+    let summary = crate::setup::train(crate::setup::RunStart::New(Box::new(config)), &Default::default()).unwrap();
+    assert_eq!((summary.steps, summary.skipped_batches), (1, 0));
+    let absrel = summary.final_val.as_ref().map(|v| v.final_stage.absrel);
+    assert!(absrel.is_some_and(f64::is_finite), "{absrel:?}");
+    assert!(summary.checkpoint.join("model.bpk").is_file());
+    let _ = std::fs::remove_dir_all(&root);
+}

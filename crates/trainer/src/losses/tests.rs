@@ -3,6 +3,7 @@
 use super::*;
 use burn::tensor::{Device, TensorData};
 use model::MdrTrace;
+use model::cost_volume::DepthReadout;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -131,4 +132,37 @@ fn validation_names_the_field() {
     let bad = LossConfig { ordinal_pairs: 0, ..Default::default() };
     assert_eq!(bad.validate().unwrap_err().field, "loss.ordinal_pairs");
     assert!(LossConfig::default().validate().is_ok());
+}
+
+#[test]
+fn the_l1_on_an_argmax_readout_gives_no_gradient() {
+    // Table V rows A–D (no MDR) keep λ_mut × an L1 on each stage's read-out. With the arg-max read-out that depth
+    // is the (detached) hypotheses gathered at an integer index: the term has a value, logged as `mutual`, but
+    // adds nothing to the gradient that reaches the logits, hence to any weight. The expectation read-out's does.
+    for device in devices() {
+        let device = device.autodiff();
+        let gt = vec![t3(vec![15.0, 30.0], &device)];
+        let mask = vec![t3(vec![1.0, 1.0], &device)];
+        let grad_of_logits = |readout: DepthReadout, lambda_mut: f64| {
+            let mut s = stage(vec![0.0, 0.0], None, &device);
+            // Per pixel over D: (0.3, 1.0, 2.0) and (−0.2, 0.5, −1.0).
+            let data = TensorData::new(vec![0.3f32, -0.2, 1.0, 0.5, 2.0, -1.0], [1, 3, 1, 2]);
+            let logits = Tensor::<4>::from_data(data, &device).require_grad();
+            let read = model::cost_volume::read_out(logits.clone(), s.hypotheses.clone(), readout, 1.0);
+            (s.logits, s.depth_readout, s.depth) = (logits.clone(), read.depth.clone(), read.depth);
+            let config = LossConfig { lambda_mut, lambda_ord: 0.0, ..Default::default() };
+            let loss = cascade_loss(&output(vec![s]), &gt, &mask, &config, &mut ChaCha8Rng::seed_from_u64(0));
+            let mutual = loss.values().stages[0][1];
+            let g: Vec<f32> = logits.grad(&loss.total.backward()).unwrap().to_data().try_to_vec::<f32>().unwrap();
+            (mutual, g)
+        };
+        let (mutual, with) = grad_of_logits(DepthReadout::Argmax, 0.02);
+        let (_, without) = grad_of_logits(DepthReadout::Argmax, 0.0);
+        // Arg-max depths (40, 20) against (15, 30): L1 = (25 + 10) / 2.
+        assert!((mutual - 17.5).abs() < 1e-4, "{mutual}");
+        assert_eq!(with, without, "the L1 on the arg-max read-out moved the gradient");
+        let (_, with) = grad_of_logits(DepthReadout::Expectation, 0.02);
+        let (_, without) = grad_of_logits(DepthReadout::Expectation, 0.0);
+        assert!(with.iter().zip(&without).any(|(a, b)| (a - b).abs() > 1e-4), "{with:?} {without:?}");
+    }
 }
