@@ -139,7 +139,8 @@ fn depth_metrics_of_exact_and_offset_predictions() {
     let tmp = TempDir::new("depth");
     let (root, scan) = scene(&tmp.0);
     let root_s = root.to_str().unwrap();
-    for (offset, mae, e2, e4) in [(0.0f32, 0.0, 0.0, 0.0), (3.0, 3.0, 100.0, 0.0), (-5.0, 5.0, 100.0, 100.0)] {
+    let cases = [(0.0f32, 0.0, 0.0, 0.0), (3.0, 3.0, 100.0, 0.0), (-5.0, 5.0, 100.0, 100.0), (-50.0, 50.0, 100.0, 100.0)];
+    for (offset, mae, e2, e4) in cases {
         let out_dir = tmp.0.join(format!("pred{offset}"));
         predictions_from_gt(&root, &scan, &out_dir, offset);
         let out = tmp.0.join(format!("depth{offset}.json"));
@@ -171,6 +172,26 @@ fn depth_metrics_of_exact_and_offset_predictions() {
             assert!(rel > 0.0 && rel < 100.0 * offset.abs() as f64 / 100.0, "absrel {rel}");
         }
         assert_eq!(json(&out)["views"]["final"].as_u64(), Some(VIEWS as u64));
+        // The scene's own prior (mono_priors/, the stored size = the inference size): its row and the share of
+        // pixels where the prediction is worse than it by > 1 % of depth, both computed here from the files.
+        let (mut prior_rel, mut worse) = (0.0, 0.0);
+        for v in 0..VIEWS {
+            let gt = pfm::read_depth(&root.join(&scan).join("depths").join(format!("{v:08}.pfm"))).unwrap();
+            let prior = pfm::read_depth(&root.join("mono_priors").join(&scan).join(format!("{v:08}.pfm"))).unwrap();
+            let valid: Vec<usize> = (0..gt.data.len()).filter(|&i| gt.data[i] > 0.0).collect();
+            let err = |i: usize| (prior.data[i] as f64 - gt.data[i] as f64).abs();
+            prior_rel += valid.iter().map(|&i| err(i) / gt.data[i] as f64).sum::<f64>() / valid.len() as f64;
+            let bad = valid.iter().filter(|&&i| offset.abs() as f64 > err(i) + 0.01 * gt.data[i] as f64).count();
+            worse += 100.0 * bad as f64 / valid.len() as f64;
+        }
+        let report = json(&out);
+        let got = report["metrics"]["prior"]["absrel"].as_f64().unwrap();
+        assert!((got - 100.0 * prior_rel / VIEWS as f64).abs() < 1e-3, "prior absrel {got}");
+        let got = report["worse_than_prior"].as_f64().unwrap();
+        assert!((got - worse / VIEWS as f64).abs() < 1e-6, "offset {offset}: worse than the prior on {got} %");
+        // Exact: never worse; 50 mm nearer: worse than the prior on most pixels (the prior is within ~5 % and 1 %
+        // of the hundreds of mm here is below 50).
+        assert!(if offset == 0.0 { got == 0.0 } else if offset == -50.0 { got > 50.0 } else { true }, "{offset}: {got}");
     }
 }
 

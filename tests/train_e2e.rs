@@ -770,3 +770,85 @@ fn print_config_prints_the_resolved_recipe_and_touches_nothing() {
     assert!(std::fs::read_dir(&dir).unwrap().next().is_none(), "--print-config wrote into the working folder");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `m2depth`, built beside `trainer` by the workspace's test build (`cargo test --workspace`).
+fn m2depth_binary() -> PathBuf {
+    let path = Path::new(TRAINER).with_file_name(format!("m2depth{}", std::env::consts::EXE_SUFFIX));
+    assert!(path.is_file(), "{} is missing: build it with `cargo build --release -p eval`", path.display());
+    path
+}
+
+#[test]
+fn validation_and_eval_depth_report_the_same_numbers() {
+    // The trainer's held-out report and `m2depth infer` + `eval-depth` on the same scene, views and weights: every
+    // stage, D_mono before and after MDR, the given prior and the share of pixels worse than it.
+    let dir = scratch("same-numbers");
+    let path = recipe(&dir, "same", |t| {
+        set(t, "optim", "max_steps", toml::Value::Integer(2));
+        set(t, "validation", "samples", toml::Value::Integer(0));
+    });
+    assert!(trainer(&["--config", path.to_str().unwrap()]).status.success());
+    let run = dir.join("same");
+    let s = summary(&run);
+    let model = dir.join("same.safetensors");
+    export(&run, &model);
+    let val_root = scenes_root().join("val");
+    let (pred, report) = (dir.join("pred"), dir.join("depth.json"));
+    let m2depth = |args: &[&str]| {
+        let o = Command::new(m2depth_binary()).args(args).output().unwrap();
+        assert!(o.status.success(), "m2depth {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (model, val_root, pred_s) = (model.to_str().unwrap(), val_root.to_str().unwrap(), pred.to_str().unwrap());
+    m2depth(&[
+        "infer",
+        "--checkpoint",
+        model,
+        "--dataset",
+        "scene",
+        "--root",
+        val_root,
+        "--out",
+        pred_s,
+        "--views",
+        "2",
+        "--size",
+        "64x64",
+        "--mono-prior",
+        "precomputed",
+        "--save-stages",
+    ]);
+    m2depth(&[
+        "eval-depth",
+        "--depths",
+        pred_s,
+        "--dataset",
+        "scene",
+        "--root",
+        val_root,
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let val = &s["final_val"];
+    let absrel = |v: &serde_json::Value| v["absrel"].as_f64().unwrap();
+    let close = |what: &str, ours: f64, theirs: f64, tol: f64| {
+        assert!((ours - theirs).abs() <= tol, "{what}: validation {ours}, eval-depth {theirs}");
+    };
+    assert_eq!(val["samples"].as_u64(), e["views"]["final"].as_u64(), "the same images");
+    close("final", absrel(val), absrel(&e["metrics"]["final"]), 1e-3);
+    for l in 0..4 {
+        close(
+            &format!("stage {}", l + 1),
+            absrel(&val["stages"][l]),
+            absrel(&e["metrics"][format!("stage{}", l + 1)]),
+            1e-3,
+        );
+    }
+    close("D_mono before MDR", absrel(&val["mono_before_mdr"]), absrel(&e["metrics"]["mono_before"]), 1e-3);
+    close("D_mono after MDR", absrel(&val["mono_after_mdr"]), absrel(&e["metrics"]["mono_after"]), 1e-3);
+    close("the given prior", absrel(&s["final_val_prior"]), absrel(&e["metrics"]["prior"]), 1e-3);
+    let worse = val["worse_than_prior"].as_f64().unwrap();
+    assert!(worse > 0.0 && worse < 100.0, "{worse}");
+    close("worse than the prior", worse, e["worse_than_prior"].as_f64().unwrap(), 0.5);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -288,6 +288,9 @@ impl Run {
                 self.scalar(&format!("val/{name}/inlier_1.03"), mono.inlier_1_03)?;
             }
         }
+        if let Some(w) = m.worse_than_prior {
+            self.scalar("val/worse_than_prior", w)?;
+        }
         if let Some(p) = &pictures {
             self.pictures("val", p)?;
         }

@@ -95,8 +95,15 @@ pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&
         ),
         _ => String::new(),
     };
+    let worse = (network.worse_than_prior)
+        .filter(|_| prior.is_some())
+        .map_or_else(String::new, |w| format!("; worse than the prior by > 1 % of depth on {w:.1}% of pixels"));
+    let mdr = match (network.mono_before_mdr, network.mono_after_mdr) {
+        (Some(b), Some(a)) => format!("; D_mono {:.3}% before MDR, {:.3}% after", b.absrel, a.absrel),
+        _ => String::new(),
+    };
     format!(
-        "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){versus}{structure}",
+        "{name} at step {step}: absrel {:.3}%  inlier_1.03 {:.2}%  ({} images){versus}{structure}{worse}{mdr}",
         network.final_stage.absrel, network.final_stage.inlier_1_03, network.samples
     )
 }
@@ -182,6 +189,7 @@ mod tests {
             mono_before_mdr: Some(m(4.5)),
             mono_after_mdr: None,
             final_median_aligned: Some(m(2.0)),
+            worse_than_prior: Some(7.5),
             loss: 1.0,
             samples: 8,
         };
@@ -190,6 +198,7 @@ mod tests {
         assert!(line.contains("absrel 3.000%") && line.contains("given prior 4.000%, at 1/8 4.500%"), "{line}");
         assert!(line.contains("the network beats it"), "{line}");
         assert!(line.contains("median scale (structure alone): network 2.000%, prior 1.500%"), "{line}");
+        assert!(line.contains("worse than the prior by > 1 % of depth on 7.5% of pixels"), "{line}");
         assert!(versus_prior("x", 1, &network, Some(&prior(2.5, 1.0))).contains("does not beat"));
         assert!(!versus_prior("x", 1, &network, None).contains("prior"));
     }

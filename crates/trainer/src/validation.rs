@@ -5,7 +5,9 @@ use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor};
 use data::{MvsBatcher, MvsDataset};
-use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
+use eval::metrics::depth::{
+    DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
+};
 use model::CascadeOutput;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -35,6 +37,11 @@ pub struct ValMetrics {
     /// is right, the structure alone (absent from summaries written before it existed).
     #[serde(default)]
     pub final_median_aligned: Option<DepthMetrics>,
+    /// Where the batches carry a precomputed prior: the percentage of stage 4's pixels where it is worse than that
+    /// given prior by more than 1 % of the depth (`eval::metrics::depth::worse_than_reference`), mean over images
+    /// (absent from summaries written before it existed).
+    #[serde(default)]
+    pub worse_than_prior: Option<f64>,
     /// Mean L_total over the validation batches.
     pub loss: f64,
     /// Images evaluated.
@@ -59,6 +66,8 @@ struct Accumulator {
     final_aligned: DepthMetricsMean,
     mono_before: DepthMetricsMean,
     mono_after: DepthMetricsMean,
+    worse_sum: f64,
+    worse_images: usize,
     loss_sum: f64,
     batches: usize,
 }
@@ -86,7 +95,8 @@ fn add_images_with(
 }
 
 impl Accumulator {
-    fn add(&mut self, out: &CascadeOutput, gt: &[Tensor<3>], mask: &[Tensor<3>]) {
+    /// `prior_at_input`: the batch's given prior `[B, 1, H, W]` (stage 4's pixels), when it has one.
+    fn add(&mut self, out: &CascadeOutput, gt: &[Tensor<3>], mask: &[Tensor<3>], prior_at_input: Option<&Tensor<4>>) {
         let b = out.depth.dims()[0];
         let gts: Vec<Vec<f32>> = gt.iter().map(|t| host(t.clone())).collect();
         let masks: Vec<Vec<f32>> = mask.iter().map(|t| host(t.clone())).collect();
@@ -103,6 +113,23 @@ impl Accumulator {
         if let Some(mono) = out.stages.last().and_then(|s| s.mono.clone()) {
             add_images(&mut self.mono_after, &host(mono), &gts[3], &masks[3], b);
         }
+        if let Some(prior) = prior_at_input {
+            let [_, _, h, w] = prior.dims();
+            let prior = host(prior.clone().reshape([b, h, w]));
+            let per = gts[3].len() / b;
+            if prior.len() == gts[3].len() {
+                for i in 0..b {
+                    let r = i * per..(i + 1) * per;
+                    let valid: Vec<bool> = masks[3][r.clone()].iter().map(|m| *m > 0.5).collect();
+                    let opts = DepthEvalOptions::default();
+                    let (pred, gt) = (&depths[3][r.clone()], &gts[3][r.clone()]);
+                    if let Some(w) = worse_than_reference(pred, &prior[r], gt, Some(&valid), WORSE_MARGIN, &opts) {
+                        self.worse_sum += w;
+                        self.worse_images += 1;
+                    }
+                }
+            }
+        }
     }
 
     fn finish(self) -> Option<ValMetrics> {
@@ -114,6 +141,7 @@ impl Accumulator {
             mono_before_mdr: self.mono_before.mean(),
             mono_after_mdr: self.mono_after.mean(),
             final_median_aligned: self.final_aligned.mean(),
+            worse_than_prior: (self.worse_images > 0).then(|| self.worse_sum / self.worse_images as f64),
             loss: self.loss_sum / self.batches.max(1) as f64,
         })
     }
@@ -147,7 +175,7 @@ pub fn validate(
         let l = cascade_loss(&out, gt, mask, loss, &mut rng).values().total;
         acc.loss_sum += l as f64;
         acc.batches += 1;
-        acc.add(&out, gt, mask);
+        acc.add(&out, gt, mask, batch.mono_prior.as_ref());
         if pictures.is_none() {
             pictures = Some(sample_pictures(&out, &batch));
         }

@@ -13,8 +13,11 @@ use clap::Args;
 use serde::Serialize;
 
 use data::formats::pfm;
-use data::{DatasetConfig, DepthMap, MvsDataset};
-use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
+use data::datasets::mono_prior_path;
+use data::{DatasetConfig, DepthMap, MonoPriorSource, MvsDataset};
+use eval::metrics::depth::{
+    DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
+};
 use eval::predictions::{MapKind, PredictionDir};
 use eval::report::{Table, write_results};
 
@@ -40,6 +43,8 @@ pub struct EvalDepthArgs {
 
 /// The rows, in table order: the final depth, the four stages, D_mono before and after MDR.
 const ROWS: [&str; 7] = ["final", "stage1", "stage2", "stage3", "stage4", "mono_before", "mono_after"];
+/// The row of the dataset's own precomputed prior (`mono_priors/`), at the final resolution, when it has one.
+const PRIOR_ROW: &str = "prior";
 
 #[derive(Serialize)]
 struct Report {
@@ -50,6 +55,10 @@ struct Report {
     views: BTreeMap<String, usize>,
     /// Views whose reference had no ground truth.
     views_without_gt: usize,
+    /// Where the dataset has precomputed priors: the percentage of pixels where the final depth is worse than the
+    /// prior by more than 1 % of the depth (`eval::metrics::depth::worse_than_reference`), mean over views.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    worse_than_prior: Option<f64>,
 }
 
 pub fn run(args: &EvalDepthArgs) -> Result<()> {
@@ -74,6 +83,7 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         ..Default::default()
     };
     let mut means: BTreeMap<&str, DepthMetricsMean> = BTreeMap::new();
+    let (mut worse_sum, mut worse_views) = (0.0, 0usize);
     let mut without_gt = 0;
     for pred in &scans {
         let record = pred.record()?.context("scan.json vanished")?;
@@ -82,13 +92,20 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         cfg.views = 2;
         cfg.size = Some(record.size);
         cfg.lights = vec![3];
+        let views = pred.views()?;
+        // The dataset's own prior, read by the loader as training reads it, where the scene has prior files.
+        let has_prior = !views.is_empty()
+            && views.iter().all(|&v| mono_prior_path(&args.data.root, &record.scan, v).is_file());
+        if has_prior {
+            cfg.mono_prior = MonoPriorSource::Precomputed;
+        }
         let ds = MvsDataset::open(cfg)?;
         let scan_index = ds
             .scans()
             .iter()
             .position(|s| s.name == record.scan)
             .with_context(|| format!("scan `{}` is not in {}", record.scan, args.data.root.display()))?;
-        for view in pred.views()? {
+        for view in views {
             let Some(index) = ds.entries().iter().position(|e| e.scan == scan_index && e.ref_view == view) else {
                 bail!("{}: view {view} is no reference of the dataset", record.scan);
             };
@@ -100,6 +117,23 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
             // Predictions are in file units; the loader's GT carries the per-scan factor.
             let unscale = 1.0 / sample.depth_scale;
             let gt: Vec<DepthMap> = gt.iter().map(|m| m.map(|d| d * unscale)).collect();
+            let prior = sample.mono_prior.as_ref().map(|p| p.map(|d| d * unscale));
+            if let Some(prior) = &prior {
+                let g = &gt[3];
+                if let Some(m) = depth_metrics(&prior.data, &g.data, None, &opts) {
+                    means.entry(PRIOR_ROW).or_default().add(&m);
+                }
+                let final_path = pred.map(MapKind::Depth, None, view);
+                if final_path.is_file() {
+                    let map = pfm::read_depth(&final_path)?;
+                    if (map.width, map.height) == (g.width, g.height)
+                        && let Some(w) = worse_than_reference(&map.data, &prior.data, &g.data, None, WORSE_MARGIN, &opts)
+                    {
+                        worse_sum += w;
+                        worse_views += 1;
+                    }
+                }
+            }
             for row in ROWS {
                 let (kind, stage, gt_level) = match row {
                     "final" => (MapKind::Depth, None, 3),
@@ -142,8 +176,9 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         metrics: BTreeMap::new(),
         views: BTreeMap::new(),
         views_without_gt: without_gt,
+        worse_than_prior: (worse_views > 0).then(|| worse_sum / worse_views as f64),
     };
-    for row in ROWS {
+    for row in ROWS.into_iter().chain([PRIOR_ROW]) {
         let Some(mean) = means.get(row) else { continue };
         let m = mean.mean().expect("non-empty");
         table.push([
@@ -159,6 +194,9 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         report.views.insert(row.to_string(), mean.count());
     }
     print!("{}", table.to_markdown());
+    if let Some(w) = report.worse_than_prior {
+        println!("final worse than the prior by > 1 % of depth on {w:.2} % of pixels");
+    }
     if let Some(out) = &args.out {
         let md = write_results(out, &report, &table)?;
         eprintln!("wrote {} and {}", out.display(), md.display());

@@ -48,6 +48,37 @@ impl Default for DepthEvalOptions {
     }
 }
 
+/// The margin of [`worse_than_reference`]: a pixel counts as worse when its error exceeds the reference's by more
+/// than this fraction of its true depth (1 %).
+pub const WORSE_MARGIN: f64 = 0.01;
+
+/// Percentage of the valid pixels (ground truth d > 0, inside `mask` and `opts.gt_range`) where `pred` is worse than
+/// `reference` (e.g. the monocular prior the network was given) by more than `margin` of the depth:
+/// |d̂ − d| > |d_ref − d| + margin·d, a missing prediction counting as d̂ = 0 as in [`depth_metrics`]. No
+/// alignment. `None` when no pixel has valid ground truth.
+pub fn worse_than_reference(
+    pred: &[f32],
+    reference: &[f32],
+    gt: &[f32],
+    mask: Option<&[bool]>,
+    margin: f64,
+    opts: &DepthEvalOptions,
+) -> Option<f64> {
+    assert!(pred.len() == gt.len() && reference.len() == gt.len(), "maps of different sizes");
+    let positive = |x: f32| if x.is_finite() && x > 0.0 { x as f64 } else { 0.0 };
+    let (mut worse, mut valid) = (0usize, 0usize);
+    for i in 0..gt.len() {
+        let d = gt[i] as f64;
+        if !(d.is_finite() && d > 0.0 && mask.is_none_or(|m| m[i]) && opts.gt_range.is_none_or(|(lo, hi)| d >= lo && d <= hi))
+        {
+            continue;
+        }
+        valid += 1;
+        worse += ((positive(pred[i]) - d).abs() > (positive(reference[i]) - d).abs() + margin * d) as usize;
+    }
+    (valid > 0).then(|| 100.0 * worse as f64 / valid as f64)
+}
+
 /// Metrics of one prediction against its ground truth (both row-major, the same size); `mask`, when given,
 /// restricts the evaluation further. `None` when no pixel has valid ground truth.
 pub fn depth_metrics(pred: &[f32], gt: &[f32], mask: Option<&[bool]>, opts: &DepthEvalOptions) -> Option<DepthMetrics> {
@@ -153,6 +184,22 @@ mod tests {
 
     fn close(a: f64, b: f64) {
         assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+    }
+
+    #[test]
+    fn worse_than_the_reference_by_more_than_the_margin() {
+        // d = 10 everywhere but an invalid pixel; reference errors 0, 0.5, 1, 0, 0; prediction errors 0.05 (within
+        // 1 % of 10: not worse), 0.55 (0.05 worse: not > 0.1), 1.2 (0.2 worse: worse), missing (d̂ = 0: error 10,
+        // worse), 0.2 (worse); the fifth pixel's GT is 0 (ignored).
+        let gt = [10.0f32, 10.0, 10.0, 10.0, 10.0, 0.0];
+        let reference = [10.0f32, 10.5, 9.0, 10.0, 10.0, 5.0];
+        let pred = [10.05f32, 9.45, 11.2, f32::NAN, 10.2, 1.0];
+        let opts = DepthEvalOptions::default();
+        let got = worse_than_reference(&pred, &reference, &gt, None, WORSE_MARGIN, &opts).unwrap();
+        close(got, 100.0 * 3.0 / 5.0);
+        let mask = [true, true, true, false, false, true];
+        close(worse_than_reference(&pred, &reference, &gt, Some(&mask), WORSE_MARGIN, &opts).unwrap(), 100.0 / 3.0);
+        assert!(worse_than_reference(&[1.0], &[1.0], &[0.0], None, WORSE_MARGIN, &opts).is_none());
     }
 
     #[test]

@@ -82,6 +82,7 @@ pub struct FrustoconicalEncoding {
 }
 
 /// The depth coordinate given to [`FrustoconicalEncoding::encode_views`].
+#[allow(clippy::large_enum_variant)] // one value per forward pass, moved once: boxing would only add an allocation
 pub enum ViewDepth {
     /// Rays only: z = 0 for every view.
     None,
