@@ -8,6 +8,7 @@ pub mod pairs;
 pub mod priors;
 pub mod render;
 pub mod scene;
+pub mod stress;
 pub mod texture;
 pub mod variety;
 mod writer;
@@ -17,7 +18,9 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 pub use priors::PriorErrors;
-pub use variety::SynthVariety;
+pub use stress::StressFamily;
+pub use texture::SurfaceTexture;
+pub use variety::{SynthVariety, ViewLight};
 pub use writer::{generate, generate_with_progress};
 
 /// Which real layout to write.

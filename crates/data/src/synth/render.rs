@@ -6,7 +6,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use super::scene::Scene;
-use crate::raster::{DepthMap, ImageF32};
+use crate::raster::{DepthMap, ImageF32, Map};
 
 /// World origin and direction of pixel (u, v)'s ray, scaled so that t = camera z.
 struct RayGen {
@@ -39,6 +39,26 @@ pub fn render_depth(scene: &Scene, cam: &Camera, w: usize, h: usize) -> DepthMap
         }
     });
     DepthMap { width: w, height: h, data }
+}
+
+/// Which object ([`Scene::objects`] index) each pixel centre sees, [`NO_OBJECT`] where the ray misses.
+pub type ObjectMap = Map<u32>;
+
+/// An [`ObjectMap`]'s value where no object is seen.
+pub const NO_OBJECT: u32 = u32::MAX;
+
+/// The object seen at every pixel centre of a `w`×`h` image (the rays of [`render_depth`]).
+pub fn render_objects(scene: &Scene, cam: &Camera, w: usize, h: usize) -> ObjectMap {
+    let rays = RayGen::new(cam);
+    let mut data = vec![NO_OBJECT; w * h];
+    data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        for (x, o) in row.iter_mut().enumerate() {
+            if let Some(hit) = scene.trace(&rays.origin, &rays.dir(x as f64, y as f64)) {
+                *o = u32::try_from(hit.object).unwrap_or(NO_OBJECT - 1);
+            }
+        }
+    });
+    Map { width: w, height: h, data }
 }
 
 /// One image per light (unit directions towards the lights), `ss`×`ss` samples per pixel spread over the pixel's
@@ -153,6 +173,40 @@ mod tests {
             let p = cam.unproject(x as f64, y as f64, d);
             assert_relative_eq!(p.z, 0.0, epsilon = 1e-3);
         }
+    }
+
+    #[test]
+    fn a_textureless_plane_renders_one_value_and_object_ids_follow_the_hits() {
+        let mut scene = plane_scene();
+        scene.retexture(crate::synth::texture::SurfaceTexture::Constant, 1.0);
+        let k = Matrix3::new(40.0, 0.0, 15.5, 0.0, 40.0, 11.5, 0.0, 0.0, 1.0);
+        let e = look_at(&Point3::new(10.0, -30.0, 100.0), &Point3::origin(), &Vector3::z()).unwrap();
+        let cam = Camera::new(k, e).unwrap();
+        // A light 60° from the plane's normal: albedo 0.2 · (0.3 + 0.7 · cos 60°) at every pixel.
+        let light = Vector3::new(3f64.sqrt() / 2.0, 0.0, 0.5);
+        let img = render_images(&scene, &cam, 32, 24, &[light], 2).remove(0);
+        let expected = 0.2 * (0.3 + 0.7 * 0.5);
+        assert!(img.data.iter().all(|v| (v - expected).abs() < 1e-6), "zero variance over the plane");
+        // Object ids: the plane everywhere, none beside a 10-unit square seen from straight above.
+        assert!(render_objects(&scene, &cam, 32, 24).data.iter().all(|&o| o == 0));
+        let mut small = plane_scene();
+        small.objects[0] = Object::new(
+            Shape::Rect {
+                centre: Point3::origin(),
+                normal: Vector3::z(),
+                u: Vector3::x(),
+                v: Vector3::y(),
+                half: [5.0; 2],
+            },
+            small.objects[0].texture.clone(),
+        );
+        let above =
+            Camera::new(k, look_at(&Point3::new(0.0, 0.0, 40.0), &Point3::origin(), &Vector3::y()).unwrap()).unwrap();
+        let (ids, depth) = (render_objects(&small, &above, 32, 24), render_depth(&small, &above, 32, 24));
+        // 10 units at depth 40 with f = 40: 10 pixels across, centred on (15.5, 11.5).
+        assert_eq!(ids.data.iter().filter(|&&o| o == 0).count(), 100);
+        assert!((0..ids.data.len()).all(|i| (ids.data[i] == 0) == (depth.data[i] > 0.0)));
+        assert_eq!((ids.at(15, 11), ids.at(2, 2)), (0, NO_OBJECT));
     }
 
     #[test]

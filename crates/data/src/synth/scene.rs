@@ -5,7 +5,7 @@ use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use super::texture::{Pattern, Texture};
+use super::texture::{Pattern, SurfaceTexture, Texture};
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
@@ -197,6 +197,13 @@ impl Scene {
             0.0
         };
         self.ambient + (1.0 - self.ambient) * lit
+    }
+
+    /// Every object's texture replaced as `surface` says (`footprint`: one pixel's size at the rig's distance).
+    pub fn retexture(&mut self, surface: SurfaceTexture, footprint: f64) {
+        for obj in &mut self.objects {
+            obj.texture = surface.apply(&obj.texture, footprint);
+        }
     }
 
     /// A random DTU-like table-top scene around the origin. `fine` is the texture's finest detail in scene units

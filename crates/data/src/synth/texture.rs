@@ -3,6 +3,7 @@
 //! pixel footprint up to ~30× it gives detail to match at every cascade stage.
 
 use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
 
 /// Integer lattice hash → [0, 1).
 fn hash(x: i64, y: i64, z: i64, seed: u32) -> f64 {
@@ -61,6 +62,12 @@ pub enum Pattern {
     Checker,
     /// Bands along one axis, warped by noise.
     Stripes,
+    /// `colour_a` everywhere: no texture at all (the stress family `textureless`).
+    Constant,
+    /// A strict 3D checkerboard of period `coarse` along each world axis (squares of `coarse`/2, two colours, no
+    /// noise and no speckle): albedo(p + coarse·eᵢ) = albedo(p) (the stress families `repetitive_texture` and
+    /// `subpixel_texture`).
+    Periodic,
 }
 
 /// A solid texture: albedo in [0.1, 0.9] per channel.
@@ -78,6 +85,16 @@ pub struct Texture {
 
 impl Texture {
     pub fn albedo(&self, p: &Point3<f64>) -> [f32; 3] {
+        let clamp = |c: [f32; 3]| c.map(|v| v.clamp(0.1, 0.9));
+        match self.pattern {
+            Pattern::Constant => return clamp(self.colour_a),
+            Pattern::Periodic => {
+                let h = self.coarse / 2.0;
+                let parity = ((p.x / h).floor() + (p.y / h).floor() + (p.z / h).floor()).rem_euclid(2.0);
+                return clamp(if parity < 0.5 { self.colour_a } else { self.colour_b });
+            }
+            _ => {}
+        }
         let q = [p.x / self.coarse, p.y / self.coarse, p.z / self.coarse];
         let octaves = ((self.coarse / self.fine).log2().ceil() as usize).clamp(1, 8);
         let detail = fbm(q, octaves, self.seed);
@@ -91,6 +108,7 @@ impl Texture {
                 let s = (q[0] * 2.0 + 3.0 * (detail - 0.5)).sin() * 0.5 + 0.5;
                 0.6 * s + 0.4 * detail
             }
+            Pattern::Constant | Pattern::Periodic => 0.0,
         } as f32;
         // Fine speckle keeps every pixel distinctive even inside a checker square.
         let speckle =
@@ -99,9 +117,47 @@ impl Texture {
     }
 }
 
+/// What a stress family does to every surface's texture, applied after the scene is drawn (so the scene's random
+/// draws, objects and colours included, are those of the drawn textures).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum SurfaceTexture {
+    /// The drawn textures (noise, checker or stripes with fine speckle).
+    #[default]
+    Drawn,
+    /// One constant albedo per object (its drawn `colour_a`): nothing to match.
+    Constant,
+    /// A strict checkerboard ([`Pattern::Periodic`]) of `period_px` pixels per period at the rig's distance, in
+    /// a dark and a light version of the object's drawn colours.
+    Periodic {
+        /// Period over the pixel footprint at the rig's distance.
+        period_px: f64,
+    },
+}
+
+impl SurfaceTexture {
+    /// `texture` as this override makes it; `footprint` is one pixel's size in world units at the rig's distance.
+    pub fn apply(self, texture: &Texture, footprint: f64) -> Texture {
+        match self {
+            Self::Drawn => texture.clone(),
+            Self::Constant => Texture { pattern: Pattern::Constant, colour_b: texture.colour_a, ..texture.clone() },
+            Self::Periodic { period_px } => Texture {
+                pattern: Pattern::Periodic,
+                // Dark in [0.23, 0.37], light in [0.645, 0.855]: contrast whatever the drawn colours.
+                colour_a: texture.colour_a.map(|c| 0.2 + 0.2 * c),
+                colour_b: texture.colour_b.map(|c| 0.6 + 0.3 * c),
+                fine: period_px * footprint,
+                coarse: period_px * footprint,
+                seed: texture.seed,
+            },
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     #[test]
     fn noise_is_bounded_continuous_and_seeded() {
@@ -115,6 +171,37 @@ mod tests {
         assert_ne!(value_noise([0.5, 0.5, 0.5], 1), value_noise([0.5, 0.5, 0.5], 2));
         // Lattice points take the hash value exactly.
         assert_eq!(value_noise([3.0, 4.0, 5.0], 9), hash(3, 4, 5, 9));
+    }
+
+    #[test]
+    fn a_constant_texture_has_zero_variance_and_a_periodic_one_repeats() {
+        let drawn = Texture {
+            pattern: Pattern::Noise,
+            colour_a: [0.2, 0.4, 0.8],
+            colour_b: [0.7, 0.6, 0.1],
+            fine: 1.0,
+            coarse: 16.0,
+            seed: 3,
+        };
+        let point = |i: usize| Point3::new(i as f64 * 1.37, (i * i) as f64 * 0.11 % 97.0, i as f64 * -0.53);
+        let flat = SurfaceTexture::Constant.apply(&drawn, 2.0);
+        assert!((0..500).all(|i| flat.albedo(&point(i)) == [0.2, 0.4, 0.8]), "zero variance: colour_a everywhere");
+        // A period of 3.5 pixels of 2 world units: 7 units; squares of 3.5.
+        let checker = SurfaceTexture::Periodic { period_px: 3.5 }.apply(&drawn, 2.0);
+        assert_eq!(checker.coarse, 7.0);
+        let (dark, light) = ([0.24f32, 0.28, 0.36], [0.81f32, 0.78, 0.63]);
+        for i in 0..500 {
+            let p = point(i);
+            let a = checker.albedo(&p);
+            assert!(
+                a.iter().zip(dark.iter().zip(&light)).all(|(v, (d, l))| (v - d).abs() < 1e-6 || (v - l).abs() < 1e-6)
+            );
+            for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                assert_eq!(checker.albedo(&(p + axis * 7.0)), a, "albedo(p + period) = albedo(p)");
+                assert_ne!(checker.albedo(&(p + axis * 3.5)), a, "half a period flips the square");
+            }
+        }
+        assert_eq!(SurfaceTexture::Drawn.apply(&drawn, 2.0), drawn);
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Scene-to-scene variety of the scene layout: what real data varies (intrinsics, camera distance and baseline,
 //! the rig's shape, the cams' depth range, objects, light), drawn per scene, so that a network trained on the
 //! scenes learns multi-view matching rather than one rig. Two presets: the training family and a held-out
-//! `transfer` family whose field of view no training scene has.
+//! `transfer` family whose field of view no training scene has; the stress families (`super::stress`) change
+//! the training family further, through the knobs at the end of [`SynthVariety`] (off in both presets).
 
 use nalgebra::Vector3;
 use rand::RngExt;
@@ -10,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cameras::{self, ArcShape};
 use super::scene::SceneStyle;
+use super::texture::SurfaceTexture;
 
 /// Ranges the per-scene settings are drawn from (uniformly, `[lo, hi]`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +43,49 @@ pub struct SynthVariety {
     pub ambient: [f64; 2],
     /// Elevation of the light, degrees (its azimuth is uniform).
     pub light_elevation_deg: [f64; 2],
+    /// Every surface's texture: `drawn` (the scene's own), or a stress family's replacement.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub texture: SurfaceTexture,
+    /// True: `step_deg` is the angle between neighbouring views of a row as seen from the rig's target (the
+    /// azimuth step is derived at the drawn elevation, [`cameras::azimuth_step_for_angle`]); false: the azimuth
+    /// step.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub step_is_view_angle: bool,
+    /// Jitter of each view's azimuth and elevation, ± degrees.
+    #[serde(default = "default_jitter", skip_serializing_if = "is_default_jitter")]
+    pub view_jitter_deg: f64,
+    /// Least angle between the lights of neighbouring views, degrees (each view then has its own light, drawn
+    /// from `light_elevation_deg` and a uniform azimuth); 0: one light for every view of a scene.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub light_change_deg: f64,
+    /// Each view's light intensity is multiplied by a gain drawn from this range ([1, 1]: none).
+    #[serde(default = "unit_gain", skip_serializing_if = "is_unit_gain")]
+    pub light_gain: [f64; 2],
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
+}
+fn default_jitter() -> f64 {
+    cameras::JITTER_DEG
+}
+fn is_default_jitter(v: &f64) -> bool {
+    *v == cameras::JITTER_DEG
+}
+fn unit_gain() -> [f64; 2] {
+    [1.0; 2]
+}
+fn is_unit_gain(v: &[f64; 2]) -> bool {
+    *v == unit_gain()
+}
+
+/// One view's light when the views of a scene are lit differently ([`SynthVariety::view_lights`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewLight {
+    /// Unit direction towards the light.
+    pub direction: Vector3<f64>,
+    /// Factor on the rendered image (the light's intensity).
+    pub gain: f32,
 }
 
 impl SynthVariety {
@@ -61,6 +106,11 @@ impl SynthVariety {
             texture_detail: [1.0, 3.0],
             ambient: [0.2, 0.55],
             light_elevation_deg: [30.0, 80.0],
+            texture: SurfaceTexture::Drawn,
+            step_is_view_angle: false,
+            view_jitter_deg: cameras::JITTER_DEG,
+            light_change_deg: 0.0,
+            light_gain: unit_gain(),
         }
     }
 
@@ -78,12 +128,16 @@ impl SynthVariety {
         let principal_offset = [real(rng, self.principal_offset), real(rng, self.principal_offset)];
         let distance = real(rng, self.distance);
         let step = real(rng, self.step_deg);
-        let arc = ArcShape {
+        let mut arc = ArcShape {
             rows: int(rng, self.rows).max(1),
             // Rows a little closer than neighbours in a row, as in DTU's rig.
             step_deg: [step, step * real(rng, [0.7, 1.0])],
             elevation_deg: real(rng, self.elevation_deg),
+            jitter_deg: self.view_jitter_deg,
         };
+        if self.step_is_view_angle {
+            arc.step_deg[0] = cameras::azimuth_step_for_angle(step, arc.elevation_deg);
+        }
         let depth_margin = [real(rng, self.depth_margin), real(rng, self.depth_margin)];
         let style = SceneStyle {
             object_scale: real(rng, self.object_scale),
@@ -94,6 +148,40 @@ impl SynthVariety {
         let texture_detail = real(rng, self.texture_detail);
         let light = cameras::direction(rng.random_range(-180.0..180.0), real(rng, self.light_elevation_deg));
         SceneSettings { f_over_w, principal_offset, distance, arc, depth_margin, style, texture_detail, light }
+    }
+
+    /// Each view's light when the views are lit differently (`light_change_deg` > 0 or a `light_gain` other than
+    /// [1, 1]), `None` otherwise. View 0 keeps `first` (the scene's drawn light); every later view's light is
+    /// drawn until it is at least `light_change_deg` from the previous view's (of 256 draws, the farthest where
+    /// none is: the elevation range may not allow the angle).
+    pub fn view_lights(&self, first: Vector3<f64>, views: usize, rng: &mut ChaCha8Rng) -> Option<Vec<ViewLight>> {
+        if self.light_change_deg <= 0.0 && self.light_gain == unit_gain() {
+            return None;
+        }
+        let [lo, hi] = self.light_gain;
+        let gain = |rng: &mut ChaCha8Rng| if hi > lo { rng.random_range(lo..=hi) } else { lo } as f32;
+        let [el_lo, el_hi] = self.light_elevation_deg;
+        let mut lights = vec![ViewLight { direction: first, gain: gain(rng) }];
+        for _ in 1..views {
+            let previous = lights[lights.len() - 1].direction;
+            let mut best = previous;
+            if self.light_change_deg > 0.0 {
+                let mut best_angle = -1.0;
+                for _ in 0..256 {
+                    let el = if el_hi > el_lo { rng.random_range(el_lo..=el_hi) } else { el_lo };
+                    let d = cameras::direction(rng.random_range(-180.0..180.0), el);
+                    let angle = d.angle(&previous).to_degrees();
+                    if angle > best_angle {
+                        (best, best_angle) = (d, angle);
+                    }
+                    if angle >= self.light_change_deg {
+                        break;
+                    }
+                }
+            }
+            lights.push(ViewLight { direction: best, gain: gain(rng) });
+        }
+        Some(lights)
     }
 }
 
@@ -130,6 +218,47 @@ mod tests {
         assert!(draws.iter().all(|d| (d.light.norm() - 1.0).abs() < 1e-9 && d.light.z > 0.0));
         // Reproducible from the generator's state.
         assert_eq!(v.draw(&mut ChaCha8Rng::seed_from_u64(9)), v.draw(&mut ChaCha8Rng::seed_from_u64(9)));
+    }
+
+    #[test]
+    fn the_stress_knobs_are_off_and_unwritten_in_the_presets() {
+        for v in [SynthVariety::training(), SynthVariety::transfer()] {
+            assert!(v.view_lights(Vector3::z(), 8, &mut ChaCha8Rng::seed_from_u64(1)).is_none(), "one light");
+            let json = serde_json::to_string(&v).unwrap();
+            for key in ["texture", "step_is_view_angle", "view_jitter_deg", "light_change_deg", "light_gain"] {
+                assert!(!json.contains(&format!("\"{key}\"")), "{key} in {json}");
+            }
+            assert_eq!(serde_json::from_str::<SynthVariety>(&json).unwrap(), v);
+        }
+        // The jitter is the arc's default one, and `step_deg` is an azimuth step.
+        let draw = SynthVariety::training().draw(&mut ChaCha8Rng::seed_from_u64(2));
+        assert_eq!(draw.arc.jitter_deg, cameras::JITTER_DEG);
+        let angled = SynthVariety { step_is_view_angle: true, ..SynthVariety::training() };
+        let other = angled.draw(&mut ChaCha8Rng::seed_from_u64(2));
+        let expected = cameras::azimuth_step_for_angle(draw.arc.step_deg[0], draw.arc.elevation_deg);
+        assert_eq!(other.arc.step_deg[0], expected);
+        assert!(
+            other.arc.step_deg[0] > draw.arc.step_deg[0],
+            "above the horizon a view angle needs a wider azimuth step"
+        );
+        assert_eq!(SceneSettings { arc: draw.arc, ..other }, draw, "nothing else changes, no extra draw");
+    }
+
+    #[test]
+    fn view_lights_keep_the_first_and_part_neighbours_by_the_angle() {
+        let v = SynthVariety { light_change_deg: 50.0, light_gain: [0.5, 0.8], ..SynthVariety::training() };
+        let first = cameras::direction(10.0, 60.0);
+        let lights = v.view_lights(first, 6, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        assert_eq!(lights.len(), 6);
+        assert_eq!(lights[0].direction, first);
+        for w in lights.windows(2) {
+            assert!(w[0].direction.angle(&w[1].direction).to_degrees() >= 50.0);
+        }
+        assert!(lights.iter().all(|l| (0.5..=0.8).contains(&l.gain)));
+        // Gains alone: one direction for every view.
+        let dim = SynthVariety { light_gain: [0.5, 0.5], ..SynthVariety::training() };
+        let lights = dim.view_lights(first, 3, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+        assert!(lights.iter().all(|l| l.direction == first && l.gain == 0.5));
     }
 
     #[test]

@@ -19,6 +19,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rand::RngExt;
 use rayon::prelude::*;
 
+use super::variety::ViewLight;
 use super::{
     SYNTH_MANIFEST, SynthConfig, SynthLayout, SynthSummary, SynthVariety, cameras, pairs, priors, render, scene::Scene,
 };
@@ -30,8 +31,8 @@ use crate::formats::{image, lists, pair, pfm};
 use crate::raster::{DepthMap, PixelMap};
 
 /// Hypotheses and interval scale that the (min, interval) lines are written for (the loader's defaults).
-const DTU_NDEPTHS: f64 = 192.0;
-const DTU_INTERVAL_SCALE: f64 = 1.06;
+pub(crate) const DTU_NDEPTHS: f64 = 192.0;
+pub(crate) const DTU_INTERVAL_SCALE: f64 = 1.06;
 const BMVS_NDEPTHS: f64 = 128.0;
 /// Focal length over image width: DTU's 2892 px at 1600; wider for the BlendedMVS-like scenes.
 const DTU_F_OVER_W: f64 = 1.81;
@@ -167,7 +168,15 @@ fn write_dtu(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Re
                         .join(format!("rect_{:03}_{l}_r5000.png", v + 1));
                     image::write_rgb(&p, img)?;
                 }
-                let prior = priors::make_prior(&gt, &cfg.prior_errors, &mut sample_rng(cfg.seed, 2 + s as u64, v));
+                let objects = cfg.prior_errors.uses_objects().then(|| {
+                    render::render_objects(&scene, &raw_cams[v], raw_w, raw_h).downsample_nearest(2).crop(mw, mh, w, h)
+                });
+                let prior = priors::make_prior_with_objects(
+                    &gt,
+                    objects.as_ref(),
+                    &cfg.prior_errors,
+                    &mut sample_rng(cfg.seed, 2 + s as u64, v),
+                );
                 pfm::write_depth(&mono_prior_path(out, &name, v), &prior)?;
                 Ok((low, range_of(&gt)))
             })
@@ -223,9 +232,24 @@ fn render_views(
         .map(|v| -> Result<_> {
             let depth = render::render_depth(scene, &cams[v], w, h);
             pfm::write_depth(&(files.depth)(v), &depth)?;
-            let img = render::render_images(scene, &cams[v], w, h, &rig.lights, cfg.supersampling).remove(0);
+            let img = match &rig.view_lights {
+                None => render::render_images(scene, &cams[v], w, h, &rig.lights, cfg.supersampling).remove(0),
+                Some(lights) => {
+                    let light = lights[v];
+                    let mut img =
+                        render::render_images(scene, &cams[v], w, h, &[light.direction], cfg.supersampling).remove(0);
+                    img.data.iter_mut().for_each(|x| *x *= light.gain);
+                    img
+                }
+            };
             image::write_rgb(&(files.image)(v), &img)?;
-            let prior = priors::make_prior(&depth, &cfg.prior_errors, &mut sample_rng(cfg.seed, prior_stream, v));
+            let objects = cfg.prior_errors.uses_objects().then(|| render::render_objects(scene, &cams[v], w, h));
+            let prior = priors::make_prior_with_objects(
+                &depth,
+                objects.as_ref(),
+                &cfg.prior_errors,
+                &mut sample_rng(cfg.seed, prior_stream, v),
+            );
             pfm::write_depth(&(files.prior)(v), &prior)?;
             Ok((depth.downsample_nearest(q), range_of(&depth)))
         })
@@ -263,6 +287,7 @@ fn write_scene_layout(
                 cams: fixed_cams.clone(),
                 scene: Scene::random(&mut sample_rng(cfg.seed, 1, s), 1.0, 1.5 * radius / f),
                 lights: light_dirs(1),
+                view_lights: None,
                 margin: None,
             },
             Some(variety) => varied_rig(variety, cfg, s),
@@ -295,16 +320,18 @@ fn write_scene_layout(
 }
 
 /// What a scene is rendered with.
-struct SceneRig {
-    cams: Vec<Camera>,
-    scene: Scene,
+pub(crate) struct SceneRig {
+    pub(crate) cams: Vec<Camera>,
+    pub(crate) scene: Scene,
     lights: Vec<Vector3<f64>>,
+    /// One light per view instead of `lights` (the views lit differently).
+    pub(crate) view_lights: Option<Vec<ViewLight>>,
     /// The cams' depth range below the nearest and above the farthest depth, fractions (`None`: 5%).
     margin: Option<[f64; 2]>,
 }
 
 /// Draws scene `s`'s settings from `variety` (its own generator stream: the objects' stream is the fixed rig's).
-fn varied_rig(variety: &SynthVariety, cfg: &SynthConfig, s: usize) -> SceneRig {
+pub(crate) fn varied_rig(variety: &SynthVariety, cfg: &SynthConfig, s: usize) -> SceneRig {
     let [h, w] = cfg.size;
     let set = variety.draw(&mut sample_rng(cfg.seed, VARIETY_STREAM, s));
     let f = set.f_over_w * w as f64;
@@ -320,8 +347,11 @@ fn varied_rig(variety: &SynthVariety, cfg: &SynthConfig, s: usize) -> SceneRig {
         k,
         &mut sample_rng(cfg.seed, VARIETY_STREAM + 1, s),
     );
-    let scene = Scene::random_styled(&mut sample_rng(cfg.seed, 1, s), 1.0, set.texture_detail * radius / f, &set.style);
-    SceneRig { cams, scene, lights: vec![set.light], margin: Some(set.depth_margin) }
+    let mut scene =
+        Scene::random_styled(&mut sample_rng(cfg.seed, 1, s), 1.0, set.texture_detail * radius / f, &set.style);
+    scene.retexture(variety.texture, radius / f);
+    let view_lights = variety.view_lights(set.light, cfg.views, &mut sample_rng(cfg.seed, VARIETY_STREAM + 2, s));
+    SceneRig { cams, scene, lights: vec![set.light], view_lights, margin: Some(set.depth_margin) }
 }
 
 fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)) -> Result<(Vec<String>, (f64, f64))> {
@@ -350,7 +380,7 @@ fn write_blendedmvs(cfg: &SynthConfig, out: &Path, view_done: &(dyn Fn() + Sync)
             depth: &|v| dir.join("rendered_depth_maps").join(format!("{v:08}.pfm")),
             prior: &|v| mono_prior_path(out, &pid, v),
         };
-        let rig = SceneRig { cams, scene, lights: light_dirs(1), margin: None };
+        let rig = SceneRig { cams, scene, lights: light_dirs(1), view_lights: None, margin: None };
         let views = render_views(cfg, &rig, &files, 2 + s as u64, q, view_done)?;
         let cams = rig.cams;
         let (lows, ranges): (Vec<DepthMap>, Vec<_>) = views.into_iter().unzip();
@@ -448,6 +478,50 @@ mod tests {
         generate(&SynthConfig::new(SynthLayout::DtuTest, 2, 3, [32, 40], 2), &fixed).unwrap();
         let read = |s: usize| cam::read(&fixed.join(format!("scan{s}/cams/00000000_cam.txt"))).unwrap();
         assert_eq!((read(1).intrinsics, read(1).extrinsics), (read(2).intrinsics, read(2).extrinsics));
+    }
+
+    /// FNV-1a over every file's relative path and bytes, in path order.
+    fn folder_hash(root: &Path) -> u64 {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        for (path, bytes) in files(root) {
+            for b in path.to_string_lossy().as_bytes().iter().chain(&[0u8]).chain(&bytes) {
+                h = (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+        h
+    }
+
+    /// The default draws (every layout, the fixed rig, the training and the transfer family) write the files they
+    /// wrote before the stress families existed: the hashes were computed at 1ea8ed2, before any of them was added
+    /// (on x86-64 Linux: the renderer's `sin`/`powf` come from the platform's libm).
+    #[test]
+    fn default_scenes_write_the_files_they_always_wrote() {
+        let dir = TempDir::new("synth-default-hash");
+        let dtu = SynthConfig { lights: 2, ..SynthConfig::new(SynthLayout::Dtu, 1, 3, [32, 40], 4) };
+        let fixed = SynthConfig::new(SynthLayout::DtuTest, 1, 3, [32, 40], 4);
+        let training = SynthConfig {
+            lights: 1,
+            variety: Some(SynthVariety::training()),
+            ..SynthConfig::new(SynthLayout::DtuTest, 2, 4, [64, 64], 0)
+        };
+        let transfer = SynthConfig { seed: 2, variety: Some(SynthVariety::transfer()), ..training.clone() };
+        let bmvs = SynthConfig::new(SynthLayout::BlendedMvs, 1, 3, [32, 40], 4);
+        let mut got = Vec::new();
+        for (name, cfg) in
+            [("dtu", dtu), ("fixed", fixed), ("training", training), ("transfer", transfer), ("bmvs", bmvs)]
+        {
+            let out = dir.path().join(name);
+            generate(&cfg, &out).unwrap();
+            got.push((name, folder_hash(&out)));
+        }
+        let expected: [(&str, u64); 5] = [
+            ("dtu", 0x4566_6327_2c5a_8943),
+            ("fixed", 0x1977_1adb_fa51_6397),
+            ("training", 0x7aac_04b8_caaf_fd3c),
+            ("transfer", 0x1af2_1cd8_f2aa_ed98),
+            ("bmvs", 0x3337_e43d_dff0_e255),
+        ];
+        assert_eq!(got, expected);
     }
 
     #[test]
