@@ -139,7 +139,8 @@ fn depth_metrics_of_exact_and_offset_predictions() {
     let tmp = TempDir::new("depth");
     let (root, scan) = scene(&tmp.0);
     let root_s = root.to_str().unwrap();
-    let cases = [(0.0f32, 0.0, 0.0, 0.0), (3.0, 3.0, 100.0, 0.0), (-5.0, 5.0, 100.0, 100.0), (-50.0, 50.0, 100.0, 100.0)];
+    let cases =
+        [(0.0f32, 0.0, 0.0, 0.0), (3.0, 3.0, 100.0, 0.0), (-5.0, 5.0, 100.0, 100.0), (-50.0, 50.0, 100.0, 100.0)];
     for (offset, mae, e2, e4) in cases {
         let out_dir = tmp.0.join(format!("pred{offset}"));
         predictions_from_gt(&root, &scan, &out_dir, offset);
@@ -191,7 +192,16 @@ fn depth_metrics_of_exact_and_offset_predictions() {
         assert!((got - worse / VIEWS as f64).abs() < 1e-6, "offset {offset}: worse than the prior on {got} %");
         // Exact: never worse; 50 mm nearer: worse than the prior on most pixels (the prior is within ~5 % and 1 %
         // of the hundreds of mm here is below 50).
-        assert!(if offset == 0.0 { got == 0.0 } else if offset == -50.0 { got > 50.0 } else { true }, "{offset}: {got}");
+        assert!(
+            if offset == 0.0 {
+                got == 0.0
+            } else if offset == -50.0 {
+                got > 50.0
+            } else {
+                true
+            },
+            "{offset}: {got}"
+        );
     }
 }
 

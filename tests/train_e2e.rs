@@ -250,6 +250,8 @@ fn the_transfer_family_is_validated_and_reported_next_to_the_prior() {
     let path = recipe(&dir, "transfer", |t| {
         set(t, "optim", "max_steps", toml::Value::Integer(2));
         set(t, "data.synthetic", "transfer_scenes", toml::Value::Integer(1));
+        let families = toml::Value::Array(vec!["local_field".into(), "textureless".into()]);
+        set(t, "data.synthetic", "stress_families", families);
     });
     let out = trainer(&["--config", path.to_str().unwrap()]);
     assert!(out.status.success());
@@ -276,6 +278,28 @@ fn the_transfer_family_is_validated_and_reported_next_to_the_prior() {
         assert_eq!(s[key]["samples"].as_u64(), Some(2), "{key}: validation.samples images");
     }
     assert_ne!(s["transfer_val"]["absrel"], s["final_val"]["absrel"], "another split than the held-out one");
+    // Every family in one place: held-out, transfer and each stress family, before and after, next to its prior.
+    let families = s["families"].as_object().unwrap();
+    let names: Vec<&str> = families.keys().map(String::as_str).collect();
+    assert_eq!(names, ["held_out", "local_field", "textureless", "transfer"]);
+    assert_eq!(s["families"]["transfer"]["final"], s["transfer_val"]);
+    assert_eq!(s["families"]["held_out"]["prior"], s["final_val_prior"]);
+    for name in ["local_field", "textureless"] {
+        let f = &s["families"][name];
+        for key in ["initial", "final"] {
+            assert!(f[key]["absrel"].as_f64().unwrap().is_finite(), "{name}.{key}");
+            let worse = f[key]["worse_than_prior"].as_f64().unwrap();
+            assert!((0.0..=100.0).contains(&worse), "{name}.{key}: {worse}");
+            assert_eq!(f[key]["stages"].as_array().unwrap().len(), 4, "{name}.{key}");
+            assert!(f[key]["mono_after_mdr"]["absrel"].as_f64().is_some(), "{name}.{key}: D_mono after MDR");
+        }
+        assert!(stdout.contains(&format!("`{name}` stress family at step 2: absrel")), "{stdout}");
+    }
+    // local_field's prior has no global error and is at most ~10 % off; the textureless scenes' prior is the
+    // default realistic one: the two families' priors differ.
+    let prior = |name: &str| s["families"][name]["prior"]["absrel"].as_f64().unwrap();
+    assert!(prior("local_field") > 0.5 && prior("local_field") < 10.0, "{}", prior("local_field"));
+    assert_ne!(prior("local_field"), prior("textureless"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

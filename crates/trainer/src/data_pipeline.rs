@@ -25,6 +25,8 @@ pub struct Splits {
     pub val: Option<Arc<MvsDataset>>,
     /// The held-out transfer family (`data.synthetic.transfer_scenes`).
     pub transfer: Option<Arc<MvsDataset>>,
+    /// The stress families validated next to the prior (`data.synthetic.stress_families`).
+    pub stress: Vec<(data::synth::StressFamily, Arc<MvsDataset>)>,
 }
 
 /// Opens both splits; `synthetic` scenes are generated first when their folder holds none.
@@ -51,8 +53,9 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
         Some(c) => Some(Arc::new(MvsDataset::open(c)?)),
         None => None,
     };
-    // The transfer family is opened by the caller (`transfer::open_transfer` builds on this module).
-    Ok(Splits { train: Arc::new(train), val, transfer: None })
+    // The transfer and stress families are opened by the caller (`transfer::open_transfer`, `open_stress` build
+    // on this module).
+    Ok(Splits { train: Arc::new(train), val, transfer: None, stress: Vec::new() })
 }
 
 /// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would

@@ -1,6 +1,7 @@
 //! A training run once set up (`setup.rs` builds it): its state, the epoch/step loop, and what it does between
 //! steps: the optimizer update, checkpoints, validation, logging, the summary.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -66,6 +67,10 @@ pub struct Summary {
     pub transfer_val_prior: Option<DepthMetrics>,
     /// The same after a per-image median scale.
     pub transfer_val_prior_median_aligned: Option<DepthMetrics>,
+    /// Every validated family by name — `held_out`, `transfer` and each of `data.synthetic.stress_families` — with
+    /// its validations before and after training and the given prior on the same pixels.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub families: BTreeMap<String, FamilyReport>,
     /// The last checkpoint folder.
     pub checkpoint: PathBuf,
     /// The best checkpoint folder, when validation ran.
@@ -101,6 +106,36 @@ impl Summary {
     /// The given prior on the transfer family, as given and median-aligned.
     pub fn transfer_prior(&self) -> Option<PriorMetrics> {
         prior_of(self.transfer_val_prior, self.transfer_val_prior_median_aligned)
+    }
+}
+
+/// One validation family of `summary.json`'s `families`.
+#[derive(Clone, Debug, Serialize)]
+pub struct FamilyReport {
+    /// Before the first step (when `validation.at_start`).
+    pub initial: Option<ValMetrics>,
+    /// After the last step: every stage, D_mono before and after MDR, `worse_than_prior`.
+    #[serde(rename = "final")]
+    pub final_val: Option<ValMetrics>,
+    /// The given prior on the same pixels.
+    pub prior: Option<DepthMetrics>,
+    /// The same after a per-image median scale.
+    pub prior_median_aligned: Option<DepthMetrics>,
+}
+
+impl FamilyReport {
+    fn new(initial: Option<ValMetrics>, final_val: Option<ValMetrics>, prior: Option<PriorMetrics>) -> Self {
+        Self {
+            initial,
+            final_val,
+            prior: prior.map(|p| p.given),
+            prior_median_aligned: prior.map(|p| p.median_aligned),
+        }
+    }
+
+    /// The given prior, as given and median-aligned.
+    pub fn prior_metrics(&self) -> Option<PriorMetrics> {
+        prior_of(self.prior, self.prior_median_aligned)
     }
 }
 
@@ -392,7 +427,11 @@ impl Run {
             Some(t) => prior_metrics(t, samples, workers)?,
             None => None,
         };
+        let stress_priors: Vec<Option<PriorMetrics>> = (self.splits.stress.iter())
+            .map(|(_, dataset)| prior_metrics(dataset, samples, workers))
+            .collect::<Result<_, _>>()?;
         let mut initial_transfer_val = None;
+        let mut initial_stress = vec![None; self.splits.stress.len()];
         if self.config.validation.at_start
             && self.state.step == 0
             && self.state.initial_val.is_none()
@@ -400,13 +439,31 @@ impl Run {
         {
             self.state.initial_val = serde_json::to_value(&m).ok();
             initial_transfer_val = self.validate_transfer(transfer_prior.as_ref())?;
+            initial_stress = self.validate_stress(&stress_priors)?;
         }
         let LoopOutcome { interrupted, train_seconds, steps_done, samples_done } = self.train_steps(options)?;
         let (mut final_val, mut final_val_prior, mut transfer_val) = (None, None, None);
+        let mut final_stress = vec![None; self.splits.stress.len()];
         if !interrupted && let Some(val) = self.splits.val.clone() {
             final_val = self.validate()?;
             final_val_prior = prior_metrics(&val, samples, workers)?;
             transfer_val = self.validate_transfer(transfer_prior.as_ref())?;
+            final_stress = self.validate_stress(&stress_priors)?;
+        }
+        let initial_val: Option<ValMetrics> =
+            self.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok());
+        let mut families = BTreeMap::new();
+        if final_val.is_some() || initial_val.is_some() {
+            families
+                .insert("held_out".into(), FamilyReport::new(initial_val.clone(), final_val.clone(), final_val_prior));
+        }
+        if self.splits.transfer.is_some() {
+            let report = FamilyReport::new(initial_transfer_val.clone(), transfer_val.clone(), transfer_prior);
+            families.insert("transfer".into(), report);
+        }
+        for (i, (family, _)) in self.splits.stress.iter().enumerate() {
+            let report = FamilyReport::new(initial_stress[i].clone(), final_stress[i].clone(), stress_priors[i]);
+            families.insert(family.name().into(), report);
         }
         let last = match (interrupted, self.ckpt.latest()) {
             (true, Some(latest)) => latest,
@@ -418,7 +475,7 @@ impl Run {
         }
         let best = self.run_dir.join("checkpoints").join(BEST);
         let summary = Summary {
-            initial_val: self.state.initial_val.clone().and_then(|v| serde_json::from_value(v).ok()),
+            initial_val,
             final_val,
             final_val_prior: final_val_prior.map(|p| p.given),
             final_val_prior_median_aligned: final_val_prior.map(|p| p.median_aligned),
@@ -426,6 +483,7 @@ impl Run {
             transfer_val,
             transfer_val_prior: transfer_prior.map(|p| p.given),
             transfer_val_prior_median_aligned: transfer_prior.map(|p| p.median_aligned),
+            families,
             checkpoint: last,
             best_checkpoint: best.is_dir().then_some(best),
             run_dir: self.run_dir.clone(),
@@ -613,6 +671,52 @@ impl Run {
         self.log(&versus_prior("transfer-family validation", self.state.step, &metrics, prior));
         self.scalar("transfer/absrel", metrics.final_stage.absrel)?;
         self.scalar("transfer/inlier_1.03", metrics.final_stage.inlier_1_03)?;
+        self.family_scalars("transfer", &metrics, prior)?;
         Ok(Some(metrics))
+    }
+
+    /// Validates on every stress family (logged next to its prior, and under `family/<name>/` in TensorBoard).
+    pub(crate) fn validate_stress(
+        &mut self,
+        priors: &[Option<PriorMetrics>],
+    ) -> Result<Vec<Option<ValMetrics>>, TrainerError> {
+        let mut out = Vec::new();
+        for (i, (family, dataset)) in self.splits.stress.clone().into_iter().enumerate() {
+            let (metrics, _) = validate(
+                &self.model,
+                &dataset,
+                self.main_device(),
+                self.config.optim.batch_size,
+                self.config.validation.samples,
+                self.config.data.workers,
+                &self.config.loss,
+            )?;
+            let name = format!("`{family}` stress family");
+            self.log(&versus_prior(&name, self.state.step, &metrics, priors[i].as_ref()));
+            self.family_scalars(family.name(), &metrics, priors[i].as_ref())?;
+            out.push(Some(metrics));
+        }
+        Ok(out)
+    }
+
+    /// A family's report in TensorBoard: `family/<name>/` final abs-rel, each stage's, D_mono before and after
+    /// MDR, the prior's and the share of pixels worse than the prior.
+    fn family_scalars(&mut self, name: &str, m: &ValMetrics, prior: Option<&PriorMetrics>) -> Result<(), TrainerError> {
+        self.scalar(&format!("family/{name}/absrel"), m.final_stage.absrel)?;
+        for (l, s) in m.stages.iter().enumerate() {
+            self.scalar(&format!("family/{name}/stage{}/absrel", l + 1), s.absrel)?;
+        }
+        for (key, mono) in [("mono_before_mdr", &m.mono_before_mdr), ("mono_after_mdr", &m.mono_after_mdr)] {
+            if let Some(mono) = mono {
+                self.scalar(&format!("family/{name}/{key}/absrel"), mono.absrel)?;
+            }
+        }
+        if let Some(p) = prior {
+            self.scalar(&format!("family/{name}/prior/absrel"), p.given.absrel)?;
+        }
+        if let Some(w) = m.worse_than_prior {
+            self.scalar(&format!("family/{name}/worse_than_prior"), w)?;
+        }
+        Ok(())
     }
 }

@@ -22,7 +22,7 @@ use crate::run::{RUN_CONFIG, Run, RunOptions, Summary, unique_run_dir};
 use crate::schedule::{build_schedule, total_steps};
 use crate::tensorboard::EventWriter;
 use crate::train_step::TrainingModel;
-use crate::transfer::open_transfer;
+use crate::transfer::{open_stress, open_transfer};
 
 /// What a run starts from.
 #[derive(Clone, Debug)]
@@ -89,6 +89,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
 
     let mut splits = open_splits(&config, &|line| eprintln!("{line}"))?;
     splits.transfer = open_transfer(&config, &|line| eprintln!("{line}"))?;
+    splits.stress = open_stress(&config, &|line| eprintln!("{line}"))?;
     let found_bad =
         if options.no_preflight { Vec::new() } else { preflight(&config, &splits, &|line| eprintln!("{line}"))? };
     let per_step = config.optim.batch_size * devices.len() * config.optim.grad_accumulation;

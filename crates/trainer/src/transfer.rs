@@ -8,6 +8,7 @@ use std::sync::Arc;
 use data::MvsDataset;
 use data::datasets::mono_prior_path;
 use data::formats::pfm;
+use data::synth::StressFamily;
 use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 
 use crate::config::PriorSource;
@@ -22,18 +23,47 @@ use crate::validation::ValMetrics;
 pub fn open_transfer(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Option<Arc<MvsDataset>>, TrainerError> {
     let d = &config.data;
     let Some(root) = d.transfer_root() else { return Ok(None) };
-    let synth = d.transfer_synth_config();
-    if has_scenes(&root) {
-        check_manifest(&root, &synth)?;
-    } else if d.synthetic.generate_if_missing {
-        log(&format!("generating {} transfer-family scenes into {} (first run)", synth.scenes, root.display()));
-        data::synth::generate(&synth, &root)?;
-    } else {
-        return Err(DataMismatch::NoScenes { root }.into());
-    }
     let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
     let Some(dataset) = d.transfer_dataset(config.run.seed, precomputed) else { return Ok(None) };
-    Ok(Some(Arc::new(MvsDataset::open(dataset)?)))
+    open_generated(&root, &d.transfer_synth_config(), dataset, "transfer-family", config, log).map(Some)
+}
+
+/// Opens every stress family of the recipe (`data.synthetic.stress_families`), generating each on first use.
+pub fn open_stress(
+    config: &TrainConfig,
+    log: &dyn Fn(&str),
+) -> Result<Vec<(StressFamily, Arc<MvsDataset>)>, TrainerError> {
+    let d = &config.data;
+    let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
+    let mut families = Vec::new();
+    for &family in d.stress_families() {
+        let Some(dataset) = d.stress_dataset(family, config.run.seed, precomputed) else { continue };
+        let synth = d.stress_synth_config(family);
+        let what = format!("`{family}` stress-family");
+        families.push((family, open_generated(&d.stress_root(family), &synth, dataset, &what, config, log)?));
+    }
+    Ok(families)
+}
+
+/// A generated validation family at `root`: its manifest checked against `synth`, or generated first when the
+/// folder holds no scenes (and the recipe allows it).
+fn open_generated(
+    root: &std::path::Path,
+    synth: &data::synth::SynthConfig,
+    dataset: data::DatasetConfig,
+    what: &str,
+    config: &TrainConfig,
+    log: &dyn Fn(&str),
+) -> Result<Arc<MvsDataset>, TrainerError> {
+    if has_scenes(root) {
+        check_manifest(root, synth)?;
+    } else if config.data.synthetic.generate_if_missing {
+        log(&format!("generating {} {what} scenes into {} (first run)", synth.scenes, root.display()));
+        data::synth::generate(synth, root)?;
+    } else {
+        return Err(DataMismatch::NoScenes { root: root.to_path_buf() }.into());
+    }
+    Ok(Arc::new(MvsDataset::open(dataset)?))
 }
 
 /// The given prior's error as it is and after a per-image median scale (its structure alone: what is left once

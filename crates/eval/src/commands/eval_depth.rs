@@ -12,8 +12,8 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde::Serialize;
 
-use data::formats::pfm;
 use data::datasets::mono_prior_path;
+use data::formats::pfm;
 use data::{DatasetConfig, DepthMap, MonoPriorSource, MvsDataset};
 use eval::metrics::depth::{
     DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
@@ -94,8 +94,8 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
         cfg.lights = vec![3];
         let views = pred.views()?;
         // The dataset's own prior, read by the loader as training reads it, where the scene has prior files.
-        let has_prior = !views.is_empty()
-            && views.iter().all(|&v| mono_prior_path(&args.data.root, &record.scan, v).is_file());
+        let has_prior =
+            !views.is_empty() && views.iter().all(|&v| mono_prior_path(&args.data.root, &record.scan, v).is_file());
         if has_prior {
             cfg.mono_prior = MonoPriorSource::Precomputed;
         }
@@ -127,7 +127,8 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
                 if final_path.is_file() {
                     let map = pfm::read_depth(&final_path)?;
                     if (map.width, map.height) == (g.width, g.height)
-                        && let Some(w) = worse_than_reference(&map.data, &prior.data, &g.data, None, WORSE_MARGIN, &opts)
+                        && let Some(w) =
+                            worse_than_reference(&map.data, &prior.data, &g.data, None, WORSE_MARGIN, &opts)
                     {
                         worse_sum += w;
                         worse_views += 1;

@@ -69,7 +69,10 @@ pub fn worse_than_reference(
     let (mut worse, mut valid) = (0usize, 0usize);
     for i in 0..gt.len() {
         let d = gt[i] as f64;
-        if !(d.is_finite() && d > 0.0 && mask.is_none_or(|m| m[i]) && opts.gt_range.is_none_or(|(lo, hi)| d >= lo && d <= hi))
+        if !(d.is_finite()
+            && d > 0.0
+            && mask.is_none_or(|m| m[i])
+            && opts.gt_range.is_none_or(|(lo, hi)| d >= lo && d <= hi))
         {
             continue;
         }

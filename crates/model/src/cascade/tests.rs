@@ -114,13 +114,12 @@ pub(crate) fn tokens(h: usize, w: usize, dim: usize, device: &Device) -> DinoTok
     DinoTokens { layers, grid }
 }
 
-/// The MVS baseline (ablation row A: no Cost-Crafter, no MDR) with a narrow side-view attention, so the tests
-/// stay fast.
-/// A small network that reads the prior through its FPE (`mono`, ours: so that a prior that is not used shows, and
-/// one-scene training converges fast); the frustum FPE of the full model is tested through the Table V rows.
+/// No Cost-Crafter, no MDR, a narrow side-view attention (so the tests stay fast), and an FPE that reads the prior
+/// (`mono`, ours: so that a prior that is not used shows, and one-scene training converges fast); the frustum FPE
+/// of the full model is tested through the Table V rows.
 pub(crate) fn small_config() -> M2DepthConfig {
     M2DepthConfig::new()
-        .with_fpe(Some(crate::features::FpeConfig::new().with_depth(crate::features::FpeDepth::Mono)))
+        .with_fpe(Some(FpeConfig::new().with_depth(FpeDepth::Mono)))
         .with_side_view_attention(Some(SideViewAttentionConfig::new().with_token_dim(48).with_heads(4)))
         .with_dfm(Some(DepthAnythingConfig::small(48, 4, 16, [8, 8, 16, 16])))
         .with_cost_crafter(None)

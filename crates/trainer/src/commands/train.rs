@@ -102,6 +102,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
         let prior = summary.transfer_prior();
         println!("{}{before}", trainer::transfer::versus_prior("transfer family", summary.steps, m, prior.as_ref()));
     }
+    for (name, family) in summary.families.iter().filter(|(n, _)| !matches!(n.as_str(), "held_out" | "transfer")) {
+        if let Some(m) = &family.final_val {
+            let prior = family.prior_metrics();
+            let what = format!("`{name}` stress family");
+            println!("{}", trainer::transfer::versus_prior(&what, summary.steps, m, prior.as_ref()));
+        }
+    }
     println!(
         "{} steps ({:.3} steps/s, {:.2} samples/s){}; checkpoint {}",
         summary.steps,

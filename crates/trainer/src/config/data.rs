@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use data::augment::AugmentConfig;
 use data::datasets::{DatasetConfig, MonoPriorSource, SourceChoice};
-use data::synth::{PriorErrors, SynthConfig, SynthLayout, SynthVariety};
+use data::synth::{PriorErrors, StressFamily, SynthConfig, SynthLayout, SynthVariety};
 use serde::{Deserialize, Serialize};
 
 use crate::error::FieldError;
@@ -110,6 +110,12 @@ pub struct SyntheticConfig {
     /// has, seed `seed + 2`) in `<root>/transfer`, validated at the start and the end (`transfer_val` of
     /// `summary.json`); 0: none.
     pub transfer_scenes: usize,
+    /// Stress families (`data::synth::StressFamily`: `textureless`, `local_field`, `tight_range`, …) validated
+    /// next to the given prior at the start and the end, each in `<root>/stress/<name>` (`families` of
+    /// `summary.json`); empty: none.
+    pub stress_families: Vec<StressFamily>,
+    /// Scenes per stress family.
+    pub stress_scenes: usize,
 }
 
 impl Default for SyntheticConfig {
@@ -123,6 +129,8 @@ impl Default for SyntheticConfig {
             supersampling: 2,
             varied: false,
             transfer_scenes: 0,
+            stress_families: Vec::new(),
+            stress_scenes: 1,
         }
     }
 }
@@ -179,6 +187,12 @@ impl DataConfig {
                 return Err(FieldError::new(
                     "data.synthetic.train_scenes",
                     "and `data.synthetic.val_scenes` must be ≥ 1",
+                ));
+            }
+            if !s.stress_families.is_empty() && s.stress_scenes == 0 {
+                return Err(FieldError::new(
+                    "data.synthetic.stress_scenes",
+                    "must be ≥ 1 when stress_families are named",
                 ));
             }
             if s.views_per_scene < self.views {
@@ -304,6 +318,31 @@ impl DataConfig {
             variety: Some(SynthVariety::transfer()),
             ..self.synth_config(true)
         }
+    }
+
+    /// The stress families the recipe validates on (none unless `synthetic`).
+    pub fn stress_families(&self) -> &[StressFamily] {
+        if self.kind == DatasetKind::Synthetic { &self.synthetic.stress_families } else { &[] }
+    }
+
+    /// Where a stress family's scenes are generated: `<root>/stress/<name>`.
+    pub fn stress_root(&self, family: StressFamily) -> PathBuf {
+        self.root.join("stress").join(family.name())
+    }
+
+    /// A stress family's generator settings: the held-out split's, changed as the family says
+    /// (`StressFamily::configure`), with a seed of the family's own (`seed + 10 + its index in StressFamily::ALL`).
+    pub fn stress_synth_config(&self, family: StressFamily) -> SynthConfig {
+        let index = StressFamily::ALL.iter().position(|f| *f == family).unwrap_or_default() as u64;
+        let s = &self.synthetic;
+        family.configure(SynthConfig { seed: s.seed + 10 + index, scenes: s.stress_scenes, ..self.synth_config(true) })
+    }
+
+    /// The loader settings of a stress family: the validation split's, at its root.
+    pub fn stress_dataset(&self, family: StressFamily, seed: u64, precomputed_prior: bool) -> Option<DatasetConfig> {
+        let root = self.stress_root(family);
+        let val = self.val_dataset(seed, precomputed_prior)?;
+        Some(DatasetConfig { list: Some(root.join("scans.txt")), root, ..val })
     }
 
     /// The loader settings of the transfer family: the validation split's, at its root.
