@@ -58,6 +58,34 @@ fn the_quickstart_trains_on_varied_scenes_and_validates_a_transfer_family() {
 }
 
 #[test]
+fn the_quickstart_validates_every_stress_family_in_folders_and_seeds_of_their_own() {
+    use ::data::synth::StressFamily;
+    let c = TrainConfig::quickstart();
+    assert_eq!(c.data.stress_families(), StressFamily::ALL, "every family, in the order of StressFamily::ALL");
+    let local = c.data.stress_synth_config(StressFamily::LocalField);
+    let textureless = c.data.stress_synth_config(StressFamily::Textureless);
+    let held_out = c.data.synth_config(true);
+    let expect = StressFamily::LocalField.configure(::data::synth::SynthConfig { seed: 14, scenes: 1, ..held_out });
+    assert_eq!(local, expect, "the held-out split's settings, the family's changes, seed 0 + 10 + its index");
+    assert_eq!(textureless.seed, 10);
+    assert_eq!(local.scenes, 1);
+    assert_eq!(c.data.stress_root(StressFamily::LocalField), PathBuf::from("datasets/synthetic/stress/local_field"));
+    // A name that is no family is refused with the names it knows; none named and zero scenes is fine, named and
+    // zero is not.
+    let bad = quickstart_with(|t| {
+        let names = toml::Value::Array(vec!["textureles".into()]);
+        section(section(t, "data"), "synthetic").insert("stress_families".into(), names);
+    });
+    let err = TrainConfig::from_toml(&bad, "test.toml").unwrap_err().to_string();
+    assert!(err.contains("textureles") && err.contains("textureless"), "{err}");
+    let zero = quickstart_with(|t| {
+        section(section(t, "data"), "synthetic").insert("stress_scenes".into(), toml::Value::Integer(0));
+    });
+    let err = TrainConfig::from_toml(&zero, "test.toml").unwrap_err().to_string();
+    assert!(err.contains("data.synthetic.stress_scenes"), "{err}");
+}
+
+#[test]
 fn unknown_keys_are_rejected_with_their_name() {
     let text = quickstart_with(|t| {
         section(t, "optim").insert("learning_rate".into(), toml::Value::Float(0.1));
