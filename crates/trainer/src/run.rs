@@ -10,6 +10,7 @@ use std::time::Instant;
 use burn::optim::ModuleOptimizer;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::Device;
+use data::MvsDataset;
 use eval::metrics::depth::DepthMetrics;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -659,19 +660,9 @@ impl Run {
         prior: Option<&PriorMetrics>,
     ) -> Result<Option<ValMetrics>, TrainerError> {
         let Some(dataset) = self.splits.transfer.clone() else { return Ok(None) };
-        let (metrics, _) = validate(
-            &self.model,
-            &dataset,
-            self.main_device(),
-            self.config.optim.batch_size,
-            self.config.validation.samples,
-            self.config.data.workers,
-            &self.config.loss,
-        )?;
-        self.log(&versus_prior("transfer-family validation", self.state.step, &metrics, prior));
+        let metrics = self.validate_family("transfer", "transfer-family validation", &dataset, prior)?;
         self.scalar("transfer/absrel", metrics.final_stage.absrel)?;
         self.scalar("transfer/inlier_1.03", metrics.final_stage.inlier_1_03)?;
-        self.family_scalars("transfer", &metrics, prior)?;
         Ok(Some(metrics))
     }
 
@@ -682,21 +673,32 @@ impl Run {
     ) -> Result<Vec<Option<ValMetrics>>, TrainerError> {
         let mut out = Vec::new();
         for (i, (family, dataset)) in self.splits.stress.clone().into_iter().enumerate() {
-            let (metrics, _) = validate(
-                &self.model,
-                &dataset,
-                self.main_device(),
-                self.config.optim.batch_size,
-                self.config.validation.samples,
-                self.config.data.workers,
-                &self.config.loss,
-            )?;
-            let name = format!("`{family}` stress family");
-            self.log(&versus_prior(&name, self.state.step, &metrics, priors[i].as_ref()));
-            self.family_scalars(family.name(), &metrics, priors[i].as_ref())?;
-            out.push(Some(metrics));
+            let line = format!("`{family}` stress family");
+            out.push(Some(self.validate_family(family.name(), &line, &dataset, priors[i].as_ref())?));
         }
         Ok(out)
+    }
+
+    /// One validation family: validated, logged as `line` next to its prior, and under `family/<name>/`.
+    fn validate_family(
+        &mut self,
+        name: &str,
+        line: &str,
+        dataset: &Arc<MvsDataset>,
+        prior: Option<&PriorMetrics>,
+    ) -> Result<ValMetrics, TrainerError> {
+        let (metrics, _) = validate(
+            &self.model,
+            dataset,
+            self.main_device(),
+            self.config.optim.batch_size,
+            self.config.validation.samples,
+            self.config.data.workers,
+            &self.config.loss,
+        )?;
+        self.log(&versus_prior(line, self.state.step, &metrics, prior));
+        self.family_scalars(name, &metrics, prior)?;
+        Ok(metrics)
     }
 
     /// A family's report in TensorBoard: `family/<name>/` final abs-rel, each stage's, D_mono before and after
