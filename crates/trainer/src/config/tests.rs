@@ -239,6 +239,32 @@ fn experiment_recipes_are_the_quickstart_with_exactly_their_rows_switches() {
 }
 
 #[test]
+fn mini_table_v_rows_are_the_quickstart_at_128_with_exactly_their_rows_switches() {
+    // Issue 28 §4: the quickstart's data (but size and root), optimiser and seed; the Table V row's model and loss
+    // switches; the paper's FPE and losses.
+    let quickstart = recipe("configs/quickstart.toml");
+    for name in ["A", "D", "E", "H"] {
+        let (r, t5) = (
+            recipe(&format!("configs/experiments/mini-table5-{name}.toml")),
+            recipe(&format!("configs/ablation/table5-{name}.toml")),
+        );
+        let mut data = quickstart.data.clone();
+        (data.root, data.height, data.width) = (PathBuf::from("datasets/synthetic-128"), 128, 128);
+        assert_eq!((&r.data, &r.optim, r.run.seed), (&data, &quickstart.optim, quickstart.run.seed), "row {name}");
+        assert_eq!(r.run.name, format!("mini-table5-{name}"));
+        assert_eq!((&r.model.fpe, &r.model.cost_crafter), (&t5.model.fpe, &t5.model.cost_crafter), "row {name}");
+        assert_eq!(r.model.mdr.is_some(), t5.model.mdr.is_some(), "row {name}");
+        if r.model.mdr.is_some() {
+            assert_eq!(r.model.mdr, quickstart.model.mdr, "row {name}: the quickstart's K");
+        }
+        assert_eq!((r.loss.mutual_form, r.loss.lambda_ord), (t5.loss.mutual_form, t5.loss.lambda_ord), "row {name}");
+        assert_eq!((r.loss.lambda_mono, r.model.fpe.as_ref().unwrap().depth), (0.0, FpeDepth::Frustum), "row {name}");
+        assert_eq!(r.model.batch_norm, quickstart.model.batch_norm, "row {name}");
+        assert_eq!(r.data.stress_families().len(), 14, "row {name}: every stress family");
+    }
+}
+
+#[test]
 fn bare_config_names_resolve_into_configs() {
     let root = repo();
     assert_eq!(
