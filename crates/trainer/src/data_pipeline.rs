@@ -65,6 +65,12 @@ pub(crate) fn check_manifest(root: &std::path::Path, expected: &data::synth::Syn
     let text = std::fs::read_to_string(&path).map_err(|e| TrainerError::io(&path, e))?;
     let found: data::synth::SynthConfig =
         serde_json::from_str(&text).map_err(|source| TrainerError::Json { path: path.clone(), source })?;
+    // Compared as read back: serde_json's float parsing may land one ulp off a value it wrote (ln 1.1 of the
+    // `local_field` family does), so the recipe's settings go through the same write and read first.
+    let json = |source| TrainerError::Json { path: path.clone(), source };
+    let expected: data::synth::SynthConfig =
+        serde_json::from_str(&serde_json::to_string(expected).map_err(json)?).map_err(json)?;
+    let expected = &expected;
     if &found != expected {
         let (found, expected) = (Box::new(found), Box::new(expected.clone()));
         return Err(DataMismatch::OtherScenes { root: root.to_path_buf(), found, expected }.into());

@@ -186,6 +186,25 @@ mod tests {
     }
 
     #[test]
+    fn stress_families_are_generated_once_and_reopened_as_they_were_written() {
+        // A second run reads the manifests the first wrote: every family's settings must compare equal after the
+        // JSON round trip (local_field's ln 1.1 did not, before check_manifest compared read-back values).
+        let root = std::env::temp_dir().join(format!("m2depth-stress-open-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let mut config = recipe(&root, 0);
+        config.data.synthetic.stress_families = StressFamily::ALL.to_vec();
+        let logged = std::cell::RefCell::new(Vec::new());
+        let log = |l: &str| logged.borrow_mut().push(l.to_string());
+        let first = open_stress(&config, &log).unwrap();
+        assert_eq!(first.len(), StressFamily::ALL.len());
+        assert!(first.iter().all(|(_, d)| d.len() == 3), "one scene of 3 views each");
+        let again = open_stress(&config, &log).unwrap();
+        assert_eq!(again.iter().map(|(f, _)| *f).collect::<Vec<_>>(), StressFamily::ALL);
+        assert_eq!(logged.borrow().len(), StressFamily::ALL.len(), "generated on first use only");
+        let _ = std::fs::remove_dir_all(&root);
+    }
+
+    #[test]
     fn the_prior_is_scored_on_the_final_stage_pixels() {
         let root = std::env::temp_dir().join(format!("m2depth-transfer-prior-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
