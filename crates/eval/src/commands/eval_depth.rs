@@ -118,22 +118,10 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
             let unscale = 1.0 / sample.depth_scale;
             let gt: Vec<DepthMap> = gt.iter().map(|m| m.map(|d| d * unscale)).collect();
             let prior = sample.mono_prior.as_ref().map(|p| p.map(|d| d * unscale));
-            if let Some(prior) = &prior {
-                let g = &gt[3];
-                if let Some(m) = depth_metrics(&prior.data, &g.data, None, &opts) {
-                    means.entry(PRIOR_ROW).or_default().add(&m);
-                }
-                let final_path = pred.map(MapKind::Depth, None, view);
-                if final_path.is_file() {
-                    let map = pfm::read_depth(&final_path)?;
-                    if (map.width, map.height) == (g.width, g.height)
-                        && let Some(w) =
-                            worse_than_reference(&map.data, &prior.data, &g.data, None, WORSE_MARGIN, &opts)
-                    {
-                        worse_sum += w;
-                        worse_views += 1;
-                    }
-                }
+            if let Some(prior) = &prior
+                && let Some(m) = depth_metrics(&prior.data, &gt[3].data, None, &opts)
+            {
+                means.entry(PRIOR_ROW).or_default().add(&m);
             }
             for row in ROWS {
                 let (kind, stage, gt_level) = match row {
@@ -164,6 +152,14 @@ pub fn run(args: &EvalDepthArgs) -> Result<()> {
                 }
                 if let Some(m) = depth_metrics(&map.data, &g.data, None, &opts) {
                     means.entry(row).or_default().add(&m);
+                }
+                // The final map, read once for its row, also against the prior on the same pixels.
+                if row == "final"
+                    && let Some(prior) = &prior
+                    && let Some(w) = worse_than_reference(&map.data, &prior.data, &g.data, None, WORSE_MARGIN, &opts)
+                {
+                    worse_sum += w;
+                    worse_views += 1;
                 }
             }
         }

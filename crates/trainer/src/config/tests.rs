@@ -200,6 +200,19 @@ fn every_shipped_recipe_parses() {
     assert!(seen >= 3 + 8 + 5 + 5, "{seen} recipes");
 }
 
+/// `r`, a quickstart-size experiment of Table V's row `name`, has exactly that row's switches
+/// (configs/ablation/table5-`name`.toml): its FPE and Cost-Crafter, MDR on or off (with the quickstart's K),
+/// its L_mut form and λ_ord.
+fn assert_rows_switches(r: &TrainConfig, name: &str, quickstart: &TrainConfig) {
+    let t5 = recipe(&format!("configs/ablation/table5-{name}.toml"));
+    assert_eq!((&r.model.fpe, &r.model.cost_crafter), (&t5.model.fpe, &t5.model.cost_crafter), "row {name}");
+    assert_eq!(r.model.mdr.is_some(), t5.model.mdr.is_some(), "row {name}");
+    if r.model.mdr.is_some() {
+        assert_eq!(r.model.mdr, quickstart.model.mdr, "row {name}: the quickstart's K");
+    }
+    assert_eq!((r.loss.mutual_form, r.loss.lambda_ord), (t5.loss.mutual_form, t5.loss.lambda_ord), "row {name}");
+}
+
 #[test]
 fn experiment_recipes_are_the_quickstart_with_exactly_their_rows_switches() {
     // Issue 13 §4 (configs/experiments): the quickstart's data, optimiser, seed and steps; the model and loss
@@ -207,15 +220,10 @@ fn experiment_recipes_are_the_quickstart_with_exactly_their_rows_switches() {
     let quickstart = recipe("configs/quickstart.toml");
     let qs = |name: &str| recipe(&format!("configs/experiments/qs-row-{name}.toml"));
     for name in ["A", "D", "H"] {
-        let (r, t5) = (qs(name), recipe(&format!("configs/ablation/table5-{name}.toml")));
+        let r = qs(name);
         assert_eq!((&r.data, &r.optim, r.run.seed), (&quickstart.data, &quickstart.optim, quickstart.run.seed));
         assert_eq!(r.run.name, format!("qs-row-{name}"));
-        assert_eq!((&r.model.fpe, &r.model.cost_crafter), (&t5.model.fpe, &t5.model.cost_crafter), "row {name}");
-        assert_eq!(r.model.mdr.is_some(), t5.model.mdr.is_some(), "row {name}");
-        if r.model.mdr.is_some() {
-            assert_eq!(r.model.mdr, quickstart.model.mdr, "row {name}: the quickstart's K");
-        }
-        assert_eq!((r.loss.mutual_form, r.loss.lambda_ord), (t5.loss.mutual_form, t5.loss.lambda_ord), "row {name}");
+        assert_rows_switches(&r, name, &quickstart);
         assert_eq!(r.model.mono_prior, quickstart.model.mono_prior, "row {name}");
     }
     let h = qs("H");
@@ -244,20 +252,12 @@ fn mini_table_v_rows_are_the_quickstart_at_128_with_exactly_their_rows_switches(
     // switches; the paper's FPE and losses.
     let quickstart = recipe("configs/quickstart.toml");
     for name in ["A", "D", "E", "H"] {
-        let (r, t5) = (
-            recipe(&format!("configs/experiments/mini-table5-{name}.toml")),
-            recipe(&format!("configs/ablation/table5-{name}.toml")),
-        );
+        let r = recipe(&format!("configs/experiments/mini-table5-{name}.toml"));
         let mut data = quickstart.data.clone();
         (data.root, data.height, data.width) = (PathBuf::from("datasets/synthetic-128"), 128, 128);
         assert_eq!((&r.data, &r.optim, r.run.seed), (&data, &quickstart.optim, quickstart.run.seed), "row {name}");
         assert_eq!(r.run.name, format!("mini-table5-{name}"));
-        assert_eq!((&r.model.fpe, &r.model.cost_crafter), (&t5.model.fpe, &t5.model.cost_crafter), "row {name}");
-        assert_eq!(r.model.mdr.is_some(), t5.model.mdr.is_some(), "row {name}");
-        if r.model.mdr.is_some() {
-            assert_eq!(r.model.mdr, quickstart.model.mdr, "row {name}: the quickstart's K");
-        }
-        assert_eq!((r.loss.mutual_form, r.loss.lambda_ord), (t5.loss.mutual_form, t5.loss.lambda_ord), "row {name}");
+        assert_rows_switches(&r, name, &quickstart);
         assert_eq!((r.loss.lambda_mono, r.model.fpe.as_ref().unwrap().depth), (0.0, FpeDepth::Frustum), "row {name}");
         assert_eq!(r.model.batch_norm, quickstart.model.batch_norm, "row {name}");
         assert_eq!(r.data.stress_families().len(), 14, "row {name}: every stress family");
