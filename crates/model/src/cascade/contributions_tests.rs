@@ -220,7 +220,9 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
     head_out.weight = head_out.weight.clone().map(|w| w.zeros_like());
     let out_zeroed = zeroed.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
     assert!(to_vec(&out_zeroed.stages[0].probability_volume).iter().all(|p| (p - 0.125).abs() < 1e-7));
-    assert!(to_vec(&out_zeroed.stages[1].logits).iter().any(|x| x.abs() > 1e-3), "stage 2 keeps its head");
+    // Not a magnitude bound: an untrained stage-2 head can give logits under 1e-3 everywhere (seen once in 60
+    // unseeded runs); Cost-Crafter's zeroed head would give exact zeros.
+    assert!(to_vec(&out_zeroed.stages[1].logits).iter().any(|x| *x != 0.0), "stage 2 keeps its head");
 
     // A plain-device model is in inference mode: the test K applies; MDR's last iterate is the stage's result,
     // and it moved the read-out.
@@ -269,36 +271,31 @@ fn cost_crafter_and_mdr_are_wired_as_the_paper_says() {
         size = (2 * size.0, 2 * size.1);
     }
 
-    // Later hypotheses are centred on the previous stage's final (refined) depth: at the four corner pixels (where
-    // the aligned-corners ×2 upsampling samples the coarse map exactly) the middle of the window in inverse depth is
-    // 1/D_K^mvs, unless the window had to be shifted to stay inside the depth range. (Four corners, not one: the
-    // untrained network's depth at one pixel can sit at the range limit, depending on rounding.)
+    // Later hypotheses are centred on the previous stage's final (refined) depth: at every pixel the middle of the
+    // window in inverse depth is 1/D_K^mvs upsampled ×2 (bilinear, aligned corners; by hand in f64), unless the
+    // window had to be shifted to stay inside the depth range. (Every pixel, not a few: the untrained network's
+    // depth can sit at the range limit at any one pixel, depending on the draw.)
     let (lo, hi) = (2.5f32, 6.5f32);
     let mut checked = 0;
     for l in 1..4 {
-        let prev_depth = to_vec(&out.stages[l - 1].depth);
-        let [_, d, hl, wl] = out.stages[l].hypotheses.dims();
         let [_, hp, wp] = out.stages[l - 1].depth.dims();
+        let inverse: Vec<f64> = to_vec(&out.stages[l - 1].depth).into_iter().map(|d| 1.0 / f64::from(d)).collect();
+        let inverse_up = upsample2x_f64(&inverse, hp, wp);
+        let [_, d, hl, wl] = out.stages[l].hypotheses.dims();
+        assert_eq!((hl, wl), (2 * hp, 2 * wp));
         let hyp = to_vec(&out.stages[l].hypotheses);
-        for ((y, x), (yp, xp)) in [
-            ((0, 0), (0, 0)),
-            ((0, wl - 1), (0, wp - 1)),
-            ((hl - 1, 0), (hp - 1, 0)),
-            ((hl - 1, wl - 1), (hp - 1, wp - 1)),
-        ] {
-            let prev = prev_depth[yp * wp + xp];
-            let (near, far) = (hyp[y * wl + x], hyp[((d - 1) * hl + y) * wl + x]);
-            let centre = 0.5 * (1.0 / near + 1.0 / far);
+        for (p, &up) in inverse_up.iter().enumerate() {
+            let (near, far) = (hyp[p], hyp[(d - 1) * hl * wl + p]);
+            let centre = 0.5 * (1.0 / near as f64 + 1.0 / far as f64);
             let shifted = (1.0 / near - 1.0 / lo).abs() < 1e-5 || (1.0 / far - 1.0 / hi).abs() < 1e-5;
             assert!(
-                shifted || (centre * prev - 1.0).abs() < 1e-3,
-                "stage {l}, pixel ({y}, {x}): window centre 1/{} vs D_K^mvs {prev}",
-                1.0 / centre
+                shifted || (centre / up - 1.0).abs() < 1e-4,
+                "stage {l}, pixel {p}: window centre {centre} vs 1/D_K^mvs upsampled {up}"
             );
             checked += !shifted as usize;
         }
     }
-    assert!(checked > 0, "no stage window was free of the range clamp: the check saw nothing");
+    assert!(checked > 100, "only {checked} stage windows were free of the range clamp: the check saw little");
     // The final confidence is the mean of the stages' C_K, nearest-upsampled: one full-resolution pixel by hand.
     let (y, x) = (37, 21);
     let expect: f32 = out
