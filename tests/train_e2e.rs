@@ -324,12 +324,15 @@ fn resume_and_fine_tuning_restore_the_exact_state() {
     let diff = max_abs_diff(&tensors(&dir.join("whole.safetensors")), &tensors(&dir.join("parts.safetensors")));
     assert!(diff <= 1e-6, "resumed parameters differ from the uninterrupted run's by {diff}");
     // The export holds the frozen DFM too (side-view attention's tokens come from it), and the inference side
-    // loads it (weights and the network configuration beside them) without a missing tensor.
+    // loads it (weights and the network configuration beside them) without a missing tensor: through `runtime`'s
+    // export format, as `m2depth infer` loads it (`eval::infer::network::Network::load`; the trainer does not depend
+    // on eval).
     assert!(tensors(&dir.join("parts.safetensors")).iter().any(|(name, _)| name.starts_with("dfm.")));
-    let loaded =
-        eval::infer::network::Network::load(&dir.join("parts.safetensors"), None, None, &burn::tensor::Device::flex())
-            .expect("eval loads the export");
-    assert!(loaded.net.dfm.is_some() && loaded.config.mdr.is_some());
+    let weights = dir.join("parts.safetensors");
+    let config = runtime::export::load_config(&runtime::export::config_path(&weights)).expect("the export's config");
+    let net = config.init(&burn::tensor::Device::flex()).unwrap();
+    let net = runtime::export::load_weights(net, &weights, |_| false).expect("the inference side loads the export");
+    assert!(net.dfm.is_some() && config.mdr.is_some());
     // Fine-tuning (`run.init_from`, as the BlendedMVS recipe starts from DTU): a new run from the finished run's
     // weights validates, before its first step, exactly as that run did after its last.
     let whole_dir = dir.join("whole");

@@ -57,7 +57,7 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<(), EvalError> {
     }
     header.push_str("end_header\n");
     // Written under a temporary name and renamed: a failed write leaves no half cloud under `path`.
-    crate::atomic::write_with(path, |w| {
+    common::atomic::write_with(path, |w| {
         w.write_all(header.as_bytes())?;
         let mut record = Vec::with_capacity(27);
         for i in 0..n {

@@ -98,7 +98,7 @@ impl PredictionDir {
         std::fs::create_dir_all(&self.root).map_err(|e| EvalError::io(&self.root, e))?;
         let text =
             serde_json::to_string_pretty(record).map_err(|source| EvalError::Json { path: path.clone(), source })?;
-        crate::atomic::write_file(&path, (text + "\n").as_bytes()).map_err(|e| EvalError::io(&path, e))
+        common::atomic::write_file(&path, (text + "\n").as_bytes()).map_err(|e| EvalError::io(&path, e))
     }
 
     /// View ids with a final depth map, ascending.

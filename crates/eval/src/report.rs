@@ -44,9 +44,9 @@ pub fn write_results(json: &Path, value: &impl Serialize, table: &Table) -> Resu
         std::fs::create_dir_all(parent).map_err(|e| EvalError::io(parent, e))?;
     }
     let text = serde_json::to_string_pretty(value).map_err(|source| EvalError::Json { path: json.into(), source })?;
-    crate::atomic::write_file(json, (text + "\n").as_bytes()).map_err(|e| EvalError::io(json, e))?;
+    common::atomic::write_file(json, (text + "\n").as_bytes()).map_err(|e| EvalError::io(json, e))?;
     let md = json.with_extension("md");
-    crate::atomic::write_file(&md, table.to_markdown().as_bytes()).map_err(|e| EvalError::io(&md, e))?;
+    common::atomic::write_file(&md, table.to_markdown().as_bytes()).map_err(|e| EvalError::io(&md, e))?;
     Ok(md)
 }
 

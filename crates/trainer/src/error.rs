@@ -46,9 +46,6 @@ pub enum TrainerError {
     /// Exported weights (`run.init_from`) that do not fit the network.
     #[error(transparent)]
     Weights(#[from] runtime::WeightsError),
-    /// Evaluation (metrics, atomic writes of the evaluation crate) failed.
-    #[error(transparent)]
-    Eval(#[from] eval::EvalError),
     /// The backend of `--backend` or `run.backend` cannot be used.
     #[error("{0}")]
     Backend(#[from] runtime::BackendError),

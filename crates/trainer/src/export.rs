@@ -59,8 +59,8 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| TrainerError::io(dir, e))?;
     }
-    // Written under a temporary name and renamed (eval::atomic): a failed export leaves no half file at `out`.
-    let tmp = eval::atomic::temp_path(out);
+    // Written under a temporary name and renamed (common::atomic): a failed export leaves no half file at `out`.
+    let tmp = common::atomic::temp_path(out);
     let mut store = SafetensorsStore::from_file(&tmp)
         .overwrite(true)
         .metadata("producer", "m2depth trainer export")
@@ -68,7 +68,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     let written = net
         .save_into(&mut store)
         .map_err(|source| TrainerError::Export { path: out.to_path_buf(), source })
-        .and_then(|_| match eval::atomic::injected_failure(out) {
+        .and_then(|_| match common::atomic::injected_failure(out) {
             Some(e) => Err(TrainerError::io(out, e)),
             None => std::fs::rename(&tmp, out).map_err(|e| TrainerError::io(out, e)),
         });
@@ -78,7 +78,7 @@ pub fn export(source: &Path, out: &Path) -> Result<Exported, TrainerError> {
     }
     let config_path = runtime::export::config_path(out);
     let json = burn::config::config_to_json(&network_config(&config)?);
-    eval::atomic::write_file(&config_path, json.as_bytes()).map_err(|e| TrainerError::io(&config_path, e))?;
+    common::atomic::write_file(&config_path, json.as_bytes()).map_err(|e| TrainerError::io(&config_path, e))?;
     let parameters = net.num_params();
     Ok(Exported { checkpoint: ckpt, weights: out.to_path_buf(), config: config_path, parameters, skipped })
 }

@@ -10,8 +10,8 @@ use std::time::Instant;
 use burn::optim::ModuleOptimizer;
 use burn::optim::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::tensor::Device;
+use common::depth_metrics::DepthMetrics;
 use data::MvsDataset;
-use eval::metrics::depth::DepthMetrics;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use runtime::Backend;
@@ -502,7 +502,7 @@ impl Run {
         let json = serde_json::to_string_pretty(&summary)
             .map_err(|source| TrainerError::Json { path: path.clone(), source })?;
         // Atomic: a kill while it is written leaves the previous summary, never half of one.
-        eval::atomic::write_file(&path, json.as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
+        common::atomic::write_file(&path, json.as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
         Ok(summary)
     }
 

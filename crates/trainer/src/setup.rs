@@ -62,7 +62,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
     }
     if !resuming {
         let path = run_dir.join(RUN_CONFIG);
-        eval::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
+        common::atomic::write_file(&path, config.to_toml().as_bytes()).map_err(|e| TrainerError::io(&path, e))?;
     }
     eprintln!("run directory: {}", run_dir.display());
     for warning in config.warnings() {

@@ -5,11 +5,11 @@
 
 use std::sync::Arc;
 
+use common::depth_metrics::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 use data::MvsDataset;
 use data::datasets::mono_prior_path;
 use data::formats::pfm;
 use data::synth::StressFamily;
-use eval::metrics::depth::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 
 use crate::config::PriorSource;
 use crate::config::TrainConfig;

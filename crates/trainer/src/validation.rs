@@ -1,13 +1,13 @@
-//! Held-out evaluation during training: RobustMVD depth metrics (paper §IV-B, `eval::metrics::depth`) of every
+//! Held-out evaluation during training: RobustMVD depth metrics (paper §IV-B, `common::depth_metrics`) of every
 //! stage, of D_mono as it enters the cascade and after the last MDR, and the validation loss.
 
 use std::sync::Arc;
 
 use burn::tensor::{Device, Tensor};
-use data::{MvsBatcher, MvsDataset};
-use eval::metrics::depth::{
+use common::depth_metrics::{
     DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
 };
+use data::{MvsBatcher, MvsDataset};
 use model::CascadeOutput;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -38,7 +38,7 @@ pub struct ValMetrics {
     #[serde(default)]
     pub final_median_aligned: Option<DepthMetrics>,
     /// Where the batches carry a precomputed prior: the percentage of stage 4's pixels where it is worse than that
-    /// given prior by more than 1 % of the depth (`eval::metrics::depth::worse_than_reference`), mean over images
+    /// given prior by more than 1 % of the depth (`common::depth_metrics::worse_than_reference`), mean over images
     /// (absent from summaries written before it existed).
     #[serde(default)]
     pub worse_than_prior: Option<f64>,

@@ -1,7 +1,7 @@
-//! Pictures for TensorBoard: the reference image, depth maps on a shared Turbo scale (`eval::colormap`), and
+//! Pictures for TensorBoard: the reference image, depth maps on a shared Turbo scale (`common::colormap`), and
 //! confidence maps.
 
-use eval::colormap::turbo_u8;
+use common::colormap::turbo_u8;
 
 /// An 8-bit RGB picture, row-major, interleaved.
 #[derive(Clone, Debug, PartialEq)]

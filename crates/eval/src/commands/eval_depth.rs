@@ -12,12 +12,12 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde::Serialize;
 
+use common::depth_metrics::{
+    DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
+};
 use data::datasets::mono_prior_path;
 use data::formats::pfm;
 use data::{DatasetConfig, DepthMap, MonoPriorSource, MvsDataset};
-use eval::metrics::depth::{
-    DepthEvalOptions, DepthMetrics, DepthMetricsMean, WORSE_MARGIN, depth_metrics, worse_than_reference,
-};
 use eval::predictions::{MapKind, PredictionDir};
 use eval::report::{Table, write_results};
 
@@ -56,7 +56,7 @@ struct Report {
     /// Views whose reference had no ground truth.
     views_without_gt: usize,
     /// Where the dataset has precomputed priors: the percentage of pixels where the final depth is worse than the
-    /// prior by more than 1 % of the depth (`eval::metrics::depth::worse_than_reference`), mean over views.
+    /// prior by more than 1 % of the depth (`common::depth_metrics::worse_than_reference`), mean over views.
     #[serde(skip_serializing_if = "Option::is_none")]
     worse_than_prior: Option<f64>,
 }

@@ -8,12 +8,12 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use nalgebra::Vector3;
 
+use common::progress::{next_phase, views_bar};
 use data::formats::{cam, image, pfm};
 use data::{DatasetConfig, DatasetKind, MvsDataset};
 use eval::fusion::{FusionMethod, FusionOptions, FusionView, fuse_with_progress};
 use eval::ply::write_ply;
 use eval::predictions::{MapKind, PredictionDir};
-use eval::progress::{next_phase, views_bar};
 
 use super::args::{DatasetArgs, DepthsArgs};
 

@@ -190,7 +190,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let used_size = eval::predictions::PredictionDir::new(args.out.join(&first)).record()?.map_or([0, 0], |r| r.size);
     let record = RunRecord { args, size: used_size, device: format!("{:?}", device), summary: &summary };
     let path = args.out.join("infer.json");
-    eval::atomic::write_file(&path, (serde_json::to_string_pretty(&record)? + "\n").as_bytes())
+    common::atomic::write_file(&path, (serde_json::to_string_pretty(&record)? + "\n").as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
     let gib = summary
         .peak_memory_bytes

@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
 use burn::config::Config;
+use common::colormap::colorize;
 use data::DepthMap;
 use data::formats::pfm;
-use eval::colormap::colorize;
 use model::dfm::preprocess::infer_image;
 use model::dfm::{DepthAnythingConfig, load_weights};
 use runtime::Backend;

@@ -10,9 +10,9 @@ use data::formats::cam::{self, CamFile};
 use data::formats::pfm;
 use model::outputs::CascadeOutput;
 
-use crate::colormap::turbo_u8;
 use crate::error::EvalError;
 use crate::predictions::{MapKind, PredictionDir};
+use common::colormap::turbo_u8;
 
 /// One view's maps on the host, depths in file units (the loader's per-scan factor divided out).
 #[derive(Clone, Debug, PartialEq)]
@@ -99,7 +99,8 @@ pub fn write_view(
         depth_line: vec![depth_range.0, depth_range.1],
     };
     let cam_path = pred.cam(view);
-    crate::atomic::write_file(&cam_path, cam::format(&cam_file).as_bytes()).map_err(|e| EvalError::io(&cam_path, e))?;
+    common::atomic::write_file(&cam_path, cam::format(&cam_file).as_bytes())
+        .map_err(|e| EvalError::io(&cam_path, e))?;
     if opts.pngs {
         let (lo, hi) = (depth_range.0 as f32, depth_range.1 as f32);
         write_png(&pred.vis(view, "depth"), &maps.depth, lo, hi)?;
@@ -129,7 +130,7 @@ pub fn write_map(path: &std::path::Path, map: &DepthMap) -> Result<(), EvalError
         ));
     }
     let pfm = pfm::Pfm { width: map.width, height: map.height, channels: 1, data: map.data.clone() };
-    crate::atomic::write_file(path, &pfm::encode(&pfm, pfm::Endian::Little)).map_err(|e| EvalError::io(path, e))
+    common::atomic::write_file(path, &pfm::encode(&pfm, pfm::Endian::Little)).map_err(|e| EvalError::io(path, e))
 }
 
 /// Turbo over [lo, hi] (near = blue, far = red); non-positive or non-finite values black.
@@ -147,7 +148,7 @@ pub fn write_png(path: &std::path::Path, map: &DepthMap, lo: f32, hi: f32) -> Re
     image::codecs::png::PngEncoder::new(&mut png)
         .write_image(img.as_raw(), img.width(), img.height(), image::ExtendedColorType::Rgb8)
         .map_err(|e| EvalError::invalid(path.display().to_string(), format!("cannot encode PNG: {e}")))?;
-    crate::atomic::write_file(path, &png).map_err(|e| EvalError::io(path, e))
+    common::atomic::write_file(path, &png).map_err(|e| EvalError::io(path, e))
 }
 
 /// Peak resident memory of this process so far (`VmHWM` of `/proc/self/status`), in bytes; `None` off Linux.

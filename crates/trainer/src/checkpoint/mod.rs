@@ -220,17 +220,9 @@ impl CheckpointDir {
             let _ = fs::remove_dir_all(&tmp);
             return Err(e);
         }
-        let old = self.root.join(format!(".{name}.old-{pid}"));
-        if dest.exists() {
-            fs::rename(&dest, &old).map_err(|e| TrainerError::io(&dest, e))?;
-        }
-        fs::rename(&tmp, &dest).map_err(|e| TrainerError::io(&dest, e))?;
-        if old.exists() {
-            fs::remove_dir_all(&old).map_err(|e| TrainerError::io(&old, e))?;
-        }
-        if let Ok(dir) = File::open(&self.root) {
-            let _ = dir.sync_all();
-        }
+        // A checkpoint of that name is set aside as `.NAME.old-PID` while the new one moves in (what
+        // `clean_leftovers` puts back after a kill in between), and put back at once if the move fails.
+        common::atomic::replace_dir(&tmp, &dest).map_err(|e| TrainerError::io(&e.path, e.source))?;
         Ok(dest)
     }
 
@@ -399,7 +391,7 @@ fn write_checkpoint<M: Module>(
     // A failure names the file under its final name (what the user looks for) with the reason.
     let fail = |name: &str, e: WriteFailure| TrainerError::checkpoint(&dest.join(name), CheckpointError::NotWritten(e));
     let check = |name: &str| -> Result<(), TrainerError> {
-        if let Some(e) = eval::atomic::injected_failure(&dest.join(name)) {
+        if let Some(e) = common::atomic::injected_failure(&dest.join(name)) {
             // As a disk that fills up mid-file: half of the file is there.
             let path = tmp.join(name);
             let len = fs::metadata(&path).map(|m| m.len()).unwrap_or(0);

@@ -57,7 +57,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         cfg.prior_errors = PriorErrors::exact();
     }
     let start = Instant::now();
-    let bar = eval::progress::views_bar(args.scenes * args.views, "rendering");
+    let bar = common::progress::views_bar(args.scenes * args.views, "rendering");
     let summary = generate_with_progress(&cfg, &args.out, &|| bar.inc(1))
         .with_context(|| format!("synth: writing into {}", args.out.display()))?;
     bar.finish_and_clear();

@@ -51,7 +51,7 @@ impl EventWriter {
     }
 
     fn write_event(&mut self, event: &Event) -> Result<(), TensorboardError> {
-        if let Some(e) = eval::atomic::injected_failure(&self.path) {
+        if let Some(e) = common::atomic::injected_failure(&self.path) {
             return Err(TensorboardError::io(&self.path, e));
         }
         record::write_record(&mut self.out, &proto::encode_event(event))
@@ -88,7 +88,7 @@ impl EventWriter {
 
     /// Pushes buffered records to the file.
     pub fn flush(&mut self) -> Result<(), TensorboardError> {
-        if let Some(e) = eval::atomic::injected_failure(&self.path) {
+        if let Some(e) = common::atomic::injected_failure(&self.path) {
             return Err(TensorboardError::io(&self.path, e));
         }
         self.out.flush().map_err(|e| TensorboardError::io(&self.path, e))

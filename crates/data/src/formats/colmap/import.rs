@@ -401,20 +401,12 @@ fn write_scene(
     pair::write(&dir.join("pair.txt"), pairs)
 }
 
-/// Moves the complete scene `tmp` to `out`, replacing an earlier import there (and nothing else).
+/// Moves the complete scene `tmp` to `out`, replacing an earlier import there (and nothing else): the folder
+/// replacement of `common::atomic` (the previous import set aside, and put back if the move fails).
 fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
-    if !out.exists() {
-        return std::fs::rename(tmp, out).map_err(|e| DataError::io(out, e));
-    }
-    if !out.join(NAMES_FILE).is_file() {
+    if out.exists() && !out.join(NAMES_FILE).is_file() {
         let _ = std::fs::remove_dir_all(tmp);
         return Err(OptionsError::NotAnImport { out: out.to_path_buf(), marker: NAMES_FILE }.into());
     }
-    let old = tmp.with_file_name(format!("{}.old", tmp.file_name().and_then(|n| n.to_str()).unwrap_or(".scene")));
-    std::fs::rename(out, &old).map_err(|e| DataError::io(out, e))?;
-    if let Err(e) = std::fs::rename(tmp, out) {
-        let _ = std::fs::rename(&old, out);
-        return Err(DataError::io(out, e));
-    }
-    std::fs::remove_dir_all(&old).map_err(|e| DataError::io(&old, e))
+    common::atomic::replace_dir(tmp, out).map_err(|e| DataError::io(&e.path, e.source))
 }

@@ -152,6 +152,7 @@ pub struct DepthMetricsMean {
 }
 
 impl DepthMetricsMean {
+    /// Adds one image's metrics.
     pub fn add(&mut self, m: &DepthMetrics) {
         self.sum.absrel += m.absrel;
         self.sum.inlier_1_03 += m.inlier_1_03;

@@ -1,7 +1,12 @@
-//! Output files that are either complete or absent: every file is written under a temporary name in its own
-//! folder (`.NAME.tmp-PID`), flushed to disk and renamed over its final name; a write that fails (a full disk,
-//! a read-only folder) removes the temporary file, so a half-written file never stays behind under the final
-//! name and a previous file of that name is left as it was.
+//! Outputs that are either complete or absent.
+//!
+//! Files: every file is written under a temporary name in its own folder (`.NAME.tmp-PID`), flushed to disk and
+//! renamed over its final name; a write that fails (a full disk, a read-only folder) removes the temporary file, so
+//! a half-written file never stays behind under the final name and a previous file of that name is left as it was.
+//!
+//! Folders: a folder written completely under a temporary name beside its final one is moved into place by
+//! [`replace_dir`], which sets a previous folder of that name aside first and puts it back if the move fails (the
+//! trainer's checkpoints, `m2depth import-colmap`'s scene).
 //!
 //! Fault injection for tests: with `M2DEPTH_FAIL_WRITES=PATTERN[=enospc|eacces][,PATTERN…]` in the environment,
 //! every write of a file whose final path contains `PATTERN` fails like a full disk (`ENOSPC`, the default) or
@@ -84,6 +89,56 @@ fn write_with_fault(
     result
 }
 
+/// A step of [`replace_dir`] failed: `path` is the folder it was renaming or removing.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {source}", path.display())]
+pub struct ReplaceDirError {
+    /// The folder the failed step acted on (the final folder for a rename, the set-aside one for its removal).
+    pub path: PathBuf,
+    /// The operating system's error.
+    pub source: io::Error,
+}
+
+/// The name a previous folder `dest` is kept under while [`replace_dir`] moves its replacement in (same parent,
+/// hidden: `.NAME.old-PID`).
+pub fn aside_path(dest: &Path) -> PathBuf {
+    let name = dest.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    dest.with_file_name(format!(".{name}.old-{}", std::process::id()))
+}
+
+/// Moves the complete folder `tmp` (written beside `dest`, in the same parent) to `dest`. A folder already at
+/// `dest` is first renamed to [`aside_path`]`(dest)`, then removed once `tmp` is in place; if moving `tmp` in
+/// fails, the previous folder is renamed back, so `dest` is always either the previous folder or the complete new
+/// one. Whether `dest` may be replaced at all is the caller's decision. `tmp` is left where it is on failure (the
+/// caller removes it or leaves it to its own clean-up). The parent folder is synced after the move, so that the
+/// rename reaches the disk.
+pub fn replace_dir(tmp: &Path, dest: &Path) -> Result<(), ReplaceDirError> {
+    let failed = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ReplaceDirError { path, source }
+    };
+    let old = aside_path(dest);
+    let had_old = dest.exists();
+    if had_old {
+        fs::rename(dest, &old).map_err(failed(dest))?;
+    }
+    if let Err(e) = fs::rename(tmp, dest) {
+        if had_old {
+            let _ = fs::rename(&old, dest);
+        }
+        return Err(failed(dest)(e));
+    }
+    if had_old {
+        fs::remove_dir_all(&old).map_err(failed(&old))?;
+    }
+    if let Some(parent) = dest.parent().filter(|p| !p.as_os_str().is_empty())
+        && let Ok(dir) = File::open(parent)
+    {
+        let _ = dir.sync_all();
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +181,40 @@ mod tests {
         let err = write_with_spec(&d.join("new.bin"), b"abc", &format!("{pattern}=eacces")).unwrap_err();
         assert_eq!(err.raw_os_error(), Some(13));
         assert!(!d.join("new.bin").exists());
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn replace_dir_moves_a_folder_in_and_replaces_the_previous_one() {
+        let d = dir("replace");
+        let (tmp, dest) = (d.join(".scene.tmp"), d.join("scene"));
+        fs::create_dir_all(&tmp).unwrap();
+        fs::write(tmp.join("a"), b"first").unwrap();
+        replace_dir(&tmp, &dest).unwrap();
+        assert_eq!(fs::read(dest.join("a")).unwrap(), b"first");
+        fs::create_dir_all(&tmp).unwrap();
+        fs::write(tmp.join("b"), b"second").unwrap();
+        replace_dir(&tmp, &dest).unwrap();
+        assert!(!dest.join("a").exists(), "the previous folder's files are gone");
+        assert_eq!(fs::read(dest.join("b")).unwrap(), b"second");
+        let names: Vec<String> =
+            fs::read_dir(&d).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+        assert_eq!(names, vec!["scene".to_string()], "neither the temporary nor the set-aside folder is left");
+        fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_failed_replace_dir_puts_the_previous_folder_back() {
+        let d = dir("replace-fail");
+        let dest = d.join("scene");
+        fs::create_dir_all(&dest).unwrap();
+        fs::write(dest.join("a"), b"previous").unwrap();
+        // No folder to move in: the rename fails after the previous folder was set aside.
+        let err = replace_dir(&d.join(".missing.tmp"), &dest).unwrap_err();
+        assert_eq!(err.path, dest);
+        assert_eq!(err.source.kind(), io::ErrorKind::NotFound);
+        assert_eq!(fs::read(dest.join("a")).unwrap(), b"previous", "the previous folder is back");
+        assert!(!aside_path(&dest).exists());
         fs::remove_dir_all(&d).unwrap();
     }
 }

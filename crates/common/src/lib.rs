@@ -1,0 +1,11 @@
+//! What `trainer`, `eval` (the `m2depth` command) and `data` share that needs no burn: output files that are
+//! complete or absent ([`atomic`]), the paper's depth-map metrics ([`depth_metrics`]), the Turbo colour map of
+//! depth pictures ([`colormap`]) and the progress bars of per-view loops ([`progress`]).
+//!
+//! A leaf crate: it depends on no crate of the workspace, so neither binary crate needs the other for these.
+#![warn(missing_docs)]
+
+pub mod atomic;
+pub mod colormap;
+pub mod depth_metrics;
+pub mod progress;
