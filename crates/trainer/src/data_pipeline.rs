@@ -46,6 +46,21 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
             log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
             data::synth::generate(&synth, &root)?;
         }
+        for &family in d.train_families() {
+            let (root, synth) = (d.train_family_root(family), d.train_family_synth_config(family));
+            if has_scenes(&root) {
+                check_manifest(&root, &synth)?;
+            } else if d.synthetic.generate_if_missing {
+                log(&format!(
+                    "generating {} `{family}` training scenes into {} (first run)",
+                    synth.scenes,
+                    root.display()
+                ));
+                data::synth::generate(&synth, &root)?;
+            } else {
+                return Err(DataMismatch::NoScenes { root }.into());
+            }
+        }
     }
     let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
     let train = MvsDataset::open(d.train_dataset(config.run.seed, precomputed))?;
@@ -161,7 +176,8 @@ pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> R
         (0..ds.len())
             .filter_map(|i| match ds.describe(i) {
                 Ok(d) if precomputed && d.mono_prior_path.is_none() => {
-                    let path = data::datasets::mono_prior_path(&ds.config().root, &d.scan, d.ref_view);
+                    let root = ds.root_of(&ds.scans()[ds.entries()[i].scan]);
+                    let path = data::datasets::mono_prior_path(root, &d.scan, d.ref_view);
                     let error = data::DataError::Missing {
                         path,
                         why: "the precomputed monocular prior of the reference view (mono_prior = \"precomputed\")"
@@ -263,6 +279,46 @@ impl Drop for Loader {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn training_families_join_the_training_split_in_folders_and_seeds_of_their_own() {
+        use data::synth::StressFamily;
+        let root = std::env::temp_dir().join(format!("m2depth-train-families-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let mut config = TrainConfig::quickstart();
+        config.data.root = root.clone();
+        let s = &mut config.data.synthetic;
+        (s.train_scenes, s.views_per_scene, s.supersampling, s.transfer_scenes) = (1, 3, 1, 0);
+        s.stress_families = vec![StressFamily::LocalField];
+        s.train_families = vec![StressFamily::Textureless, StressFamily::LocalField];
+        let logged = std::cell::RefCell::new(Vec::new());
+        let log = |l: &str| logged.borrow_mut().push(l.to_string());
+        let splits = open_splits(&config, &log).unwrap();
+        assert_eq!(splits.train.len(), 3 * 3, "the training scene and one scene of each family, 3 references each");
+        let local = config.data.train_family_root(StressFamily::LocalField);
+        assert_eq!(local, root.join("train-families/local_field"));
+        let written: data::synth::SynthConfig =
+            serde_json::from_str(&std::fs::read_to_string(local.join(data::synth::SYNTH_MANIFEST)).unwrap()).unwrap();
+        // The training split's settings, the family's changes, seed 0 + 100 + its index in StressFamily::ALL (4).
+        let training = data::synth::SynthConfig { seed: 104, scenes: 1, ..config.data.synth_config(false) };
+        let expect: data::synth::SynthConfig =
+            serde_json::from_str(&serde_json::to_string(&StressFamily::LocalField.configure(training)).unwrap())
+                .unwrap();
+        assert_eq!(written, expect);
+        // The last three samples are read from the family's folder, not from the training split's.
+        let last = splits.train.describe(splits.train.len() - 1).unwrap();
+        assert!(last.image_paths.iter().all(|p| p.starts_with(&local)), "{last:?}");
+        // Other scenes than the family's validation scene (seed 0 + 10 + 4).
+        let validation = root.join("stress/local_field");
+        crate::transfer::open_stress(&config, &|_| {}).unwrap();
+        let prior = |r: &std::path::Path| std::fs::read(r.join("mono_priors/scan1/00000000.pfm")).unwrap();
+        assert_ne!(prior(&local), prior(&validation));
+        // Generated on first use only.
+        let generated = logged.borrow().len();
+        open_splits(&config, &log).unwrap();
+        assert_eq!(logged.borrow().len(), generated, "{:?}", logged.borrow());
+        let _ = std::fs::remove_dir_all(&root);
+    }
 
     #[test]
     fn epoch_orders_are_permutations_that_differ_by_epoch_and_repeat_by_seed() {

@@ -43,8 +43,8 @@ pub struct SampleDescription {
 
 pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescription> {
     let cfg = &ds.config;
-    let layout = ds.layout.as_ref();
     let scan = &ds.scans[entry.scan];
+    let layout = ds.layout_of(scan);
     let src_views: Vec<usize> = entry.sources.iter().copied().take(cfg.views - 1).collect();
     let mut image_paths = Vec::new();
     let mut cam_paths = Vec::new();
@@ -83,7 +83,7 @@ pub(super) fn describe(ds: &MvsDataset, entry: &Entry) -> Result<SampleDescripti
         let path = layout.depth_path(&scan.name, entry.ref_view).unwrap_or_else(|| image_paths[0].clone());
         return Err(DataError::Missing { path, why: "the reference view's ground-truth depth".into() });
     }
-    let prior = mono_prior_path(&cfg.root, &scan.name, entry.ref_view);
+    let prior = mono_prior_path(ds.root_of(scan), &scan.name, entry.ref_view);
     let mono_prior_path = if prior.is_file() {
         pfm::read_header(&prior)?;
         Some(prior)
@@ -136,7 +136,8 @@ impl MvsDataset {
         if let Some(depth) = d.depth_path.as_ref().filter(|p| !checked.contains(*p)) {
             let range = DepthRange { min: d.depth_min, max: d.depth_max, num: d.num_hypotheses };
             let [w, h] = d.image_size;
-            self.layout.load_depth(&d.scan, d.ref_view, w, h, &range)?;
+            let scan = &self.scans[self.entries[index].scan];
+            self.layout_of(scan).load_depth(&d.scan, d.ref_view, w, h, &range)?;
             checked.insert(depth.clone());
         }
         if let Some(prior) = d.mono_prior_path.as_ref().filter(|p| !checked.contains(*p)) {

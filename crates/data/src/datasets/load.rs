@@ -42,8 +42,8 @@ pub(super) fn load_sources(
     mut rng: ChaCha8Rng,
 ) -> Result<MvsSample> {
     let cfg = &ds.config;
-    let layout = ds.layout.as_ref();
     let scan = &ds.scans[entry.scan];
+    let layout = ds.layout_of(scan);
     let views = sources.len() + 1;
 
     let aug = cfg.augment.as_ref();
@@ -96,7 +96,7 @@ pub(super) fn load_sources(
                 None => {}
             }
             if cfg.mono_prior == MonoPriorSource::Precomputed {
-                let path = mono_prior_path(&cfg.root, &scan.name, view);
+                let path = mono_prior_path(ds.root_of(scan), &scan.name, view);
                 mono_prior = Some(load_prior(&path, img.width, img.height, &map, ow, oh, scale as f32)?);
             }
             range = Some(r);
@@ -204,10 +204,10 @@ impl burn::data::dataset::Dataset<MvsSample> for MvsDataset {
         let (h, w) = self.sample_size;
         if sample.size() != (h, w) {
             let entry = &self.entries[index];
-            let scan = &self.scans[entry.scan].name;
+            let scan = &self.scans[entry.scan];
             let path = self
-                .layout
-                .image_path(scan, entry.ref_view, entry.light)
+                .layout_of(scan)
+                .image_path(&scan.name, entry.ref_view, entry.light)
                 .map_err(burn::data::dataset::DatasetError::new)?;
             return Err(burn::data::dataset::DatasetError::new(DataError::WrongSize {
                 path,

@@ -144,6 +144,11 @@ pub struct DatasetConfig {
     /// Seed of every random draw (source choice, augmentation).
     #[serde(default)]
     pub seed: u64,
+    /// More roots of the same layout whose scans (every scan found under each; `list` is `root`'s alone) join
+    /// this dataset after `root`'s, each read from its own root (its files and its `mono_priors/`): one
+    /// training split over several generated families.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_roots: Vec<PathBuf>,
 }
 
 impl DatasetConfig {
@@ -162,6 +167,7 @@ impl DatasetConfig {
             mono_prior: MonoPriorSource::None,
             require_depth: false,
             seed: 0,
+            extra_roots: Vec::new(),
         }
     }
 
@@ -212,6 +218,8 @@ pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScanInfo {
     pub name: String,
+    /// Which root holds it: 0 for `root`, i for `extra_roots[i − 1]`.
+    pub part: usize,
     /// BlendedMVS: 100 / depth_min of the scan's first reference view (as MonoMVSNet; not in the paper); 1 elsewhere.
     pub depth_scale: f64,
 }
@@ -229,7 +237,8 @@ pub struct Entry {
 #[derive(Debug)]
 pub struct MvsDataset {
     config: DatasetConfig,
-    layout: Box<dyn Layout>,
+    /// One layout per root: `root`, then each of `extra_roots`.
+    layouts: Vec<(PathBuf, Box<dyn Layout>)>,
     scans: Vec<ScanInfo>,
     entries: Vec<Entry>,
     /// References skipped for having fewer than V − 1 sources.
@@ -252,80 +261,18 @@ impl MvsDataset {
         {
             return Err(OptionsError::Size { h, w }.into());
         }
-        if !config.root.is_dir() {
-            return Err(DataError::Missing { path: config.root.clone(), why: "the dataset root folder".into() });
+        if config.kind == DatasetKind::Dtu && (config.lights.is_empty() || config.lights.iter().any(|&l| l > 6)) {
+            return Err(OptionsError::Lights { lights: config.lights.clone() }.into());
         }
-        let layout: Box<dyn Layout> = match config.kind {
-            DatasetKind::Dtu => {
-                if config.lights.is_empty() || config.lights.iter().any(|&l| l > 6) {
-                    return Err(OptionsError::Lights { lights: config.lights.clone() }.into());
-                }
-                Box::new(dtu_train::DtuTrain::new(&config.root, &config.lights))
-            }
-            DatasetKind::DtuTest | DatasetKind::Tnt | DatasetKind::Scene => {
-                Box::new(scene::SceneLayout::new(&config.root))
-            }
-            DatasetKind::BlendedMvs => Box::new(blendedmvs::BlendedMvs::new(&config.root)),
-        };
-        if config.require_depth || config.kind == DatasetKind::Dtu {
-            layout.check_ground_truth()?;
-        }
-        let names = match &config.list {
-            Some(list) => lists::read(list)?,
-            None => {
-                let found = layout.discover_scans()?;
-                if found.is_empty() {
-                    return Err(DataError::Missing {
-                        path: config.root.clone(),
-                        why: format!(
-                            "no scan in the {:?} layout under this folder (see datasets/README.md)",
-                            config.kind
-                        ),
-                    });
-                }
-                found
-            }
-        };
-        let mut scans = Vec::with_capacity(names.len());
+        let mut layouts: Vec<(PathBuf, Box<dyn Layout>)> = Vec::new();
+        let mut scans = Vec::new();
         let mut entries = Vec::new();
         let mut skipped = 0;
-        for name in names {
-            let pair_path = layout.pair_path(&name);
-            let pair = pair::read(&pair_path)?;
-            for view in pair.views() {
-                let cam = layout.cam_path(&name, view);
-                if !cam.is_file() {
-                    return Err(DataError::MissingView { pair: pair_path, view, missing: cam });
-                }
-                for light in layout.lights() {
-                    layout.image_path(&name, view, light).map_err(|e| match e {
-                        DataError::Missing { path, .. } => {
-                            DataError::MissingView { pair: pair_path.clone(), view, missing: path }
-                        }
-                        other => other,
-                    })?;
-                }
-            }
-            let depth_scale = match config.kind {
-                DatasetKind::BlendedMvs => {
-                    let first =
-                        pair.entries.first().ok_or_else(|| DataError::malformed(&pair_path, "no reference view"))?;
-                    blendedmvs::depth_scale(&layout.cam_path(&name, first.ref_view), &config.depth_range)?
-                }
-                _ => 1.0,
-            };
-            let scan = scans.len();
-            scans.push(ScanInfo { name, depth_scale });
-            for e in &pair.entries {
-                let sources = e.sources_without_self();
-                if sources.len() + 1 < config.views {
-                    skipped += layout.lights().len();
-                    continue;
-                }
-                for light in layout.lights() {
-                    entries.push(Entry { scan, ref_view: e.ref_view, sources: sources.clone(), light });
-                }
-            }
+        for (part, root) in std::iter::once(&config.root).chain(&config.extra_roots).enumerate() {
+            let layout = open_layout(&config, root)?;
+            let list = if part == 0 { config.list.as_deref() } else { None };
+            skipped += index_root(&config, layout.as_ref(), root, list, part, &mut scans, &mut entries)?;
+            layouts.push((root.clone(), layout));
         }
         if entries.is_empty() {
             return Err(OptionsError::TooFewSources { root: config.root.clone(), views: config.views }.into());
@@ -334,12 +281,23 @@ impl MvsDataset {
             Some([h, w]) => (h, w),
             None => {
                 let first = &entries[0];
+                let scan = &scans[first.scan];
                 let (w, h) =
-                    image::dimensions(&layout.image_path(&scans[first.scan].name, first.ref_view, first.light)?)?;
+                    image::dimensions(&layouts[scan.part].1.image_path(&scan.name, first.ref_view, first.light)?)?;
                 (h, w)
             }
         };
-        Ok(Self { config, layout, scans, entries, skipped, sample_size, epoch: Arc::new(AtomicU64::new(0)) })
+        Ok(Self { config, layouts, scans, entries, skipped, sample_size, epoch: Arc::new(AtomicU64::new(0)) })
+    }
+
+    /// The layout that reads `scan`'s files.
+    pub(crate) fn layout_of(&self, scan: &ScanInfo) -> &dyn Layout {
+        self.layouts[scan.part].1.as_ref()
+    }
+
+    /// The root that holds `scan` (`root` or one of `extra_roots`).
+    pub fn root_of(&self, scan: &ScanInfo) -> &Path {
+        &self.layouts[scan.part].0
     }
 
     pub fn config(&self) -> &DatasetConfig {
@@ -394,6 +352,88 @@ impl MvsDataset {
         let entry = self.entries.get(index).ok_or(OptionsError::SampleIndex { index, len: self.entries.len() })?;
         describe::describe(self, entry)
     }
+}
+
+/// The layout of `config.kind` at `root`, its ground truth checked when the dataset needs it.
+fn open_layout(config: &DatasetConfig, root: &Path) -> Result<Box<dyn Layout>> {
+    if !root.is_dir() {
+        return Err(DataError::Missing { path: root.to_path_buf(), why: "the dataset root folder".into() });
+    }
+    let layout: Box<dyn Layout> = match config.kind {
+        DatasetKind::Dtu => Box::new(dtu_train::DtuTrain::new(root, &config.lights)),
+        DatasetKind::DtuTest | DatasetKind::Tnt | DatasetKind::Scene => Box::new(scene::SceneLayout::new(root)),
+        DatasetKind::BlendedMvs => Box::new(blendedmvs::BlendedMvs::new(root)),
+    };
+    if config.require_depth || config.kind == DatasetKind::Dtu {
+        layout.check_ground_truth()?;
+    }
+    Ok(layout)
+}
+
+/// Indexes the scans of one root (those of `list`, else every scan found) into `scans` and `entries`, checking
+/// that every listed view has its cam and image files. Returns the references skipped for too few sources.
+fn index_root(
+    config: &DatasetConfig,
+    layout: &dyn Layout,
+    root: &Path,
+    list: Option<&Path>,
+    part: usize,
+    scans: &mut Vec<ScanInfo>,
+    entries: &mut Vec<Entry>,
+) -> Result<usize> {
+    let names = match list {
+        Some(list) => lists::read(list)?,
+        None => {
+            let found = layout.discover_scans()?;
+            if found.is_empty() {
+                return Err(DataError::Missing {
+                    path: root.to_path_buf(),
+                    why: format!("no scan in the {:?} layout under this folder (see datasets/README.md)", config.kind),
+                });
+            }
+            found
+        }
+    };
+    let mut skipped = 0;
+    for name in names {
+        let pair_path = layout.pair_path(&name);
+        let pair = pair::read(&pair_path)?;
+        for view in pair.views() {
+            let cam = layout.cam_path(&name, view);
+            if !cam.is_file() {
+                return Err(DataError::MissingView { pair: pair_path, view, missing: cam });
+            }
+            for light in layout.lights() {
+                layout.image_path(&name, view, light).map_err(|e| match e {
+                    DataError::Missing { path, .. } => {
+                        DataError::MissingView { pair: pair_path.clone(), view, missing: path }
+                    }
+                    other => other,
+                })?;
+            }
+        }
+        let depth_scale = match config.kind {
+            DatasetKind::BlendedMvs => {
+                let first =
+                    pair.entries.first().ok_or_else(|| DataError::malformed(&pair_path, "no reference view"))?;
+                blendedmvs::depth_scale(&layout.cam_path(&name, first.ref_view), &config.depth_range)?
+            }
+            _ => 1.0,
+        };
+        let scan = scans.len();
+        scans.push(ScanInfo { name, part, depth_scale });
+        for e in &pair.entries {
+            let sources = e.sources_without_self();
+            if sources.len() + 1 < config.views {
+                skipped += layout.lights().len();
+                continue;
+            }
+            for light in layout.lights() {
+                entries.push(Entry { scan, ref_view: e.ref_view, sources: sources.clone(), light });
+            }
+        }
+    }
+    Ok(skipped)
 }
 
 #[cfg(test)]

@@ -492,3 +492,41 @@ fn non_finite_inputs_are_refused_naming_the_file_or_masked_in_the_ground_truth()
     let err = ds.load(0).unwrap_err().to_string();
     assert!(err.contains("00000000_cam.txt") && err.contains("finite"), "{err}");
 }
+
+#[test]
+fn extra_roots_join_the_index_and_read_their_own_files() {
+    let dir = TempDir::new("ds-union");
+    let write = |name: &str, seed: u64| {
+        let root = dir.path().join(name);
+        generate(&SynthConfig::new(SynthLayout::DtuTest, 1, 4, [32, 40], seed), &root).unwrap();
+        root
+    };
+    let (first, second) = (write("a", 11), write("b", 12));
+    let config = |root: &PathBuf| DatasetConfig {
+        views: 3,
+        mono_prior: MonoPriorSource::Precomputed,
+        require_depth: true,
+        ..DatasetConfig::new(DatasetKind::Scene, root)
+    };
+    let alone = [MvsDataset::open(config(&first)).unwrap(), MvsDataset::open(config(&second)).unwrap()];
+    let union = MvsDataset::open(DatasetConfig { extra_roots: vec![second.clone()], ..config(&first) }).unwrap();
+    let n = alone[0].len();
+    assert_eq!(union.len(), n + alone[1].len());
+    assert_eq!(
+        union.scans().iter().map(|s| (s.name.as_str(), s.part)).collect::<Vec<_>>(),
+        [("scan1", 0), ("scan1", 1)]
+    );
+    for i in 0..alone[1].len() {
+        // Each sample of the second root: every file named is that root's, and it loads as that root alone loads it.
+        let d = union.describe(n + i).unwrap();
+        let files = d.image_paths.iter().chain(&d.cam_paths).chain(&d.depth_path).chain(&d.mono_prior_path);
+        assert!(files.clone().count() >= 8 && files.into_iter().all(|p| p.starts_with(&second)), "{d:?}");
+        let (got, want) = (union.load(n + i).unwrap(), alone[1].load(i).unwrap());
+        assert_eq!((&got.images, &got.cameras, &got.depth_gt), (&want.images, &want.cameras, &want.depth_gt));
+        assert_eq!(got.mono_prior, want.mono_prior);
+        assert_ne!(got.mono_prior, alone[0].load(i).unwrap().mono_prior, "the two roots hold other scenes");
+    }
+    let missing = dir.path().join("missing");
+    let err = MvsDataset::open(DatasetConfig { extra_roots: vec![missing.clone()], ..config(&first) }).unwrap_err();
+    assert!(err.to_string().contains(&missing.display().to_string()), "{err}");
+}

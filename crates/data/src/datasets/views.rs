@@ -20,7 +20,7 @@ impl MvsDataset {
             .iter()
             .position(|s| s.name == scan)
             .ok_or_else(|| OptionsError::UnknownScan { scan: scan.into(), root: self.config.root.clone() })?;
-        let pair = self.layout.pair_path(scan);
+        let pair = self.layout_of(&self.scans[si]).pair_path(scan);
         if src_views.is_empty() || src_views.len() > 10 {
             let sources = src_views.len();
             return Err(OptionsError::SourceCount { scan: scan.into(), reference: ref_view, sources }.into());

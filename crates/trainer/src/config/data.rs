@@ -116,6 +116,13 @@ pub struct SyntheticConfig {
     pub stress_families: Vec<StressFamily>,
     /// Scenes per stress family.
     pub stress_scenes: usize,
+    /// Stress families whose scenes join the training split: `train_family_scenes` scenes of each, generated with
+    /// the training split's settings changed as the family says and a seed of their own (`seed + 100 + its index
+    /// in StressFamily::ALL`: other scenes than the family's validation ones), in `<root>/train-families/<name>`;
+    /// empty: none.
+    pub train_families: Vec<StressFamily>,
+    /// Scenes per training family.
+    pub train_family_scenes: usize,
 }
 
 impl Default for SyntheticConfig {
@@ -131,6 +138,8 @@ impl Default for SyntheticConfig {
             transfer_scenes: 0,
             stress_families: Vec::new(),
             stress_scenes: 1,
+            train_families: Vec::new(),
+            train_family_scenes: 1,
         }
     }
 }
@@ -187,6 +196,12 @@ impl DataConfig {
                 return Err(FieldError::new(
                     "data.synthetic.train_scenes",
                     "and `data.synthetic.val_scenes` must be ≥ 1",
+                ));
+            }
+            if !s.train_families.is_empty() && s.train_family_scenes == 0 {
+                return Err(FieldError::new(
+                    "data.synthetic.train_family_scenes",
+                    "must be ≥ 1 when train_families are named",
                 ));
             }
             if !s.stress_families.is_empty() && s.stress_scenes == 0 {
@@ -266,8 +281,29 @@ impl DataConfig {
             mono_prior: if precomputed_prior { MonoPriorSource::Precomputed } else { MonoPriorSource::None },
             require_depth: true,
             seed,
+            extra_roots: self.train_families().iter().map(|&f| self.train_family_root(f)).collect(),
             ..DatasetConfig::new(self.data_kind(), self.split_root(false))
         }
+    }
+
+    /// The stress families whose scenes join the training split (none unless `synthetic`).
+    pub fn train_families(&self) -> &[StressFamily] {
+        if self.kind == DatasetKind::Synthetic { &self.synthetic.train_families } else { &[] }
+    }
+
+    /// Where a training family's scenes are generated: `<root>/train-families/<name>`.
+    pub fn train_family_root(&self, family: StressFamily) -> PathBuf {
+        self.root.join("train-families").join(family.name())
+    }
+
+    /// A training family's generator settings: the training split's, changed as the family says, with a seed of
+    /// its own (`seed + 100 + its index in StressFamily::ALL`).
+    pub fn train_family_synth_config(&self, family: StressFamily) -> SynthConfig {
+        let index = StressFamily::ALL.iter().position(|f| *f == family).unwrap_or_default() as u64;
+        let s = &self.synthetic;
+        let base =
+            SynthConfig { seed: s.seed + 100 + index, scenes: s.train_family_scenes, ..self.synth_config(false) };
+        family.configure(base)
     }
 
     /// The loader settings of the validation split, when there is one.
