@@ -11,15 +11,16 @@
 //!   same files.
 //!
 //! Needs `colmap` on the PATH (Debian's `colmap` package; `.ci/run` installs it when it can); without it the test
-//! prints a line starting with `SKIPPED:` and passes. The second test needs no COLMAP: it writes the generator's
-//! exact cameras and sampled surface points as a COLMAP text model, and checks that `import-colmap` gives back the
-//! exact cameras and that `infer` and `fuse` run on the result.
+//! prints a line starting with `SKIPPED:` and passes, except under `M2DEPTH_REQUIRE_TOOLS=1` (which `.ci/run` sets),
+//! where it fails (`common::test_tools`). The second test needs no COLMAP: it writes the generator's exact cameras
+//! and sampled surface points as a COLMAP text model, and checks that `import-colmap` gives back the exact cameras
+//! and that `infer` and `fuse` run on the result.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use burn::config::Config;
+use common::test_tools::{Tool, skip_or_fail};
 use data::formats::colmap::{self, ModelFormat};
 use data::formats::{cam, pair, pfm};
 use data::synth::{SynthConfig, SynthLayout, generate};
@@ -36,13 +37,6 @@ const VIEWS: usize = 10;
 const SIZE: [usize; 2] = [192, 256];
 /// The scene name the README's commands use.
 const SCENE: &str = "myscene";
-
-fn skip(msg: &str) {
-    let msg = format!("SKIPPED: colmap_import: {msg}");
-    // Straight to stderr, which the harness does not capture, so that the skip shows in every run.
-    let _ = writeln!(std::io::stderr().lock(), "{msg}");
-    println!("{msg}");
-}
 
 fn colmap_available() -> bool {
     Command::new("colmap").arg("help").output().is_ok_and(|o| o.status.success())
@@ -97,7 +91,7 @@ fn camera(path: &Path) -> Camera {
 #[test]
 fn readme_own_photos_commands_run_through_real_colmap_and_recover_the_synthetic_cameras() {
     if !colmap_available() {
-        skip("`colmap` is not on the PATH (Debian: apt-get install colmap)");
+        skip_or_fail(Tool::Colmap, "colmap_import", "`colmap` is not on the PATH, or `colmap help` failed");
         return;
     }
     let tmp = TempDir::new("colmap");

@@ -10,6 +10,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::store::{ModuleStore, PytorchStore};
 use burn::tensor::{Device, Tensor, TensorData};
+use common::test_tools::Tool;
 use model::dfm::preprocess::{infer_image, resize_cubic_cv2};
 use model::dfm::weights::{official_key, parameter_paths};
 use model::dfm::{DepthAnything, DepthAnythingConfig, DfmError, WeightsLayout, load_weights};
@@ -165,9 +166,12 @@ fn full_vits_matches_pytorch_when_generated() {
     let dir = support::repo_root().join("tools/out");
     let (weights, io) = (dir.join("vits.pth"), dir.join("vits_io.safetensors"));
     if !weights.is_file() || !io.is_file() {
-        eprintln!(
-            "SKIPPED full vits parity: {} not found (run `tools/setup_venv.sh && tools/.venv/bin/python tools/dav2_parity.py`)",
-            weights.display()
+        // Not one `.ci/run` makes (it needs PyTorch and the official code): skips even under M2DEPTH_REQUIRE_TOOLS.
+        let why = format!("{} or {} not found", weights.display(), io.display());
+        common::test_tools::skip_or_fail(
+            Tool::Dav2VitsFixture,
+            "dav2_parity::full_vits_matches_pytorch_when_generated",
+            &why,
         );
         return;
     }

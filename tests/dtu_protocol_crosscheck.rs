@@ -5,11 +5,13 @@
 //! far, points outside the bounding box's patch, and reconstructed ground.
 //!
 //! The Python needs numpy and scipy: `M2DEPTH_PYTHON` first, then `tools/.venv/bin/python`, then `python3`; without
-//! any, the test prints a line starting with `SKIPPED:` and passes.
+//! any, the test prints a line starting with `SKIPPED:` and passes, and fails under `M2DEPTH_REQUIRE_TOOLS=1`
+//! (`.ci/run` installs NumPy and SciPy: `common::test_tools`).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use common::test_tools::{Tool, skip_or_fail};
 
 mod support;
 use support::TempDir;
@@ -47,11 +49,8 @@ fn json(path: &Path) -> serde_json::Value {
 #[test]
 fn eval_cloud_agrees_with_the_reference_implementation() {
     let Some(python) = find_python() else {
-        let msg = "SKIPPED: dtu_protocol_crosscheck: no Python with numpy and scipy (set M2DEPTH_PYTHON)";
-        // Straight to stderr, which the test harness does not capture (it captures `eprintln!`), so the skip shows
-        // in every run; and to the captured stdout, for `--nocapture` and the harness's reports.
-        let _ = writeln!(std::io::stderr().lock(), "{msg}");
-        println!("{msg}");
+        let why = "no Python with numpy and scipy (set M2DEPTH_PYTHON)";
+        skip_or_fail(Tool::PythonNumpyScipy, "dtu_protocol_crosscheck", why);
         return;
     };
     let script = workspace_root().join("tools/dtu_eval_reference.py");

@@ -2,22 +2,23 @@
 //! `m2depth eval-depth` on them gives RobustMVD's numbers.
 //!
 //! Always (a Python with NumPy: `M2DEPTH_PYTHON`, then `tools/.venv/bin/python`, then `python3`; without one the
-//! tests print `SKIPPED:`): three fabricated samples in rmvd's sample-dict format go through the exporter's
-//! `export_samples` (no rmvd needed, `tools/robustmvd_reference.py synthetic`); the written cams, pair files, depth
-//! maps and images are checked against values computed here by hand, the scene loader reads them back, eval-depth's
-//! abs-rel and τ on a perturbed prediction equal RobustMVD's formulas in NumPy, and broken samples and foreign
-//! folders are refused.
+//! tests print `SKIPPED:`, or fail under `M2DEPTH_REQUIRE_TOOLS=1`, since `.ci/run` installs NumPy): three
+//! fabricated samples in rmvd's sample-dict format go through the exporter's `export_samples` (no rmvd needed,
+//! `tools/robustmvd_reference.py synthetic`); the written cams, pair files, depth maps and images are checked
+//! against values computed here by hand, the scene loader reads them back, eval-depth's abs-rel and τ on a
+//! perturbed prediction equal RobustMVD's formulas in NumPy, and broken samples and foreign folders are refused.
 //!
 //! With RobustMVD (`M2DEPTH_ROBUSTMVD` = a checkout of github.com/lmb-freiburg/robustmvd, and a Python that imports
 //! it: `M2DEPTH_ROBUSTMVD_PYTHON`, else the one above): for KITTI, DTU and Tanks and Temples, small files are
 //! fabricated at the paths rmvd's own sample lists name, the exporter's command line reads them through rmvd's
 //! dataset classes, and eval-depth's abs-rel and τ equal `rmvd.eval.metrics` on the same prediction. Without it
-//! that test prints `SKIPPED:` with the reason.
+//! that test prints `SKIPPED:` with the reason, even under `M2DEPTH_REQUIRE_TOOLS=1` (`.ci/run` does not install
+//! RobustMVD: `common::test_tools::Tool::RobustMvd`).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use common::test_tools::{Tool, skip_or_fail};
 use data::formats::{cam, pair, pfm};
 use data::{DatasetConfig, DatasetKind, MvsDataset};
 
@@ -27,12 +28,6 @@ use support::TempDir;
 const BIN: &str = env!("CARGO_BIN_EXE_m2depth");
 /// The synthetic export's scale (rmvd's metres to millimetres).
 const SCALE: f64 = 1000.0;
-
-fn skip(msg: &str) {
-    // Straight to stderr (not captured by the harness), so the skip shows in every run; and to stdout.
-    let _ = writeln!(std::io::stderr().lock(), "{msg}");
-    println!("{msg}");
-}
 
 fn python_with(modules: &str, first: Option<PathBuf>) -> Option<PathBuf> {
     let mut candidates: Vec<PathBuf> = first.into_iter().collect();
@@ -49,7 +44,11 @@ fn python_with(modules: &str, first: Option<PathBuf>) -> Option<PathBuf> {
 fn numpy_python(test: &str) -> Option<PathBuf> {
     let py = python_with("numpy", None);
     if py.is_none() {
-        skip(&format!("SKIPPED: robustmvd_export::{test}: no Python with numpy (set M2DEPTH_PYTHON)"));
+        skip_or_fail(
+            Tool::PythonNumpy,
+            &format!("robustmvd_export::{test}"),
+            "no Python with numpy (set M2DEPTH_PYTHON)",
+        );
     }
     py
 }
@@ -328,24 +327,27 @@ fn with_robustmvd_eval_depth_equals_its_metrics_on_kitti_dtu_and_tanks_and_templ
     const TEST: &str =
         "robustmvd_export::with_robustmvd_eval_depth_equals_its_metrics_on_kitti_dtu_and_tanks_and_temples";
     let Some(rmvd) = std::env::var_os("M2DEPTH_ROBUSTMVD").filter(|p| !p.is_empty()).map(PathBuf::from) else {
-        skip(&format!(
-            "SKIPPED: {TEST}: M2DEPTH_ROBUSTMVD is not set (a checkout of github.com/lmb-freiburg/robustmvd)"
-        ));
+        skip_or_fail(
+            Tool::RobustMvd,
+            TEST,
+            "M2DEPTH_ROBUSTMVD is not set (a checkout of github.com/lmb-freiburg/robustmvd)",
+        );
         return;
     };
     let first = std::env::var_os("M2DEPTH_ROBUSTMVD_PYTHON").filter(|p| !p.is_empty()).map(PathBuf::from);
     let Some(py) = python_with("numpy", first) else {
-        skip(&format!("SKIPPED: {TEST}: no Python with numpy (M2DEPTH_ROBUSTMVD_PYTHON)"));
+        skip_or_fail(Tool::RobustMvd, TEST, "no Python with numpy (M2DEPTH_ROBUSTMVD_PYTHON)");
         return;
     };
     let probe = output(&py, &[&tool("robustmvd_reference.py"), "rmvd-probe", "--rmvd", s(&rmvd)]);
     if !probe.status.success() {
-        skip(&format!(
-            "SKIPPED: {TEST}: {} cannot import rmvd from {}: {}",
+        let why = format!(
+            "{} cannot import rmvd from {}: {}",
             py.display(),
             rmvd.display(),
             String::from_utf8_lossy(&probe.stdout).trim()
-        ));
+        );
+        skip_or_fail(Tool::RobustMvd, TEST, &why);
         return;
     }
     let tmp = TempDir::new("rmvd-real");

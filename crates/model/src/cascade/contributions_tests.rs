@@ -717,8 +717,9 @@ fn cost_crafter_on_the_raw_volume_with_the_stage_1_regulariser_regularises_its_r
 }
 
 /// The wgpu device when this machine has an adapter (a GPU, or a software Vulkan driver such as lavapipe);
-/// `None` with a visible message otherwise, so the suite still runs where there is none.
-fn wgpu_device() -> Option<Device> {
+/// `None` with a visible message otherwise, so the suite still runs where there is none, except under
+/// `M2DEPTH_REQUIRE_TOOLS=1` (`.ci/run` installs lavapipe), where a missing adapter fails the test.
+fn wgpu_device(test: &str) -> Option<Device> {
     let probe = std::panic::catch_unwind(|| {
         let device = Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
         let one = Tensor::<1>::ones([1], &device).sum().into_scalar::<f32>();
@@ -727,7 +728,11 @@ fn wgpu_device() -> Option<Device> {
     match probe {
         Ok(Some(device)) => Some(device),
         _ => {
-            eprintln!("SKIPPED: no wgpu adapter on this machine (install a Vulkan driver, e.g. mesa-vulkan-drivers)");
+            common::test_tools::skip_or_fail(
+                common::test_tools::Tool::WgpuAdapter,
+                test,
+                "no wgpu adapter on this machine",
+            );
             None
         }
     }
@@ -735,7 +740,8 @@ fn wgpu_device() -> Option<Device> {
 
 #[test]
 fn the_full_network_gives_the_same_outputs_and_learns_on_wgpu() {
-    let Some(wgpu) = wgpu_device() else { return };
+    let test = "cascade::contributions_tests::the_full_network_gives_the_same_outputs_and_learns_on_wgpu";
+    let Some(wgpu) = wgpu_device(test) else { return };
     let flex = Device::flex();
     let (h, w) = (64, 64);
     // The expectation read-out: argmax would flip wherever two hypotheses of the untrained network tie to within
