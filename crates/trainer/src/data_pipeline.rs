@@ -10,12 +10,12 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::BadSample;
 use crate::config::DatasetKind;
 use crate::config::PriorSource;
 use crate::config::TrainConfig;
 use crate::config::data::has_scenes;
 use crate::error::{BadSampleError, DataMismatch, LoaderFault, TrainerError};
+use crate::run_dir::checkpoint::BadSample;
 
 /// The training split and, when configured, the validation split.
 pub struct Splits {
@@ -310,7 +310,7 @@ mod tests {
         assert!(last.image_paths.iter().all(|p| p.starts_with(&local)), "{last:?}");
         // Other scenes than the family's validation scene (seed 0 + 10 + 4).
         let validation = root.join("stress/local_field");
-        crate::transfer::open_stress(&config, &|_| {}).unwrap();
+        crate::validation::families::open_stress(&config, &|_| {}).unwrap();
         let prior = |r: &std::path::Path| std::fs::read(r.join("mono_priors/scan1/00000000.pfm")).unwrap();
         assert_ne!(prior(&local), prior(&validation));
         // Generated on first use only.

@@ -54,7 +54,7 @@ pub enum TrainerError {
     MultiDevice(#[from] burn::train::train::MultiDeviceStepError),
     /// The TensorBoard log could not be written (or read back).
     #[error(transparent)]
-    Tensorboard(#[from] crate::tensorboard::TensorboardError),
+    Tensorboard(#[from] crate::run_dir::tensorboard::TensorboardError),
     /// A JSON file of the trainer could not be written or read.
     #[error("{}: {source}", path.display())]
     Json { path: PathBuf, source: serde_json::Error },

@@ -28,7 +28,7 @@ pub fn run(args: ExportArgs) -> Result<()> {
     let Some(source) = args.run.as_ref().or(args.checkpoint.as_ref()) else {
         anyhow::bail!("`trainer export` needs --run RUN_DIR[/STEP]");
     };
-    let e = trainer::export::export(source, &args.out)?;
+    let e = trainer::run_dir::export::export(source, &args.out)?;
     for (dir, why) in &e.skipped {
         eprintln!("warning: skipped checkpoint {}: {why}", dir.display());
     }

@@ -8,6 +8,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use runtime::Backend;
 use trainer::config::{TrainConfig, resolve_config_path};
+use trainer::run::training_loop::{RUN_CONFIG, SUMMARY};
+use trainer::validation::families::versus_prior;
+use trainer::validation::held_out::ValMetrics;
 use trainer::{RunOptions, RunStart, train};
 
 /// Training options.
@@ -41,7 +44,7 @@ pub struct TrainArgs {
 fn resolved_recipe(args: &TrainArgs) -> Result<TrainConfig> {
     let mut config = match (&args.resume, &args.config) {
         (Some(dir), _) => {
-            let path = dir.join(trainer::run::RUN_CONFIG);
+            let path = dir.join(RUN_CONFIG);
             let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
             TrainConfig::from_toml_unchecked(&text, &path.display().to_string())?
         }
@@ -82,7 +85,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         no_preflight: args.no_preflight,
     };
     let summary = train(start, &options)?;
-    let show = |name: &str, v: &Option<trainer::validation::ValMetrics>| match v {
+    let show = |name: &str, v: &Option<ValMetrics>| match v {
         Some(m) => println!(
             "{name}: absrel {:.3}%  inlier_1.03 {:.2}%  mae {:.4}  (stage 4, {} held-out images)",
             m.final_stage.absrel, m.final_stage.inlier_1_03, m.final_stage.mae, m.samples
@@ -92,7 +95,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     show("initial validation", &summary.initial_val);
     show("final validation", &summary.final_val);
     if let Some(m) = &summary.final_val {
-        println!("{}", trainer::transfer::versus_prior("held-out", summary.steps, m, summary.final_prior().as_ref()));
+        println!("{}", versus_prior("held-out", summary.steps, m, summary.final_prior().as_ref()));
     }
     if let Some(m) = &summary.transfer_val {
         let before = summary
@@ -100,13 +103,13 @@ pub fn run(args: TrainArgs) -> Result<()> {
             .as_ref()
             .map_or_else(String::new, |b| format!("; before training {:.3}%", b.final_stage.absrel));
         let prior = summary.transfer_prior();
-        println!("{}{before}", trainer::transfer::versus_prior("transfer family", summary.steps, m, prior.as_ref()));
+        println!("{}{before}", versus_prior("transfer family", summary.steps, m, prior.as_ref()));
     }
     for (name, family) in summary.families.iter().filter(|(n, _)| !matches!(n.as_str(), "held_out" | "transfer")) {
         if let Some(m) = &family.final_val {
             let prior = family.prior_metrics();
             let what = format!("`{name}` stress family");
-            println!("{}", trainer::transfer::versus_prior(&what, summary.steps, m, prior.as_ref()));
+            println!("{}", versus_prior(&what, summary.steps, m, prior.as_ref()));
         }
     }
     println!(
@@ -117,7 +120,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         if summary.interrupted { ", interrupted" } else { "" },
         summary.checkpoint.display()
     );
-    println!("summary: {}", summary.run_dir.join(trainer::run::SUMMARY).display());
+    println!("summary: {}", summary.run_dir.join(SUMMARY).display());
     if summary.interrupted {
         std::process::exit(130);
     }

@@ -1,5 +1,5 @@
 //! `[loss]`: the weights and forms of the training losses (paper §III-C); the losses themselves are in
-//! `losses/`.
+//! `step/losses/`.
 
 use serde::{Deserialize, Serialize};
 

@@ -145,7 +145,7 @@ pub struct ValidationConfig {
     /// Metric that picks the best checkpoint: `absrel` (lower is better), `mae` (lower) or `inlier_1.03` (higher).
     pub best_metric: BestMetric,
     /// Before each validation, recompute every BatchNorm's running statistics at the current weights as the mean
-    /// over this many training samples ("precise BN", `trainer::batch_norm`; 0 = keep training's running
+    /// over this many training samples ("precise BN", `trainer::validation::batch_norm`; 0 = keep training's running
     /// averages). The checkpoints saved after a validation carry the recomputed statistics.
     pub batch_norm_samples: usize,
 }

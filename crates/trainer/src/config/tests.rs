@@ -598,7 +598,8 @@ fn the_paper_literal_network_trains_a_step_on_synthetic_scenes() {
     config.logging.image_every = 0;
     config.logging.progress = ProgressMode::Plain;
     config.validate().unwrap();
-    let summary = crate::setup::train(crate::setup::RunStart::New(Box::new(config)), &Default::default()).unwrap();
+    let summary =
+        crate::run::setup::train(crate::run::setup::RunStart::New(Box::new(config)), &Default::default()).unwrap();
     assert_eq!((summary.steps, summary.skipped_batches), (1, 0));
     let absrel = summary.final_val.as_ref().map(|v| v.final_stage.absrel);
     assert!(absrel.is_some_and(f64::is_finite), "{absrel:?}");

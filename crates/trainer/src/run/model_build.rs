@@ -9,7 +9,7 @@ use crate::config::TrainConfig;
 use crate::config::model::dfm_weights;
 pub use crate::config::model::needs_dfm;
 use crate::error::TrainerError;
-use crate::train_step::TrainingModel;
+use crate::step::train_step::TrainingModel;
 
 fn model_error(e: model::ModelError) -> TrainerError {
     TrainerError::InvalidField {

@@ -1,5 +1,5 @@
 //! Sets a training run up: the run directory and its lock, the devices, the data, the model, and for a resumed
-//! run its newest good checkpoint; `Run::execute` (`run.rs`) then runs it.
+//! run its newest good checkpoint; `Run::execute` (`training_loop.rs`) then runs it.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -9,20 +9,20 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use runtime::BackendError;
 
-use crate::checkpoint::{self, CheckpointDir, TrainState};
 use crate::config::TrainConfig;
 use crate::data_pipeline::{open_splits, preflight};
 use crate::error::{CheckpointError, LoadStage, TrainerError};
-use crate::executor::Executor;
-use crate::lock::{RunLock, check_free};
-use crate::model_build::build_training_model;
-use crate::optimizer::build_optimizer;
-use crate::progress::Progress;
-use crate::run::{RUN_CONFIG, Run, RunOptions, Summary, unique_run_dir};
-use crate::schedule::{build_schedule, total_steps};
-use crate::tensorboard::EventWriter;
-use crate::train_step::TrainingModel;
-use crate::transfer::{open_stress, open_transfer};
+use crate::run::model_build::build_training_model;
+use crate::run::progress::Progress;
+use crate::run::training_loop::{RUN_CONFIG, Run, RunOptions, Summary, unique_run_dir};
+use crate::run_dir::checkpoint::{self, CheckpointDir, TrainState};
+use crate::run_dir::lock::{RunLock, check_free};
+use crate::run_dir::tensorboard::EventWriter;
+use crate::step::executor::Executor;
+use crate::step::optimizer::build_optimizer;
+use crate::step::schedule::{build_schedule, total_steps};
+use crate::step::train_step::TrainingModel;
+use crate::validation::families::{open_stress, open_transfer};
 
 /// What a run starts from.
 #[derive(Clone, Debug)]
@@ -110,7 +110,7 @@ pub fn train(start: RunStart, options: &RunOptions) -> Result<Summary, TrainerEr
         && !resuming
     {
         let source = if init.is_dir() { checkpoint::resolve(init)? } else { init.clone() };
-        model.net = crate::export::load_weights(&source, model.net)?;
+        model.net = crate::run_dir::export::load_weights(&source, model.net)?;
         eprintln!("initial weights from {}", source.display());
     }
     let optimizer = build_optimizer(&config.optim);

@@ -17,18 +17,18 @@ use rand_chacha::ChaCha8Rng;
 use runtime::Backend;
 use serde::Serialize;
 
-use crate::checkpoint::{BEST, BadSample, BestRecord, CheckpointDir, RngState, TrainState};
 use crate::config::{BadSamplePolicy, BestMetric, TrainConfig};
 use crate::data_pipeline::{BadLoad, LoadFailure, Loader, Splits, chunks, epoch_order};
 use crate::error::{BadSampleError, LoadStage, LoaderFault, TrainerError};
-use crate::executor::Executor;
-use crate::nonfinite::{NonFiniteGuard, Snapshot};
-use crate::optimizer::{clip_global_norm, global_grad_norm};
-use crate::progress::{Progress, ProgressUpdate};
-use crate::tensorboard::EventWriter;
-use crate::train_step::TrainingModel;
-use crate::transfer::{PriorMetrics, prior_metrics, versus_prior};
-use crate::validation::{ValMetrics, ValPictures, validate};
+use crate::run::progress::{Progress, ProgressUpdate};
+use crate::run_dir::checkpoint::{BEST, BadSample, BestRecord, CheckpointDir, RngState, TrainState};
+use crate::run_dir::tensorboard::EventWriter;
+use crate::step::executor::Executor;
+use crate::step::nonfinite::{NonFiniteGuard, Snapshot};
+use crate::step::optimizer::{clip_global_norm, global_grad_norm};
+use crate::step::train_step::TrainingModel;
+use crate::validation::families::{PriorMetrics, prior_metrics, versus_prior};
+use crate::validation::held_out::{ValMetrics, ValPictures, validate};
 
 /// The resolved recipe of a run, kept in its directory for `--resume` and `export`.
 pub const RUN_CONFIG: &str = "config.toml";
@@ -642,10 +642,17 @@ impl Run {
         }
         let started = Instant::now();
         let train = self.splits.train.clone();
-        let indices = crate::batch_norm::spread_indices(train.len(), samples);
+        let indices = crate::validation::batch_norm::spread_indices(train.len(), samples);
         let device = self.main_device().clone();
         let (batch, workers) = (self.config.optim.batch_size, self.config.data.workers);
-        let batches = crate::batch_norm::recompute_statistics(&self.model, &train, &indices, batch, workers, &device)?;
+        let batches = crate::validation::batch_norm::recompute_statistics(
+            &self.model,
+            &train,
+            &indices,
+            batch,
+            workers,
+            &device,
+        )?;
         self.log(&format!(
             "BatchNorm statistics recomputed over {} training samples ({batches} batches, {:.1} s)",
             indices.len(),

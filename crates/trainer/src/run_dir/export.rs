@@ -10,11 +10,11 @@ use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::Device;
 use model::M2Depth;
 
-use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::{CheckpointError, TrainerError};
-use crate::model_build::{build_network, network_config};
-use crate::run::RUN_CONFIG;
+use crate::run::model_build::{build_network, network_config};
+use crate::run::training_loop::RUN_CONFIG;
+use crate::run_dir::checkpoint;
 
 /// What an export wrote.
 #[derive(Debug)]
@@ -98,9 +98,9 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
-    use crate::checkpoint::{CheckpointDir, TrainState};
-    use crate::optimizer::build_optimizer;
-    use crate::schedule::build_schedule;
+    use crate::run_dir::checkpoint::{CheckpointDir, TrainState};
+    use crate::step::optimizer::build_optimizer;
+    use crate::step::schedule::build_schedule;
 
     /// A run directory as a run leaves it: the recipe's `config.toml` (written as `setup` writes it) and one
     /// checkpoint of the network the recipe builds; `trainer export` of it; the export's `.json` read back as

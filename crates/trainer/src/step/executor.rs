@@ -1,6 +1,6 @@
 //! One optimizer step's forward/backward work on one or several devices: the batches' gradients accumulated
 //! on the first device, or none when a batch's loss was not finite (the rules: `nonfinite.rs`; clipping and the
-//! update: `optimizer.rs`, `run.rs`).
+//! update: `optimizer.rs`, `run/training_loop.rs`).
 //!
 //! Several devices use burn-train's own multi-device machinery, `MultiDevicesTrainStep` (one worker thread per
 //! device; each forks the model onto its device, runs [`TrainStep::step`] and hands back the gradients), the
@@ -17,8 +17,8 @@ use burn::train::{TrainOutput, TrainStep};
 use data::{MvsBatcher, MvsSample};
 
 use crate::error::TrainerError;
-use crate::losses::LossValues;
-use crate::train_step::{StepReport, TrainInput, TrainingModel};
+use crate::step::losses::LossValues;
+use crate::step::train_step::{StepReport, TrainInput, TrainingModel};
 
 /// A data-loader iterator over exactly one prepared item: how one round of batches is handed to burn-train's
 /// multi-device step (which pulls one item per device).

@@ -9,7 +9,7 @@
 use burn::module::Module;
 
 use crate::error::TrainerError;
-use crate::losses::LossValues;
+use crate::step::losses::LossValues;
 
 /// Whether every loss term of a batch is finite (else the batch must not reach backward).
 pub fn losses_finite(values: &LossValues) -> bool {

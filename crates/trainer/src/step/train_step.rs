@@ -12,8 +12,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::LossConfig;
 use crate::error::BatchError;
-use crate::losses::{LossValues, cascade_loss};
-use crate::nonfinite::losses_finite;
+use crate::step::losses::{LossValues, cascade_loss};
+use crate::step::nonfinite::losses_finite;
 
 /// The network with the loss settings: what a training worker runs. M2Depth holds its frozen DAv2-Small
 /// (`FrozenDepthAnything`: no gradient reaches it, so the optimizer keeps no state for it).

@@ -23,7 +23,7 @@ use model::layers::BATCH_NORM_MOMENTUM;
 
 use crate::data_pipeline::{LoadFailure, Loader};
 use crate::error::TrainerError;
-use crate::train_step::{TrainingModel, forward};
+use crate::step::train_step::{TrainingModel, forward};
 
 /// Every BatchNorm running statistic of a module, by parameter id (host copies, f64).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -230,7 +230,7 @@ mod tests {
 
     use crate::config::TrainConfig;
     use crate::data_pipeline::open_splits;
-    use crate::model_build::build_training_model;
+    use crate::run::model_build::build_training_model;
 
     fn channel_moments(x: &[f32], shape: [usize; 4], c: usize) -> (f64, f64) {
         let [b, ch, h, w] = shape;

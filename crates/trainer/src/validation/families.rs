@@ -1,7 +1,8 @@
-//! The held-out transfer family (`data.synthetic.transfer_scenes`): synthetic scenes whose settings no training
-//! scene has, generated on first use into `<root>/transfer` and validated like the held-out split; and the given
-//! monocular prior's own error on the pixels each validation scores, so a run shows whether the network beats the
-//! prior it was handed.
+//! The generated validation families: the held-out transfer family (`data.synthetic.transfer_scenes`), synthetic
+//! scenes whose settings no training scene has, generated on first use into `<root>/transfer`, and the stress
+//! families (`data.synthetic.stress_families`, each in `<root>/stress/<name>`), all validated like the held-out
+//! split; and the given monocular prior's own error on the pixels each validation scores, so a run shows whether
+//! the network beats the prior it was handed.
 
 use std::sync::Arc;
 
@@ -16,7 +17,7 @@ use crate::config::TrainConfig;
 use crate::config::data::has_scenes;
 use crate::data_pipeline::{Loader, check_manifest, chunks};
 use crate::error::{DataMismatch, TrainerError};
-use crate::validation::ValMetrics;
+use crate::validation::held_out::ValMetrics;
 
 /// Opens the transfer family, generating it first when its folder holds no scenes; `None` when the recipe has
 /// none.

@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 use crate::config::LossConfig;
 use crate::data_pipeline::{Loader, chunks};
 use crate::error::{BatchError, DataMismatch, TrainerError};
-use crate::losses::cascade_loss;
-use crate::train_step::{TrainingModel, batch_names, forward};
-use crate::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
+use crate::step::losses::cascade_loss;
+use crate::step::train_step::{TrainingModel, batch_names, forward};
+use crate::validation::visuals::{Picture, depth_picture, rgb_picture, unit_picture, upsample_nearest, valid_range};
 
 /// The metrics of one validation pass. Serialised flat with the final stage's metrics at the top level
 /// (`absrel`, `inlier_1.03`, `mae`, `e2`, `e4`), as `summary.json` holds them.

@@ -2,8 +2,8 @@
 
 use super::*;
 use crate::config::OptimConfig;
-use crate::optimizer::build_optimizer;
-use crate::schedule::build_schedule;
+use crate::step::optimizer::build_optimizer;
+use crate::step::schedule::build_schedule;
 use burn::module::Param;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};

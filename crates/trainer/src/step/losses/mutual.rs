@@ -2,7 +2,7 @@
 //! and its ablation form "Mut off" = an L1 on the final iterate only.
 
 use crate::config::MutualForm;
-use crate::losses::l1::masked_l1;
+use crate::step::losses::l1::masked_l1;
 use burn::tensor::Tensor;
 
 /// `L_mut` of one stage, in dataset units.
