@@ -57,6 +57,28 @@ pub enum EvalError {
     Invalid { what: String, reason: String },
 }
 
+/// The errors of loading and running an exported network, as this crate has always reported them: the same
+/// variants, and the command line's flag named where a load option does not apply.
+impl From<runtime::NetworkError> for EvalError {
+    fn from(e: runtime::NetworkError) -> Self {
+        use runtime::NetworkError as N;
+        match e {
+            N::Config { path, weights, source } => EvalError::NetworkConfig { path, weights, source },
+            N::Weights(e) => EvalError::Weights(e),
+            N::Model(e) => EvalError::Model(e),
+            N::Dfm(e) => EvalError::Dfm(e),
+            N::Data(e) => EvalError::Data(e),
+            N::NoMdr => {
+                EvalError::invalid("--iters", "the checkpoint has no MDR (ablation rows A–D): K does not apply")
+            }
+            N::NoDfm => EvalError::invalid("--dfm-weights", "the network is configured without a DFM"),
+            e @ N::NoDfmForPrior => EvalError::invalid("--mono-prior dfm", e.to_string()),
+            N::Readback { what, error } => EvalError::Readback { what, error },
+            N::Input { field, reason } => EvalError::invalid(field, reason),
+        }
+    }
+}
+
 impl EvalError {
     /// Wraps an I/O error with the path it happened on.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {

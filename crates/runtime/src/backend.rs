@@ -22,6 +22,7 @@ pub enum Backend {
 }
 
 impl Backend {
+    /// Every backend, in the order of the names (flex, ndarray, wgpu, cuda), compiled or not.
     pub const ALL: [Backend; 4] = [Backend::Flex, Backend::Ndarray, Backend::Wgpu, Backend::Cuda];
 
     /// Whether this build can create the backend's device.

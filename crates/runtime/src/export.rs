@@ -77,16 +77,36 @@ pub enum ConfigReadError {
 pub enum WeightsError {
     /// No file at the path.
     #[error("{}: no such weights file", path.display())]
-    NotFound { path: PathBuf },
+    NotFound {
+        /// The weights file.
+        path: PathBuf,
+    },
     /// Not a readable SafeTensors file.
     #[error("{}: cannot load the weights: {source}", path.display())]
-    Unreadable { path: PathBuf, source: burn::store::SafetensorsStoreError },
+    Unreadable {
+        /// The weights file.
+        path: PathBuf,
+        /// burn's reason.
+        source: burn::store::SafetensorsStoreError,
+    },
     /// A tensor of the file does not fit the network's (shape, dtype).
     #[error("{}: cannot load the weights: {source}", path.display())]
-    Mismatch { path: PathBuf, source: Box<burn::store::ApplyError> },
+    Mismatch {
+        /// The weights file.
+        path: PathBuf,
+        /// The first tensor that did not fit, and how.
+        source: Box<burn::store::ApplyError>,
+    },
     /// The file lacks tensors of the network: the message names them, and the file's other tensors.
     #[error("{}: {}", path.display(), model::names::mismatch_message(missing, unused))]
-    Missing { path: PathBuf, missing: Vec<String>, unused: Vec<String> },
+    Missing {
+        /// The weights file.
+        path: PathBuf,
+        /// Tensor names of the network the file lacks.
+        missing: Vec<String>,
+        /// Tensor names of the file the network has no place for.
+        unused: Vec<String>,
+    },
 }
 
 /// Applies the SafeTensors file `path` to `net`. Every tensor of the network must be in the file, except those
@@ -107,6 +127,53 @@ pub fn load_weights(mut net: M2Depth, path: &Path, may_lack: impl Fn(&str) -> bo
         return Err(WeightsError::Missing { path: path.to_path_buf(), missing, unused: applied.unused });
     }
     Ok(net)
+}
+
+/// Writes `net` and its configuration `config` in this format: the weights (every tensor, the frozen DFM included)
+/// as SafeTensors at `weights` and the configuration JSON beside it ([`config_path`]), each complete or absent
+/// (written under a temporary name and renamed, `common::atomic`). `trainer export` writes the same files from a
+/// training checkpoint; this writes a network already in memory (a freshly initialised one in examples and tests).
+pub fn save(net: &M2Depth, config: &M2DepthConfig, weights: &Path) -> Result<(), SaveError> {
+    if let Some(dir) = weights.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| SaveError::Io { path: dir.to_path_buf(), source })?;
+    }
+    let tmp = common::atomic::temp_path(weights);
+    let mut store =
+        SafetensorsStore::from_file(&tmp).overwrite(true).metadata("producer", "m2depth runtime::export::save");
+    let written = net
+        .save_into(&mut store)
+        .map_err(|source| SaveError::Weights { path: weights.to_path_buf(), source })
+        .and_then(|()| {
+            std::fs::rename(&tmp, weights).map_err(|source| SaveError::Io { path: weights.to_path_buf(), source })
+        });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    let json = config_path(weights);
+    common::atomic::write_file(&json, burn::config::config_to_json(config).as_bytes())
+        .map_err(|source| SaveError::Io { path: json, source })
+}
+
+/// Why [`save`] could not write an export.
+#[derive(Debug, thiserror::Error)]
+pub enum SaveError {
+    /// A file or folder could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// burn could not write the SafeTensors file.
+    #[error("{}: cannot write the weights: {source}", path.display())]
+    Weights {
+        /// The weights file.
+        path: PathBuf,
+        /// burn's reason.
+        source: burn::store::SafetensorsStoreError,
+    },
 }
 
 #[cfg(test)]

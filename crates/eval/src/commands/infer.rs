@@ -7,11 +7,11 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 
 use super::args::DatasetArgs;
-use data::{DatasetConfig, DatasetKind, MonoPriorSource, MvsDataset};
-use eval::infer::network::Network;
+use data::{DatasetConfig, DatasetKind, MvsDataset};
+use eval::EvalError;
 use eval::infer::writer::WriteOptions;
 use eval::infer::{InferOptions, InferSummary, run_dataset};
-use runtime::Backend;
+use runtime::{Backend, LoadOptions, Network, Prior};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -158,25 +158,28 @@ pub fn run(args: &InferArgs) -> Result<()> {
         bail!("backend {} is not compiled into this build (rebuild with --features cuda)", args.backend);
     }
     let device = args.backend.device(args.device).map_err(anyhow::Error::msg)?;
-    let network = Network::load(&args.checkpoint, iters, args.dfm_weights.as_deref(), &device)
+    let options = LoadOptions { test_iterations: iters, dfm_weights: args.dfm_weights.clone() };
+    let network = Network::load_with(&args.checkpoint, &options, &device)
+        .map_err(EvalError::from)
         .with_context(|| format!("loading {}", args.checkpoint.display()))?;
-    if args.mono_prior == PriorArg::Dfm && !network.has_dfm() {
+    let prior = match args.mono_prior {
+        PriorArg::Dfm => Prior::Dfm,
+        PriorArg::Precomputed => Prior::Precomputed,
+    };
+    let Ok(mono_prior) = network.prior_source(prior) else {
         bail!(
             "{} has no DFM (trained on precomputed priors without side-view attention): use --mono-prior precomputed, \
              or --dfm-weights with the official Depth Anything V2-Small checkpoint",
             args.checkpoint.display()
         );
-    }
+    };
 
     let mut cfg = DatasetConfig::new(kind, &args.data.root);
     cfg.views = args.views;
     cfg.size = size;
     cfg.list = args.list.clone();
     cfg.lights = vec![3];
-    cfg.mono_prior = match args.mono_prior {
-        PriorArg::Dfm => MonoPriorSource::None,
-        PriorArg::Precomputed => MonoPriorSource::Precomputed,
-    };
+    cfg.mono_prior = mono_prior;
     let opts = InferOptions {
         scans: args.scans.clone(),
         view_ids: (!args.view_ids.is_empty()).then(|| args.view_ids.clone()),
@@ -185,7 +188,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
         progress: true,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let summary = run_dataset(cfg, &opts, &args.out, &device, &mut |input| network.forward(input))?;
+    let summary = run_dataset(cfg, &opts, &args.out, &device, &mut |input| Ok(network.forward(input)?))?;
     let first = summary.timings.first().map(|t| t.scan.clone()).unwrap_or_default();
     let used_size = eval::predictions::PredictionDir::new(args.out.join(&first)).record()?.map_or([0, 0], |r| r.size);
     let record = RunRecord { args, size: used_size, device: format!("{:?}", device), summary: &summary };

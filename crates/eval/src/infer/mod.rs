@@ -16,7 +16,7 @@ use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use data::{DatasetConfig, MvsBatcher, MvsDataset, MvsSample};
+use data::{DatasetConfig, MvsDataset, MvsSample};
 use model::outputs::{CascadeInput, CascadeOutput};
 
 use crate::error::EvalError;
@@ -68,10 +68,9 @@ enum Job {
     Explicit { scan: String, reference: usize, sources: Vec<usize> },
 }
 
-/// The network's input for a one-sample batch.
+/// The network's input for a one-sample batch ([`runtime::sample_input`]).
 pub fn cascade_input(sample: MvsSample, device: &Device) -> Result<CascadeInput, EvalError> {
-    let batch = MvsBatcher.try_batch(vec![sample], device)?;
-    Ok(runtime::cascade_input(&batch))
+    Ok(runtime::sample_input(sample, device)?)
 }
 
 /// Runs `forward` on every selected reference of the dataset `cfg` and writes the outputs under `out`.

@@ -3,19 +3,19 @@
 //! the test-time K, and optionally other DAv2-Small weights for the DFM (`--dfm-weights`). The forward pass is
 //! [`M2Depth::forward`]: the DFM on the reference view gives the side-view tokens and, without a precomputed
 //! prior, D_mono (paper §III, App. A-1).
+//!
+//! The loading lives in [`runtime::network`] (the library's way in: [`runtime::Network`]); this type keeps the
+//! signatures this crate has always had, with [`EvalError`] and the command line's messages.
 
 use std::path::Path;
 
 use burn::tensor::Device;
 
-use model::dfm::{DepthAnythingConfig, FrozenDepthAnything, load_weights};
 use model::outputs::{CascadeInput, CascadeOutput};
 use model::{M2Depth, M2DepthConfig};
+use runtime::network::LoadOptions;
 
 use crate::error::EvalError;
-
-/// Tensor-name prefix of M2Depth's frozen DFM (the `dfm` field).
-const DFM_PREFIX: &str = "dfm.";
 
 /// An exported M2Depth at test time.
 pub struct Network {
@@ -29,42 +29,15 @@ impl Network {
     /// Loads `checkpoint` (+ its `.json`), with test-time MDR iterations `iters` when given. `dfm_weights`
     /// (official Depth Anything V2 `.pth` or Hugging Face safetensors) replace the DFM weights of the export; a
     /// checkpoint without a DFM (a precomputed-prior recipe without side-view attention) gains a DAv2-Small one.
+    /// [`runtime::Network::load_with`].
     pub fn load(
         checkpoint: &Path,
         iters: Option<[usize; 4]>,
         dfm_weights: Option<&Path>,
         device: &Device,
     ) -> Result<Self, EvalError> {
-        let cfg_path = runtime::export::config_path(checkpoint);
-        let mut config = runtime::export::load_config(&cfg_path).map_err(|source| EvalError::NetworkConfig {
-            path: cfg_path.clone(),
-            weights: checkpoint.to_path_buf(),
-            source,
-        })?;
-        if let Some(k) = iters {
-            match config.mdr.take() {
-                Some(mdr) => config.mdr = Some(mdr.with_test_iterations(Some(k))),
-                None => {
-                    return Err(EvalError::invalid(
-                        "--iters",
-                        "the checkpoint has no MDR (ablation rows A–D): K does not apply",
-                    ));
-                }
-            }
-        }
-        if dfm_weights.is_some() && config.dfm.is_none() {
-            config.dfm = Some(DepthAnythingConfig::vits());
-        }
-        let net = config.init(device)?;
-        // The DFM's tensors may be absent when other weights replace them.
-        let net = runtime::export::load_weights(net, checkpoint, |name| {
-            dfm_weights.is_some() && name.starts_with(DFM_PREFIX)
-        })?;
-        let mut network = Self { net, config };
-        if let Some(path) = dfm_weights {
-            network.load_dfm_weights(path)?;
-        }
-        Ok(network)
+        let options = LoadOptions { test_iterations: iters, dfm_weights: dfm_weights.map(Path::to_path_buf) };
+        Ok(runtime::Network::load_with(checkpoint, &options, device)?.into())
     }
 
     /// A network already in memory (benchmarks: timing and memory do not depend on the weights' values).
@@ -74,15 +47,7 @@ impl Network {
 
     /// Replaces the weights of the network's DFM by the Depth Anything V2 file `path` (every tensor required).
     pub fn load_dfm_weights(&mut self, path: &Path) -> Result<(), EvalError> {
-        let frozen = self
-            .net
-            .dfm
-            .take()
-            .ok_or_else(|| EvalError::invalid("--dfm-weights", "the network is configured without a DFM"))?;
-        let (dav2, report) = load_weights(frozen.model, path)?;
-        report.require_complete(path)?;
-        self.net.dfm = Some(FrozenDepthAnything::new(dav2));
-        Ok(())
+        Ok(runtime::network::replace_dfm_weights(&mut self.net, path)?)
     }
 
     /// Whether batches without a precomputed prior can run: the network holds its DFM.
@@ -93,5 +58,17 @@ impl Network {
     /// The whole network, [`M2Depth::forward`]: `[B, V, 3, H, W]` images etc. → [`CascadeOutput`].
     pub fn forward(&self, input: CascadeInput) -> Result<CascadeOutput, EvalError> {
         Ok(self.net.forward(input)?)
+    }
+}
+
+impl From<runtime::Network> for Network {
+    fn from(network: runtime::Network) -> Self {
+        Self { net: network.net, config: network.config }
+    }
+}
+
+impl From<Network> for runtime::Network {
+    fn from(network: Network) -> Self {
+        runtime::Network::from_parts(network.net, network.config)
     }
 }

@@ -1,64 +1,20 @@
 //! One reference view's network outputs, brought to the host in the dataset's file units and written in the
 //! layout of [`crate::predictions`]: PFM maps, the camera of the H × W grid, colourised PNGs.
 
-use burn::tensor::Tensor;
 use geometry::Camera;
 use image::{ImageEncoder, RgbImage};
 
 use data::DepthMap;
 use data::formats::cam::{self, CamFile};
 use data::formats::pfm;
-use model::outputs::CascadeOutput;
 
 use crate::error::EvalError;
 use crate::predictions::{MapKind, PredictionDir};
 use common::colormap::turbo_u8;
 
-/// One view's maps on the host, depths in file units (the loader's per-scan factor divided out).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ViewMaps {
-    /// Final D (stage 4 D_K^mvs), H × W.
-    pub depth: DepthMap,
-    /// Final confidence, H × W.
-    pub confidence: DepthMap,
-    /// D_mono entering stage 1, H/8 × W/8.
-    pub mono_before: Option<DepthMap>,
-    /// D_mono after the last stage's MDR, H × W.
-    pub mono_after: Option<DepthMap>,
-    /// Per stage l = 1..4: (depth, confidence) at H_l × W_l.
-    pub stages: Vec<(DepthMap, DepthMap)>,
-}
-
-/// `[B, h, w]` → item `b` as a map, times `scale`.
-fn host_map(t: &Tensor<3>, b: usize, scale: f32) -> Result<DepthMap, EvalError> {
-    let [_, h, w] = t.dims();
-    let data: Vec<f32> = t
-        .clone()
-        .narrow(0, b, 1)
-        .into_data()
-        .try_into_vec_as::<f32>()
-        .map_err(|e| EvalError::Readback { what: format!("a [{}, {h}, {w}] output", t.dims()[0]), error: e })?;
-    Ok(DepthMap { width: w, height: h, data: data.into_iter().map(|v| v * scale).collect() })
-}
-
-impl ViewMaps {
-    /// Item `b` of a batch's outputs; `depth_scale` is the sample's factor (BlendedMVS 100 / d_min; else 1).
-    pub fn from_output(out: &CascadeOutput, b: usize, depth_scale: f32) -> Result<Self, EvalError> {
-        let unscale = 1.0 / depth_scale;
-        let stages = out
-            .stages
-            .iter()
-            .map(|s| Ok((host_map(&s.depth, b, unscale)?, host_map(&s.confidence, b, 1.0)?)))
-            .collect::<Result<Vec<_>, EvalError>>()?;
-        Ok(Self {
-            depth: host_map(&out.depth, b, unscale)?,
-            confidence: host_map(&out.confidence, b, 1.0)?,
-            mono_before: out.mono_prior.as_ref().map(|m| host_map(m, b, unscale)).transpose()?,
-            mono_after: out.stages.last().and_then(|s| s.mono.as_ref()).map(|m| host_map(m, b, unscale)).transpose()?,
-            stages,
-        })
-    }
-}
+/// One view's maps on the host, depths in file units; moved to [`runtime::network`], where
+/// [`runtime::Network::infer`] returns them, and re-exported here under its old path.
+pub use runtime::network::ViewMaps;
 
 /// What to write besides the final depth, confidence and camera.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -162,8 +118,8 @@ pub fn peak_memory_bytes() -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::{Device, TensorData};
-    use model::outputs::StageOutput;
+    use burn::tensor::{Device, Tensor, TensorData};
+    use model::outputs::{CascadeOutput, StageOutput};
 
     fn t3(device: &Device, b: usize, h: usize, w: usize, f: impl Fn(usize) -> f32) -> Tensor<3> {
         let data: Vec<f32> = (0..b * h * w).map(f).collect();
