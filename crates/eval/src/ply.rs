@@ -147,17 +147,58 @@ pub fn read_ply(path: &Path) -> Result<PointCloud, EvalError> {
 
 /// Parses PLY bytes; `path` names the source in errors.
 pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, EvalError> {
-    let header_err = |reason: String| EvalError::PlyHeader { path: path.into(), reason };
+    let header_err = header_error(path);
     let end = find(bytes, b"end_header").ok_or_else(|| header_err("no `end_header` line".into()))?;
+    let body_start = body_start(bytes, end);
+    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| header_err("header is not text".into()))?;
+    let header = parse_header(header, path)?;
+    let layout = VertexLayout::of(&header.props, path)?;
+    let n = header.count;
+    let mut cloud = PointCloud {
+        points: Vec::with_capacity(n),
+        colors: layout.color.map(|_| Vec::with_capacity(n)),
+        normals: layout.normal.map(|_| Vec::with_capacity(n)),
+    };
+    match header.format {
+        Format::Ascii => read_ascii(&bytes[body_start..], &header, &layout, &mut cloud, path)?,
+        Format::BinaryLe | Format::BinaryBe => read_binary(bytes, body_start, &header, &layout, &mut cloud, path)?,
+    }
+    Ok(cloud)
+}
+
+fn header_error(path: &Path) -> impl Fn(String) -> EvalError + '_ {
+    move |reason| EvalError::PlyHeader { path: path.into(), reason }
+}
+
+fn data_error(path: &Path) -> impl Fn(String) -> EvalError + '_ {
+    move |reason| EvalError::PlyData { path: path.into(), reason }
+}
+
+/// Where the body starts after the `end_header` at `end`: the header ends with "\n" (or "\r\n").
+fn body_start(bytes: &[u8], end: usize) -> usize {
     let mut body_start = end + b"end_header".len();
-    // The header ends with "\n" (or "\r\n").
     while body_start < bytes.len() && (bytes[body_start] == b'\r' || bytes[body_start] == b' ') {
         body_start += 1;
     }
     if bytes.get(body_start) == Some(&b'\n') {
         body_start += 1;
     }
-    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| header_err("header is not text".into()))?;
+    body_start
+}
+
+/// What a PLY header says about the vertices.
+struct VertexHeader {
+    format: Format,
+    count: usize,
+    /// The `vertex` element's scalar properties, in file order.
+    props: Vec<(String, Scalar)>,
+    /// The bytes of the fixed-size elements before the vertices (skipped by size).
+    bytes_before: usize,
+}
+
+/// Reads the header's lines (the text before `end_header`).
+fn parse_header(header: &str, path: &Path) -> Result<VertexHeader, EvalError> {
+    let header_err = header_error(path);
     let mut lines = header.lines().map(str::trim);
     if lines.next() != Some("ply") {
         return Err(header_err("first line is not `ply`".into()));
@@ -220,76 +261,105 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointCloud, EvalError> {
         }
     }
     let format = format.ok_or_else(|| header_err("no `format` line".into()))?;
-    let n = vertex_count.ok_or_else(|| header_err("no `vertex` element".into()))?;
-    let index = |name: &str| vertex_props.iter().position(|(p, _)| p == name);
-    let (Some(ix), Some(iy), Some(iz)) = (index("x"), index("y"), index("z")) else {
-        return Err(header_err("vertex lacks one of the properties x, y, z".into()));
-    };
-    let color = match (index("red").or(index("r")), index("green").or(index("g")), index("blue").or(index("b"))) {
-        (Some(r), Some(g), Some(b)) => Some([r, g, b]),
-        _ => None,
-    };
-    let normal = match (index("nx"), index("ny"), index("nz")) {
-        (Some(x), Some(y), Some(z)) => Some([x, y, z]),
-        _ => None,
-    };
-    let data_err = |reason: String| EvalError::PlyData { path: path.into(), reason };
-    let mut values = vec![0f64; vertex_props.len()];
-    let mut cloud = PointCloud {
-        points: Vec::with_capacity(n),
-        colors: color.map(|_| Vec::with_capacity(n)),
-        normals: normal.map(|_| Vec::with_capacity(n)),
-    };
-    let push = |values: &[f64], cloud: &mut PointCloud| {
-        cloud.points.push([values[ix] as f32, values[iy] as f32, values[iz] as f32]);
-        if let (Some(c), Some(colors)) = (color, cloud.colors.as_mut()) {
+    let count = vertex_count.ok_or_else(|| header_err("no `vertex` element".into()))?;
+    Ok(VertexHeader { format, count, props: vertex_props, bytes_before: bytes_before_vertex })
+}
+
+/// Where a vertex's position, and its colour and normal when it has them, sit among its properties.
+struct VertexLayout {
+    xyz: [usize; 3],
+    color: Option<[usize; 3]>,
+    normal: Option<[usize; 3]>,
+}
+
+impl VertexLayout {
+    fn of(vertex_props: &[(String, Scalar)], path: &Path) -> Result<Self, EvalError> {
+        let index = |name: &str| vertex_props.iter().position(|(p, _)| p == name);
+        let (Some(ix), Some(iy), Some(iz)) = (index("x"), index("y"), index("z")) else {
+            return Err(header_error(path)("vertex lacks one of the properties x, y, z".into()));
+        };
+        let color = match (index("red").or(index("r")), index("green").or(index("g")), index("blue").or(index("b"))) {
+            (Some(r), Some(g), Some(b)) => Some([r, g, b]),
+            _ => None,
+        };
+        let normal = match (index("nx"), index("ny"), index("nz")) {
+            (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+            _ => None,
+        };
+        Ok(Self { xyz: [ix, iy, iz], color, normal })
+    }
+
+    /// Appends one vertex, its property values in file order, to `cloud`.
+    fn push(&self, values: &[f64], cloud: &mut PointCloud) {
+        cloud.points.push(self.xyz.map(|i| values[i] as f32));
+        if let (Some(c), Some(colors)) = (self.color, cloud.colors.as_mut()) {
             colors.push(c.map(|i| values[i].clamp(0.0, 255.0) as u8));
         }
-        if let (Some(nrm), Some(normals)) = (normal, cloud.normals.as_mut()) {
+        if let (Some(nrm), Some(normals)) = (self.normal, cloud.normals.as_mut()) {
             normals.push(nrm.map(|i| values[i] as f32));
         }
-    };
-    match format {
-        Format::Ascii => {
-            let text = std::str::from_utf8(&bytes[body_start..]).map_err(|_| data_err("body is not text".into()))?;
-            // Only element lines after a fixed-size preceding element are unsupported in ASCII.
-            if bytes_before_vertex > 0 {
-                return Err(header_err("ASCII files with elements before `vertex` are not supported".into()));
-            }
-            let mut rows = text.lines().filter(|l| !l.trim().is_empty());
-            for i in 0..n {
-                let row = rows.next().ok_or_else(|| data_err(format!("{n} vertices declared, {i} found")))?;
-                let mut it = row.split_whitespace();
-                for (k, v) in values.iter_mut().enumerate() {
-                    let word =
-                        it.next().ok_or_else(|| data_err(format!("vertex {i} has fewer than {} values", k + 1)))?;
-                    *v = word.parse().map_err(|_| data_err(format!("vertex {i}: `{word}` is not a number")))?;
-                }
-                push(&values, &mut cloud);
-            }
-        }
-        Format::BinaryLe | Format::BinaryBe => {
-            let little = format == Format::BinaryLe;
-            let stride: usize = vertex_props.iter().map(|(_, s)| s.size()).sum();
-            let start = body_start + bytes_before_vertex;
-            let need = n.checked_mul(stride).and_then(|b| b.checked_add(start));
-            if need.is_none_or(|need| need > bytes.len()) {
-                return Err(data_err(format!(
-                    "{n} vertices of {stride} bytes declared, {} bytes present",
-                    bytes.len().saturating_sub(start)
-                )));
-            }
-            for rec in bytes[start..start + n * stride].chunks_exact(stride) {
-                let mut off = 0;
-                for (v, (_, s)) in values.iter_mut().zip(&vertex_props) {
-                    *v = s.read(&rec[off..], little);
-                    off += s.size();
-                }
-                push(&values, &mut cloud);
-            }
-        }
     }
-    Ok(cloud)
+}
+
+/// The vertices of an ASCII body, one line each.
+fn read_ascii(
+    body: &[u8],
+    header: &VertexHeader,
+    layout: &VertexLayout,
+    cloud: &mut PointCloud,
+    path: &Path,
+) -> Result<(), EvalError> {
+    let data_err = data_error(path);
+    let n = header.count;
+    let text = std::str::from_utf8(body).map_err(|_| data_err("body is not text".into()))?;
+    // Only element lines after a fixed-size preceding element are unsupported in ASCII.
+    if header.bytes_before > 0 {
+        return Err(header_error(path)("ASCII files with elements before `vertex` are not supported".into()));
+    }
+    let mut values = vec![0f64; header.props.len()];
+    let mut rows = text.lines().filter(|l| !l.trim().is_empty());
+    for i in 0..n {
+        let row = rows.next().ok_or_else(|| data_err(format!("{n} vertices declared, {i} found")))?;
+        let mut it = row.split_whitespace();
+        for (k, v) in values.iter_mut().enumerate() {
+            let word = it.next().ok_or_else(|| data_err(format!("vertex {i} has fewer than {} values", k + 1)))?;
+            *v = word.parse().map_err(|_| data_err(format!("vertex {i}: `{word}` is not a number")))?;
+        }
+        layout.push(&values, cloud);
+    }
+    Ok(())
+}
+
+/// The vertices of a binary body (either byte order), after the fixed-size elements before them.
+fn read_binary(
+    bytes: &[u8],
+    body_start: usize,
+    header: &VertexHeader,
+    layout: &VertexLayout,
+    cloud: &mut PointCloud,
+    path: &Path,
+) -> Result<(), EvalError> {
+    let (n, props) = (header.count, &header.props);
+    let little = header.format == Format::BinaryLe;
+    let stride: usize = props.iter().map(|(_, s)| s.size()).sum();
+    let start = body_start + header.bytes_before;
+    let need = n.checked_mul(stride).and_then(|b| b.checked_add(start));
+    if need.is_none_or(|need| need > bytes.len()) {
+        return Err(data_error(path)(format!(
+            "{n} vertices of {stride} bytes declared, {} bytes present",
+            bytes.len().saturating_sub(start)
+        )));
+    }
+    let mut values = vec![0f64; props.len()];
+    for rec in bytes[start..start + n * stride].chunks_exact(stride) {
+        let mut off = 0;
+        for (v, (_, s)) in values.iter_mut().zip(props) {
+            *v = s.read(&rec[off..], little);
+            off += s.size();
+        }
+        layout.push(&values, cloud);
+    }
+    Ok(())
 }
 
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
