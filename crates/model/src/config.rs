@@ -90,9 +90,23 @@ impl M2DepthConfig {
             || self.mdr.is_some()
     }
 
-    /// Checks the values `init` relies on.
+    /// Checks the values `init` relies on (the first inconsistency found is the error).
     pub fn validate(&self) -> Result<(), ModelError> {
-        let bad = |field, reason: String| Err(ModelError::Config { field, reason });
+        self.validate_cascade()?;
+        self.validate_tokens()?;
+        if self.mono_prior.downsample != 8 {
+            return bad("mono_prior.downsample", format!("{}: stage 1 is at 1/8", self.mono_prior.downsample));
+        }
+        self.validate_fpe()?;
+        self.validate_cost_crafter()?;
+        if let Some(mdr) = &self.mdr {
+            mdr.validate()?;
+        }
+        Ok(())
+    }
+
+    /// The cascade's planes, groups (they divide the FPN's channels), interval ratios, temperature and widths.
+    fn validate_cascade(&self) -> Result<(), ModelError> {
         let channels = self.fpn.stage_channels();
         let c = &self.cascade;
         for l in 0..4 {
@@ -118,6 +132,12 @@ impl M2DepthConfig {
         if c.regularizer_channels == 0 {
             return bad("cascade.regularizer_channels", "must be positive".into());
         }
+        Ok(())
+    }
+
+    /// Side-view attention and the DFM whose tokens it reads: head counts, widths, layer indices.
+    fn validate_tokens(&self) -> Result<(), ModelError> {
+        let channels = self.fpn.stage_channels();
         if let Some(sva) = &self.side_view_attention {
             if sva.token_dim % sva.heads != 0 {
                 return bad(
@@ -172,9 +192,11 @@ impl M2DepthConfig {
                 "indices into the DFM's four token levels are 0..=3".into(),
             );
         }
-        if self.mono_prior.downsample != 8 {
-            return bad("mono_prior.downsample", format!("{}: stage 1 is at 1/8", self.mono_prior.downsample));
-        }
+        Ok(())
+    }
+
+    /// The FPE: a depth coordinate that goes with its placement, enough frustum depths.
+    fn validate_fpe(&self) -> Result<(), ModelError> {
         if let Some(fpe) = &self.fpe {
             if fpe.frequencies == 0 {
                 return bad("fpe.frequencies", "must be positive".into());
@@ -199,6 +221,12 @@ impl M2DepthConfig {
                 );
             }
         }
+        Ok(())
+    }
+
+    /// Cost-Crafter's own settings and its width against the volume it refines.
+    fn validate_cost_crafter(&self) -> Result<(), ModelError> {
+        let c = &self.cascade;
         if let Some(cc) = &self.cost_crafter {
             cc.validate()?;
             let (volume, expected) = match cc.multi_view_volume {
@@ -221,11 +249,13 @@ impl M2DepthConfig {
                 );
             }
         }
-        if let Some(mdr) = &self.mdr {
-            mdr.validate()?;
-        }
         Ok(())
     }
+}
+
+/// A configuration error at `field`.
+fn bad(field: &'static str, reason: String) -> Result<(), ModelError> {
+    Err(ModelError::Config { field, reason })
 }
 
 #[cfg(test)]

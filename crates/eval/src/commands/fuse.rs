@@ -11,9 +11,10 @@ use nalgebra::Vector3;
 use common::progress::{next_phase, views_bar};
 use data::formats::{cam, image, pfm};
 use data::{DatasetConfig, DatasetKind, MvsDataset};
-use eval::fusion::{FusionMethod, FusionOptions, FusionView, fuse_with_progress};
-use eval::ply::write_ply;
-use eval::predictions::{MapKind, PredictionDir};
+use eval::fusion::{FusionMethod, FusionOptions, FusionView, ViewFusionStats, fuse_with_progress};
+use eval::ply::{PointCloud, write_ply};
+use eval::predictions::{MapKind, PredictionDir, ScanRecord};
+use indicatif::ProgressBar;
 
 use super::args::{DatasetArgs, DepthsArgs};
 
@@ -81,7 +82,57 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     }
     let pred = PredictionDir::new(&args.predictions.depths);
     let record = pred.record()?;
-    let scan = match (&args.scan, &record) {
+    let scan = scan_name(args, record.as_ref())?;
+    let views = pred.views()?;
+    if views.is_empty() {
+        bail!("{}: no depth maps", pred.map_dir(MapKind::Depth, None).display());
+    }
+    let (ds, entries) = open_scan(args, &scan)?;
+
+    let bar = views_bar(views.len(), "reading");
+    let mut loaded = read_views(&pred, &views, &bar)?;
+    if loaded.values().all(|l| l.confidence.is_none()) {
+        eprintln!("note: no confidence maps in {}: the photometric mask is off", args.predictions.depths.display());
+    }
+    let pairs = source_pairs(args, &scan, &views, record.as_ref(), &ds, &entries, &loaded)?;
+    if !args.no_color {
+        next_phase(&bar, views.len(), "colouring");
+        colour_views(&views, &ds, &entries, &mut loaded, &bar)?;
+    }
+
+    let index: BTreeMap<usize, usize> = views.iter().enumerate().map(|(i, &v)| (v, i)).collect();
+    let fusion_views: Vec<FusionView<'_>> = views
+        .iter()
+        .map(|v| {
+            let l = &loaded[v];
+            FusionView {
+                camera: &l.camera,
+                width: l.width,
+                height: l.height,
+                depth: &l.depth,
+                confidence: l.confidence.as_deref(),
+                rgb: l.rgb.as_deref(),
+            }
+        })
+        .collect();
+    let pair_indices: Vec<(usize, Vec<usize>)> =
+        pairs.iter().map(|(r, s)| (index[r], s.iter().map(|v| index[v]).collect())).collect();
+    let fuse_started = Instant::now();
+    next_phase(&bar, pair_indices.len(), "fusing");
+    let (cloud, stats) = fuse_with_progress(&fusion_views, &pair_indices, &fusion_options(args), &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let fuse_seconds = fuse_started.elapsed().as_secs_f64();
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
+    write_ply(&args.out, &cloud)?;
+    report(args, &scan, views.len(), &cloud, &stats, fuse_seconds, started);
+    Ok(())
+}
+
+/// The scan's name: `--scan`, else the one `m2depth infer` recorded, else the `--depths` folder's name.
+fn scan_name(args: &FuseArgs, record: Option<&ScanRecord>) -> Result<String> {
+    Ok(match (&args.scan, record) {
         (Some(s), _) => s.clone(),
         (None, Some(r)) => r.scan.clone(),
         (None, None) => args
@@ -90,14 +141,13 @@ pub fn run(args: &FuseArgs) -> Result<()> {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .context("--depths has no folder name")?,
-    };
-    let views = pred.views()?;
-    if views.is_empty() {
-        bail!("{}: no depth maps", pred.map_dir(MapKind::Depth, None).display());
-    }
+    })
+}
 
-    // The dataset: its pair file gives each reference's sources (best first); its images colour the points.
-    let mut cfg = DatasetConfig::new(kind, &args.data.root);
+/// The dataset, whose pair file gives each reference's sources (best first) and whose images colour the points,
+/// and its entry index of each of the scan's reference views.
+fn open_scan(args: &FuseArgs, scan: &str) -> Result<(MvsDataset, BTreeMap<usize, usize>)> {
+    let mut cfg = DatasetConfig::new(args.data.dataset, &args.data.root);
     cfg.views = 2;
     let ds = MvsDataset::open(cfg)?;
     let scan_index = ds.scans().iter().position(|s| s.name == scan).with_context(|| {
@@ -109,10 +159,13 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     })?;
     let entries: BTreeMap<usize, usize> =
         ds.entries().iter().enumerate().filter(|(_, e)| e.scan == scan_index).map(|(i, e)| (e.ref_view, i)).collect();
+    Ok((ds, entries))
+}
 
-    let bar = views_bar(views.len(), "reading");
+/// Each view's depth map, confidence map (when there is one, of the same size) and camera.
+fn read_views(pred: &PredictionDir, views: &[usize], bar: &ProgressBar) -> Result<BTreeMap<usize, Loaded>> {
     let mut loaded: BTreeMap<usize, Loaded> = BTreeMap::new();
-    for &v in &views {
+    for &v in views {
         bar.inc(1);
         let depth = pfm::read_depth(&pred.map(MapKind::Depth, None, v))?;
         let conf_path = pred.map(MapKind::Confidence, None, v);
@@ -139,14 +192,23 @@ pub fn run(args: &FuseArgs) -> Result<()> {
             Loaded { camera, width: depth.width, height: depth.height, depth: depth.data, confidence, rgb: None },
         );
     }
-    if loaded.values().all(|l| l.confidence.is_none()) {
-        eprintln!("note: no confidence maps in {}: the photometric mask is off", args.predictions.depths.display());
-    }
+    Ok(loaded)
+}
 
-    // Reference → sources: the explicit view set of `--view-ids` runs, otherwise the pair file.
+/// Reference → sources: the explicit view set of `--view-ids` runs, otherwise the pair file; only views with a
+/// depth map, at most `--sources` of them.
+fn source_pairs(
+    args: &FuseArgs,
+    scan: &str,
+    views: &[usize],
+    record: Option<&ScanRecord>,
+    ds: &MvsDataset,
+    entries: &BTreeMap<usize, usize>,
+    loaded: &BTreeMap<usize, Loaded>,
+) -> Result<Vec<(usize, Vec<usize>)>> {
     let mut pairs: Vec<(usize, Vec<usize>)> = Vec::new();
-    for &v in &views {
-        let mut srcs: Vec<usize> = match record.as_ref().and_then(|r| r.view_ids.as_ref()) {
+    for &v in views {
+        let mut srcs: Vec<usize> = match record.and_then(|r| r.view_ids.as_ref()) {
             Some(ids) => ids.iter().copied().filter(|&s| s != v).collect(),
             None => match entries.get(&v) {
                 Some(&i) => ds.entries()[i].sources.clone(),
@@ -159,49 +221,42 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         }
         pairs.push((v, srcs));
     }
+    Ok(pairs)
+}
 
-    if !args.no_color {
-        next_phase(&bar, views.len(), "colouring");
-        for &v in &views {
-            bar.inc(1);
-            let &i =
-                entries.get(&v).with_context(|| format!("view {v}: no image entry in the dataset to colour it"))?;
-            let desc = ds.describe(i)?;
-            let img = image::read_rgb(&desc.image_paths[0])?;
-            let k_img = nalgebra::Matrix3::from_fn(|r, c| desc.intrinsics[r][c]);
-            let l = loaded.get_mut(&v).expect("loaded above");
-            // Same view, two pixel grids: p_img = K_img · K_pred⁻¹ · p_pred.
-            let map = k_img * l.camera.intrinsics.try_inverse().context("singular K in the predicted cam")?;
-            let mut rgb = Vec::with_capacity(l.width * l.height);
-            for y in 0..l.height {
-                for x in 0..l.width {
-                    let p = map * Vector3::new(x as f64, y as f64, 1.0);
-                    let (u, w) = (p.x / p.z, p.y / p.z);
-                    rgb.push([0, 1, 2].map(|c| (img.bilinear(c, u, w) * 255.0).round().clamp(0.0, 255.0) as u8));
-                }
+/// Each view's colours at its depth map's pixels, read bilinearly from the dataset's image of that view.
+fn colour_views(
+    views: &[usize],
+    ds: &MvsDataset,
+    entries: &BTreeMap<usize, usize>,
+    loaded: &mut BTreeMap<usize, Loaded>,
+    bar: &ProgressBar,
+) -> Result<()> {
+    for &v in views {
+        bar.inc(1);
+        let &i = entries.get(&v).with_context(|| format!("view {v}: no image entry in the dataset to colour it"))?;
+        let desc = ds.describe(i)?;
+        let img = image::read_rgb(&desc.image_paths[0])?;
+        let k_img = nalgebra::Matrix3::from_fn(|r, c| desc.intrinsics[r][c]);
+        let l = loaded.get_mut(&v).expect("loaded above");
+        // Same view, two pixel grids: p_img = K_img · K_pred⁻¹ · p_pred.
+        let map = k_img * l.camera.intrinsics.try_inverse().context("singular K in the predicted cam")?;
+        let mut rgb = Vec::with_capacity(l.width * l.height);
+        for y in 0..l.height {
+            for x in 0..l.width {
+                let p = map * Vector3::new(x as f64, y as f64, 1.0);
+                let (u, w) = (p.x / p.z, p.y / p.z);
+                rgb.push([0, 1, 2].map(|c| (img.bilinear(c, u, w) * 255.0).round().clamp(0.0, 255.0) as u8));
             }
-            l.rgb = Some(rgb);
         }
+        l.rgb = Some(rgb);
     }
+    Ok(())
+}
 
-    let index: BTreeMap<usize, usize> = views.iter().enumerate().map(|(i, &v)| (v, i)).collect();
-    let fusion_views: Vec<FusionView<'_>> = views
-        .iter()
-        .map(|v| {
-            let l = &loaded[v];
-            FusionView {
-                camera: &l.camera,
-                width: l.width,
-                height: l.height,
-                depth: &l.depth,
-                confidence: l.confidence.as_deref(),
-                rgb: l.rgb.as_deref(),
-            }
-        })
-        .collect();
-    let pair_indices: Vec<(usize, Vec<usize>)> =
-        pairs.iter().map(|(r, s)| (index[r], s.iter().map(|v| index[v]).collect())).collect();
-    let opts = FusionOptions {
+/// The fusion's settings from the command line.
+fn fusion_options(args: &FuseArgs) -> FusionOptions {
+    FusionOptions {
         method: args.method,
         confidence_threshold: args.conf,
         dynamic_pixel_step: args.pixel_step,
@@ -210,20 +265,23 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         geometric_pixel: args.geo_pixel,
         geometric_depth: args.geo_depth,
         geometric_min_views: args.min_views,
-    };
-    let fuse_started = Instant::now();
-    next_phase(&bar, pair_indices.len(), "fusing");
-    let (cloud, stats) = fuse_with_progress(&fusion_views, &pair_indices, &opts, &|| bar.inc(1))?;
-    bar.finish_and_clear();
-    let fuse_seconds = fuse_started.elapsed().as_secs_f64();
-    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     }
-    write_ply(&args.out, &cloud)?;
+}
+
+/// The closing lines: what was kept, and when almost nothing was, which filter removed it.
+fn report(
+    args: &FuseArgs,
+    scan: &str,
+    views: usize,
+    cloud: &PointCloud,
+    stats: &[ViewFusionStats],
+    fuse_seconds: f64,
+    started: Instant,
+) {
     let with_depth: usize = stats.iter().map(|s| s.with_depth).sum();
     eprintln!(
         "{scan}: {} views, {} of {} pixels with depth kept ({:.1} %) → {}; fusion {:.2} s, total {:.2} s",
-        views.len(),
+        views,
         cloud.len(),
         with_depth,
         100.0 * cloud.len() as f64 / with_depth.max(1) as f64,
@@ -242,5 +300,4 @@ pub fn run(args: &FuseArgs) -> Result<()> {
             cloud.len()
         );
     }
-    Ok(())
 }
