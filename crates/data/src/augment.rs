@@ -67,16 +67,22 @@ fn draw(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
 pub struct ColourJitter {
     /// Order of (brightness, contrast, saturation, hue), as torchvision's `ColorJitter` permutes them.
     pub order: [usize; 4],
+    /// Brightness factor (values × it).
     pub brightness: f32,
+    /// Contrast factor (blend with the image's mean grey level).
     pub contrast: f32,
+    /// Saturation factor (blend with each pixel's grey).
     pub saturation: f32,
+    /// Hue shift, as a fraction of the colour wheel.
     pub hue: f32,
+    /// Gamma exponent applied after the jitter.
     pub gamma: f32,
 }
 
 const GREY: [f32; 3] = [0.2989, 0.587, 0.114];
 
 impl ColourJitter {
+    /// One draw of every factor from `cfg`'s ranges, in a random order.
     pub fn sample(cfg: &AugmentConfig, rng: &mut ChaCha8Rng) -> Self {
         let mut order = [0, 1, 2, 3];
         order.shuffle(rng);
@@ -175,7 +181,9 @@ fn hsv_to_rgb(h: f32, s: f32, v: f32) -> (f32, f32, f32) {
 
 /// Where a view's crop goes.
 pub enum Crop<'a> {
+    /// The centre of the resized image (evaluation, validation).
     Centre,
+    /// A uniform offset drawn from this generator (training).
     Random(&'a mut ChaCha8Rng),
 }
 

@@ -29,6 +29,7 @@ pub struct MvsBatch {
     pub mono_prior: Option<Tensor<4>>,
     /// `[B, 3, H, W]` in [0, 1].
     pub ref_rgb: Tensor<4>,
+    /// B, in batch order: which scan, views and depth scale each item is.
     pub meta: Vec<SampleMeta>,
 }
 

@@ -7,6 +7,8 @@
 //! - [`batch::MvsBatcher`]: samples → [`batch::MvsBatch`] tensors.
 //! - [`synth`]: the generator behind `trainer synth`.
 
+#![warn(missing_docs)]
+
 pub mod augment;
 pub mod batch;
 pub mod datasets;

@@ -10,23 +10,29 @@ use crate::error::{DataError, OptionsError};
 /// A planar float image `[C, H, W]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ImageF32 {
+    /// C (3 for RGB).
     pub channels: usize,
+    /// H, in pixels.
     pub height: usize,
+    /// W, in pixels.
     pub width: usize,
     /// `channels · height · width` values, channel-major, rows top to bottom.
     pub data: Vec<f32>,
 }
 
 impl ImageF32 {
+    /// A `[channels, height, width]` image with every value `fill`.
     pub fn new(channels: usize, height: usize, width: usize, fill: f32) -> Self {
         Self { channels, height, width, data: vec![fill; channels * height * width] }
     }
 
+    /// The value of channel `c` at pixel (x, y).
     #[inline]
     pub fn at(&self, c: usize, y: usize, x: usize) -> f32 {
         self.data[(c * self.height + y) * self.width + x]
     }
 
+    /// Sets channel `c` at pixel (x, y) to `v`.
     #[inline]
     pub fn set(&mut self, c: usize, y: usize, x: usize, v: f32) {
         self.data[(c * self.height + y) * self.width + x] = v;
@@ -47,7 +53,9 @@ impl ImageF32 {
 /// A single-channel `[H, W]` raster: depth (dataset units, 0 = invalid), mask, prior.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Map<T> {
+    /// H, in pixels.
     pub height: usize,
+    /// W, in pixels.
     pub width: usize,
     /// Row-major, rows top to bottom.
     pub data: Vec<T>,
@@ -59,15 +67,18 @@ pub type DepthMap = Map<f32>;
 pub type MaskMap = Map<bool>;
 
 impl<T: Copy> Map<T> {
+    /// A `width`×`height` map with every pixel `fill` (note the order: W first, unlike [`ImageF32::new`]).
     pub fn new(width: usize, height: usize, fill: T) -> Self {
         Self { height, width, data: vec![fill; width * height] }
     }
 
+    /// The value at pixel (x, y).
     #[inline]
     pub fn at(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
 
+    /// Sets pixel (x, y) to `v`.
     #[inline]
     pub fn set(&mut self, x: usize, y: usize, v: T) {
         self.data[y * self.width + x] = v;
@@ -95,6 +106,7 @@ impl<T: Copy> Map<T> {
         Self { height: h, width: w, data }
     }
 
+    /// The same grid with `f` applied to every value.
     pub fn map<U>(&self, f: impl Fn(T) -> U) -> Map<U> {
         Map { height: self.height, width: self.width, data: self.data.iter().map(|&v| f(v)).collect() }
     }
@@ -147,19 +159,26 @@ fn taps(s: f64, o: f64, out_len: usize, in_len: usize) -> Vec<Vec<(usize, usize,
 /// A per-axis affine map of pixel coordinates, u_out = sx·u_in − ox (resize by sx, then crop at ox).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PixelMap {
+    /// Horizontal scale.
     pub sx: f64,
+    /// Vertical scale.
     pub sy: f64,
+    /// Horizontal offset subtracted after scaling (the crop's left column), in output pixels.
     pub ox: f64,
+    /// Vertical offset subtracted after scaling (the crop's top row), in output pixels.
     pub oy: f64,
 }
 
 impl PixelMap {
+    /// The map that changes nothing.
     pub const IDENTITY: Self = Self { sx: 1.0, sy: 1.0, ox: 0.0, oy: 0.0 };
 
+    /// A resize by `sx` horizontally and `sy` vertically.
     pub fn resize(sx: f64, sy: f64) -> Self {
         Self { sx, sy, ox: 0.0, oy: 0.0 }
     }
 
+    /// A crop whose top-left pixel is (x0, y0).
     pub fn crop(x0: f64, y0: f64) -> Self {
         Self { sx: 1.0, sy: 1.0, ox: x0, oy: y0 }
     }
@@ -234,8 +253,9 @@ impl PixelMap {
     }
 }
 
-/// ImageNet mean and standard deviation (RGB), the normalisation of every image reaching the model.
+/// ImageNet mean (RGB), subtracted in the normalisation of every image reaching the model.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet standard deviation (RGB), divided by after the mean is subtracted.
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// `[3, H, W]` in [0, 1] → ImageNet-normalised.

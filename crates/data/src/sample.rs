@@ -11,7 +11,9 @@ pub const STAGE_FACTORS: [usize; 4] = [8, 4, 2, 1];
 /// One MVS sample: V views, reference first.
 #[derive(Clone, Debug)]
 pub struct MvsSample {
+    /// The scan's name.
     pub scan: String,
+    /// The reference view id.
     pub ref_view: usize,
     /// V − 1 source view ids, in the order of `images[1..]`.
     pub src_views: Vec<usize>,
@@ -23,12 +25,15 @@ pub struct MvsSample {
     pub ref_rgb: ImageF32,
     /// V cameras at the input resolution H × W (world units scaled by `depth_scale`).
     pub cameras: Vec<Camera>,
+    /// The reference's nearest depth, in (scaled) depth units.
     pub depth_min: f32,
+    /// The reference's farthest depth, in (scaled) depth units.
     pub depth_max: f32,
     /// Hypothesis count named by the cam file's depth line, when it names one.
     pub num_hypotheses: Option<usize>,
     /// Stage 1..4 ground truth, nearest-downsampled from H × W; 0 where invalid.
     pub depth_gt: Option<[DepthMap; 4]>,
+    /// Stage 1..4 validity of `depth_gt`, at the same sizes.
     pub mask: Option<[MaskMap; 4]>,
     /// Precomputed monocular prior at H × W, in (scaled) depth units.
     pub mono_prior: Option<DepthMap>,
@@ -41,10 +46,15 @@ pub struct MvsSample {
 /// What identifies a sample, carried through the batch.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SampleMeta {
+    /// The scan's name.
     pub scan: String,
+    /// The reference view id.
     pub ref_view: usize,
+    /// The source view ids, in the order of the sample's images.
     pub src_views: Vec<usize>,
+    /// DTU lighting index; `None` for other datasets.
     pub light: Option<usize>,
+    /// The sample's [`MvsSample::depth_scale`].
     pub depth_scale: f32,
 }
 
@@ -59,6 +69,7 @@ impl MvsSample {
         (self.ref_rgb.height, self.ref_rgb.width)
     }
 
+    /// What identifies the sample in a batch.
     pub fn meta(&self) -> SampleMeta {
         SampleMeta {
             scan: self.scan.clone(),

@@ -5,32 +5,81 @@ use std::path::PathBuf;
 /// Errors of inference, fusion, metrics and the file formats this crate reads (PLY, MATLAB v5).
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    /// A file or folder could not be read or written.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
 
+    /// A PLY file whose header this crate cannot read (format, elements, properties).
     #[error("{path}: PLY header: {reason}")]
-    PlyHeader { path: PathBuf, reason: String },
+    PlyHeader {
+        /// The PLY file.
+        path: PathBuf,
+        /// What in the header is wrong or unsupported.
+        reason: String,
+    },
 
+    /// A PLY file whose vertex data does not match its header.
     #[error("{path}: PLY data: {reason}")]
-    PlyData { path: PathBuf, reason: String },
+    PlyData {
+        /// The PLY file.
+        path: PathBuf,
+        /// What is wrong with the data.
+        reason: String,
+    },
 
+    /// A file that is not a MATLAB v5 `.mat` file this crate reads.
     #[error("{path}: MATLAB file header: {reason}")]
-    MatHeader { path: PathBuf, reason: String },
+    MatHeader {
+        /// The `.mat` file.
+        path: PathBuf,
+        /// What is wrong with the header.
+        reason: String,
+    },
 
+    /// A variable of a `.mat` file that is missing or not of the expected class or shape.
     #[error("{path}: MATLAB variable `{name}`: {reason}")]
-    MatVariable { path: PathBuf, name: String, reason: String },
+    MatVariable {
+        /// The `.mat` file.
+        path: PathBuf,
+        /// The variable's name.
+        name: String,
+        /// What is wrong with it.
+        reason: String,
+    },
 
     /// A JSON file of this crate could not be parsed or serialized.
     #[error("{path}: {source}")]
-    Json { path: PathBuf, source: serde_json::Error },
+    Json {
+        /// The JSON file.
+        path: PathBuf,
+        /// serde_json's error.
+        source: serde_json::Error,
+    },
 
     /// A JSON file that parses but does not hold what it should (a Tanks and Temples crop file's fields).
     #[error("{path}: {reason}")]
-    JsonContent { path: PathBuf, reason: String },
+    JsonContent {
+        /// The JSON file.
+        path: PathBuf,
+        /// Which field is missing or wrong.
+        reason: String,
+    },
 
     /// The network configuration beside exported weights is missing or is not an `M2DepthConfig`.
     #[error("{path}: not the network configuration `trainer export` writes beside {weights}: {source}")]
-    NetworkConfig { path: PathBuf, weights: PathBuf, source: runtime::export::ConfigReadError },
+    NetworkConfig {
+        /// The `.json` file.
+        path: PathBuf,
+        /// The weights file it belongs to.
+        weights: PathBuf,
+        /// What is wrong with it.
+        source: runtime::export::ConfigReadError,
+    },
 
     /// A dataset file (PFM, cam, pair, image, list) could not be read.
     #[error(transparent)]
@@ -50,11 +99,21 @@ pub enum EvalError {
 
     /// A tensor could not be read back to the host.
     #[error("reading {what} back from the device: {error:?}")]
-    Readback { what: String, error: burn::tensor::DataError },
+    Readback {
+        /// Which tensor, by shape.
+        what: String,
+        /// burn's reason.
+        error: burn::tensor::DataError,
+    },
 
     /// Inputs that disagree with each other (sizes, counts, missing views).
     #[error("{what}: {reason}")]
-    Invalid { what: String, reason: String },
+    Invalid {
+        /// The input at fault (a flag, a file, a field).
+        what: String,
+        /// Why it cannot be used.
+        reason: String,
+    },
 }
 
 /// The errors of loading and running an exported network, as this crate has always reported them: the same

@@ -28,10 +28,12 @@ impl PointIndex {
         Ok(Self { tree: Some(tree), len: points.len() })
     }
 
+    /// Number of points in the tree.
     pub fn len(&self) -> usize {
         self.len
     }
 
+    /// Whether the tree holds no point.
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }

@@ -1,4 +1,7 @@
-//! Inference, fusion and evaluation, and the `m2depth` command.
+//! Inference, fusion and evaluation, and the `m2depth` command. A Rust program that wants depth maps from an
+//! exported network needs only `runtime::Network` (the `runtime` crate's front page has the example); this
+//! crate adds the test-set loop and its files (`infer`), fusion, and the metrics.
+#![warn(missing_docs)]
 
 pub mod error;
 pub mod fusion;

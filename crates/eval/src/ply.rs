@@ -10,6 +10,7 @@ use crate::error::EvalError;
 /// A point cloud with optional per-point colour and normal.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PointCloud {
+    /// The points' coordinates (x, y, z), in the scene's units.
     pub points: Vec<[f32; 3]>,
     /// One RGB per point, when present.
     pub colors: Option<Vec<[u8; 3]>>,
@@ -18,10 +19,12 @@ pub struct PointCloud {
 }
 
 impl PointCloud {
+    /// Number of points.
     pub fn len(&self) -> usize {
         self.points.len()
     }
 
+    /// Whether the cloud has no point.
     pub fn is_empty(&self) -> bool {
         self.points.is_empty()
     }

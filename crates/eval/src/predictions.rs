@@ -22,6 +22,7 @@ use crate::error::EvalError;
 /// What one scan's inference used (`scan.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ScanRecord {
+    /// The scan's name.
     pub scan: String,
     /// Input resolution [H, W].
     pub size: [usize; 2],
@@ -36,19 +37,25 @@ pub struct ScanRecord {
 /// Paths inside one scan's prediction folder.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PredictionDir {
+    /// The scan's prediction folder (`OUT/{scan}`).
     pub root: PathBuf,
 }
 
 /// The kinds of per-view maps written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MapKind {
+    /// The final depth D (`depth/`).
     Depth,
+    /// The final confidence (`confidence/`).
     Confidence,
+    /// D_mono entering stage 1, at H/8 × W/8 (`mono/before/`).
     MonoBefore,
+    /// D_mono after the last stage's MDR (`mono/after/`).
     MonoAfter,
 }
 
 impl PredictionDir {
+    /// The prediction folder at `root`.
     pub fn new(root: impl Into<PathBuf>) -> Self {
         Self { root: root.into() }
     }
@@ -67,18 +74,22 @@ impl PredictionDir {
         }
     }
 
+    /// The PFM of `kind` for reference `view` (`{view:08}.pfm`), final or of stage `l` (1..=4).
     pub fn map(&self, kind: MapKind, stage: Option<usize>, view: usize) -> PathBuf {
         self.map_dir(kind, stage).join(format!("{view:08}.pfm"))
     }
 
+    /// The camera of `view`'s depth-map grid, in file units (`cams/{view:08}_cam.txt`).
     pub fn cam(&self, view: usize) -> PathBuf {
         self.root.join("cams").join(format!("{view:08}_cam.txt"))
     }
 
+    /// The colourised PNG of map `what` (`depth`, `confidence`, `mono_before`, `mono_after`) of `view`.
     pub fn vis(&self, view: usize, what: &str) -> PathBuf {
         self.root.join("vis").join(format!("{view:08}_{what}.png"))
     }
 
+    /// Where the scan's [`ScanRecord`] is (`scan.json`).
     pub fn record_path(&self) -> PathBuf {
         self.root.join("scan.json")
     }
@@ -93,6 +104,7 @@ impl PredictionDir {
         serde_json::from_str(&text).map(Some).map_err(|source| EvalError::Json { path, source })
     }
 
+    /// Writes the scan's record (creating the folder).
     pub fn write_record(&self, record: &ScanRecord) -> Result<(), EvalError> {
         let path = self.record_path();
         std::fs::create_dir_all(&self.root).map_err(|e| EvalError::io(&self.root, e))?;

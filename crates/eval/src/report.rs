@@ -9,15 +9,19 @@ use crate::error::EvalError;
 /// A Markdown table built row by row.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Table {
+    /// The column titles.
     pub headers: Vec<String>,
+    /// The rows, each a cell per column, already formatted.
     pub rows: Vec<Vec<String>>,
 }
 
 impl Table {
+    /// An empty table with these column titles.
     pub fn new<S: Into<String>>(headers: impl IntoIterator<Item = S>) -> Self {
         Self { headers: headers.into_iter().map(Into::into).collect(), rows: Vec::new() }
     }
 
+    /// Appends a row of cells.
     pub fn push<S: Into<String>>(&mut self, row: impl IntoIterator<Item = S>) {
         self.rows.push(row.into_iter().map(Into::into).collect());
     }

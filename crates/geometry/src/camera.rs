@@ -29,15 +29,19 @@ impl Camera {
         Ok(Self { intrinsics, extrinsics })
     }
 
+    /// Focal length along x, in pixels (K₀₀).
     pub fn fx(&self) -> f64 {
         self.intrinsics[(0, 0)]
     }
+    /// Focal length along y, in pixels (K₁₁).
     pub fn fy(&self) -> f64 {
         self.intrinsics[(1, 1)]
     }
+    /// Principal point x, in pixels (K₀₂).
     pub fn cx(&self) -> f64 {
         self.intrinsics[(0, 2)]
     }
+    /// Principal point y, in pixels (K₁₂).
     pub fn cy(&self) -> f64 {
         self.intrinsics[(1, 2)]
     }

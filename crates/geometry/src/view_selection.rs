@@ -4,9 +4,11 @@
 
 use nalgebra::Point3;
 
-/// θ₀, σ₁ (below θ₀) and σ₂ (above θ₀) of MVSNet's score, in degrees.
+/// θ₀ of MVSNet's score, the preferred baseline angle, in degrees.
 pub const THETA0_DEG: f64 = 5.0;
+/// σ₁, the width of G below θ₀, in degrees.
 pub const SIGMA1_DEG: f64 = 1.0;
+/// σ₂, the width of G above θ₀, in degrees.
 pub const SIGMA2_DEG: f64 = 10.0;
 
 /// G(θ): the contribution of one shared point seen with baseline angle `theta_deg`.

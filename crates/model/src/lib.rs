@@ -1,5 +1,6 @@
 //! The M2Depth network (paper §III; DESIGN.md), as burn modules.
 //! Device-agnostic: every tensor carries its runtime `Device`; nothing here names a backend.
+#![warn(missing_docs)]
 
 pub mod cameras;
 pub mod cascade;

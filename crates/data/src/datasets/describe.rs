@@ -13,12 +13,16 @@ use crate::error::{DataError, OptionsError, Result};
 use crate::formats::cam::DepthRange;
 use crate::formats::{cam, image, pfm};
 
+/// One sample as its files describe it (`trainer inspect`), from [`MvsDataset::describe`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SampleDescription {
+    /// The scan's name.
     pub scan: String,
+    /// The reference view id.
     pub ref_view: usize,
     /// The V − 1 best-scored sources (the evaluation choice).
     pub src_views: Vec<usize>,
+    /// DTU lighting index (0..6); `None` for other layouts.
     pub light: Option<usize>,
     /// The reference's K as written in its cam file (DTU training: at 1/4 of the images).
     pub intrinsics: [[f64; 3]; 3],
@@ -26,7 +30,9 @@ pub struct SampleDescription {
     pub extrinsics: [[f64; 4]; 4],
     /// The depth range resolved from the reference's depth line (file units).
     pub depth_min: f64,
+    /// The upper end of that range (file units).
     pub depth_max: f64,
+    /// The hypothesis count the depth line names, when it names one.
     pub num_hypotheses: Option<usize>,
     /// Per-scan depth factor the loader applies (BlendedMVS 100 / depth_min; 1 elsewhere).
     pub depth_scale: f64,
@@ -34,6 +40,7 @@ pub struct SampleDescription {
     pub image_size: [usize; 2],
     /// Reference first, then the sources.
     pub image_paths: Vec<PathBuf>,
+    /// The cam files, in the order of `image_paths`.
     pub cam_paths: Vec<PathBuf>,
     /// The reference's ground-truth depth file, when it exists.
     pub depth_path: Option<PathBuf>,

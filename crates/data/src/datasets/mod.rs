@@ -47,6 +47,7 @@ pub enum DatasetKind {
 }
 
 impl DatasetKind {
+    /// The kinds' names in recipes and on the command line, in the order of the variants.
     pub const NAMES: [&'static str; 5] = ["dtu", "dtu-test", "tnt", "scene", "blendedmvs"];
 
     /// The kind named `name` (one of [`DatasetKind::NAMES`]).
@@ -114,7 +115,9 @@ fn all_lights() -> Vec<usize> {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DatasetConfig {
+    /// The layout of the files under `root`.
     pub kind: DatasetKind,
+    /// The dataset's folder (scans below it, `mono_priors/` beside them).
     pub root: PathBuf,
     /// Scan / scene list; `None`: every scan found under `root`.
     #[serde(default)]
@@ -131,11 +134,13 @@ pub struct DatasetConfig {
     /// DTU lighting indices to use (each makes its own samples).
     #[serde(default = "all_lights")]
     pub lights: Vec<usize>,
+    /// Which V − 1 of a reference's candidate sources a sample takes.
     #[serde(default)]
     pub sources: SourceChoice,
     /// `None`: no augmentation (evaluation).
     #[serde(default)]
     pub augment: Option<AugmentConfig>,
+    /// Whether samples carry a precomputed monocular prior (`{root}/mono_priors/`).
     #[serde(default)]
     pub mono_prior: MonoPriorSource,
     /// Fail at open when the layout has no ground-truth depth (training).
@@ -217,6 +222,7 @@ pub(crate) trait Layout: Send + Sync + std::fmt::Debug {
 /// A scan and what is fixed per scan.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScanInfo {
+    /// The scan's folder name (DTU `scan1`, a BlendedMVS PID, a scene name).
     pub name: String,
     /// Which root holds it: 0 for `root`, i for `extra_roots[i − 1]`.
     pub part: usize,
@@ -227,9 +233,13 @@ pub struct ScanInfo {
 /// One sample of the index: a reference, its candidate sources (self excluded, file order) and a light.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Entry {
+    /// Index of the scan in [`MvsDataset::scans`].
     pub scan: usize,
+    /// The reference view id.
     pub ref_view: usize,
+    /// The candidate source view ids in the pair file's order (best score first in published pair files).
     pub sources: Vec<usize>,
+    /// DTU lighting index (0..6); `None` for other layouts.
     pub light: Option<usize>,
 }
 
@@ -300,14 +310,17 @@ impl MvsDataset {
         &self.layouts[scan.part].0
     }
 
+    /// The configuration the dataset was opened with.
     pub fn config(&self) -> &DatasetConfig {
         &self.config
     }
 
+    /// The scans, in order (`root`'s, then each extra root's).
     pub fn scans(&self) -> &[ScanInfo] {
         &self.scans
     }
 
+    /// The samples' index: one entry per (scan, reference, light), in sample order.
     pub fn entries(&self) -> &[Entry] {
         &self.entries
     }
@@ -323,10 +336,12 @@ impl MvsDataset {
         self.skipped
     }
 
+    /// Number of samples (entries).
     pub fn len(&self) -> usize {
         self.entries.len()
     }
 
+    /// Whether the dataset has no sample.
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
     }
@@ -337,6 +352,7 @@ impl MvsDataset {
         self.epoch.store(epoch, Ordering::Relaxed);
     }
 
+    /// The epoch last set by [`MvsDataset::set_epoch`] (0 at open).
     pub fn epoch(&self) -> u64 {
         self.epoch.load(Ordering::Relaxed)
     }

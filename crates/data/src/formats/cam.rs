@@ -35,9 +35,12 @@ use crate::error::{DataError, Result, read_text, write_bytes};
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthLine {
+    /// `min interval` when the second value is below the first, else `min max` (the rule above).
     #[default]
     Auto,
+    /// Always `min interval` (MVSNet's DTU cams).
     MinInterval,
+    /// Always `min max`.
     MinMax,
 }
 
@@ -62,7 +65,9 @@ impl Default for DepthRangeRule {
 /// A depth range as resolved from a cam file.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct DepthRange {
+    /// The nearest depth, in the file's units.
     pub min: f64,
+    /// The farthest depth, in the file's units.
     pub max: f64,
     /// The number of hypotheses the file names (four- and three-value lines).
     pub num: Option<usize>,
@@ -80,6 +85,7 @@ pub struct CamFile {
 }
 
 impl CamFile {
+    /// The file's K and E as a [`Camera`] (refused, naming `path`, when singular or non-finite).
     pub fn camera(&self, path: &Path) -> Result<Camera> {
         Camera::new(self.intrinsics, self.extrinsics)
             .map_err(|source| DataError::Camera { path: path.to_path_buf(), source })
@@ -213,10 +219,12 @@ pub fn format(cam: &CamFile) -> String {
     s
 }
 
+/// Reads and parses the cam file at `path`.
 pub fn read(path: &Path) -> Result<CamFile> {
     parse(&read_text(path)?, path)
 }
 
+/// Writes `cam` to `path` in the MVSNet text form ([`format`]), creating the parent folders.
 pub fn write(path: &Path, cam: &CamFile) -> Result<()> {
     write_bytes(path, format(cam).as_bytes())
 }

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::error::{DataError, Result, read_text, write_bytes};
 
+/// The names of a list's text (`path` names the file in errors); a name with spaces or a path separator is refused.
 pub fn parse(text: &str, path: &Path) -> Result<Vec<String>> {
     let names: Vec<String> = text.lines().map(str::trim).filter(|l| !l.is_empty()).map(String::from).collect();
     if names.is_empty() {
@@ -18,6 +19,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Vec<String>> {
     Ok(names)
 }
 
+/// Reads and parses the list file at `path`.
 pub fn read(path: &Path) -> Result<Vec<String>> {
     parse(&read_text(path)?, path)
 }

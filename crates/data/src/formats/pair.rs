@@ -7,8 +7,10 @@ use std::path::Path;
 
 use crate::error::{DataError, Result, read_text, write_bytes};
 
+/// One reference view of a pair file and its scored sources.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PairEntry {
+    /// The reference view id.
     pub ref_view: usize,
     /// (source id, score), as written.
     pub sources: Vec<(usize, f64)>,
@@ -27,8 +29,10 @@ impl PairEntry {
     }
 }
 
+/// A whole pair file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PairFile {
+    /// The references, in file order.
     pub entries: Vec<PairEntry>,
 }
 
@@ -52,6 +56,7 @@ fn int(token: &str, lineno: usize, what: &str, path: &Path) -> Result<usize> {
     })
 }
 
+/// Parses a pair file's text (`path` names the file in errors).
 pub fn parse(text: &str, path: &Path) -> Result<PairFile> {
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
     let (n0, first) = lines.next().ok_or_else(|| DataError::malformed(path, "empty pair file"))?;
@@ -95,6 +100,7 @@ pub fn parse(text: &str, path: &Path) -> Result<PairFile> {
     Ok(PairFile { entries })
 }
 
+/// The text of `pair` in MVSNet's layout (one space between values, LF line ends).
 pub fn format(pair: &PairFile) -> String {
     let mut s = format!("{}\n", pair.entries.len());
     for e in &pair.entries {
@@ -107,10 +113,12 @@ pub fn format(pair: &PairFile) -> String {
     s
 }
 
+/// Reads and parses the pair file at `path`.
 pub fn read(path: &Path) -> Result<PairFile> {
     parse(&read_text(path)?, path)
 }
 
+/// Writes `pair` to `path` ([`format`]), creating the parent folders.
 pub fn write(path: &Path, pair: &PairFile) -> Result<()> {
     write_bytes(path, format(pair).as_bytes())
 }

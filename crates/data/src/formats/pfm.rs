@@ -7,16 +7,21 @@ use std::path::Path;
 use crate::error::{DataError, Result, read_bytes, write_bytes};
 use crate::raster::DepthMap;
 
+/// Byte order of a PFM's values (the sign of its scale line).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Endian {
+    /// Negative scale: little-endian (what this project writes).
     Little,
+    /// Positive scale: big-endian.
     Big,
 }
 
 /// A decoded PFM file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Pfm {
+    /// Width, in pixels.
     pub width: usize,
+    /// Height, in pixels.
     pub height: usize,
     /// 1 (`Pf`) or 3 (`PF`).
     pub channels: usize,
@@ -27,9 +32,13 @@ pub struct Pfm {
 /// What the header says, and where the pixel data starts.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PfmHeader {
+    /// Width, in pixels.
     pub width: usize,
+    /// Height, in pixels.
     pub height: usize,
+    /// 1 (`Pf`) or 3 (`PF`).
     pub channels: usize,
+    /// The values' byte order.
     pub endian: Endian,
     /// Byte offset of the first value.
     pub data_offset: usize,
@@ -160,10 +169,12 @@ pub fn encode(pfm: &Pfm, endian: Endian) -> Vec<u8> {
     out
 }
 
+/// Reads and decodes the PFM file at `path`.
 pub fn read(path: &Path) -> Result<Pfm> {
     decode(&read_bytes(path)?, path)
 }
 
+/// Writes `pfm` to `path` with byte order `endian`, creating the parent folders.
 pub fn write(path: &Path, pfm: &Pfm, endian: Endian) -> Result<()> {
     write_bytes(path, &encode(pfm, endian))
 }

@@ -3,13 +3,13 @@
 //! a `pair.txt` by MVSNet's view-selection score and monocular priors with controlled errors, so that the loaders
 //! run the same code on synthetic and real data.
 
-pub mod cameras;
-pub mod pairs;
+pub(crate) mod cameras;
+pub(crate) mod pairs;
 pub mod priors;
-pub mod render;
-pub mod scene;
+pub(crate) mod render;
+pub(crate) mod scene;
 pub mod stress;
-pub mod texture;
+pub(crate) mod texture;
 pub mod variety;
 mod writer;
 
@@ -38,6 +38,7 @@ pub enum SynthLayout {
 }
 
 impl SynthLayout {
+    /// The layout named `name` (`dtu`, `dtu-test`, `blendedmvs`).
     pub fn from_name(name: &str) -> Option<Self> {
         Some(match name {
             "dtu" => Self::Dtu,
@@ -58,9 +59,11 @@ impl SynthLayout {
     }
 }
 
+/// What [`generate`] writes (`trainer synth`; `synth.json` beside the scenes holds it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SynthConfig {
+    /// The real layout to write.
     pub layout: SynthLayout,
     /// Number of scenes (scans).
     pub scenes: usize,
@@ -68,11 +71,13 @@ pub struct SynthConfig {
     pub views: usize,
     /// Stored image size [H, W] (DTU training: the cropped `Rectified` size; multiples of 8).
     pub size: [usize; 2],
+    /// Seed of every draw (scenes, textures, priors).
     pub seed: u64,
     /// DTU training: lighting conditions rendered per view (real data: 7). Other layouts render one.
     pub lights: usize,
     /// Samples per pixel along each axis (anti-aliasing).
     pub supersampling: usize,
+    /// The errors of the written monocular priors.
     pub prior_errors: PriorErrors,
     /// `dtu-test` only: per-scene intrinsics, rig, depth range, objects and light drawn from these ranges;
     /// `None`: one fixed DTU-like rig for every scene.
@@ -81,6 +86,8 @@ pub struct SynthConfig {
 }
 
 impl SynthConfig {
+    /// `scenes` scenes of `views` views at [H, W] = `size` in `layout`, from `seed`: 7 lights (DTU training),
+    /// 2×2 supersampling, the default prior errors, one fixed rig.
     pub fn new(layout: SynthLayout, scenes: usize, views: usize, size: [usize; 2], seed: u64) -> Self {
         Self {
             layout,
@@ -99,12 +106,15 @@ impl SynthConfig {
 /// What `generate` wrote.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SynthSummary {
+    /// The folder written.
     pub root: PathBuf,
+    /// The scans written, in order.
     pub scans: Vec<String>,
     /// `{root}/scans.txt`, the list of every scan written.
     pub list: PathBuf,
     /// The depth range the cams carry, over all views (scene units).
     pub depth_min: f64,
+    /// The upper end of that range.
     pub depth_max: f64,
 }
 

@@ -19,6 +19,8 @@ use super::render::{NO_OBJECT, ObjectMap};
 use super::texture::value_noise;
 use crate::raster::DepthMap;
 
+/// The errors a synthetic monocular prior is given against the exact depth (`mono_priors/`): a global scale and
+/// shift, smooth relative fields and per-pixel noise; `Default` is the generator's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PriorErrors {

@@ -181,7 +181,9 @@ impl Scene {
         self.objects.iter().any(|obj| obj.intersect(p, to_light, dd, T_MIN * self.unit).is_some())
     }
 
-    /// Lambertian colour at a hit for one light (unit direction towards the light).
+    /// Lambertian colour at a hit for one light (unit direction towards the light); the renderer sums
+    /// [`Scene::light_factor`] over its lights itself, so only the tests call this.
+    #[cfg(test)]
     pub fn shade(&self, p: &Point3<f64>, hit: &Hit, to_light: &Vector3<f64>) -> [f32; 3] {
         let albedo = self.objects[hit.object].texture.albedo(p);
         let k = self.light_factor(p, hit, to_light);

@@ -39,6 +39,7 @@ pub const PRIOR_NOISE: f64 = 0.01;
 /// `short_baseline` / `long_baseline`: the angle between neighbouring views, degrees (training: 5–12° of
 /// azimuth step). With 8 views a 1° rig spans 7°, so every pair is short.
 pub const SHORT_BASELINE_DEG: f64 = 1.0;
+/// `long_baseline`: the angle between neighbouring views, degrees.
 pub const LONG_BASELINE_DEG: f64 = 15.0;
 /// `dtu_focal`: fx/W (DTU's 2892 px at 1600 is 1.81).
 pub const DTU_F_OVER_W: [f64; 2] = [1.78, 1.84];

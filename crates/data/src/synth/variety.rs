@@ -188,13 +188,19 @@ impl SynthVariety {
 /// One scene's draw of [`SynthVariety`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct SceneSettings {
+    /// Focal length over image width (fx = fy).
     pub f_over_w: f64,
+    /// Principal point offset from the image centre, as a fraction of the image size, per axis.
     pub principal_offset: [f64; 2],
+    /// Camera distance over the distance that frames the table's central 360 mm.
     pub distance: f64,
+    /// The shape of the camera rig.
     pub arc: ArcShape,
     /// Below the nearest and above the farthest depth.
     pub depth_margin: [f64; 2],
+    /// What the table holds and how it is textured.
     pub style: SceneStyle,
+    /// Texture detail over the pixel footprint (1.5 in the fixed rig).
     pub texture_detail: f64,
     /// Unit direction towards the light.
     pub light: Vector3<f64>,

@@ -27,7 +27,9 @@ use crate::ply::PointCloud;
 pub struct FusionView<'a> {
     /// The camera of the depth map's pixel grid.
     pub camera: &'a Camera,
+    /// W of the depth map, in pixels.
     pub width: usize,
+    /// H of the depth map, in pixels.
     pub height: usize,
     /// Row-major depth; ≤ 0 or non-finite = no depth.
     pub depth: &'a [f32],
@@ -51,6 +53,7 @@ pub enum FusionMethod {
 /// `--conf 0.5` and `--rel_diff_base 1300`; the geometric rule's MVSNet's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FusionOptions {
+    /// The consistency rule.
     pub method: FusionMethod,
     /// Photometric mask: keep pixels whose confidence is above this (DTU: 0.5).
     pub confidence_threshold: f32,
@@ -86,9 +89,13 @@ impl Default for FusionOptions {
 /// Per reference view: how many pixels had depth, passed the photometric mask, and were kept.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct ViewFusionStats {
+    /// The reference view id.
     pub view: usize,
+    /// Pixels with a depth.
     pub with_depth: usize,
+    /// Of those, pixels that passed the photometric (confidence) mask.
     pub photometric: usize,
+    /// Of those, pixels the consistency rule kept (points written).
     pub kept: usize,
 }
 

@@ -33,6 +33,7 @@ pub struct InferOptions {
     pub view_ids: Option<Vec<usize>>,
     /// At most this many references per scan (quick runs); `None` = all.
     pub max_views: Option<usize>,
+    /// What to write besides the final depth, confidence and camera.
     pub write: WriteOptions,
     /// Draw a progress bar on stderr (hidden when stderr is not a terminal).
     pub progress: bool,
@@ -41,7 +42,9 @@ pub struct InferOptions {
 /// Time of one reference view.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ViewTiming {
+    /// The scan.
     pub scan: String,
+    /// The reference view id.
     pub view: usize,
     /// Forward pass and read-back of the outputs (not the loading and writing).
     pub seconds: f64,
@@ -50,13 +53,16 @@ pub struct ViewTiming {
 /// What a run did (`infer.json` holds it with the run's settings).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct InferSummary {
+    /// Reference views run.
     pub views: usize,
     /// Mean forward seconds per view, the first view (warm-up: kernel selection, allocations) excluded when
     /// there are more.
     pub seconds_per_view: f64,
+    /// Wall time of the whole run, loading and writing included, seconds.
     pub seconds_total: f64,
     /// Peak resident memory of the process (VmHWM), bytes.
     pub peak_memory_bytes: Option<u64>,
+    /// Each view's time, in run order.
     pub timings: Vec<ViewTiming>,
 }
 

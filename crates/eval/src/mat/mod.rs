@@ -34,21 +34,37 @@ const FLAG_LOGICAL: u32 = 0x0200;
 /// MATLAB array classes (mxCLASS ids).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MatClass {
+    /// `mxCELL_CLASS` (1).
     Cell,
+    /// `mxSTRUCT_CLASS` (2).
     Struct,
+    /// `mxOBJECT_CLASS` (3).
     Object,
+    /// `mxCHAR_CLASS` (4).
     Char,
+    /// `mxSPARSE_CLASS` (5).
     Sparse,
+    /// `mxDOUBLE_CLASS` (6): f64.
     Double,
+    /// `mxSINGLE_CLASS` (7): f32.
     Single,
+    /// `mxINT8_CLASS` (8).
     Int8,
+    /// `mxUINT8_CLASS` (9); also MATLAB's `logical` arrays, with the logical flag.
     UInt8,
+    /// `mxINT16_CLASS` (10).
     Int16,
+    /// `mxUINT16_CLASS` (11).
     UInt16,
+    /// `mxINT32_CLASS` (12).
     Int32,
+    /// `mxUINT32_CLASS` (13).
     UInt32,
+    /// `mxINT64_CLASS` (14).
     Int64,
+    /// `mxUINT64_CLASS` (15).
     UInt64,
+    /// Any other class id, as found.
     Other(u8),
 }
 
@@ -95,10 +111,13 @@ pub enum MatData {
 /// One named variable.
 #[derive(Clone, Debug, PartialEq)]
 pub struct MatArray {
+    /// The variable's name.
     pub name: String,
     /// Dimensions as MATLAB reports them (`size(x)`), at least two.
     pub dims: Vec<usize>,
+    /// Its class as stored.
     pub class: MatClass,
+    /// Its values.
     pub data: MatData,
 }
 
@@ -118,6 +137,7 @@ impl MatArray {
         self.dims.iter().product()
     }
 
+    /// Whether some dimension is 0.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -126,6 +146,7 @@ impl MatArray {
 /// The variables of a MAT file, in file order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct MatFile {
+    /// The variables, in file order.
     pub arrays: Vec<MatArray>,
 }
 

@@ -23,9 +23,13 @@ const QUERY_BLOCK: usize = 64;
 /// `offset + batch·batch_stride + head·head_stride + row·row_stride + col` (columns contiguous).
 #[derive(Clone, Copy, Debug)]
 pub struct Layout {
+    /// Index of element (0, 0, 0, 0).
     pub offset: usize,
+    /// Elements from one batch item to the next.
     pub batch_stride: usize,
+    /// Elements from one head to the next.
     pub head_stride: usize,
+    /// Elements from one row to the next.
     pub row_stride: usize,
 }
 
@@ -44,11 +48,17 @@ impl Layout {
 /// rows, head dimension `dim` (queries, keys and values alike), scores scaled by `scale`.
 #[derive(Clone, Copy, Debug)]
 pub struct Problem {
+    /// Batch items B.
     pub batch: usize,
+    /// Heads per item.
     pub heads: usize,
+    /// Query rows N_q per (item, head).
     pub queries: usize,
+    /// Key (and value) rows N_kv per (item, head).
     pub keys: usize,
+    /// Head dimension d of queries, keys and values.
     pub dim: usize,
+    /// The factor of Q·Kᵀ before the softmax (usually 1/√d).
     pub scale: f32,
 }
 

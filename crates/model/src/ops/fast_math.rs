@@ -60,7 +60,10 @@ pub fn silu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 
 wide_simd! {
 /// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6
-/// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7.
+/// polynomial for e^r on |r| ≤ ln2/2 (Cephes `expf`: ≤ 2 ulp); e^x = 0 below −87.3, ∞ above 88.7. Only the
+/// tests call it (the kernels call [`exp_approx`] inside their own loops); it checks that the AVX2 build of a
+/// slice loop gives the baseline's bits.
+#[cfg(test)]
 pub fn exp_in_place(xs: &mut [f32]) {
     for x in xs.iter_mut() {
         *x = exp_approx(*x);
@@ -68,6 +71,7 @@ pub fn exp_in_place(xs: &mut [f32]) {
 }
 }
 
+/// `e^x` of one value by the same steps as [`exp_in_place`] (≤ 2 ulp; 0 below −87.3, ∞ above 88.7).
 #[inline(always)]
 pub fn exp_approx(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;

@@ -1,11 +1,11 @@
 //! Tensor operations the modules share: resizing, and host kernels for the CPU backends (inference, and on flex the
 //! trained convolutions and resizes with their own backward pass: [`host_conv`]).
 
-pub mod attention;
+pub(crate) mod attention;
 pub mod conv;
-pub mod fast_math;
-pub mod host_conv;
-pub mod resize;
+pub(crate) mod fast_math;
+pub(crate) mod host_conv;
+pub(crate) mod resize;
 
 use std::cell::Cell;
 use std::thread::LocalKey;

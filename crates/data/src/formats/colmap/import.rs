@@ -41,8 +41,9 @@ use crate::formats::{image, pair};
 
 /// Percentile of the sorted sparse depths that gives the minimum (and 1 − it the maximum).
 pub const DEPTH_PERCENTILE: f64 = 0.01;
-/// Factors applied to those percentiles: min = 0.75 · z₀.₀₁, max = 1.25 · z₀.₉₉.
+/// Factor applied to the low percentile: min = 0.75 · z₀.₀₁.
 pub const DEPTH_MIN_MARGIN: f64 = 0.75;
+/// Factor applied to the high percentile: max = 1.25 · z₀.₉₉.
 pub const DEPTH_MAX_MARGIN: f64 = 1.25;
 /// Sources per view in `pair.txt`.
 pub const MAX_SOURCES: usize = 10;
@@ -81,6 +82,7 @@ impl std::str::FromStr for DepthRangeChoice {
 pub struct ImportOptions {
     /// At most this many views (evenly spaced in name order); `None`: every registered image.
     pub max_views: Option<usize>,
+    /// How each view's depth range is chosen (`--depth-range`).
     pub depth_range: DepthRangeChoice,
     /// The hypothesis count written on the depth line.
     pub num_depths: usize,
@@ -99,12 +101,15 @@ impl Default for ImportOptions {
 pub struct ImportedView {
     /// Our id (file names `{id:08}`).
     pub id: usize,
-    /// COLMAP's image id and name.
+    /// COLMAP's image id.
     pub colmap_id: u32,
+    /// COLMAP's image name (the file relative to the image folder).
     pub name: String,
     /// Distinct 3-D points the view observes.
     pub points: usize,
+    /// The nearest depth written on its cam's depth line, in the model's units.
     pub depth_min: f64,
+    /// The farthest depth written on its cam's depth line, in the model's units.
     pub depth_max: f64,
     /// The view's sources in `pair.txt`, best first.
     pub sources: Vec<usize>,
@@ -115,9 +120,11 @@ pub struct ImportedView {
 pub struct ImportSummary {
     /// `ROOT/SCENE`.
     pub scene_dir: PathBuf,
+    /// The encoding of the model's files read: `binary` or `text`.
     pub format: &'static str,
     /// Registered images in the model, and how many of them were imported.
     pub registered: usize,
+    /// The imported views, in id order.
     pub views: Vec<ImportedView>,
     /// 3-D points in the model.
     pub points: usize,

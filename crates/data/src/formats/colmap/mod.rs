@@ -41,17 +41,29 @@ use crate::error::{DataError, Result};
 /// COLMAP's camera models: name, numeric id (binary files) and number of parameters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CameraModel {
+    /// `SIMPLE_PINHOLE`: f, cx, cy.
     SimplePinhole,
+    /// `PINHOLE`: fx, fy, cx, cy.
     Pinhole,
+    /// `SIMPLE_RADIAL`: f, cx, cy, k.
     SimpleRadial,
+    /// `RADIAL`: f, cx, cy, k1, k2.
     Radial,
+    /// `OPENCV`: fx, fy, cx, cy, k1, k2, p1, p2.
     OpenCv,
+    /// `OPENCV_FISHEYE`: fx, fy, cx, cy, k1, k2, k3, k4.
     OpenCvFisheye,
+    /// `FULL_OPENCV`: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6.
     FullOpenCv,
+    /// `FOV`: fx, fy, cx, cy, ω.
     Fov,
+    /// `SIMPLE_RADIAL_FISHEYE`: f, cx, cy, k.
     SimpleRadialFisheye,
+    /// `RADIAL_FISHEYE`: f, cx, cy, k1, k2.
     RadialFisheye,
+    /// `THIN_PRISM_FISHEYE`: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, sx1, sy1.
     ThinPrismFisheye,
+    /// `RAD_TAN_THIN_PRISM_FISHEYE`: fx, fy, cx, cy and 12 distortion parameters.
     RadTanThinPrismFisheye,
 }
 
@@ -76,6 +88,7 @@ impl CameraModel {
         Self::ALL.iter().position(|&m| m == self).map_or(-1, |i| i as i32)
     }
 
+    /// The model of binary-file id `id`; `None` for an id COLMAP does not define.
     pub fn from_id(id: i32) -> Option<Self> {
         usize::try_from(id).ok().and_then(|i| Self::ALL.get(i).copied())
     }
@@ -98,6 +111,7 @@ impl CameraModel {
         }
     }
 
+    /// The model named `name` in `cameras.txt` (e.g. `PINHOLE`); `None` for another name.
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.iter().copied().find(|m| m.name() == name)
     }
@@ -118,9 +132,13 @@ impl CameraModel {
 /// One camera (intrinsics), as COLMAP stores it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Camera {
+    /// COLMAP's camera id (images refer to it).
     pub id: u32,
+    /// The camera model, which fixes the meaning of `params`.
     pub model: CameraModel,
+    /// Image width, in pixels.
     pub width: u64,
+    /// Image height, in pixels.
     pub height: u64,
     /// The model's parameters in COLMAP's order (PINHOLE: fx, fy, cx, cy; SIMPLE_PINHOLE: f, cx, cy).
     pub params: Vec<f64>,
@@ -144,20 +162,24 @@ impl Camera {
 pub struct Point2D {
     /// COLMAP pixel coordinates (top-left pixel centre at (0.5, 0.5)).
     pub xy: [f64; 2],
+    /// The id of the 3-D point it observes; `None` for an untriangulated feature.
     pub point3d_id: Option<u64>,
 }
 
 /// One registered image: its pose and its 2-D points.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
+    /// COLMAP's image id.
     pub id: u32,
     /// World → camera rotation as written (w, x, y, z); not necessarily of unit norm.
     pub qvec: [f64; 4],
     /// World → camera translation.
     pub tvec: [f64; 3],
+    /// The id of its camera in [`Model::cameras`].
     pub camera_id: u32,
     /// The file name relative to the image folder, as COLMAP stores it (may contain `/`).
     pub name: String,
+    /// Its 2-D features, in COLMAP's order (a track's point index refers to it).
     pub points2d: Vec<Point2D>,
 }
 
@@ -192,8 +214,11 @@ impl Image {
 /// One triangulated 3-D point.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Point3D {
+    /// COLMAP's point id.
     pub id: u64,
+    /// Position in world coordinates (COLMAP's units).
     pub xyz: [f64; 3],
+    /// Colour, 8-bit RGB.
     pub rgb: [u8; 3],
     /// Mean reprojection error, pixels.
     pub error: f64,
@@ -204,11 +229,14 @@ pub struct Point3D {
 /// Which of COLMAP's two encodings a model folder holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ModelFormat {
+    /// `cameras.bin`, `images.bin`, `points3D.bin`.
     Binary,
+    /// `cameras.txt`, `images.txt`, `points3D.txt`.
     Text,
 }
 
 impl ModelFormat {
+    /// The files' extension without the dot: `bin` or `txt`.
     pub fn extension(self) -> &'static str {
         match self {
             Self::Binary => "bin",
@@ -220,8 +248,11 @@ impl ModelFormat {
 /// A COLMAP sparse model, keyed by COLMAP's ids.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Model {
+    /// The cameras by id.
     pub cameras: BTreeMap<u32, Camera>,
+    /// The registered images by id.
     pub images: BTreeMap<u32, Image>,
+    /// The triangulated points by id.
     pub points: BTreeMap<u64, Point3D>,
 }
 

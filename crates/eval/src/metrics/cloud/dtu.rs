@@ -47,6 +47,7 @@ impl ObsMask {
         Self::from_mat(&MatFile::read(path)?, path)
     }
 
+    /// The same from a MAT file already read (`path` names it in errors).
     pub fn from_mat(file: &MatFile, path: &Path) -> Result<Self, EvalError> {
         let var_err =
             |name: &str, reason: String| EvalError::MatVariable { path: path.into(), name: name.into(), reason };
@@ -137,8 +138,11 @@ impl Default for DtuOptions {
 /// DTU scores of one scan, in mm; `None` where no distance fell below the cap.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DtuMetrics {
+    /// Mean distance from the reconstruction to the ground truth (capped), mm.
     pub accuracy: Option<f64>,
+    /// Mean distance from the ground truth to the reconstruction (capped), mm.
     pub completeness: Option<f64>,
+    /// The mean of accuracy and completeness, mm.
     pub overall: Option<f64>,
     /// Points in the reconstruction as given.
     pub points: usize,

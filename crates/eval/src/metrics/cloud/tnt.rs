@@ -47,7 +47,9 @@ pub fn scene_threshold(scene: &str) -> Option<f32> {
 pub struct CropVolume {
     /// 0, 1 or 2 for `orthogonal_axis` X, Y, Z.
     pub axis: usize,
+    /// The lower end of the extrusion along `axis`.
     pub axis_min: f64,
+    /// The upper end of the extrusion along `axis`.
     pub axis_max: f64,
     /// Polygon vertices in the two remaining coordinates (in x, y, z order with `axis` left out).
     pub polygon: Vec<[f64; 2]>,
@@ -135,12 +137,17 @@ pub fn read_transform(path: &Path) -> Result<Matrix4<f64>, EvalError> {
 /// Precision, recall and F-score in percent at the threshold τ.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TntMetrics {
+    /// τ, in the ground truth's units.
     pub threshold: f32,
+    /// Percentage of reconstructed points within τ of the ground truth.
     pub precision: f64,
+    /// Percentage of ground-truth points within τ of the reconstruction.
     pub recall: f64,
+    /// Harmonic mean of precision and recall, percent.
     pub fscore: f64,
     /// Points of the reconstruction and of the GT after cropping and down-sampling.
     pub points: usize,
+    /// Points of the ground truth after cropping and down-sampling.
     pub gt_points: usize,
 }
 
