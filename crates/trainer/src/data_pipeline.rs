@@ -34,32 +34,11 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
     let d = &config.data;
     if d.kind == DatasetKind::Synthetic {
         for validation in [false, true] {
-            let root = d.split_root(validation);
-            let synth = d.synth_config(validation);
-            if has_scenes(&root) {
-                check_manifest(&root, &synth)?;
-                continue;
-            }
-            if !d.synthetic.generate_if_missing {
-                return Err(DataMismatch::NoScenes { root }.into());
-            }
-            log(&format!("generating {} synthetic scenes into {} (first run)", synth.scenes, root.display()));
-            data::synth::generate(&synth, &root)?;
+            generate_or_check(&d.split_root(validation), &d.synth_config(validation), "synthetic", config, log)?;
         }
         for &family in d.train_families() {
-            let (root, synth) = (d.train_family_root(family), d.train_family_synth_config(family));
-            if has_scenes(&root) {
-                check_manifest(&root, &synth)?;
-            } else if d.synthetic.generate_if_missing {
-                log(&format!(
-                    "generating {} `{family}` training scenes into {} (first run)",
-                    synth.scenes,
-                    root.display()
-                ));
-                data::synth::generate(&synth, &root)?;
-            } else {
-                return Err(DataMismatch::NoScenes { root }.into());
-            }
+            let what = format!("`{family}` training");
+            generate_or_check(&d.train_family_root(family), &d.train_family_synth_config(family), &what, config, log)?;
         }
     }
     let precomputed = config.model.mono_prior.source == PriorSource::Precomputed;
@@ -71,6 +50,26 @@ pub fn open_splits(config: &TrainConfig, log: &dyn Fn(&str)) -> Result<Splits, T
     // The transfer and stress families are opened by the caller (`transfer::open_transfer`, `open_stress` build
     // on this module).
     Ok(Splits { train: Arc::new(train), val, transfer: None, stress: Vec::new() })
+}
+
+/// Generated scenes at `root`: their manifest checked against `synth`, or generated first when the folder holds
+/// none (and the recipe allows it); `what` names them in the log line ("generating 2 {what} scenes into …").
+pub(crate) fn generate_or_check(
+    root: &std::path::Path,
+    synth: &data::synth::SynthConfig,
+    what: &str,
+    config: &TrainConfig,
+    log: &dyn Fn(&str),
+) -> Result<(), TrainerError> {
+    if has_scenes(root) {
+        check_manifest(root, synth)
+    } else if config.data.synthetic.generate_if_missing {
+        log(&format!("generating {} {what} scenes into {} (first run)", synth.scenes, root.display()));
+        data::synth::generate(synth, root)?;
+        Ok(())
+    } else {
+        Err(DataMismatch::NoScenes { root: root.to_path_buf() }.into())
+    }
 }
 
 /// Refuses scenes generated with other settings than the recipe's (a stale folder from another recipe would

@@ -299,11 +299,21 @@ impl DataConfig {
     /// A training family's generator settings: the training split's, changed as the family says, with a seed of
     /// its own (`seed + 100 + its index in StressFamily::ALL`).
     pub fn train_family_synth_config(&self, family: StressFamily) -> SynthConfig {
+        self.family_synth_config(family, 100, self.synthetic.train_family_scenes, false)
+    }
+
+    /// `family`'s changes to the training (`validation` false) or held-out split's settings, `scenes` of them, seed
+    /// `seed + first_seed + its index in StressFamily::ALL`.
+    fn family_synth_config(
+        &self,
+        family: StressFamily,
+        first_seed: u64,
+        scenes: usize,
+        validation: bool,
+    ) -> SynthConfig {
         let index = StressFamily::ALL.iter().position(|f| *f == family).unwrap_or_default() as u64;
-        let s = &self.synthetic;
-        let base =
-            SynthConfig { seed: s.seed + 100 + index, scenes: s.train_family_scenes, ..self.synth_config(false) };
-        family.configure(base)
+        let seed = self.synthetic.seed + first_seed + index;
+        family.configure(SynthConfig { seed, scenes, ..self.synth_config(validation) })
     }
 
     /// The loader settings of the validation split, when there is one.
@@ -369,9 +379,7 @@ impl DataConfig {
     /// A stress family's generator settings: the held-out split's, changed as the family says
     /// (`StressFamily::configure`), with a seed of the family's own (`seed + 10 + its index in StressFamily::ALL`).
     pub fn stress_synth_config(&self, family: StressFamily) -> SynthConfig {
-        let index = StressFamily::ALL.iter().position(|f| *f == family).unwrap_or_default() as u64;
-        let s = &self.synthetic;
-        family.configure(SynthConfig { seed: s.seed + 10 + index, scenes: s.stress_scenes, ..self.synth_config(true) })
+        self.family_synth_config(family, 10, self.synthetic.stress_scenes, true)
     }
 
     /// The loader settings of a stress family: the validation split's, at its root.

@@ -14,9 +14,8 @@ use data::synth::StressFamily;
 
 use crate::config::PriorSource;
 use crate::config::TrainConfig;
-use crate::config::data::has_scenes;
-use crate::data_pipeline::{Loader, check_manifest, chunks};
-use crate::error::{DataMismatch, TrainerError};
+use crate::data_pipeline::{Loader, chunks, generate_or_check};
+use crate::error::TrainerError;
 use crate::validation::held_out::ValMetrics;
 
 /// Opens the transfer family, generating it first when its folder holds no scenes; `None` when the recipe has
@@ -56,14 +55,7 @@ fn open_generated(
     config: &TrainConfig,
     log: &dyn Fn(&str),
 ) -> Result<Arc<MvsDataset>, TrainerError> {
-    if has_scenes(root) {
-        check_manifest(root, synth)?;
-    } else if config.data.synthetic.generate_if_missing {
-        log(&format!("generating {} {what} scenes into {} (first run)", synth.scenes, root.display()));
-        data::synth::generate(synth, root)?;
-    } else {
-        return Err(DataMismatch::NoScenes { root: root.to_path_buf() }.into());
-    }
+    generate_or_check(root, synth, what, config, log)?;
     Ok(Arc::new(MvsDataset::open(dataset)?))
 }
 
@@ -142,6 +134,7 @@ pub fn versus_prior(name: &str, step: u64, network: &ValMetrics, prior: Option<&
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::DataMismatch;
     use data::synth::PriorErrors;
 
     fn recipe(root: &std::path::Path, transfer_scenes: usize) -> TrainConfig {
