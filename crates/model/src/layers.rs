@@ -12,7 +12,7 @@ use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::{Device, Tensor};
 
 /// The running-statistics momentum of every batch norm in the network (burn's and PyTorch's default). The trainer's
-/// statistics recomputation (`trainer::batch_norm`) reads each layer's batch statistics back through it.
+/// statistics recomputation (`trainer::validation::batch_norm`) reads each layer's batch statistics back through it.
 pub const BATCH_NORM_MOMENTUM: f64 = 0.1;
 
 /// A batch norm over `channels` with [`BATCH_NORM_MOMENTUM`].

@@ -1,5 +1,8 @@
 //! The M2Depth network (paper §III; DESIGN.md), as burn modules.
-//! Device-agnostic: every tensor carries its runtime `Device`; nothing here names a backend.
+//! Device-agnostic: every tensor carries its runtime `Device`, and the modules never name a backend. Two files of
+//! [`ops`] do, for the CPU host kernels: `ops/host_conv.rs` implements its ops for `Flex` and `Autodiff<Flex>`
+//! (burn's `#[backend_extension]` is written against concrete backend types), and `ops/mod.rs` compares a
+//! tensor's device with `Device::flex()` / `Device::ndarray()` to pick a host kernel (DESIGN.md "Conventions").
 #![warn(missing_docs)]
 
 pub mod cameras;
