@@ -6,7 +6,7 @@ use ::model::cost_crafter::{
 };
 use ::model::dfm::{DepthAnythingConfig, PriorRange};
 use ::model::features::{AttentionKind, FpeConfig, FpeDepth, FpePlacement, SideViewAttentionConfig};
-use ::model::mdr::{MdrConfig, MonoInit};
+use ::model::mdr::{MdrConfig, MonoInit, MonoUpsampling};
 
 fn repo() -> PathBuf {
     crate::test_support::manifest_dir().join("../..")
@@ -355,10 +355,10 @@ fn the_old_model_keys_load_as_they_did() {
     assert_eq!(m.dfm.unwrap().weights, Some(PathBuf::from("weights/dav2.pth")));
     // The quickstart, as the old `[model]` mapped it: the model's defaults with K = 2 and the precomputed prior;
     // since issue 18 also batch statistics at test time and stage 2's wider window; since issue 31 D_mono in the
-    // FPE said out loud (the default became the frustum's depths).
+    // FPE said out loud (the default became the frustum's depths); since issue 28 MDR's prior-guided hand-over.
     let expect = M2DepthConfig::new()
         .with_fpe(Some(::model::features::FpeConfig::new().with_depth(FpeDepth::Mono)))
-        .with_mdr(Some(MdrConfig::new().with_iterations([2; 4])))
+        .with_mdr(Some(MdrConfig::new().with_iterations([2; 4]).with_mono_upsampling(MonoUpsampling::PriorGuided)))
         .with_mono_prior(::model::dfm::MonoPriorConfig::new().with_source(PriorSource::Precomputed))
         .with_batch_norm(::model::layers::BatchNormStatistics::Batch)
         .with_cascade(::model::config::CascadeConfig::new().with_interval_ratio([2.0, 0.5, 0.5]));
