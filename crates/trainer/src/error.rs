@@ -9,25 +9,64 @@ use std::path::{Path, PathBuf};
 pub enum TrainerError {
     /// A config value is out of range or inconsistent.
     #[error("{file}: `{field}` {message}")]
-    InvalidField { file: String, field: String, message: String },
+    InvalidField {
+        /// The recipe file (or where the value came from).
+        file: String,
+        /// Dotted path of the field, e.g. `optim.lr`.
+        field: String,
+        /// What is wrong, phrased to follow the field name.
+        message: String,
+    },
     /// A config file is not valid TOML or has unknown/mistyped keys.
     #[error("{file}: {source}")]
-    ConfigSyntax { file: String, source: toml::de::Error },
+    ConfigSyntax {
+        /// The recipe file.
+        file: String,
+        /// The TOML parser's error (line, column, the key).
+        source: toml::de::Error,
+    },
     /// A file could not be read or written.
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
     /// A checkpoint is missing, damaged or does not fit the model.
     #[error("checkpoint {}: {problem}", path.display())]
-    Checkpoint { path: PathBuf, problem: CheckpointError },
+    Checkpoint {
+        /// The checkpoint folder or file.
+        path: PathBuf,
+        /// What is wrong with it.
+        problem: CheckpointError,
+    },
     /// A checkpoint could not be saved; the checkpoints already there are untouched.
     #[error("{source}{}", intact.as_ref().map(|p| format!("; the previous checkpoint {} is intact", p.display())).unwrap_or_default())]
-    NotSaved { source: Box<TrainerError>, intact: Option<PathBuf> },
+    NotSaved {
+        /// Why the save failed.
+        source: Box<TrainerError>,
+        /// The newest checkpoint that is still there, if any.
+        intact: Option<PathBuf>,
+    },
     /// Exported weights could not be written.
     #[error("{}: weights not written: {source}", path.display())]
-    Export { path: PathBuf, source: burn::store::SafetensorsStoreError },
+    Export {
+        /// The `.safetensors` file asked for.
+        path: PathBuf,
+        /// burn's reason.
+        source: burn::store::SafetensorsStoreError,
+    },
     /// `--config NAME` names no file.
     #[error("config {}: no such file (also looked for {} and {})", arg.display(), in_configs.display(), with_ext.display())]
-    ConfigNotFound { arg: PathBuf, in_configs: PathBuf, with_ext: PathBuf },
+    ConfigNotFound {
+        /// The `--config` value as given.
+        arg: PathBuf,
+        /// The same name under `configs/`.
+        in_configs: PathBuf,
+        /// That path with `.toml` added.
+        with_ext: PathBuf,
+    },
     /// The data crate could not provide a sample or a batch.
     #[error("data: {0}")]
     Data(#[from] data::DataError),
@@ -57,25 +96,52 @@ pub enum TrainerError {
     Tensorboard(#[from] crate::run_dir::tensorboard::TensorboardError),
     /// A JSON file of the trainer could not be written or read.
     #[error("{}: {source}", path.display())]
-    Json { path: PathBuf, source: serde_json::Error },
+    Json {
+        /// The JSON file.
+        path: PathBuf,
+        /// serde_json's error.
+        source: serde_json::Error,
+    },
     /// Too many batches in a row gave a NaN/inf loss or gradient.
     #[error(
         "training aborted at step {step}: {count} non-finite losses or gradients (limit `checkpoint.max_nonfinite` = {limit})"
     )]
-    NonFinite { step: u64, count: usize, limit: usize },
+    NonFinite {
+        /// The optimizer step at which the run stopped.
+        step: u64,
+        /// Non-finite batches in a row.
+        count: usize,
+        /// `checkpoint.max_nonfinite`.
+        limit: usize,
+    },
     /// Another trainer holds the run directory's lock.
     #[error(
         "{}: the run directory is in use by another trainer (PID {pid} on {host}); one trainer per run directory: \
          wait for it or stop it (if no such trainer runs, delete the lock file)",
         path.display()
     )]
-    Locked { path: PathBuf, pid: u32, host: String },
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// The process id of the trainer that holds it.
+        pid: u32,
+        /// The host it runs on.
+        host: String,
+    },
     /// A run-directory lock file that is not one.
     #[error("{}: not a trainer lock ({source}); delete it if no trainer runs in this directory", path.display())]
-    NotALock { path: PathBuf, source: serde_json::Error },
+    NotALock {
+        /// The lock file.
+        path: PathBuf,
+        /// Why its content is not a lock record.
+        source: serde_json::Error,
+    },
     /// The lock was taken by another trainer each time a stale one was removed.
     #[error("{}: another trainer keeps taking this lock", path.display())]
-    LockContended { path: PathBuf },
+    LockContended {
+        /// The lock file.
+        path: PathBuf,
+    },
     /// A training sample failed to load (`data.on_bad_sample = "stop"`), or too many did (`"skip"`), or a
     /// held-out one did.
     #[error(transparent)]
@@ -126,7 +192,10 @@ pub enum CheckpointError {
     NothingToResume,
     /// Every step checkpoint failed its checks; each fault names its file.
     #[error("no checkpoint passes its checks: {}", join(faults))]
-    NoneGood { faults: Vec<TrainerError> },
+    NoneGood {
+        /// Each checkpoint's fault, newest first.
+        faults: Vec<TrainerError>,
+    },
     /// An exported SafeTensors file where a training run or checkpoint folder is expected (`trainer export`).
     #[error(
         "is an exported weights file (what `m2depth infer --checkpoint` reads); `trainer export --run` takes a run \
@@ -135,19 +204,35 @@ pub enum CheckpointError {
     ExportedWeights,
     /// A checkpoint folder that is not inside a run directory (whose config describes the network).
     #[error("is not inside a run directory with a {config}")]
-    NotInRun { config: &'static str },
+    NotInRun {
+        /// The run configuration file it looked for (`config.toml`).
+        config: &'static str,
+    },
     /// `state.json` has no size and SHA-256 for one of the checkpoint's files.
     #[error("state.json records no checksum of {name}")]
-    NoChecksum { name: String },
+    NoChecksum {
+        /// The file's name in the checkpoint folder.
+        name: String,
+    },
     /// A file of the checkpoint could not be read to check it.
     #[error("cannot be read: {0}")]
     Unreadable(std::io::Error),
     /// A file shorter or longer than `state.json` records.
     #[error("has {found} bytes, state.json records {recorded} (truncated or half-copied)")]
-    Size { found: u64, recorded: u64 },
+    Size {
+        /// The file's size, bytes.
+        found: u64,
+        /// The size `state.json` records, bytes.
+        recorded: u64,
+    },
     /// A file whose content does not match the SHA-256 `state.json` records.
     #[error("fails its SHA-256 check (recorded {recorded}, found {found}): the file is corrupt")]
-    Sha256 { recorded: String, found: String },
+    Sha256 {
+        /// The SHA-256 `state.json` records (hex).
+        recorded: String,
+        /// The file's SHA-256 (hex).
+        found: String,
+    },
     /// The recorded RNG position does not parse.
     #[error(transparent)]
     Rng(#[from] RngStateError),
@@ -183,10 +268,13 @@ pub enum WriteFailure {
 /// A recorded RNG position that does not parse.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum RngStateError {
+    /// `rng.seed` is not 64 characters long (the count given).
     #[error("rng.seed must be 64 hex digits, got {0} characters")]
     SeedLength(usize),
+    /// `rng.seed` holds a character that is not a hex digit.
     #[error("rng.seed: {0}")]
     Seed(std::num::ParseIntError),
+    /// `rng.word_pos` is not a whole number.
     #[error("rng.word_pos: {0}")]
     WordPos(std::num::ParseIntError),
 }
@@ -205,7 +293,10 @@ fn shortened(e: &impl std::fmt::Display) -> String {
 pub enum DataMismatch {
     /// A synthetic split's folder without scenes, and `data.synthetic.generate_if_missing = false`.
     #[error("{} holds no synthetic scenes", root.display())]
-    NoScenes { root: PathBuf },
+    NoScenes {
+        /// The split's folder.
+        root: PathBuf,
+    },
     /// Synthetic scenes generated with other settings than the recipe's (a stale folder of another recipe).
     #[error(
         "{} holds synthetic scenes generated with other settings than `[data]`/`[data.synthetic]` ask for \
@@ -214,10 +305,20 @@ pub enum DataMismatch {
         describe_scenes(found),
         describe_scenes(expected)
     )]
-    OtherScenes { root: PathBuf, found: Box<data::synth::SynthConfig>, expected: Box<data::synth::SynthConfig> },
+    OtherScenes {
+        /// The split's folder.
+        root: PathBuf,
+        /// The settings its `synth.json` records.
+        found: Box<data::synth::SynthConfig>,
+        /// The settings the recipe asks for.
+        expected: Box<data::synth::SynthConfig>,
+    },
     /// No held-out sample of a validation pass has valid ground truth.
     #[error("no validation sample among the first {checked} has valid ground truth")]
-    NoValidGroundTruth { checked: usize },
+    NoValidGroundTruth {
+        /// Held-out samples checked.
+        checked: usize,
+    },
 }
 
 fn describe_scenes(c: &data::synth::SynthConfig) -> String {
@@ -259,12 +360,17 @@ pub enum BadSampleError {
         run_dir.display()
     )]
     Stop {
+        /// The sample's index in the training split.
         index: usize,
+        /// Why it failed to load.
         source: data::DataError,
+        /// When it was found.
         when: LoadStage,
         /// Bad samples found together with this one (itself included).
         count: usize,
+        /// The checkpoint saved before stopping, when the loop had started.
         saved: Option<PathBuf>,
+        /// The run directory (for the `--resume` hint).
         run_dir: PathBuf,
     },
     /// `data.on_bad_sample = "skip"` past `data.max_bad_fraction`. The first bad sample is as the run recorded
@@ -275,23 +381,50 @@ pub enum BadSampleError {
         100.0 * *count as f64 / *total as f64,
         saved.display()
     )]
-    TooMany { count: usize, total: usize, max_fraction: f64, first_index: usize, first_error: String, saved: PathBuf },
+    TooMany {
+        /// Bad training samples so far.
+        count: usize,
+        /// Training samples in all.
+        total: usize,
+        /// `data.max_bad_fraction`.
+        max_fraction: f64,
+        /// The index of the first bad sample.
+        first_index: usize,
+        /// The first bad sample's message.
+        first_error: String,
+        /// The checkpoint saved before stopping.
+        saved: PathBuf,
+    },
     /// The pre-flight found an unreadable held-out sample (validation cannot skip one).
     #[error(
         "pre-flight: held-out sample {index} is unreadable: {source}{} (`--no-preflight` skips this check)",
         if *count > 1 { format!(" ({count} bad held-out samples in all)") } else { String::new() }
     )]
-    HeldOutPreflight { index: usize, source: data::DataError, count: usize },
+    HeldOutPreflight {
+        /// The first bad sample's index in the held-out split.
+        index: usize,
+        /// Why it is unreadable.
+        source: data::DataError,
+        /// Bad held-out samples found (itself included).
+        count: usize,
+    },
     /// A held-out sample failed to load during a validation pass.
     #[error("held-out sample {index} failed to load: {source}")]
-    HeldOut { index: usize, source: data::DataError },
+    HeldOut {
+        /// The sample's index in the held-out split.
+        index: usize,
+        /// Why it failed to load.
+        source: data::DataError,
+    },
 }
 
 /// How the background sample loader failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum LoaderFault {
+    /// Its channel closed before the epoch's last batch arrived.
     #[error("ended before the epoch's last batch")]
     EndedEarly,
+    /// One of its threads panicked.
     #[error("thread panicked")]
     Panicked,
 }
@@ -322,8 +455,16 @@ impl FieldError {
 pub enum BatchError {
     /// The batch violates the network's input contract (shapes, depth range, prior).
     #[error("the network refused batch {batch}: {source}")]
-    Refused { batch: String, source: model::ModelError },
+    Refused {
+        /// The batch's samples (scan and reference of each).
+        batch: String,
+        /// What the network refused.
+        source: model::ModelError,
+    },
     /// A training or validation batch without ground-truth depth and masks for the four stages.
     #[error("batch {batch} has no ground-truth depth")]
-    NoGroundTruth { batch: String },
+    NoGroundTruth {
+        /// The batch's samples (scan and reference of each).
+        batch: String,
+    },
 }

@@ -6,6 +6,7 @@
 //! the NaN/inf guard, clipping and update, the schedule) → [`validation`] (held-out split, generated families,
 //! BatchNorm statistics, pictures) → [`run_dir`] (checkpoints, lock, TensorBoard, export). [`error`] holds the
 //! crate's error types; the binary's subcommands are in `commands/`.
+#![warn(missing_docs)]
 
 pub mod config;
 pub mod data_pipeline;

@@ -26,6 +26,7 @@ pub struct ProgressUpdate {
     pub epoch: usize,
     /// Batches done in the epoch and the epoch's batch count.
     pub batch_in_epoch: usize,
+    /// Batches in one epoch.
     pub batches_per_epoch: usize,
     /// The latest total loss.
     pub loss: f32,

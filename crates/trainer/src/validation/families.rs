@@ -63,7 +63,9 @@ fn open_generated(
 /// its unknown global scale is right, as for the network's `final_median_aligned`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PriorMetrics {
+    /// The prior's error as it is.
     pub given: DepthMetrics,
+    /// The prior's error after scaling each image by its median ratio to the ground truth.
     pub median_aligned: DepthMetrics,
 }
 

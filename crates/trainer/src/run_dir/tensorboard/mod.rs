@@ -102,16 +102,40 @@ use image::ImageEncoder;
 pub enum TensorboardError {
     /// The event file could not be created, written or read.
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The event file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
     /// An image whose buffer does not hold width × height RGB pixels.
     #[error("TensorBoard image `{tag}`: {bytes} bytes for {width}×{height} RGB (expected {})", *width as usize * *height as usize * 3)]
-    ImageSize { tag: String, bytes: usize, width: u32, height: u32 },
+    ImageSize {
+        /// The image's tag.
+        tag: String,
+        /// Bytes given.
+        bytes: usize,
+        /// Width, in pixels.
+        width: u32,
+        /// Height, in pixels.
+        height: u32,
+    },
     /// The PNG encoder failed.
     #[error("TensorBoard image `{tag}`: PNG encoding failed: {source}")]
-    Png { tag: String, source: image::ImageError },
+    Png {
+        /// The image's tag.
+        tag: String,
+        /// The encoder's error.
+        source: image::ImageError,
+    },
     /// An event file is damaged.
     #[error("{}: {source}", path.display())]
-    Damaged { path: PathBuf, source: EventFileError },
+    Damaged {
+        /// The event file.
+        path: PathBuf,
+        /// What is damaged.
+        source: EventFileError,
+    },
 }
 
 impl TensorboardError {
@@ -123,8 +147,10 @@ impl TensorboardError {
 /// A damaged event file: its framing or a payload.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum EventFileError {
+    /// The record framing (lengths, CRCs).
     #[error(transparent)]
     Record(#[from] record::RecordError),
+    /// A record's payload (the `Event` protobuf).
     #[error(transparent)]
     Proto(#[from] proto::ProtoError),
 }

@@ -24,11 +24,24 @@ pub struct Image {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Value {
     /// A scalar plot point.
-    Scalar { tag: String, value: f32 },
+    Scalar {
+        /// The plot's tag.
+        tag: String,
+        /// The value.
+        value: f32,
+    },
     /// An image.
-    Image { tag: String, image: Image },
+    Image {
+        /// The image's tag.
+        tag: String,
+        /// The encoded image.
+        image: Image,
+    },
     /// A value kind this module does not decode (histograms, tensors, …), kept by tag.
-    Other { tag: String },
+    Other {
+        /// The value's tag.
+        tag: String,
+    },
 }
 
 impl Value {
@@ -141,14 +154,23 @@ enum Field<'a> {
 /// An event payload that is not valid protobuf.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum ProtoError {
+    /// The buffer ends inside a varint.
     #[error("truncated varint")]
     TruncatedVarint,
+    /// A varint of more than 10 bytes (more than 64 bits).
     #[error("varint longer than 10 bytes")]
     LongVarint,
+    /// The buffer ends inside a field's value.
     #[error("truncated field")]
     TruncatedField,
+    /// A wire type the decoder does not take (groups, or an unknown one).
     #[error("unsupported wire type {wire} for field {field}")]
-    WireType { wire: u64, field: u32 },
+    WireType {
+        /// The wire type (the key's low 3 bits).
+        wire: u64,
+        /// The field number.
+        field: u32,
+    },
 }
 
 struct Reader<'a> {

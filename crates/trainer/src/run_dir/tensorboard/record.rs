@@ -51,16 +51,40 @@ pub fn write_record(out: &mut impl Write, payload: &[u8]) -> io::Result<()> {
 /// A damaged record of an event file; `at` is the record's first byte.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum RecordError {
+    /// Fewer than the 12 bytes of a record header (length and its CRC) left.
     #[error("truncated record header at byte {at}")]
-    TruncatedHeader { at: usize },
+    TruncatedHeader {
+        /// The record's first byte.
+        at: usize,
+    },
+    /// The length's masked CRC-32C does not match.
     #[error("bad length CRC in record {record} at byte {at}")]
-    LengthCrc { record: usize, at: usize },
+    LengthCrc {
+        /// The record's index in the file.
+        record: usize,
+        /// The record's first byte.
+        at: usize,
+    },
+    /// Fewer payload bytes left than the length says.
     #[error("truncated payload at byte {at}")]
-    TruncatedPayload { at: usize },
+    TruncatedPayload {
+        /// The record's first byte.
+        at: usize,
+    },
+    /// The file ends before the payload's CRC.
     #[error("missing payload CRC at byte {at}")]
-    MissingPayloadCrc { at: usize },
+    MissingPayloadCrc {
+        /// The record's first byte.
+        at: usize,
+    },
+    /// The payload's masked CRC-32C does not match.
     #[error("bad payload CRC in record {record} at byte {at}")]
-    PayloadCrc { record: usize, at: usize },
+    PayloadCrc {
+        /// The record's index in the file.
+        record: usize,
+        /// The record's first byte.
+        at: usize,
+    },
 }
 
 /// Splits an event file into its payloads, checking both CRCs of every record.
