@@ -94,6 +94,15 @@ fn infer_writes_what_the_network_computes_and_feeds_fuse_and_eval_depth() {
     for (a, b) in written.data.iter().zip(&expected) {
         assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "CLI {a} vs library {b}");
     }
+    // The library's way in, `runtime::Network::infer`, is the path `infer` runs: the same maps, bit for bit.
+    let options = runtime::LoadOptions { test_iterations: Some([2, 2, 1, 1]), dfm_weights: None };
+    let maps = runtime::Network::load_with(&checkpoint, &options, &device)
+        .unwrap()
+        .infer(ds.load(index).unwrap(), &device)
+        .unwrap();
+    assert_eq!(maps.depth, written);
+    assert_eq!(maps.confidence, pfm::read_depth(&pred.map(MapKind::Confidence, None, views[0])).unwrap());
+    assert_eq!(maps.stages[0].0, pfm::read_depth(&pred.map(MapKind::Depth, Some(1), views[0])).unwrap());
     let conf = pfm::read_depth(&pred.map(MapKind::Confidence, None, views[0])).unwrap();
     assert!(conf.data.iter().all(|c| (0.0..=1.0).contains(c)));
     for (l, size) in [(1, (16, 8)), (4, (128, 64))] {
