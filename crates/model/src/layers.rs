@@ -41,9 +41,10 @@ thread_local! {
 }
 
 /// Runs `f` with [`normalise`] reading `statistics` outside training on this thread (the network sets it around its
-/// forward pass from its configuration).
+/// forward pass from its configuration); restored after, also when `f` panics.
 pub(crate) fn with_batch_norm_statistics<R>(statistics: BatchNormStatistics, f: impl FnOnce() -> R) -> R {
-    crate::ops::with_thread_flag(&BATCH_STATISTICS, statistics == BatchNormStatistics::Batch, f)
+    let _scope = crate::ops::ThreadFlag::set(&BATCH_STATISTICS, statistics == BatchNormStatistics::Batch);
+    f()
 }
 
 /// Whether batch norms outside training read the batch's own statistics on this thread.
@@ -319,6 +320,19 @@ mod tests {
             close(normalise(&norm, input()), &running, "after the scope");
             assert_eq!(crate::test_support::to_vec(&norm.running_mean.value()), vec![10.0, 10.0]);
         }
+    }
+
+    #[test]
+    fn a_panic_inside_a_batch_statistics_scope_restores_running_statistics() {
+        assert!(!batch_statistics_at_inference(), "running statistics by default");
+        let unwound = std::panic::catch_unwind(|| {
+            with_batch_norm_statistics(BatchNormStatistics::Batch, || {
+                assert!(batch_statistics_at_inference());
+                panic!("a panic inside the forward pass");
+            })
+        });
+        assert!(unwound.is_err(), "the scope panicked");
+        assert!(!batch_statistics_at_inference(), "restored on unwind");
     }
 
     #[test]

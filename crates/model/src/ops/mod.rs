@@ -8,6 +8,7 @@ pub(crate) mod host_conv;
 pub(crate) mod resize;
 
 use std::cell::Cell;
+use std::marker::PhantomData;
 use std::thread::LocalKey;
 
 use burn::tensor::{DType, Device, Tensor};
@@ -16,24 +17,77 @@ thread_local! {
     static HOST_KERNELS: Cell<bool> = const { Cell::new(true) };
 }
 
-/// Runs `f` with the host kernels off on this thread, burn's ops everywhere: for comparisons that must not depend
-/// on float summation order (the host kernels agree with burn's only up to rounding).
-pub fn without_host_kernels<R>(f: impl FnOnce() -> R) -> R {
-    with_thread_flag(&HOST_KERNELS, false, f)
+/// The host-kernel switch of this thread, set for as long as the guard lives: while a [`HostKernels::disabled`]
+/// guard is held, burn's ops run everywhere, for comparisons that must not depend on float summation order (the
+/// host kernels agree with burn's only up to rounding). Dropping the guard restores the state it found, also when
+/// the scope unwinds from a panic; guards nest. On by default; the GPU backends always keep burn's kernels.
+///
+/// ```
+/// use model::ops::HostKernels;
+/// assert!(HostKernels::active());
+/// {
+///     let _burn_ops = HostKernels::disabled();
+///     assert!(!HostKernels::active());
+/// }
+/// assert!(HostKernels::active());
+/// ```
+#[derive(Debug)]
+#[must_use = "the host kernels come back on when the guard drops: bind it (`let _guard = ...`)"]
+pub struct HostKernels {
+    _switch: ThreadFlag,
 }
 
-/// Runs `f` with this thread's `flag` set to `value`, and restores it after.
-pub(crate) fn with_thread_flag<R>(flag: &'static LocalKey<Cell<bool>>, value: bool, f: impl FnOnce() -> R) -> R {
-    let previous = flag.with(|on| on.replace(value));
-    let result = f();
-    flag.with(|on| on.set(previous));
-    result
+impl HostKernels {
+    /// Turns the host kernels off on this thread until the guard drops.
+    pub fn disabled() -> Self {
+        Self { _switch: ThreadFlag::set(&HOST_KERNELS, false) }
+    }
+
+    /// Turns the host kernels on on this thread until the guard drops (inside a [`HostKernels::disabled`] scope).
+    pub fn enabled() -> Self {
+        Self { _switch: ThreadFlag::set(&HOST_KERNELS, true) }
+    }
+
+    /// Whether the host kernels may run on this thread now.
+    pub fn active() -> bool {
+        HOST_KERNELS.with(Cell::get)
+    }
+}
+
+/// Runs `f` under a [`HostKernels::disabled`] guard: burn's ops everywhere, restored after (also on a panic).
+pub fn without_host_kernels<R>(f: impl FnOnce() -> R) -> R {
+    let _burn_ops = HostKernels::disabled();
+    f()
+}
+
+/// A thread-local flag set to a value for a scope: dropping the guard restores the value it found, so a panic
+/// inside the scope cannot leave the flag set. Not `Send` (it must drop on the thread whose flag it set).
+#[derive(Debug)]
+#[must_use = "the flag is restored when the guard drops"]
+pub(crate) struct ThreadFlag {
+    flag: &'static LocalKey<Cell<bool>>,
+    previous: bool,
+    _this_thread: PhantomData<*const ()>,
+}
+
+impl ThreadFlag {
+    /// Sets this thread's `flag` to `value` until the guard drops.
+    pub(crate) fn set(flag: &'static LocalKey<Cell<bool>>, value: bool) -> Self {
+        let previous = flag.with(|on| on.replace(value));
+        Self { flag, previous, _this_thread: PhantomData }
+    }
+}
+
+impl Drop for ThreadFlag {
+    fn drop(&mut self) {
+        self.flag.with(|on| on.set(self.previous));
+    }
 }
 
 /// f32 on the flex device (or, with `ndarray_too`, the ndarray device), with the host kernels on for this thread
-/// (see [`without_host_kernels`]). The GPU backends always keep burn's kernels.
+/// (see [`HostKernels`]). The GPU backends always keep burn's kernels.
 pub(crate) fn on_a_host_device<const D: usize>(x: &Tensor<D>, ndarray_too: bool) -> bool {
-    if x.dtype() != DType::F32 || !HOST_KERNELS.with(Cell::get) {
+    if x.dtype() != DType::F32 || !HostKernels::active() {
         return false;
     }
     let device = x.device().inner();
@@ -108,5 +162,35 @@ pub(crate) fn gemm_strided(
             false,
             parallelism,
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::HostKernels;
+
+    #[test]
+    fn a_panic_inside_a_host_kernel_guard_restores_the_switch() {
+        assert!(HostKernels::active(), "on by default");
+        let unwound = std::panic::catch_unwind(|| {
+            let _burn_ops = HostKernels::disabled();
+            assert!(!HostKernels::active(), "off inside the guarded scope");
+            panic!("a panic inside the guarded scope");
+        });
+        assert!(unwound.is_err(), "the scope panicked");
+        assert!(HostKernels::active(), "the guard restored the switch on unwind");
+        // Guards nest: each drop restores what its guard found.
+        {
+            let _off = HostKernels::disabled();
+            {
+                let _on = HostKernels::enabled();
+                assert!(HostKernels::active());
+            }
+            assert!(!HostKernels::active(), "the inner guard restored the outer one's state");
+            let unwound = std::panic::catch_unwind(|| super::without_host_kernels(|| panic!("inside the closure")));
+            assert!(unwound.is_err());
+            assert!(!HostKernels::active(), "the closure form restores too");
+        }
+        assert!(HostKernels::active());
     }
 }
