@@ -175,8 +175,10 @@ pub fn preflight(config: &TrainConfig, splits: &Splits, log: &dyn Fn(&str)) -> R
         (0..ds.len())
             .filter_map(|i| match ds.describe(i) {
                 Ok(d) if precomputed && d.mono_prior_path.is_none() => {
-                    let root = ds.root_of(&ds.scans()[ds.entries()[i].scan]);
-                    let path = data::datasets::mono_prior_path(root, &d.scan, d.ref_view);
+                    let path = match ds.mono_prior_file(i) {
+                        Ok(path) => path,
+                        Err(error) => return Some(BadLoad { index: i, error }),
+                    };
                     let error = data::DataError::Missing {
                         path,
                         why: "the precomputed monocular prior of the reference view (mono_prior = \"precomputed\")"

@@ -305,6 +305,14 @@ impl MvsDataset {
         self.layouts[scan.part].1.as_ref()
     }
 
+    /// Where sample `index`'s reference keeps its precomputed prior ([`mono_prior_path`] under the scan's own root;
+    /// the file may not exist).
+    pub fn mono_prior_file(&self, index: usize) -> Result<PathBuf> {
+        let entry = self.entries.get(index).ok_or(OptionsError::SampleIndex { index, len: self.entries.len() })?;
+        let scan = &self.scans[entry.scan];
+        Ok(mono_prior_path(self.root_of(scan), &scan.name, entry.ref_view))
+    }
+
     /// The root that holds `scan` (`root` or one of `extra_roots`).
     pub fn root_of(&self, scan: &ScanInfo) -> &Path {
         &self.layouts[scan.part].0

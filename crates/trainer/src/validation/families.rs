@@ -8,7 +8,6 @@ use std::sync::Arc;
 
 use common::depth_metrics::{DepthEvalOptions, DepthMetrics, DepthMetricsMean, depth_metrics};
 use data::MvsDataset;
-use data::datasets::mono_prior_path;
 use data::formats::pfm;
 use data::synth::StressFamily;
 
@@ -83,9 +82,9 @@ pub fn prior_metrics(
     let order: Vec<usize> = (0..n).collect();
     let aligned_options = DepthEvalOptions { median_align: true, ..DepthEvalOptions::default() };
     let (mut mean, mut aligned) = (DepthMetricsMean::default(), DepthMetricsMean::default());
-    for samples in Loader::start(dataset.clone(), chunks(&order, 1, true), workers) {
+    for (index, samples) in order.iter().zip(Loader::start(dataset.clone(), chunks(&order, 1, true), workers)) {
         for s in samples? {
-            let path = mono_prior_path(&dataset.config().root, &s.scan, s.ref_view);
+            let path = dataset.mono_prior_file(*index)?;
             let (Some(gt), Some(mask), true) = (&s.depth_gt, &s.mask, path.is_file()) else { return Ok(None) };
             let (gt, mask) = (&gt[3], &mask[3]);
             let file = pfm::read_depth(&path)?;
