@@ -6,43 +6,28 @@
 use geometry::Camera;
 use rand::{RngExt, SeedableRng, seq::SliceRandom};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use crate::raster::{ImageF32, PixelMap};
 
+common::settings! {
 /// Augmentation knobs; `Default` is paper §IV-A.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct AugmentConfig {
     /// Brightness factor drawn from [1 − b, 1 + b].
-    pub brightness: f32,
+    pub brightness: f32 = 0.2 => with_brightness,
     /// Contrast factor drawn from [1 − c, 1 + c] (blend with the mean grey level).
-    pub contrast: f32,
+    pub contrast: f32 = 0.1 => with_contrast,
     /// Saturation factor drawn from [1 − s, 1 + s] (blend with the per-pixel grey).
-    pub saturation: f32,
+    pub saturation: f32 = 0.1 => with_saturation,
     /// Hue shift drawn from [−h, h] (fraction of the colour wheel).
-    pub hue: f32,
+    pub hue: f32 = 0.05 => with_hue,
     /// Gamma drawn from this range, applied after the jitter (then clipped to [0, 1]).
-    pub gamma: [f32; 2],
+    pub gamma: [f32; 2] = [0.9, 1.1] => with_gamma,
     /// Extra zoom drawn per view from this range on top of the scale that makes the image cover H × W; the crop
     /// offset is then uniform. [1.0, 1.2] (our choice). `None`: centre crop, no zoom.
-    pub resize: Option<[f64; 2]>,
+    pub resize: Option<[f64; 2]> = Some([1.0, 1.2]) => with_resize,
     /// Scene-scale factor range applied to translations, depths and the depth range. `None`: off.
-    pub scene_scale: Option<[f64; 2]>,
+    pub scene_scale: Option<[f64; 2]> = Some([0.8, 1.25]) => with_scene_scale,
 }
-
-impl Default for AugmentConfig {
-    fn default() -> Self {
-        Self {
-            brightness: 0.2,
-            contrast: 0.1,
-            saturation: 0.1,
-            hue: 0.05,
-            gamma: [0.9, 1.1],
-            resize: Some([1.0, 1.2]),
-            scene_scale: Some([0.8, 1.25]),
-        }
-    }
 }
 
 /// splitmix64: decorrelates (seed, epoch, index) before seeding ChaCha.

@@ -1,5 +1,5 @@
 //! One ConvGRU step of MDR's finest stage (hidden 16, input 49: MVS-GA's x_mvs at 512×640), forward alone and
-//! forward + backward on the autodiff device, where the trained convolutions run `model::ops::host_conv` on flex:
+//! forward + backward on the autodiff device, where the trained convolutions run `kernels::flex_autodiff` on flex:
 //!
 //! ```text
 //! cargo run --release -p model --example bench_gru -- <flex|ndarray> [H W]

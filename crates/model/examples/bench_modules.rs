@@ -5,7 +5,7 @@
 //! cargo run --release -p model --example bench_modules -- <flex|ndarray> [H W V]    # default 512 640 5
 //! ```
 //! Runs the full network (`M2DepthConfig::new()`, random weights, DFM on the reference, MDR at its test K) once as
-//! a warm-up, then once under `model::profile`, and prints a Markdown table: each module's wall time (children
+//! a warm-up, then once under `kernels::profile`, and prints a Markdown table: each module's wall time (children
 //! included, indented under their parent; a module that runs several times, as MDR's
 //! iterations, is summed into one row), its share of the forward, the multiply–accumulates of its convolutions
 //! (counted from the shapes; attention and other matmuls are not counted, so their rows show no rate) and the rate
@@ -44,11 +44,11 @@ fn main() {
         let _ = out.depth.slice([0..1, 0..1, 0..1]).into_scalar::<f32>();
     };
     run();
-    model::profile::start();
+    kernels::profile::start();
     let t = Instant::now();
     run();
     let total = t.elapsed().as_secs_f64();
-    let records = model::profile::finish();
+    let records = kernels::profile::finish();
 
     println!("{h}x{w}, V = {v}, {} threads; forward {total:.2} s; matmul 1024³ {gemm_rate:.1} GMAC/s", rayon_threads());
     println!();
@@ -56,7 +56,7 @@ fn main() {
     println!("|---|---|---|---|---|");
     // Records come in the order sections finished (children first); print each parent above its children, and
     // sum the records of one path (MDR's K iterations) into one row.
-    let mut rows: Vec<model::profile::Record> = Vec::new();
+    let mut rows: Vec<kernels::profile::Record> = Vec::new();
     for r in &records {
         match rows.iter_mut().find(|x| x.path == r.path) {
             Some(x) => (x.seconds, x.conv_macs) = (x.seconds + r.seconds, x.conv_macs + r.conv_macs),
@@ -82,7 +82,7 @@ fn main() {
 /// Sort key: for each prefix of the record's path, the index of the first record in that subtree to finish. A
 /// subtree finishes all its records before its next sibling starts, so siblings sort in the order they ran, and a
 /// parent's key is a prefix of its children's, so it sorts above them.
-fn order_key(records: &[model::profile::Record], r: &model::profile::Record) -> Vec<usize> {
+fn order_key(records: &[kernels::profile::Record], r: &kernels::profile::Record) -> Vec<usize> {
     let parts: Vec<&str> = r.path.split('/').collect();
     (1..=parts.len())
         .map(|n| {

@@ -5,7 +5,7 @@
 //! cargo run --release -p model --example bench_ops -- <flex|ndarray> [H W]    # the full-resolution input, default 512 640
 //! ```
 //! Each convolution is timed twice: `conv2d:`/`conv3d:` is burn's kernel, `lowered:` the same weights through
-//! `model::ops::conv::Convolve`, the pixel-major GEMM lowering that inference uses on the CPU backends. Each line: `op=… shape=… macs=… s=… cpu_s=… gmacs=…` (median wall and mean CPU time of 5 runs after a warm-up, forward only, batch as in
+//! `kernels::conv::Convolve`, the pixel-major GEMM lowering that inference uses on the CPU backends. Each line: `op=… shape=… macs=… s=… cpu_s=… gmacs=…` (median wall and mean CPU time of 5 runs after a warm-up, forward only, batch as in
 //! the network at V = 5). The shapes are those of the network at the given input size: FPN convolutions on the
 //! five views, the regulariser's 3-D convolutions at stage 1 (D = 8, 1/8) and stage 4 (D = 4, full size), MDR's
 //! depth encoders, GRU gates and heads at stage 1 (hidden 64, 1/8) and stage 4 (hidden 16, full size).
@@ -18,7 +18,7 @@ use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::module::{conv2d, conv3d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor};
-use model::ops::conv::Convolve;
+use kernels::conv::Convolve;
 
 mod common;
 

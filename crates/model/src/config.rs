@@ -22,7 +22,7 @@ pub enum FinalConfidence {
     ProbabilityMaxMean,
 }
 
-crate::settings! {
+common::settings! {
 /// The four cost-volume stages (paper §III, App. A-1).
 pub struct CascadeConfig {
     /// D_l: hypotheses per stage.
@@ -46,33 +46,33 @@ pub struct CascadeConfig {
 }
 }
 
-crate::settings! {
+common::settings! {
 /// Configuration of the whole network, [`crate::cascade::M2Depth`].
 pub struct M2DepthConfig {
     /// The feature pyramid.
     pub fpn: FpnConfig = FpnConfig::new() => with_fpn,
     /// The frustoconical positional encoding; `None` switches it off.
-    #[serde(with = "crate::settings::switch")]
+    #[serde(with = "common::settings::switch")]
     pub fpe: Option<FpeConfig> = Some(FpeConfig::new()) => with_fpe,
     /// Side-view attention on the reference DINOv2 tokens; `None` switches it off.
-    #[serde(with = "crate::settings::switch")]
+    #[serde(with = "common::settings::switch")]
     pub side_view_attention: Option<SideViewAttentionConfig> = Some(SideViewAttentionConfig::new()) => with_side_view_attention,
     /// The cost-volume stages.
     pub cascade: CascadeConfig = CascadeConfig::new() => with_cascade,
     /// The frozen depth foundation model run on the reference view (paper §III, App. A-1; frozen: App. A-2): the
     /// DINOv2 tokens of side-view attention and, when a batch has no precomputed prior, D_mono. `None`: every batch
     /// must bring its prior and side-view attention must be off.
-    #[serde(with = "crate::settings::switch")]
+    #[serde(with = "common::settings::switch")]
     pub dfm: Option<DepthAnythingConfig> = Some(DepthAnythingConfig::vits()) => with_dfm,
     /// How the DFM's relative inverse depth, or a precomputed prior, becomes D_mono at 1/8 (paper §III, App. A-2).
     pub mono_prior: MonoPriorConfig = MonoPriorConfig::new() => with_mono_prior,
     /// Cost-Crafter at stage 1 (paper §III-A); its `mono_volume` and `bin_attention` are the ablation's MV and BM
     /// (paper Table V). `None`, or both halves off, is row A's stage 1: the trunk's own probability head.
-    #[serde(with = "crate::settings::switch")]
+    #[serde(with = "common::settings::switch")]
     pub cost_crafter: Option<CostCrafterConfig> = Some(CostCrafterConfig::new()) => with_cost_crafter,
     /// Mutual Depth Refinement at every stage (paper §III-B; K per stage and the test-time K inside). `None`: the
     /// read-out is each stage's final depth (ablation rows A–D).
-    #[serde(with = "crate::settings::switch")]
+    #[serde(with = "common::settings::switch")]
     pub mdr: Option<MdrConfig> = Some(MdrConfig::new()) => with_mdr,
     /// What the network's batch norms normalise with outside training: the running statistics (default) or each
     /// batch's own, as in training (DESIGN.md "Choices"). The frozen DFM has none.

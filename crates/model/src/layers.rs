@@ -1,15 +1,12 @@
 //! Convolution + batch norm + activation blocks shared by the FPN (paper App. A-1), the side-view attention's
 //! projection and the cost-volume regulariser (paper §III).
 
-use std::cell::Cell;
-
-use crate::ops::conv::Convolve;
-use burn::config::Config;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::activation::{leaky_relu, relu};
 use burn::tensor::{Device, Tensor};
+use kernels::conv::Convolve;
 
 /// The running-statistics momentum of every batch norm in the network (burn's and PyTorch's default). The trainer's
 /// statistics recomputation (`trainer::validation::batch_norm`) reads each layer's batch statistics back through it.
@@ -35,28 +32,11 @@ pub enum BatchNormStatistics {
     Batch,
 }
 
-thread_local! {
-    /// Whether [`normalise`] uses the batch's statistics outside training on this thread.
-    static BATCH_STATISTICS: Cell<bool> = const { Cell::new(false) };
-}
-
-/// Runs `f` with [`normalise`] reading `statistics` outside training on this thread (the network sets it around its
-/// forward pass from its configuration); restored after, also when `f` panics.
-pub(crate) fn with_batch_norm_statistics<R>(statistics: BatchNormStatistics, f: impl FnOnce() -> R) -> R {
-    let _scope = crate::ops::ThreadFlag::set(&BATCH_STATISTICS, statistics == BatchNormStatistics::Batch);
-    f()
-}
-
-/// Whether batch norms outside training read the batch's own statistics on this thread.
-pub(crate) fn batch_statistics_at_inference() -> bool {
-    BATCH_STATISTICS.with(Cell::get)
-}
-
 /// `norm` on `x`: burn's forward (on an autodiff device the batch's statistics, which also update the running
 /// ones; elsewhere the running statistics), except that under [`BatchNormStatistics::Batch`] a forward without
 /// autodiff normalises with the batch's statistics too, without touching the running ones.
-pub fn normalise<const D: usize>(norm: &BatchNorm, x: Tensor<D>) -> Tensor<D> {
-    if batch_statistics_at_inference() && !x.device().is_autodiff() {
+pub fn normalise<const D: usize>(norm: &BatchNorm, statistics: BatchNormStatistics, x: Tensor<D>) -> Tensor<D> {
+    if statistics == BatchNormStatistics::Batch && !x.device().is_autodiff() {
         burn::tensor::module::batch_norm_train(x, norm.gamma.val(), norm.beta.val(), norm.epsilon).output
     } else {
         norm.forward(x)
@@ -70,7 +50,7 @@ pub fn is_running_stat(field: &str) -> bool {
 }
 
 /// The non-linearity after a batch norm.
-#[derive(Config, Debug, Copy, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Activation {
     /// max(x, 0) (the regulariser, MonoMVSNet `ConvBnReLU3D`).
     Relu,
@@ -88,28 +68,28 @@ impl Activation {
         match self {
             Activation::Relu => relu(x),
             Activation::LeakyRelu(slope) => leaky_relu(x, *slope),
-            Activation::Silu => crate::ops::fast_math::silu_any(x),
+            Activation::Silu => kernels::activation::silu(x),
             Activation::Identity => x,
         }
     }
 }
 
+common::settings! {
 /// Configuration of a [`ConvBnAct2d`].
-#[derive(Config, Debug)]
 pub struct ConvBnAct2dConfig {
     /// Input and output channels.
-    pub channels: [usize; 2],
+    pub channels: [usize; 2] => with_channels,
     /// Square kernel size (odd); the padding is `kernel / 2` so stride 1 keeps the size.
-    pub kernel: usize,
+    pub kernel: usize => with_kernel,
     /// Stride (2 halves the resolution).
-    #[config(default = 1)]
-    pub stride: usize,
+    pub stride: usize = 1 => with_stride,
     /// Whether the convolution has a bias (redundant before BN, so off as in MVSFormer++'s encoder).
-    #[config(default = false)]
-    pub bias: bool,
+    pub bias: bool = false => with_bias,
     /// The activation after the batch norm.
-    #[config(default = "Activation::Relu")]
-    pub activation: Activation,
+    pub activation: Activation = Activation::Relu => with_activation,
+    /// What the batch norm normalises with outside training (the network's `batch_norm` setting).
+    pub statistics: BatchNormStatistics = BatchNormStatistics::Running => with_statistics,
+}
 }
 
 /// Conv2d → BatchNorm → activation.
@@ -122,6 +102,9 @@ pub struct ConvBnAct2d {
     /// The activation.
     #[module(skip)]
     pub activation: Activation,
+    /// What the batch norm normalises with outside training.
+    #[module(skip)]
+    pub statistics: BatchNormStatistics,
 }
 
 impl ConvBnAct2dConfig {
@@ -136,6 +119,7 @@ impl ConvBnAct2dConfig {
                 .init(device),
             norm: batch_norm(self.channels[1], device),
             activation: self.activation,
+            statistics: self.statistics,
         }
     }
 }
@@ -143,23 +127,24 @@ impl ConvBnAct2dConfig {
 impl ConvBnAct2d {
     /// `[N, C_in, H, W] -> [N, C_out, H/s, W/s]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.activation.forward(normalise(&self.norm, self.conv.convolve(x)))
+        self.activation.forward(normalise(&self.norm, self.statistics, self.conv.convolve(x)))
     }
 }
 
+common::settings! {
 /// Configuration of a [`ConvBnAct3d`].
-#[derive(Config, Debug)]
 pub struct ConvBnAct3dConfig {
     /// Input and output channels.
-    pub channels: [usize; 2],
+    pub channels: [usize; 2] => with_channels,
     /// Kernel (depth, height, width), each odd; padding is half of each.
-    pub kernel: [usize; 3],
+    pub kernel: [usize; 3] => with_kernel,
     /// Stride (depth, height, width).
-    #[config(default = "[1, 1, 1]")]
-    pub stride: [usize; 3],
+    pub stride: [usize; 3] = [1, 1, 1] => with_stride,
     /// The activation after the batch norm.
-    #[config(default = "Activation::Relu")]
-    pub activation: Activation,
+    pub activation: Activation = Activation::Relu => with_activation,
+    /// What the batch norm normalises with outside training (the network's `batch_norm` setting).
+    pub statistics: BatchNormStatistics = BatchNormStatistics::Running => with_statistics,
+}
 }
 
 /// Conv3d (no bias) → BatchNorm → activation (MonoMVSNet `ConvBnReLU3D`).
@@ -172,6 +157,9 @@ pub struct ConvBnAct3d {
     /// The activation.
     #[module(skip)]
     pub activation: Activation,
+    /// What the batch norm normalises with outside training.
+    #[module(skip)]
+    pub statistics: BatchNormStatistics,
 }
 
 impl ConvBnAct3dConfig {
@@ -186,6 +174,7 @@ impl ConvBnAct3dConfig {
                 .init(device),
             norm: batch_norm(self.channels[1], device),
             activation: self.activation,
+            statistics: self.statistics,
         }
     }
 }
@@ -193,19 +182,21 @@ impl ConvBnAct3dConfig {
 impl ConvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D/s_d, H/s_h, W/s_w]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(normalise(&self.norm, self.conv.convolve(x)))
+        self.activation.forward(normalise(&self.norm, self.statistics, self.conv.convolve(x)))
     }
 }
 
+common::settings! {
 /// Configuration of a [`DeconvBnAct3d`]: a (1, 3, 3) transposed convolution, stride (1, 2, 2), that doubles
 /// H and W exactly (padding (0, 1, 1), output padding (0, 1, 1), as MonoMVSNet's `reg2d`).
-#[derive(Config, Debug)]
 pub struct DeconvBnAct3dConfig {
     /// Input and output channels.
-    pub channels: [usize; 2],
+    pub channels: [usize; 2] => with_channels,
     /// The activation after the batch norm.
-    #[config(default = "Activation::Relu")]
-    pub activation: Activation,
+    pub activation: Activation = Activation::Relu => with_activation,
+    /// What the batch norm normalises with outside training (the network's `batch_norm` setting).
+    pub statistics: BatchNormStatistics = BatchNormStatistics::Running => with_statistics,
+}
 }
 
 /// ConvTranspose3d (no bias) → BatchNorm → activation.
@@ -218,6 +209,9 @@ pub struct DeconvBnAct3d {
     /// The activation.
     #[module(skip)]
     pub activation: Activation,
+    /// What the batch norm normalises with outside training.
+    #[module(skip)]
+    pub statistics: BatchNormStatistics,
 }
 
 impl DeconvBnAct3dConfig {
@@ -232,6 +226,7 @@ impl DeconvBnAct3dConfig {
                 .init(device),
             norm: batch_norm(self.channels[1], device),
             activation: self.activation,
+            statistics: self.statistics,
         }
     }
 }
@@ -239,7 +234,7 @@ impl DeconvBnAct3dConfig {
 impl DeconvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(normalise(&self.norm, self.conv.forward(x)))
+        self.activation.forward(normalise(&self.norm, self.statistics, self.conv.forward(x)))
     }
 }
 
@@ -306,33 +301,12 @@ mod tests {
                     assert!((f64::from(*g) - w).abs() < 1e-4, "{what}: {g} vs {w}");
                 }
             };
-            close(
-                with_batch_norm_statistics(BatchNormStatistics::Running, || normalise(&norm, input())),
-                &running,
-                "running",
-            );
-            close(
-                with_batch_norm_statistics(BatchNormStatistics::Batch, || normalise(&norm, input())),
-                &batch,
-                "batch",
-            );
-            // Outside the scope the default, running statistics, is back; the running statistics were not moved.
-            close(normalise(&norm, input()), &running, "after the scope");
+            close(normalise(&norm, BatchNormStatistics::Running, input()), &running, "running");
+            close(normalise(&norm, BatchNormStatistics::Batch, input()), &batch, "batch");
+            // The running statistics were not moved by the batch form.
+            close(normalise(&norm, BatchNormStatistics::Running, input()), &running, "running again");
             assert_eq!(crate::test_support::to_vec(&norm.running_mean.value()), vec![10.0, 10.0]);
         }
-    }
-
-    #[test]
-    fn a_panic_inside_a_batch_statistics_scope_restores_running_statistics() {
-        assert!(!batch_statistics_at_inference(), "running statistics by default");
-        let unwound = std::panic::catch_unwind(|| {
-            with_batch_norm_statistics(BatchNormStatistics::Batch, || {
-                assert!(batch_statistics_at_inference());
-                panic!("a panic inside the forward pass");
-            })
-        });
-        assert!(unwound.is_err(), "the scope panicked");
-        assert!(!batch_statistics_at_inference(), "restored on unwind");
     }
 
     #[test]

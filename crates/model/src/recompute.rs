@@ -6,7 +6,7 @@
 //! gradients are those of one `backward()` over the whole network (tested), up to float summation order.
 //!
 //! How, without a custom autodiff op (written before we used burn's `#[backend_extension]`, see
-//! `crate::ops::host_conv`): the network is cut into
+//! `kernels::flex_autodiff`): the network is cut into
 //! segments at the tensors one part hands to the next. A cut tensor's consumers get a fresh leaf of the same
 //! values. The loss's own `backward()` stops at those leaves; then the segments run backward in reverse order,
 //! each on the surrogate Σ_outputs ⟨output, ∂L/∂output⟩, whose gradients with respect to the segment's parameters

@@ -111,49 +111,40 @@ fn all_lights() -> Vec<usize> {
     (0..7).collect()
 }
 
+common::settings! {
+own_new;
 /// Everything that defines a dataset; embeddable in the trainer's TOML.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct DatasetConfig {
     /// The layout of the files under `root`.
-    pub kind: DatasetKind,
+    pub kind: DatasetKind => with_kind,
     /// The dataset's folder (scans below it, `mono_priors/` beside them).
-    pub root: PathBuf,
+    pub root: PathBuf => with_root,
     /// Scan / scene list; `None`: every scan found under `root`.
-    #[serde(default)]
-    pub list: Option<PathBuf>,
+    pub list: Option<PathBuf> = Default::default() => with_list,
     /// V, counting the reference (2 … 11).
-    #[serde(default = "default_views")]
-    pub views: usize,
+    pub views: usize = default_views() => with_views,
     /// Output [H, W] (multiples of 8); `None`: the reference's stored size.
-    #[serde(default)]
-    pub size: Option<[usize; 2]>,
+    pub size: Option<[usize; 2]> = Default::default() => with_size,
     /// Reading of the cam files' depth lines (the per-dataset override of the two-value rule).
-    #[serde(default)]
-    pub depth_range: DepthRangeRule,
+    pub depth_range: DepthRangeRule = Default::default() => with_depth_range,
     /// DTU lighting indices to use (each makes its own samples).
-    #[serde(default = "all_lights")]
-    pub lights: Vec<usize>,
+    pub lights: Vec<usize> = all_lights() => with_lights,
     /// Which V − 1 of a reference's candidate sources a sample takes.
-    #[serde(default)]
-    pub sources: SourceChoice,
+    pub sources: SourceChoice = Default::default() => with_sources,
     /// `None`: no augmentation (evaluation).
-    #[serde(default)]
-    pub augment: Option<AugmentConfig>,
+    pub augment: Option<AugmentConfig> = Default::default() => with_augment,
     /// Whether samples carry a precomputed monocular prior (`{root}/mono_priors/`).
-    #[serde(default)]
-    pub mono_prior: MonoPriorSource,
+    pub mono_prior: MonoPriorSource = Default::default() => with_mono_prior,
     /// Fail at open when the layout has no ground-truth depth (training).
-    #[serde(default)]
-    pub require_depth: bool,
+    pub require_depth: bool = Default::default() => with_require_depth,
     /// Seed of every random draw (source choice, augmentation).
-    #[serde(default)]
-    pub seed: u64,
+    pub seed: u64 = Default::default() => with_seed,
     /// More roots of the same layout whose scans (every scan found under each; `list` is `root`'s alone) join
     /// this dataset after `root`'s, each read from its own root (its files and its `mono_priors/`): one
     /// training split over several generated families.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub extra_roots: Vec<PathBuf>,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub extra_roots: Vec<PathBuf> = Default::default() => with_extra_roots,
+}
 }
 
 impl DatasetConfig {

@@ -59,30 +59,31 @@ impl SynthLayout {
     }
 }
 
+common::settings! {
+own_new;
 /// What [`generate`] writes (`trainer synth`; `synth.json` beside the scenes holds it).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct SynthConfig {
     /// The real layout to write.
-    pub layout: SynthLayout,
+    pub layout: SynthLayout => with_layout,
     /// Number of scenes (scans).
-    pub scenes: usize,
+    pub scenes: usize => with_scenes,
     /// Cameras per scene (DTU: 49).
-    pub views: usize,
+    pub views: usize => with_views,
     /// Stored image size [H, W] (DTU training: the cropped `Rectified` size; multiples of 8).
-    pub size: [usize; 2],
+    pub size: [usize; 2] => with_size,
     /// Seed of every draw (scenes, textures, priors).
-    pub seed: u64,
+    pub seed: u64 => with_seed,
     /// DTU training: lighting conditions rendered per view (real data: 7). Other layouts render one.
-    pub lights: usize,
+    pub lights: usize => with_lights,
     /// Samples per pixel along each axis (anti-aliasing).
-    pub supersampling: usize,
+    pub supersampling: usize => with_supersampling,
     /// The errors of the written monocular priors.
-    pub prior_errors: PriorErrors,
+    pub prior_errors: PriorErrors => with_prior_errors,
     /// `dtu-test` only: per-scene intrinsics, rig, depth range, objects and light drawn from these ranges;
     /// `None`: one fixed DTU-like rig for every scene.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub variety: Option<SynthVariety>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub variety: Option<SynthVariety> = Default::default() => with_variety,
+}
 }
 
 impl SynthConfig {

@@ -13,44 +13,43 @@
 
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::render::{NO_OBJECT, ObjectMap};
 use super::texture::value_noise;
 use crate::raster::DepthMap;
 
+common::settings! {
 /// The errors a synthetic monocular prior is given against the exact depth (`mono_priors/`): a global scale and
 /// shift, smooth relative fields and per-pixel noise; `Default` is the generator's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct PriorErrors {
     /// a₀ drawn from [1 − g, 1 + g]: the prior's unknown global scale.
-    pub global_scale: f64,
+    pub global_scale: f64 = 0.1 => with_global_scale,
     /// b₀ drawn from [−g, g] (fraction of the median depth).
-    pub global_shift: f64,
+    pub global_shift: f64 = 0.05 => with_global_shift,
     /// α: amplitude of the smooth relative scale error.
-    pub scale_field: f64,
+    pub scale_field: f64 = 0.05 => with_scale_field,
     /// β: amplitude of the smooth shift error (fraction of the median depth).
-    pub shift_field: f64,
+    pub shift_field: f64 = 0.02 => with_shift_field,
     /// σ: relative per-pixel noise.
-    pub noise: f64,
+    pub noise: f64 = 0.005 => with_noise,
     /// Number of structural errors.
-    pub blobs: usize,
+    pub blobs: usize = 3 => with_blobs,
     /// Relative depth offset of a flattened blob.
-    pub blob_error: f64,
+    pub blob_error: f64 = 0.08 => with_blob_error,
     /// A: amplitude of a smooth multiplicative field with zero mean in log depth, g = A·f − mean(A·f) over the
     /// pixels with depth, f = sin(2π·(x cos θ + y sin θ)/max(W, H) + φ) (one period across the image, random θ
     /// and φ): a local error with no global one. 0: none.
     #[serde(skip_serializing_if = "is_zero")]
-    pub log_field: f64,
+    pub log_field: f64 = 0.0 => with_log_field,
     /// k: each pixel takes the nearest depth of another object within k pixels (Euclidean) where that is
     /// nearer than its own, so the foreground bleeds k pixels into the background across its edges. 0: none.
     #[serde(skip_serializing_if = "is_zero_px")]
-    pub edge_bleed_px: usize,
+    pub edge_bleed_px: usize = 0 => with_edge_bleed_px,
     /// e: the depth times (1 + e) on the odd-numbered objects (in the scene's order; 0 is the ground) and exact
     /// on the even-numbered ones. 0: none.
     #[serde(skip_serializing_if = "is_zero")]
-    pub object_scale_error: f64,
+    pub object_scale_error: f64 = 0.0 => with_object_scale_error,
+}
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -58,23 +57,6 @@ fn is_zero(v: &f64) -> bool {
 }
 fn is_zero_px(v: &usize) -> bool {
     *v == 0
-}
-
-impl Default for PriorErrors {
-    fn default() -> Self {
-        Self {
-            global_scale: 0.1,
-            global_shift: 0.05,
-            scale_field: 0.05,
-            shift_field: 0.02,
-            noise: 0.005,
-            blobs: 3,
-            blob_error: 0.08,
-            log_field: 0.0,
-            edge_bleed_px: 0,
-            object_scale_error: 0.0,
-        }
-    }
 }
 
 impl PriorErrors {

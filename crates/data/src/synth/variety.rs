@@ -7,60 +7,59 @@
 use nalgebra::Vector3;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::cameras::{self, ArcShape};
 use super::scene::SceneStyle;
 use super::texture::SurfaceTexture;
 
+common::settings! {
 /// Ranges the per-scene settings are drawn from (uniformly, `[lo, hi]`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct SynthVariety {
     /// Focal length over image width (fx = fy).
-    pub f_over_w: [f64; 2],
+    pub f_over_w: [f64; 2] => with_f_over_w,
     /// Principal point offset from the image centre, as a fraction of the image size, per axis.
-    pub principal_offset: [f64; 2],
+    pub principal_offset: [f64; 2] => with_principal_offset,
     /// Camera distance over the distance that frames the table's central 360 mm.
-    pub distance: [f64; 2],
+    pub distance: [f64; 2] => with_distance,
     /// Azimuth step between neighbouring views, degrees (the baseline; see `ArcShape::step_deg`).
-    pub step_deg: [f64; 2],
+    pub step_deg: [f64; 2] => with_step_deg,
     /// Rows of the rig (1: a single sweep).
-    pub rows: [usize; 2],
+    pub rows: [usize; 2] => with_rows,
     /// Elevation of the rig's centre, degrees.
-    pub elevation_deg: [f64; 2],
+    pub elevation_deg: [f64; 2] => with_elevation_deg,
     /// Margin of the cams' depth range below the nearest and above the farthest depth, as a fraction of it.
-    pub depth_margin: [f64; 2],
+    pub depth_margin: [f64; 2] => with_depth_margin,
     /// Factor on every object's size.
-    pub object_scale: [f64; 2],
+    pub object_scale: [f64; 2] => with_object_scale,
     /// Objects added to the default 4 … 9.
-    pub extra_objects: [usize; 2],
+    pub extra_objects: [usize; 2] => with_extra_objects,
     /// Factor on the radius of the table area the objects stand in.
-    pub spread: [f64; 2],
+    pub spread: [f64; 2] => with_spread,
     /// Texture detail over the pixel footprint (1.5 in the fixed rig).
-    pub texture_detail: [f64; 2],
+    pub texture_detail: [f64; 2] => with_texture_detail,
     /// Ambient fraction of the light.
-    pub ambient: [f64; 2],
+    pub ambient: [f64; 2] => with_ambient,
     /// Elevation of the light, degrees (its azimuth is uniform).
-    pub light_elevation_deg: [f64; 2],
+    pub light_elevation_deg: [f64; 2] => with_light_elevation_deg,
     /// Every surface's texture: `drawn` (the scene's own), or a stress family's replacement.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub texture: SurfaceTexture,
+    #[serde(skip_serializing_if = "is_default")]
+    pub texture: SurfaceTexture = Default::default() => with_texture,
     /// True: `step_deg` is the angle between neighbouring views of a row as seen from the rig's target (the
     /// azimuth step is derived at the drawn elevation, [`cameras::azimuth_step_for_angle`]); false: the azimuth
     /// step.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub step_is_view_angle: bool,
+    #[serde(skip_serializing_if = "is_default")]
+    pub step_is_view_angle: bool = Default::default() => with_step_is_view_angle,
     /// Jitter of each view's azimuth and elevation, ± degrees.
-    #[serde(default = "default_jitter", skip_serializing_if = "is_default_jitter")]
-    pub view_jitter_deg: f64,
+    #[serde(skip_serializing_if = "is_default_jitter")]
+    pub view_jitter_deg: f64 = default_jitter() => with_view_jitter_deg,
     /// Least angle between the lights of neighbouring views, degrees (each view then has its own light, drawn
     /// from `light_elevation_deg` and a uniform azimuth); 0: one light for every view of a scene.
-    #[serde(default, skip_serializing_if = "is_default")]
-    pub light_change_deg: f64,
+    #[serde(skip_serializing_if = "is_default")]
+    pub light_change_deg: f64 = Default::default() => with_light_change_deg,
     /// Each view's light intensity is multiplied by a gain drawn from this range ([1, 1]: none).
-    #[serde(default = "unit_gain", skip_serializing_if = "is_unit_gain")]
-    pub light_gain: [f64; 2],
+    #[serde(skip_serializing_if = "is_unit_gain")]
+    pub light_gain: [f64; 2] = unit_gain() => with_light_gain,
+}
 }
 
 fn is_default<T: Default + PartialEq>(v: &T) -> bool {

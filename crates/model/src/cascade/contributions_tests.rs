@@ -834,13 +834,13 @@ fn recomputing_mdr_gives_every_gradient_of_one_backward_pass() {
             let s = scene(2, 64, 64, &device);
             let tok = tokens(64, 64, 48, &device);
             // burn's kernels on both sides (the host convolution of the trained layers and the untracked pass's
-            // lowering sum in their own order; ops::host_conv's tests compare those with burn's).
-            let plain = [crate::ops::without_host_kernels(|| {
+            // lowering sum in their own order; kernels::flex_autodiff's tests compare those with burn's).
+            let plain = [kernels::without_host_kernels(|| {
                 let out = model.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
                 loss(&out, &s.depth).backward()
             })];
             let mut passes = Vec::new();
-            crate::ops::without_host_kernels(|| {
+            kernels::without_host_kernels(|| {
                 let mut tape = Tape::new();
                 let out = model.cascade_validated(s.input.clone(), Some(&tok), Some(&mut tape)).unwrap();
                 tape.backward(loss(&out, &s.depth), &mut |g| passes.push(g));
@@ -870,4 +870,133 @@ fn recomputing_mdr_gives_every_gradient_of_one_backward_pass() {
             assert!(compared > 50, "only {compared} parameters compared");
         }
     }
+}
+
+/// Every tensor of a cascade output, by name, for comparisons across runs.
+fn output_tensors(out: &CascadeOutput) -> Vec<(String, Vec<f32>)> {
+    let mut all = vec![("depth".to_string(), to_vec(&out.depth)), ("confidence".to_string(), to_vec(&out.confidence))];
+    for (l, s) in out.stages.iter().enumerate() {
+        let mut add = |name: &str, v: Vec<f32>| all.push((format!("stage {}: {name}", l + 1), v));
+        add("cost_volume_raw", to_vec(&s.cost_volume_raw));
+        add("cost_volume_reg", to_vec(&s.cost_volume_reg));
+        add("logits", to_vec(&s.logits));
+        add("depth", to_vec(&s.depth));
+        add("confidence", to_vec(&s.confidence));
+        if let Some(mono) = &s.mono {
+            add("mono", to_vec(mono));
+        }
+    }
+    all
+}
+
+/// Names of the elements of `want` and `got` that differ by more than `rel` of the tensor's largest value (plus
+/// `floor`).
+fn differing_tensors(want: &[(String, Vec<f32>)], got: &[(String, Vec<f32>)], rel: f32, floor: f32) -> Vec<String> {
+    assert_eq!(want.len(), got.len());
+    let mut bad = Vec::new();
+    for ((name, w), (name_g, g)) in want.iter().zip(got) {
+        assert_eq!((name, w.len()), (name_g, g.len()));
+        let scale = w.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let worst = w.iter().zip(g).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        if worst > rel * scale + floor {
+            bad.push(format!("{name}: differs by {worst} (largest |value| {scale})"));
+        }
+    }
+    bad
+}
+
+#[test]
+fn the_whole_network_gives_the_same_outputs_and_gradients_with_host_kernels_on_and_off() {
+    use kernels::{Kernel, host_runs, without_host_kernels};
+    let mut config = row(Some(CostCrafterConfig::new()), Some(small_mdr()));
+    // The expectation read-out: rounding cannot flip an argmax between the two runs.
+    config.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
+    let runs = || -> Vec<u64> {
+        [
+            Kernel::Convolution,
+            Kernel::LoweredConvolution,
+            Kernel::Resize,
+            Kernel::TrackedResize,
+            Kernel::Attention,
+            Kernel::Activation,
+            Kernel::CostVolume,
+            Kernel::GruGates,
+        ]
+        .map(host_runs)
+        .to_vec()
+    };
+    let delta = |before: &[u64], after: &[u64]| -> Vec<u64> { after.iter().zip(before).map(|(a, b)| a - b).collect() };
+
+    // Inference on flex: the DFM (attention, GELU), FPN, cost volumes, Cost-Crafter and MDR.
+    let device = Device::flex();
+    let model = config.init(&device).unwrap();
+    let s = scene(3, 64, 64, &device);
+    let before = runs();
+    let with_host = output_tensors(&model.forward(s.input.clone()).unwrap());
+    let on = delta(&before, &runs());
+    let without = without_host_kernels(|| output_tensors(&model.forward(s.input.clone()).unwrap()));
+    let off = delta(&before, &runs());
+    // Every untracked host kernel ran (the tracked ones are for training below); none with the switch off.
+    for (i, name) in
+        ["convolution", "lowered convolution", "resize", "", "attention", "activation", "cost volume", "GRU gates"]
+            .iter()
+            .enumerate()
+    {
+        if !name.is_empty() {
+            assert!(on[i] > 0, "inference: the host {name} did not run ({on:?})");
+        }
+    }
+    assert_eq!(on, off, "no host kernel runs with the switch off");
+    let bad = differing_tensors(&without, &with_host, 1e-3, 1e-5);
+    assert!(bad.is_empty(), "inference, host kernels on vs off: {}", bad.join("; "));
+
+    // One training step on flex's autodiff device: every output and every parameter's gradient. The host
+    // kernels sum in their own order, and this random network amplifies rounding: its gradients move by 5e-5 to
+    // 0.5 % (relative L2, by draw) when the images move by 1e-6. So the gradients with host kernels on must
+    // differ from burn's by no more than a 1e-6 perturbation of the input moves burn's own (×20, + 1e-3); a
+    // backward pass off by 10 % fails this on any draw.
+    let device = device.autodiff();
+    let model = config.init(&device).unwrap();
+    let s = scene(3, 64, 64, &device);
+    let step = |input: CascadeInput| {
+        let out = model.forward(input).unwrap();
+        let grads = loss(&out, &s.depth).backward();
+        (output_tensors(&out), crate::test_support::summed_gradients(&model, &[grads]))
+    };
+    let before = runs();
+    let (outputs_on, grads_on) = step(s.input.clone());
+    let on = delta(&before, &runs());
+    assert!(on[0] > 0 && on[3] > 0, "training: the tracked convolution and resize ops ran ({on:?})");
+    let (outputs_off, grads_off) = without_host_kernels(|| step(s.input.clone()));
+    let mut perturbed = s.input.clone();
+    perturbed.images = perturbed.images.mul_scalar(1.0 + 1e-6);
+    let (_, grads_perturbed) = without_host_kernels(|| step(perturbed));
+    assert_eq!(delta(&before, &runs()), on, "no host kernel runs with the switch off");
+    let bad = differing_tensors(&outputs_off, &outputs_on, 1e-3, 1e-5);
+    assert!(bad.is_empty(), "training outputs, host kernels on vs off: {}", bad.join("; "));
+    let named = |g: Vec<(String, Option<Vec<f32>>)>| -> Vec<(String, Vec<f32>)> {
+        g.into_iter().filter_map(|(name, v)| v.map(|v| (name, v))).collect()
+    };
+    let (grads_on, grads_off, grads_perturbed) = (named(grads_on), named(grads_off), named(grads_perturbed));
+    assert!(grads_on.len() > 50, "only {} parameters with a gradient", grads_on.len());
+    let norm = |v: &[f32]| v.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    // The largest relative L2 difference over the parameters, and where (gradients of ~0, such as a bias before
+    // a batch norm, are rounding alone: left out).
+    let largest = |a: &[(String, Vec<f32>)], b: &[(String, Vec<f32>)]| -> (f64, String) {
+        a.iter()
+            .zip(b)
+            .filter(|(w, _)| norm(&w.1) > 1e-4)
+            .map(|((name, w), (_, g))| {
+                let diff: Vec<f32> = w.iter().zip(g).map(|(x, y)| x - y).collect();
+                (norm(&diff) / norm(w), name.clone())
+            })
+            .fold((0.0, String::new()), |m, r| if r.0 > m.0 { r } else { m })
+    };
+    let (host, at) = largest(&grads_off, &grads_on);
+    let (sensitivity, _) = largest(&grads_off, &grads_perturbed);
+    assert!(
+        host <= 1e-3 + 20.0 * sensitivity,
+        "gradients, host kernels on vs off: {at} differs by {host} (relative L2); a 1e-6 input perturbation moves \
+         burn's by {sensitivity}"
+    );
 }

@@ -20,17 +20,17 @@ use crate::dfm::preprocess::resize_for_dfm;
 use crate::dfm::{DinoTokens, FrozenDepthAnything, MonoPriorConfig};
 use crate::error::ModelError;
 use crate::features::{FpeDepth, FpePlacement, Fpn, FrustoconicalEncoding, SideViewAttention, ViewDepth};
-use crate::layers::{BatchNormStatistics, trainable_parameter_count, with_batch_norm_statistics};
+use crate::layers::trainable_parameter_count;
 use crate::mdr::{Mdr, MdrInput, MdrStageShape, MonoUpsampling};
-use crate::ops::resize::upsample2x;
 use crate::outputs::{CascadeInput, CascadeOutput, StageOutput};
-use crate::profile::section;
 use crate::recompute::{Cuttable, Tape};
+use kernels::profile::section;
+use kernels::resize::upsample2x;
 
 /// Resolution of stage l (0-based) relative to the input: 1/8, 1/4, 1/2, 1.
 pub const STAGE_SCALES: [f64; 4] = [0.125, 0.25, 0.5, 1.0];
 
-/// The stages' names in [`crate::profile`] records.
+/// The stages' names in [`kernels::profile`] records.
 const STAGE_NAMES: [&str; 4] = ["stage1", "stage2", "stage3", "stage4"];
 
 /// One cascade stage's learnt parts.
@@ -63,9 +63,6 @@ pub struct M2Depth {
     /// How D_mono is formed from the DFM output or a precomputed prior.
     #[module(skip)]
     pub mono_prior: MonoPriorConfig,
-    /// What the batch norms normalise with outside training.
-    #[module(skip)]
-    pub batch_norm: BatchNormStatistics,
 }
 
 impl M2DepthConfig {
@@ -91,7 +88,7 @@ impl M2DepthConfig {
                     .with_base_channels(self.cascade.regularizer_channels)
                     .with_probability_head(l > 0 || !cost_crafter_on)
                     .with_trunk(l > 0 || !no_trunk_at_stage_1)
-                    .init(device),
+                    .init(self.batch_norm, device),
                 mdr: self.mdr.as_ref().map(|m| {
                     let shape = MdrStageShape {
                         groups: self.cascade.groups[l],
@@ -103,15 +100,14 @@ impl M2DepthConfig {
             })
             .collect();
         Ok(M2Depth {
-            fpn: self.fpn.init(device),
+            fpn: self.fpn.init(self.batch_norm, device),
             fpe,
-            side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(device)),
+            side_view_attention: self.side_view_attention.as_ref().map(|c| c.init(self.batch_norm, device)),
             stages,
             cost_crafter: cost_crafter.map(|c| c.init(device)),
             dfm: self.dfm.as_ref().map(|c| FrozenDepthAnything::new(c.init(device))),
             cascade: self.cascade.clone(),
             mono_prior: self.mono_prior.clone(),
-            batch_norm: self.batch_norm,
         })
     }
 }
@@ -234,16 +230,6 @@ impl M2Depth {
     /// checked (and its depth range read back to the host) once per forward pass, not once per entry point.
     /// With a tape, the features and every stage are kept segments and each MDR a replayed one.
     fn cascade_validated<'a>(
-        &'a self,
-        input: CascadeInput,
-        tokens: Option<&DinoTokens>,
-        tape: Option<&mut Tape<'a>>,
-    ) -> Result<CascadeOutput, ModelError> {
-        with_batch_norm_statistics(self.batch_norm, || self.cascade_with_statistics(input, tokens, tape))
-    }
-
-    /// [`Self::cascade_validated`] once the batch norms' statistics are chosen.
-    fn cascade_with_statistics<'a>(
         &'a self,
         input: CascadeInput,
         tokens: Option<&DinoTokens>,

@@ -11,6 +11,7 @@ use super::*;
 use crate::config::{CascadeConfig, M2DepthConfig};
 use crate::dfm::DepthAnythingConfig;
 use crate::features::{FpeConfig, FpeDepth, FpePlacement, SideViewAttentionConfig};
+use crate::layers::BatchNormStatistics;
 
 /// A rendered scene at one resolution, as the batcher would deliver it.
 pub(crate) struct Scene {
@@ -569,8 +570,9 @@ fn under_batch_statistics_inference_normalises_as_training_does() {
     };
     let largest = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     for (statistics, same) in [(BatchNormStatistics::Batch, true), (BatchNormStatistics::Running, false)] {
-        let mut inference = trainable.valid();
-        inference.batch_norm = statistics;
+        // The same weights in a network built with this setting (the batch norms take it at init).
+        let inference = small_config().with_batch_norm(statistics).init(&device).unwrap();
+        let inference = inference.load_record(trainable.valid().into_record());
         let out = inference.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
         // Stage 1 (the later stages' hypotheses follow argmax read-outs, which rounding may flip at ties).
         let gap = largest(&pv(&out, 0), &pv(&in_training, 0));

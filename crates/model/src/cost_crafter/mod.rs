@@ -23,7 +23,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::error::ModelError;
-use crate::ops::conv::Convolve;
+use kernels::conv::Convolve;
 
 pub use bin_attention::{BinAttention, BinAttentionConfig, Broadcast, OrdinalBias};
 pub use mono_volume::{BinSpacing, bin_mask, mono_cost_volume};
@@ -60,7 +60,7 @@ impl ProjectionActivation {
     }
 }
 
-crate::settings! {
+common::settings! {
 /// Configuration of [`CostCrafter`].
 pub struct CostCrafterConfig {
     /// C: channels of CV_multi (CV_reg's C, or G_1 for `Raw`), and of every Cost-Crafter feature volume.

@@ -4,7 +4,7 @@
 //! corr_i = mean over the C/G channels of each group of ref·warped_i → `[B, G, D, H, W]`;
 //! w_i = softmax_D(Σ_G corr_i / T)/√C per pixel (T = 2); CV_raw = Σ_i w_i·corr_i / (Σ_i w_i + 1e-8).
 //! Sources are visited one at a time so only one warped volume is alive at once. Where no gradient is needed on
-//! the CPU backends, [`super::fused`] computes the same values in one host pass.
+//! the CPU backends, [`kernels::cost_volume`] computes the same values in one host pass (it decides which runs).
 
 use burn::tensor::Tensor;
 use burn::tensor::activation::softmax;
@@ -80,9 +80,18 @@ pub fn cost_volume(
     groups: usize,
     temperature: f64,
 ) -> Tensor<5> {
-    if super::fused::applies(&reference, sources, &hypotheses) {
-        return super::fused::cost_volume_host(reference, sources, matrices, hypotheses, groups, temperature);
-    }
+    kernels::cost_volume::cost_volume(reference, sources, matrices, hypotheses, groups, temperature, with_burn_ops)
+}
+
+/// [`cost_volume`] from burn ops (differentiable on every backend).
+fn with_burn_ops(
+    reference: Tensor<4>,
+    sources: &[Tensor<4>],
+    matrices: &[Tensor<3>],
+    hypotheses: Tensor<4>,
+    groups: usize,
+    temperature: f64,
+) -> Tensor<5> {
     let [_, channels, h, w] = reference.dims();
     let reference = channels_last(reference);
     let mut aggregation = VisibilityAggregation::new(channels, temperature);
@@ -233,6 +242,60 @@ mod tests {
                 }
             }
             assert!(interior > h * w / 3, "only {interior} interior pixels");
+        }
+    }
+
+    /// Random features, a rig of two sources with rotations and translations such that part of each source
+    /// projects outside the image and (for one) behind the camera, per-pixel hypotheses: the host pass of
+    /// [`kernels::cost_volume`] gives the burn ops' values.
+    #[test]
+    fn the_host_pass_gives_the_burn_ops_values() {
+        use crate::test_support::{Rng, devices, to_vec};
+        use kernels::{Kernel, host_runs, without_host_kernels};
+        for device in devices() {
+            let (b, c, h, w, d, groups) = (2, 8, 9, 11, 5, 4);
+            let mut rng = Rng::new(21);
+            let reference = rng.tensor([b, c, h, w], -1.0, 1.0, &device);
+            let sources =
+                vec![rng.tensor([b, c, h, w], -1.0, 1.0, &device), rng.tensor([b, c, h, w], -1.0, 1.0, &device)];
+            // Near-identity rotations, translations of a few pixels; the second item of source 2 looks backwards
+            // for part of the image (negative depth row).
+            let matrix = |rng: &mut Rng, backwards: bool| -> Vec<f32> {
+                let z = if backwards { -0.2 } else { 0.0 };
+                vec![
+                    1.0 + rng.uniform(-0.05, 0.05),
+                    rng.uniform(-0.05, 0.05),
+                    rng.uniform(-3.0, 3.0),
+                    rng.uniform(-20.0, 20.0),
+                    rng.uniform(-0.05, 0.05),
+                    1.0 + rng.uniform(-0.05, 0.05),
+                    rng.uniform(-3.0, 3.0),
+                    rng.uniform(-20.0, 20.0),
+                    z * 0.01,
+                    rng.uniform(-0.002, 0.002),
+                    1.0 + z,
+                    rng.uniform(-0.5, 0.5),
+                ]
+            };
+            let matrices: Vec<Tensor<3>> = (0..2)
+                .map(|i| {
+                    let data: Vec<f32> = (0..b).flat_map(|item| matrix(&mut rng, i == 1 && item == 1)).collect();
+                    Tensor::from_data(TensorData::new(data, [b, 3, 4]), &device)
+                })
+                .collect();
+            let hypotheses = rng.tensor([b, d, h, w], 2.0, 12.0, &device);
+            let before = host_runs(Kernel::CostVolume);
+            let got = to_vec(&cost_volume(reference.clone(), &sources, &matrices, hypotheses.clone(), groups, 2.0));
+            assert_eq!(host_runs(Kernel::CostVolume), before + 1, "the host pass ran on {device:?}");
+            let want =
+                to_vec(&without_host_kernels(|| cost_volume(reference, &sources, &matrices, hypotheses, groups, 2.0)));
+            assert_eq!(host_runs(Kernel::CostVolume), before + 1, "switched off: the burn ops");
+            assert_eq!(got.len(), want.len());
+            let nonzero = want.iter().filter(|v| v.abs() > 1e-6).count();
+            assert!(nonzero > want.len() / 2, "the rig must sample mostly inside the sources ({nonzero})");
+            for (i, (a, r)) in got.iter().zip(&want).enumerate() {
+                assert!((a - r).abs() <= 2e-5 * (1.0 + r.abs()), "element {i}: host {a} vs burn {r}");
+            }
         }
     }
 }

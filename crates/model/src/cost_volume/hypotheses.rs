@@ -6,7 +6,7 @@
 
 use burn::tensor::{Int, Tensor};
 
-use crate::ops::resize::upsample2x;
+use kernels::resize::upsample2x;
 
 /// How the window of a later stage is sized from the previous stage's inverse-depth spacing s and the ratio r.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -3,7 +3,6 @@
 //! head → logits) and the read-out.
 
 pub mod correlation;
-pub mod fused;
 pub mod hypotheses;
 pub mod readout;
 pub mod regularizer;

@@ -6,29 +6,26 @@
 //! each followed by a 3×3×3 conv; three (1,3,3) transposed convs back up with skip-adds. H_l and W_l must
 //! therefore divide by 8, which H, W multiples of 64 guarantee at every stage.
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::tensor::{Device, Tensor};
 
-use crate::layers::{ConvBnAct3d, ConvBnAct3dConfig, DeconvBnAct3d, DeconvBnAct3dConfig};
-use crate::ops::conv::Convolve;
+use crate::layers::{BatchNormStatistics, ConvBnAct3d, ConvBnAct3dConfig, DeconvBnAct3d, DeconvBnAct3dConfig};
+use kernels::conv::Convolve;
 
+common::settings! {
 /// Configuration of a [`Regularizer`].
-#[derive(Config, Debug)]
 pub struct RegularizerConfig {
     /// Input channels: the stage's correlation groups G_l.
-    pub groups: usize,
+    pub groups: usize => with_groups,
     /// Base width of the U-Net, also the channel count C of CV_reg.
-    #[config(default = 8)]
-    pub base_channels: usize,
+    pub base_channels: usize = 8 => with_base_channels,
     /// Whether the stage has its own probability head (off at stage 1 when Cost-Crafter gives the logits).
-    #[config(default = true)]
-    pub probability_head: bool,
+    pub probability_head: bool = true => with_probability_head,
     /// Whether the stage has a trunk (off at stage 1 when Cost-Crafter refines CV_raw itself); without one,
     /// CV_reg is CV_raw.
-    #[config(default = true)]
-    pub trunk: bool,
+    pub trunk: bool = true => with_trunk,
+}
 }
 
 /// The U-Net trunk: CV_raw `[B, G, D, H, W]` → CV_reg `[B, C, D, H, W]`.
@@ -61,16 +58,19 @@ pub struct Regularizer {
 }
 
 impl RegularizerConfig {
-    /// Builds the regulariser on `device`.
-    pub fn init(&self, device: &Device) -> Regularizer {
+    /// Builds the regulariser on `device`, its batch norms reading `statistics` outside training.
+    pub fn init(&self, statistics: BatchNormStatistics, device: &Device) -> Regularizer {
         let c = self.base_channels;
         let widths = [c, 2 * c, 4 * c, 8 * c];
-        let plane = |i, o, s| ConvBnAct3dConfig::new([i, o], [1, 3, 3]).with_stride(s).init(device);
+        let conv = |i, o, kernel, stride| {
+            ConvBnAct3dConfig::new([i, o], kernel).with_stride(stride).with_statistics(statistics).init(device)
+        };
+        let up = |i, o| DeconvBnAct3dConfig::new([i, o]).with_statistics(statistics).init(device);
         let trunk = self.trunk.then(|| RegularizerTrunk {
-            input: plane(self.groups, c, [1, 1, 1]),
-            down: (0..3).map(|l| plane(widths[l], widths[l + 1], [1, 2, 2])).collect(),
-            mix: (1..4).map(|l| ConvBnAct3dConfig::new([widths[l], widths[l]], [3, 3, 3]).init(device)).collect(),
-            up: (1..4).rev().map(|l| DeconvBnAct3dConfig::new([widths[l], widths[l - 1]]).init(device)).collect(),
+            input: conv(self.groups, c, [1, 3, 3], [1, 1, 1]),
+            down: (0..3).map(|l| conv(widths[l], widths[l + 1], [1, 3, 3], [1, 2, 2])).collect(),
+            mix: (1..4).map(|l| conv(widths[l], widths[l], [3, 3, 3], [1, 1, 1])).collect(),
+            up: (1..4).rev().map(|l| up(widths[l], widths[l - 1])).collect(),
         });
         let head = self
             .probability_head
@@ -128,7 +128,7 @@ mod tests {
     #[test]
     fn trunk_keeps_the_volume_size_and_has_eight_channels() {
         for device in crate::test_support::devices() {
-            let reg = RegularizerConfig::new(4).init(&device);
+            let reg = RegularizerConfig::new(4).init(BatchNormStatistics::Running, &device);
             let cv = Tensor::<5>::random([2, 4, 4, 16, 24], Distribution::Default, &device);
             let (cv_reg, logits) = reg.forward(cv);
             assert_eq!(cv_reg.dims(), [2, 8, 4, 16, 24]);
@@ -138,7 +138,7 @@ mod tests {
 
     #[test]
     fn parameter_count_matches_the_layer_list() {
-        let reg = RegularizerConfig::new(8).init(&crate::test_support::ndarray());
+        let reg = RegularizerConfig::new(8).init(BatchNormStatistics::Running, &crate::test_support::ndarray());
         let bn = |c: usize| 2 * c;
         let expect = (8 * 8 * 9 + bn(8))
             + (8 * 16 * 9 + bn(16))

@@ -9,7 +9,7 @@ use super::DinoTokens;
 use super::dpt::{DptHead, DptHeadConfig};
 use super::vit::{DinoVisionTransformer, DinoVisionTransformerConfig};
 
-crate::settings! {
+common::settings! {
 /// Depth Anything V2: encoder sizes, head sizes and which blocks feed the head.
 pub struct DepthAnythingConfig {
     /// The DINOv2 encoder.
@@ -85,7 +85,7 @@ impl DepthAnything {
     /// `[B, 3, h, w]` (ImageNet-normalised RGB, h and w multiples of 14) `-> DinoTokens { 4 × [B, gh·gw, D] }`.
     pub fn forward_tokens(&self, img: Tensor<4>) -> DinoTokens {
         let device = img.device();
-        crate::profile::section("vit_encoder", &device, || {
+        kernels::profile::section("vit_encoder", &device, || {
             self.pretrained.intermediate_layers(img, &self.intermediate_layers)
         })
     }
@@ -93,7 +93,7 @@ impl DepthAnything {
     /// The DPT head on tokens of `forward_tokens`: `-> [B, 1, 14·gh, 14·gw]` relative inverse depth.
     pub fn depth_from_tokens(&self, tokens: &DinoTokens) -> Tensor<4> {
         let device = tokens.layers[0].device();
-        crate::profile::section("dpt_head", &device, || relu(self.depth_head.forward(&tokens.layers, tokens.grid)))
+        kernels::profile::section("dpt_head", &device, || relu(self.depth_head.forward(&tokens.layers, tokens.grid)))
     }
 
     /// Relative inverse depth, `[B, 3, h, w] -> [B, 1, h, w]` (the official `forward`, channel kept).

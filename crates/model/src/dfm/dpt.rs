@@ -9,10 +9,10 @@ use burn::tensor::Device;
 use burn::tensor::Tensor;
 use burn::tensor::activation::relu;
 
-use crate::ops::conv::Convolve;
-use crate::ops::resize::bilinear_resize;
+use kernels::conv::Convolve;
+use kernels::resize::bilinear_resize;
 
-crate::settings! {
+common::settings! {
 /// Sizes of the DPT head. The defaults are Depth Anything V2-Small's.
 pub struct DptHeadConfig {
     /// Token width D of the encoder (ViT-S: 384).

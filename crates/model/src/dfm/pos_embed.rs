@@ -5,7 +5,7 @@
 //! Because a scale factor is given, PyTorch maps output i to the source coordinate (i + ½)·(1/s) − ½ with s that
 //! factor (not g/gh), so the 0.1 offset shifts every sample slightly: matching it is what output parity needs.
 //! The bicubic kernel (A = −0.75, indices clamped at the border) is separable, so the resize is two matrix
-//! products `A_h · P · A_wᵀ` with host-built weights, like `ops::resize`, and it differentiates on every backend.
+//! products `A_h · P · A_wᵀ` with host-built weights, like `kernels::resize`, and it differentiates on every backend.
 
 use burn::tensor::{Device, Tensor, TensorData};
 

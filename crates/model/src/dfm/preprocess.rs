@@ -6,7 +6,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use super::depth_anything::DepthAnything;
 use super::error::DfmError;
-use crate::ops::resize::bilinear_resize;
+use kernels::resize::bilinear_resize;
 
 /// ImageNet channel means (RGB).
 pub const IMAGENET_MEAN: [f64; 3] = [0.485, 0.456, 0.406];

@@ -10,7 +10,7 @@
 use burn::tensor::{Tensor, TensorData};
 
 use super::error::DfmError;
-use crate::ops::resize::bilinear_resize;
+use kernels::resize::bilinear_resize;
 
 /// Where D_mono comes from (the paper's is the DFM, §III; precomputed maps are ours). The network uses a batch's
 /// precomputed prior whenever it brings one and runs the DFM otherwise; this says which one a recipe feeds (the
@@ -36,7 +36,7 @@ pub enum PriorRange {
     Depth,
 }
 
-crate::settings! {
+common::settings! {
 /// How the prior is formed (paper App. A-2).
 pub struct MonoPriorConfig {
     /// Where D_mono comes from: `dfm` or `precomputed`.

@@ -4,15 +4,13 @@
 use burn::module::{Module, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
-use burn::tensor::module::attention;
-use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 
 use super::DinoTokens;
 use super::pos_embed::interpolate_pos_embed;
-use crate::ops::conv::Convolve;
+use kernels::conv::Convolve;
 
-crate::settings! {
+common::settings! {
 /// Sizes of the DINOv2 encoder. The defaults are ViT-S/14 as Depth Anything V2-Small builds it.
 pub struct DinoVisionTransformerConfig {
     /// Token width D (ViT-S: 384).
@@ -57,19 +55,9 @@ pub struct Attention {
 impl Attention {
     /// `[B, N, D] -> [B, N, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let [b, n, d] = x.dims();
-        let h = self.num_heads;
-        // [B, N, 3D] -> [B, N, 3, h, D/h] -> [3, B, h, N, D/h], as the official reshape/permute.
-        let qkv = self.qkv.forward(x);
-        if let Some(out) = crate::ops::attention::fused_self_attention_host(&qkv, h) {
-            return self.proj.forward(out);
-        }
-        let qkv = qkv.reshape([b, n, 3, h, d / h]).permute([2, 0, 3, 1, 4]);
-        let parts: Vec<Tensor<4>> = qkv.chunk(3, 0).into_iter().map(|t| t.squeeze_dim(0)).collect();
-        let [q, k, v]: [Tensor<4>; 3] = parts.try_into().expect("qkv splits into three");
-        // softmax(q·kᵀ / √(D/h))·v; the scale is the fused op's default 1/√head_dim.
-        let out = attention(q, k, v, None, None, AttentionModuleOptions::default());
-        self.proj.forward(out.swap_dims(1, 2).reshape([b, n, d]))
+        // softmax(q·kᵀ / √(D/h))·v per head of the fused projection, split as the official reshape/permute.
+        let out = kernels::attention::fused_self_attention(self.qkv.forward(x), self.num_heads);
+        self.proj.forward(out)
     }
 }
 
@@ -99,7 +87,7 @@ pub struct Mlp {
 impl Mlp {
     /// `[B, N, D] -> [B, N, D]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.fc2.forward(crate::ops::fast_math::gelu_any(self.fc1.forward(x)))
+        self.fc2.forward(kernels::activation::gelu(self.fc1.forward(x)))
     }
 }
 

@@ -1,7 +1,6 @@
 //! Multi-head attention (linear elu+1 as MVSFormer++, or softmax) and the pre-norm transformer block with
 //! LayerScale that side-view attention stacks (paper App. A-1).
 
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::elu;
@@ -19,16 +18,16 @@ pub enum AttentionKind {
     Softmax,
 }
 
+common::settings! {
 /// Configuration of a [`MultiHeadAttention`].
-#[derive(Config, Debug)]
 pub struct MultiHeadAttentionConfig {
     /// Model width C.
-    pub dim: usize,
+    pub dim: usize => with_dim,
     /// Number of heads (C must divide by it).
-    pub heads: usize,
+    pub heads: usize => with_heads,
     /// Linear or softmax attention.
-    #[config(default = "AttentionKind::Linear")]
-    pub kind: AttentionKind,
+    pub kind: AttentionKind = AttentionKind::Linear => with_kind,
+}
 }
 
 /// Multi-head attention with separate query, key and value projections.
@@ -82,33 +81,30 @@ impl MultiHeadAttention {
                 let norm = q.clone().matmul(k.sum_dim(2).swap_dims(2, 3)).add_scalar(1e-6);
                 q.matmul(kv).div(norm)
             }
-            AttentionKind::Softmax => crate::ops::attention::attention_any(q, k, v),
+            AttentionKind::Softmax => kernels::attention::attention(q, k, v),
         };
         self.output.forward(out.swap_dims(1, 2).reshape([b, nq, c]))
     }
 }
 
+common::settings! {
 /// Configuration of an [`AttentionBlock`].
-#[derive(Config, Debug)]
 pub struct AttentionBlockConfig {
     /// Model width C.
-    pub dim: usize,
+    pub dim: usize => with_dim,
     /// Number of heads.
-    pub heads: usize,
+    pub heads: usize => with_heads,
     /// Whether queries attend to a separate context (cross-attention, with its own norm).
-    pub cross: bool,
+    pub cross: bool => with_cross,
     /// Linear or softmax attention.
-    #[config(default = "AttentionKind::Linear")]
-    pub kind: AttentionKind,
+    pub kind: AttentionKind = AttentionKind::Linear => with_kind,
     /// Hidden width of the MLP as a multiple of C.
-    #[config(default = 4)]
-    pub mlp_ratio: usize,
+    pub mlp_ratio: usize = 4 => with_mlp_ratio,
     /// Initial LayerScale value.
-    #[config(default = 1.0)]
-    pub layer_scale_init: f64,
+    pub layer_scale_init: f64 = 1.0 => with_layer_scale_init,
     /// LayerNorm epsilon.
-    #[config(default = 1e-6)]
-    pub norm_eps: f64,
+    pub norm_eps: f64 = 1e-6 => with_norm_eps,
+}
 }
 
 /// Pre-norm transformer block: x += γ₁·Attn(LN(x), LN(ctx)); x += γ₂·MLP(LN(x)).
@@ -160,7 +156,7 @@ impl AttentionBlock {
         };
         let gamma1 = self.scale_attention.val().unsqueeze::<3>();
         let x = x + self.attention.forward(q, ctx).mul(gamma1);
-        let hidden = crate::ops::fast_math::gelu_any(self.fc1.forward(self.norm_mlp.forward(x.clone())));
+        let hidden = kernels::activation::gelu(self.fc1.forward(self.norm_mlp.forward(x.clone())));
         let gamma2 = self.scale_mlp.val().unsqueeze::<3>();
         x + self.fc2.forward(hidden).mul(gamma2)
     }

@@ -12,10 +12,10 @@
 //! and adds the projection to CV_raw of stage 1.
 
 use crate::cost_volume::hypotheses::initial_hypotheses;
-use crate::ops::conv::Convolve;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::{Device, Tensor};
+use kernels::conv::Convolve;
 
 /// Where the encoding enters the network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -47,7 +47,7 @@ pub enum FpeDepth {
     None,
 }
 
-crate::settings! {
+common::settings! {
 /// Configuration of the [`FrustoconicalEncoding`].
 pub struct FpeConfig {
     /// Frequencies per axis; each gives a sin and a cos code (4 → 8 codes per axis, 24 in all).

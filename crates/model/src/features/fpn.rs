@@ -9,11 +9,11 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::tensor::{Device, Tensor};
 
-use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
-use crate::ops::conv::Convolve;
-use crate::ops::resize::upsample2x;
+use crate::layers::{Activation, BatchNormStatistics, ConvBnAct2d, ConvBnAct2dConfig};
+use kernels::conv::Convolve;
+use kernels::resize::upsample2x;
 
-crate::settings! {
+common::settings! {
 /// Configuration of the [`Fpn`].
 pub struct FpnConfig {
     /// Encoder channels at 1, 1/2, 1/4, 1/8 (the decoder outputs them in reverse: 64/32/16/8).
@@ -51,21 +51,25 @@ pub struct DecoderOut {
     pub conv: Conv2d,
     /// Normalisation over (N, H, W).
     pub norm: BatchNorm,
+    /// What the batch norm normalises with outside training.
+    #[module(skip)]
+    pub statistics: BatchNormStatistics,
 }
 
 impl DecoderOut {
-    fn new(channels: [usize; 2], kernel: usize, device: &Device) -> Self {
+    fn new(channels: [usize; 2], kernel: usize, statistics: BatchNormStatistics, device: &Device) -> Self {
         let p = kernel / 2;
         Self {
             conv: Conv2dConfig::new(channels, [kernel, kernel])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
                 .init(device),
             norm: crate::layers::batch_norm(channels[1], device),
+            statistics,
         }
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        crate::ops::fast_math::silu_any(crate::layers::normalise(&self.norm, self.conv.convolve(x)))
+        kernels::activation::silu(crate::layers::normalise(&self.norm, self.statistics, self.conv.convolve(x)))
     }
 }
 
@@ -86,23 +90,33 @@ pub struct Fpn {
     pub inner: Vec<Conv2d>,
     /// 3×3, 64→32/16/8 + BN + Swish: F_FPN^2..4.
     pub outs: Vec<DecoderOut>,
+    /// What the batch norms normalise with outside training (the network's `batch_norm` setting).
+    #[module(skip)]
+    pub statistics: BatchNormStatistics,
 }
 
 impl FpnConfig {
-    /// Builds the FPN on `device`.
-    pub fn init(&self, device: &Device) -> Fpn {
+    /// Builds the FPN on `device`, its batch norms reading `statistics` outside training.
+    pub fn init(&self, statistics: BatchNormStatistics, device: &Device) -> Fpn {
         let [c0, c1, c2, c3] = self.channels;
         let act = Activation::LeakyRelu(self.leaky_slope);
-        let conv = |i, o, k, s| ConvBnAct2dConfig::new([i, o], k).with_stride(s).with_activation(act).init(device);
+        let conv = |i, o, k, s| {
+            ConvBnAct2dConfig::new([i, o], k)
+                .with_stride(s)
+                .with_activation(act)
+                .with_statistics(statistics)
+                .init(device)
+        };
         let top = c3;
         Fpn {
             level0: vec![conv(3, c0, 7, 1), conv(c0, c0, 5, 1)],
             level1: vec![conv(c0, c1, 5, 2), conv(c1, c1, 3, 1), conv(c1, c1, 3, 1)],
             level2: vec![conv(c1, c2, 5, 2), conv(c2, c2, 3, 1), conv(c2, c2, 3, 1)],
             level3: vec![conv(c2, c3, 3, 2), conv(c3, c3, 3, 1), conv(c3, c3, 3, 1)],
-            out0: DecoderOut::new([top, c3], 1, device),
+            out0: DecoderOut::new([top, c3], 1, statistics, device),
             inner: [c2, c1, c0].iter().map(|&c| Conv2dConfig::new([c, top], [1, 1]).init(device)).collect(),
-            outs: [c2, c1, c0].iter().map(|&c| DecoderOut::new([top, c], 3, device)).collect(),
+            outs: [c2, c1, c0].iter().map(|&c| DecoderOut::new([top, c], 3, statistics, device)).collect(),
+            statistics,
         }
     }
 
@@ -137,7 +151,7 @@ impl Fpn {
     pub fn decode(&self, levels: &FpnLevels, top: Tensor<4>) -> Vec<Tensor<4>> {
         let images = top.dims()[0];
         // Under batch statistics the images share them, as in training: one batch.
-        if images < 2 || top.device().is_autodiff() || crate::layers::batch_statistics_at_inference() {
+        if images < 2 || top.device().is_autodiff() || self.statistics == BatchNormStatistics::Batch {
             return self.decode_batch(levels, top);
         }
         let per_image: Vec<Vec<Tensor<4>>> =
@@ -174,7 +188,7 @@ mod tests {
         // Without autodiff the decoder runs image by image; its result must be the batch's, image for image, at
         // every level: each image decoded alone (a batch of one takes the batched path) is the reference.
         for device in crate::test_support::devices() {
-            let fpn = FpnConfig::new().init(&device);
+            let fpn = FpnConfig::new().init(BatchNormStatistics::Running, &device);
             let mut rng = crate::test_support::Rng::new(3);
             // Independent random levels, so that every image's features differ everywhere.
             let mut level = |c, h, w| rng.tensor([3, c, h, w], -3.0, 3.0, &device);
@@ -202,7 +216,7 @@ mod tests {
     fn pyramid_shapes_and_parameter_count() {
         for device in crate::test_support::devices() {
             let config = FpnConfig::new();
-            let fpn = config.init(&device);
+            let fpn = config.init(BatchNormStatistics::Running, &device);
             let out = fpn.forward(Tensor::random([2, 3, 64, 128], burn::tensor::Distribution::Default, &device));
             let dims: Vec<[usize; 4]> = out.iter().map(Tensor::dims).collect();
             assert_eq!(dims, vec![[2, 64, 8, 16], [2, 32, 16, 32], [2, 16, 32, 64], [2, 8, 64, 128]]);

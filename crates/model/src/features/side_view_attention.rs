@@ -14,10 +14,10 @@ use burn::tensor::{Device, Tensor};
 use super::attention::{AttentionBlock, AttentionBlockConfig, AttentionKind};
 use crate::dfm::DinoTokens;
 use crate::error::ModelError;
-use crate::layers::{Activation, ConvBnAct2d, ConvBnAct2dConfig};
-use crate::ops::resize::bilinear_resize;
+use crate::layers::{Activation, BatchNormStatistics, ConvBnAct2d, ConvBnAct2dConfig};
+use kernels::resize::bilinear_resize;
 
-crate::settings! {
+common::settings! {
 /// Configuration of the [`SideViewAttention`].
 pub struct SideViewAttentionConfig {
     /// Token width (DINOv2 ViT-S: 384).
@@ -60,8 +60,8 @@ pub struct SideViewAttention {
 }
 
 impl SideViewAttentionConfig {
-    /// Builds the module on `device`.
-    pub fn init(&self, device: &Device) -> SideViewAttention {
+    /// Builds the module on `device`, its batch norm reading `statistics` outside training.
+    pub fn init(&self, statistics: BatchNormStatistics, device: &Device) -> SideViewAttention {
         let block = |cross| {
             AttentionBlockConfig::new(self.token_dim, self.heads, cross)
                 .with_kind(self.attention)
@@ -78,6 +78,7 @@ impl SideViewAttentionConfig {
             output: ConvBnAct2dConfig::new([self.token_dim, self.feature_channels], 3)
                 .with_bias(true)
                 .with_activation(Activation::Silu)
+                .with_statistics(statistics)
                 .init(device),
             token_layers: self.token_layers,
         }
@@ -151,7 +152,7 @@ mod tests {
     fn output_shape_and_both_attention_kinds() {
         for device in crate::test_support::devices() {
             for kind in [AttentionKind::Linear, AttentionKind::Softmax] {
-                let sva = small().with_attention(kind).init(&device);
+                let sva = small().with_attention(kind).init(BatchNormStatistics::Running, &device);
                 let tokens = random_tokens(2, (4, 5), 32, &device);
                 sva.check_tokens(&tokens, 2).unwrap();
                 let feats = Tensor::<4>::random([6, 16, 8, 10], Distribution::Default, &device);
@@ -163,7 +164,7 @@ mod tests {
     #[test]
     fn wrong_tokens_are_refused() {
         let device = crate::test_support::ndarray();
-        let sva = small().init(&device);
+        let sva = small().init(BatchNormStatistics::Running, &device);
         let tokens = random_tokens(2, (4, 5), 24, &device);
         let err = sva.check_tokens(&tokens, 2).unwrap_err();
         assert!(err.to_string().starts_with("DinoTokens.layers"), "{err}");
@@ -173,7 +174,7 @@ mod tests {
     fn each_view_sees_the_reference_tokens() {
         // Changing the reference tokens changes every view's output, since all views attend to them.
         let device = Device::flex();
-        let sva = small().init(&device);
+        let sva = small().init(BatchNormStatistics::Running, &device);
         let feats = Tensor::<4>::random([3, 16, 8, 10], Distribution::Default, &device);
         let a = sva.forward(feats.clone(), &random_tokens(1, (4, 5), 32, &device), 3);
         let b = sva.forward(feats, &random_tokens(1, (4, 5), 32, &device), 3);

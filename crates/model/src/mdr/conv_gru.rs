@@ -1,29 +1,25 @@
 //! The convolutional GRU of both MDR branches (paper §III-B, the z/r/h̃ equations; 3×3 kernels).
 
-use burn::config::Config;
 use burn::module::{Initializer, Module};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use std::ops::Range;
 
-use crate::ops::conv::{Convolve, conv2d};
-use crate::ops::fast_math::{sigmoid_approx, tanh_approx, wide_simd};
-use burn::tensor::activation::{sigmoid, tanh};
-
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{Device, Tensor, TensorData};
-use rayon::prelude::*;
+use burn::tensor::{Device, Tensor};
+use kernels::conv::{Convolve, conv2d};
+use kernels::gru::gru_update;
 
+common::settings! {
 /// Configuration of a [`ConvGru`].
-#[derive(Config, Debug)]
 pub struct ConvGruConfig {
     /// Channels of the hidden state h.
-    pub hidden: usize,
+    pub hidden: usize => with_hidden,
     /// Channels of the conditioning input x.
-    pub input: usize,
+    pub input: usize => with_input,
     /// Kernel of the three gate convolutions (odd; same padding).
-    #[config(default = 3)]
-    pub kernel: usize,
+    pub kernel: usize = 3 => with_kernel,
+}
 }
 
 /// z = σ(Conv([h, x], W_z) + c_z), r = σ(Conv([h, x], W_r) + c_r), h̃ = tanh(Conv([r ⊙ h, x], W_h) + c_h),
@@ -119,81 +115,9 @@ impl ConvGru {
 
     /// The GRU update from the input gates' pre-activation `from_x [B, 3·hidden, H, W]`.
     fn forward_gates(&self, h: Tensor<4>, from_x: Tensor<4>) -> Tensor<4> {
-        let n = self.hidden;
         let from_h = self.hidden_gates.convolve(h.clone());
-        if crate::ops::runs_on_host(&h) && crate::ops::runs_on_host(&from_x) && crate::ops::runs_on_host(&from_h) {
-            return self.gates_on_host(h, from_x, from_h);
-        }
-        let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
-        let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
-        let candidate = tanh(self.hidden_candidate.convolve(r * h.clone()) + from_x.narrow(1, 2 * n, n));
-        h.clone() - z.clone() * h + z * candidate
+        gru_update(h, from_x, from_h, |reset_hidden| self.hidden_candidate.convolve(reset_hidden))
     }
-}
-
-impl ConvGru {
-    /// [`Self::forward_gates`] without autodiff on the CPU backends: the gate arithmetic in two passes over the host
-    /// data (z and r ⊙ h; then h') around the candidate's convolution, instead of a dozen burn ops over full-size
-    /// maps. Same formulas, so the same values up to the rounding of `exp`/`tanh`.
-    fn gates_on_host(&self, h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>) -> Tensor<4> {
-        let n = self.hidden;
-        let [b, _, height, width] = h.dims();
-        let plane = height * width;
-        let device = h.device();
-        let host = crate::ops::host_values::<4>;
-        let (h, from_x, from_h) = (host(h), host(from_x), host(from_h));
-        // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
-        let mut z = vec![0.0f32; b * n * plane];
-        let mut rh = vec![0.0f32; b * n * plane];
-        let item = |i: usize, k: usize, len: usize| i * k * plane..i * k * plane + len;
-        z.par_chunks_mut(plane).zip(rh.par_chunks_mut(plane)).enumerate().for_each(|(bc, (z, rh))| {
-            let (i, c) = (bc / n, bc % n);
-            let fx = &from_x[item(i, 3 * n, 3 * n * plane)];
-            let fh = &from_h[item(i, 2 * n, 2 * n * plane)];
-            let hp = &h[(i * n + c) * plane..][..plane];
-            let (xz, xr) = (&fx[c * plane..][..plane], &fx[(n + c) * plane..][..plane]);
-            let (hz, hr) = (&fh[c * plane..][..plane], &fh[(n + c) * plane..][..plane]);
-            update_and_reset(z, rh, [hz, xz, hr, xr, hp]);
-        });
-        let rh = Tensor::<4>::from_data(TensorData::new(rh, [b, n, height, width]), &device);
-        let candidate = host(self.hidden_candidate.convolve(rh));
-        // h' = h − z ⊙ h + z ⊙ tanh(W_hh·(r ⊙ h) + x's candidate part), in the burn path's order.
-        let mut out = vec![0.0f32; b * n * plane];
-        out.par_chunks_mut(plane).enumerate().for_each(|(bc, o)| {
-            let (i, c) = (bc / n, bc % n);
-            let xh = &from_x[item(i, 3 * n, 3 * n * plane)][(2 * n + c) * plane..][..plane];
-            let off = (i * n + c) * plane;
-            let (hp, zp, cp) = (&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane]);
-            blend(o, [hp, zp, cp, xh]);
-        });
-        Tensor::from_data(TensorData::new(out, [b, n, height, width]), &device)
-    }
-}
-
-wide_simd! {
-/// One plane of the update gate `z = σ(h_z + x_z)` and the reset hidden state `r ⊙ h = σ(h_r + x_r) ⊙ h`.
-fn update_and_reset(z: &mut [f32], rh: &mut [f32], inputs: [&[f32]; 5]) {
-    let [hz, xz, hr, xr, h] = inputs;
-    // Every slice cut to one length, so the loop has no bounds checks and vectorises.
-    let n = z.len();
-    let (rh, hz, xz, hr, xr, h) = (&mut rh[..n], &hz[..n], &xz[..n], &hr[..n], &xr[..n], &h[..n]);
-    for p in 0..n {
-        z[p] = sigmoid_approx(hz[p] + xz[p]);
-        rh[p] = sigmoid_approx(hr[p] + xr[p]) * h[p];
-    }
-}
-}
-
-wide_simd! {
-/// One plane of `h' = h − z ⊙ h + z ⊙ tanh(candidate + x's candidate part)`.
-fn blend(out: &mut [f32], inputs: [&[f32]; 4]) {
-    let [h, z, candidate, x] = inputs;
-    let n = out.len();
-    let (h, z, candidate, x) = (&h[..n], &z[..n], &candidate[..n], &x[..n]);
-    for p in 0..n {
-        out[p] = h[p] - z[p] * h[p] + z[p] * tanh_approx(candidate[p] + x[p]);
-    }
-}
 }
 
 #[cfg(test)]
@@ -201,6 +125,7 @@ mod tests {
     use super::*;
     use crate::test_support::{Rng, devices, to_vec};
     use burn::module::Param;
+    use burn::tensor::activation::sigmoid;
 
     #[test]
     fn matches_the_gru_equations_with_one_by_one_kernels() {
@@ -235,9 +160,11 @@ mod tests {
             let mut rng = Rng::new(21);
             let h = rng.tensor([2, 3, 6, 5], -2.0, 2.0, &device);
             let x = rng.tensor([2, 4, 6, 5], -2.0, 2.0, &device);
-            assert!(crate::ops::runs_on_host(&h));
+            let before = kernels::host_runs(kernels::Kernel::GruGates);
             let host = to_vec(&gru.forward(h.clone(), x.clone()));
-            let burn = to_vec(&crate::ops::without_host_kernels(|| gru.forward(h, x)));
+            assert_eq!(kernels::host_runs(kernels::Kernel::GruGates), before + 1, "the host gates ran on {device:?}");
+            let burn = to_vec(&kernels::without_host_kernels(|| gru.forward(h, x)));
+            assert_eq!(kernels::host_runs(kernels::Kernel::GruGates), before + 1, "switched off: burn's ops");
             let worst = host.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
             assert!(worst < 1e-5, "{worst}");
             assert!(burn.iter().any(|v| v.abs() > 0.1), "a non-trivial step");

@@ -1,25 +1,24 @@
 //! The lightweight two-layer CNNs of MDR (paper §III-B, after MonSter): the encoders Enc_g, Enc_mvs,
 //! Enc_mono, Enc_cross and the residual and confidence heads f_θ, f_φ, g_ψ.
 
-use crate::ops::conv::Convolve;
-use burn::config::Config;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
+use kernels::conv::Convolve;
 
+common::settings! {
 /// Configuration of a [`TwoLayerCnn`].
-#[derive(Config, Debug)]
 pub struct TwoLayerCnnConfig {
     /// Input, hidden and output channels.
-    pub channels: [usize; 3],
+    pub channels: [usize; 3] => with_channels,
     /// Kernels of the two layers (odd; same padding): 7, 3 for depth maps, 1, 3 for volumes, 3, 3 for heads.
-    pub kernels: [usize; 2],
+    pub kernels: [usize; 2] => with_kernels,
     /// ReLU after the second layer too (encoders, as MonSter's); off for the heads, whose output is a residual
     /// or a logit.
-    #[config(default = true)]
-    pub relu_output: bool,
+    pub relu_output: bool = true => with_relu_output,
+}
 }
 
 /// conv → ReLU → conv (→ ReLU).

@@ -17,11 +17,11 @@ use burn::tensor::activation::{sigmoid, tanh};
 use burn::tensor::{Device, Gradients, Tensor};
 
 use crate::error::ModelError;
-use crate::ops::conv::Convolve;
 use crate::outputs::MdrTrace;
-use crate::profile::section;
 use crate::recompute::{AnyTensor, CutId, Cuts, Cuttable, Replay, Tape, surrogate};
 use encoders::{TwoLayerCnn, head};
+use kernels::conv::Convolve;
+use kernels::profile::section;
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
 use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
 use scale_shift::align_inverse_scale_shift;
@@ -66,7 +66,7 @@ pub enum DepthCentre {
     ReadoutMedian,
 }
 
-crate::settings! {
+common::settings! {
 /// Configuration of MDR at every stage (paper §III-B). Each detail we chose (DESIGN.md "Choices") is a field.
 pub struct MdrConfig {
     /// K_l: refinement iterations per stage in training (the paper, §IV-A: 12, 8, 5, 3).

@@ -4,7 +4,6 @@
 //! x_mono = [Enc_mono(D^mono), Enc_cross(D^mono, D^mvs, C), F_FPN^l, Enc_mvs(D^mvs)] → ConvGRU with h_mvs →
 //! ΔD^mvs = f_φ(h_mvs).
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
@@ -19,13 +18,14 @@ pub fn cross_modal_inputs(mono: Tensor<4>, mvs: Tensor<4>, confidence: Tensor<4>
     Tensor::cat(vec![gated, mono, mvs, confidence], 1)
 }
 
+common::settings! {
 /// Configuration of [`MonoGuidedRefinement`].
-#[derive(Config, Debug)]
 pub struct MonoGuidedRefinementConfig {
     /// C_l: channels of the stage's reference FPN feature.
-    pub feature_channels: usize,
+    pub feature_channels: usize => with_feature_channels,
     /// Width of the hidden state h_mvs and of every encoder's output.
-    pub hidden: usize,
+    pub hidden: usize => with_hidden,
+}
 }
 
 /// The Mono-GR branch.

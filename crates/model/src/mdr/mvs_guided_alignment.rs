@@ -2,7 +2,6 @@
 //!
 //! x_mvs = [Enc_g(G_mvs), Enc_mvs(D^mvs, C), Enc_mono(D^mono), D^mono] → ConvGRU with h_mono → ΔD^mono = f_θ(h_mono).
 
-use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
@@ -30,15 +29,16 @@ pub fn geometry_volume(cv_raw: Tensor<5>, pv: Tensor<4>) -> Tensor<4> {
     Tensor::cat(vec![cv_raw.reshape([b, g * d, h, w]), pv, curve], 1)
 }
 
+common::settings! {
 /// Configuration of [`MvsGuidedAlignment`].
-#[derive(Config, Debug)]
 pub struct MvsGuidedAlignmentConfig {
     /// G: correlation groups of CV_raw.
-    pub groups: usize,
+    pub groups: usize => with_groups,
     /// D: hypotheses of the stage.
-    pub hypotheses: usize,
+    pub hypotheses: usize => with_hypotheses,
     /// Width of the hidden state h_mono and of every encoder's output.
-    pub hidden: usize,
+    pub hidden: usize => with_hidden,
+}
 }
 
 /// The MVS-GA branch.

@@ -24,52 +24,43 @@ pub enum DatasetKind {
     Synthetic,
 }
 
+common::settings! {
 /// `[data]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct DataConfig {
     /// `dtu`, `blendedmvs` or `synthetic`.
-    pub kind: DatasetKind,
+    pub kind: DatasetKind => with_kind,
     /// The dataset's root folder.
-    pub root: PathBuf,
+    pub root: PathBuf => with_root,
     /// Training scan list (e.g. MVSNet's `lists/dtu/train.txt`); absent = every scan under `root`.
-    #[serde(default)]
-    pub train_list: Option<PathBuf>,
+    pub train_list: Option<PathBuf> = Default::default() => with_train_list,
     /// Validation scan list; absent: no validation for `dtu`/`blendedmvs` (`synthetic` validates on `<root>/val`).
-    #[serde(default)]
-    pub val_list: Option<PathBuf>,
+    pub val_list: Option<PathBuf> = Default::default() => with_val_list,
     /// Views per sample including the reference (paper §IV-A: DTU 5, BlendedMVS fine-tuning 11).
-    pub views: usize,
+    pub views: usize => with_views,
     /// Input height (a multiple of 64).
-    pub height: usize,
+    pub height: usize => with_height,
     /// Input width (a multiple of 64).
-    pub width: usize,
+    pub width: usize => with_width,
     /// Training augmentation of paper §IV-A, MVSFormer++'s (colour jitter, gamma, resize-and-crop, scene scale),
     /// and random source views (MVSFormer++/MonoMVSNet); validation never augments.
-    #[serde(default = "yes")]
-    pub augment: bool,
+    pub augment: bool = yes() => with_augment,
     /// DTU lighting indices of the training samples (each light is its own sample; all 7, as MVSNet, MVSFormer++
     /// and MonoMVSNet train; the paper does not say).
-    #[serde(default = "all_lights")]
-    pub lights: Vec<usize>,
+    pub lights: Vec<usize> = all_lights() => with_lights,
     /// DTU lighting indices of the validation samples (MVSNet validates on light 3).
-    #[serde(default = "val_lights")]
-    pub val_lights: Vec<usize>,
+    pub val_lights: Vec<usize> = val_lights() => with_val_lights,
     /// Threads loading samples ahead of the training step (0 = load on the training thread).
-    #[serde(default = "default_workers")]
-    pub workers: usize,
+    pub workers: usize = default_workers() => with_workers,
     /// `synthetic` only: what to generate.
-    #[serde(default)]
-    pub synthetic: SyntheticConfig,
+    pub synthetic: SyntheticConfig = Default::default() => with_synthetic,
     /// A training sample that fails to load mid-run (a truncated image, a corrupt PFM, a missing file): `stop`
     /// (save a checkpoint, then end naming the file) or `skip` (drop its batch, log the file once, count it in
     /// `summary.json` and TensorBoard's `data/bad_samples`).
-    #[serde(default)]
-    pub on_bad_sample: BadSamplePolicy,
+    pub on_bad_sample: BadSamplePolicy = Default::default() => with_on_bad_sample,
     /// With `skip`: the run stops (after a checkpoint) once more than this fraction of the training samples
     /// are bad.
-    #[serde(default = "default_max_bad_fraction")]
-    pub max_bad_fraction: f64,
+    pub max_bad_fraction: f64 = default_max_bad_fraction() => with_max_bad_fraction,
+}
 }
 
 /// What a training sample that fails to load does to the run.
@@ -87,61 +78,42 @@ fn default_max_bad_fraction() -> f64 {
     0.01
 }
 
+common::settings! {
 /// `[data.synthetic]`: the generated scenes.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct SyntheticConfig {
     /// Generate `<root>/train` and `<root>/val` when they hold no scenes.
-    pub generate_if_missing: bool,
+    pub generate_if_missing: bool = true => with_generate_if_missing,
     /// Training scenes.
-    pub train_scenes: usize,
+    pub train_scenes: usize = 4 => with_train_scenes,
     /// Held-out scenes (generated with another seed: different objects and textures).
-    pub val_scenes: usize,
+    pub val_scenes: usize = 1 => with_val_scenes,
     /// Cameras per scene.
-    pub views_per_scene: usize,
+    pub views_per_scene: usize = 8 => with_views_per_scene,
     /// Generator seed (the validation scenes use `seed + 1`).
-    pub seed: u64,
+    pub seed: u64 = 0 => with_seed,
     /// Anti-aliasing samples per pixel along each axis.
-    pub supersampling: usize,
+    pub supersampling: usize = 2 => with_supersampling,
     /// Training and held-out scenes with per-scene intrinsics, rig, depth range, objects and light
     /// (`data::synth::SynthVariety::training`); false: one fixed DTU-like rig.
-    pub varied: bool,
+    pub varied: bool = false => with_varied,
     /// Scenes of the held-out transfer family (`SynthVariety::transfer`: a field of view no training scene
     /// has, seed `seed + 2`) in `<root>/transfer`, validated at the start and the end (`transfer_val` of
     /// `summary.json`); 0: none.
-    pub transfer_scenes: usize,
+    pub transfer_scenes: usize = 0 => with_transfer_scenes,
     /// Stress families (`data::synth::StressFamily`: `textureless`, `local_field`, `tight_range`, …) validated
     /// next to the given prior at the start and the end, each in `<root>/stress/<name>` (`families` of
     /// `summary.json`); empty: none.
-    pub stress_families: Vec<StressFamily>,
+    pub stress_families: Vec<StressFamily> = Vec::new() => with_stress_families,
     /// Scenes per stress family.
-    pub stress_scenes: usize,
+    pub stress_scenes: usize = 1 => with_stress_scenes,
     /// Stress families whose scenes join the training split: `train_family_scenes` scenes of each, generated with
     /// the training split's settings changed as the family says and a seed of their own (`seed + 100 + its index
     /// in StressFamily::ALL`: other scenes than the family's validation ones), in `<root>/train-families/<name>`;
     /// empty: none.
-    pub train_families: Vec<StressFamily>,
+    pub train_families: Vec<StressFamily> = Vec::new() => with_train_families,
     /// Scenes per training family.
-    pub train_family_scenes: usize,
+    pub train_family_scenes: usize = 1 => with_train_family_scenes,
 }
-
-impl Default for SyntheticConfig {
-    fn default() -> Self {
-        Self {
-            generate_if_missing: true,
-            train_scenes: 4,
-            val_scenes: 1,
-            views_per_scene: 8,
-            seed: 0,
-            supersampling: 2,
-            varied: false,
-            transfer_scenes: 0,
-            stress_families: Vec::new(),
-            stress_scenes: 1,
-            train_families: Vec::new(),
-            train_family_scenes: 1,
-        }
-    }
 }
 
 fn yes() -> bool {

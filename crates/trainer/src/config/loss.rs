@@ -5,40 +5,26 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::FieldError;
 
+common::settings! {
 /// Loss weights and forms (config section `[loss]`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct LossConfig {
     /// λ_mut, the weight of the mutual refinement loss (paper: 0.02).
-    pub lambda_mut: f64,
+    pub lambda_mut: f64 = 0.02 => with_lambda_mut,
     /// λ_ord, the weight of the order-preserving loss (paper: 0.02; 0 switches it off).
-    pub lambda_ord: f64,
+    pub lambda_ord: f64 = 0.02 => with_lambda_ord,
     /// λ_mono, the weight of an auxiliary L1 on MDR's D_k^mono iterates (not in the paper: §III-C's losses have no
     /// such term; 0 = off, the paper's losses; DESIGN.md "Choices").
-    pub lambda_mono: f64,
+    pub lambda_mono: f64 = 0.0 => with_lambda_mono,
     /// r, the per-iterate decay of L_mut (paper: 0.9).
-    pub mutual_decay: f64,
+    pub mutual_decay: f64 = 0.9 => with_mutual_decay,
     /// `decayed` (the paper) or `final_iterate` (the ablation's "Mut off").
-    pub mutual_form: MutualForm,
+    pub mutual_form: MutualForm = MutualForm::Decayed => with_mutual_form,
     /// N_pair, the pixel pairs sampled per image for L_ord (§III-C names N_pair without a value; 4096 is our
     /// choice, DESIGN.md "Choices").
-    pub ordinal_pairs: usize,
+    pub ordinal_pairs: usize = 4096 => with_ordinal_pairs,
     /// Per-stage weights w_l of the four stages' sums (the paper: all 1).
-    pub stage_weights: [f64; 4],
+    pub stage_weights: [f64; 4] = [1.0; 4] => with_stage_weights,
 }
-
-impl Default for LossConfig {
-    fn default() -> Self {
-        Self {
-            lambda_mut: 0.02,
-            lambda_ord: 0.02,
-            lambda_mono: 0.0,
-            mutual_decay: 0.9,
-            mutual_form: MutualForm::Decayed,
-            ordinal_pairs: 4096,
-            stage_weights: [1.0; 4],
-        }
-    }
 }
 
 impl LossConfig {

@@ -27,68 +27,55 @@ pub use optim::{OptimConfig, OptimizerKind, ScheduleConfig, ScheduleKind};
 /// The embedded default recipe (`configs/quickstart.toml`).
 pub const QUICKSTART_TOML: &str = include_str!("../../../../configs/quickstart.toml");
 
+common::settings! {
 /// A whole training recipe.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// Run identity, backend and devices.
-    pub run: RunConfig,
+    pub run: RunConfig => with_run,
     /// Which dataset, at which size.
-    pub data: DataConfig,
+    pub data: DataConfig => with_data,
     /// The network's configuration, `model::M2DepthConfig` itself (every field: `configs/reference.toml`).
-    #[serde(default)]
-    pub model: M2DepthConfig,
+    pub model: M2DepthConfig = Default::default() => with_model,
     /// Loss weights and forms (paper §III-C).
-    #[serde(default)]
-    pub loss: LossConfig,
+    pub loss: LossConfig = Default::default() => with_loss,
     /// Optimizer, schedule, epochs, batch size.
-    pub optim: OptimConfig,
+    pub optim: OptimConfig => with_optim,
     /// Checkpoint cadence and retention.
-    #[serde(default)]
-    pub checkpoint: CheckpointConfig,
+    pub checkpoint: CheckpointConfig = Default::default() => with_checkpoint,
     /// Held-out evaluation.
-    #[serde(default)]
-    pub validation: ValidationConfig,
+    pub validation: ValidationConfig = Default::default() => with_validation,
     /// TensorBoard and console output.
-    #[serde(default)]
-    pub logging: LoggingConfig,
+    pub logging: LoggingConfig = Default::default() => with_logging,
+}
 }
 
+common::settings! {
 /// `[run]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// Run name; the run directory is `<out_dir>/<name>`.
-    pub name: String,
+    pub name: String => with_name,
     /// Folder that holds run directories.
-    #[serde(default = "default_out_dir")]
-    pub out_dir: PathBuf,
+    pub out_dir: PathBuf = default_out_dir() => with_out_dir,
     /// Seed of every random choice (initial weights, shuffling, augmentation, L_ord pairs).
-    #[serde(default)]
-    pub seed: u64,
+    pub seed: u64 = Default::default() => with_seed,
     /// Compute backend: `flex`, `ndarray`, `wgpu` or `cuda` (overridden by `--backend`).
-    #[serde(default)]
-    pub backend: Backend,
+    pub backend: Backend = Default::default() => with_backend,
     /// Device indices of the backend; more than one trains data-parallel (see `parallel`).
-    #[serde(default = "default_devices")]
-    pub devices: Vec<usize>,
+    pub devices: Vec<usize> = default_devices() => with_devices,
     /// Multi-device strategy: `multi` (burn-train's multi-device step: one worker per device, gradients summed
     /// on the first device; any backend, several CUDA GPUs included). `ddp` is refused, see [`ParallelMode::Ddp`].
-    #[serde(default)]
-    pub parallel: ParallelMode,
+    pub parallel: ParallelMode = Default::default() => with_parallel,
     /// Recompute the memory-bound activations in the backward pass instead of keeping them (burn's balanced
     /// gradient checkpointing): less peak memory, more time per step, the same gradients.
-    #[serde(default)]
-    pub gradient_checkpointing: bool,
+    pub gradient_checkpointing: bool = Default::default() => with_gradient_checkpointing,
     /// Run MDR without autodiff in the forward pass and rebuild one iteration's graph at a time in the backward
     /// pass (`model::recompute`): the same gradients, far less peak memory (MDR's K iterations per stage hold
     /// most of a step's graph), MDR's forward run twice. Not together with `gradient_checkpointing`.
-    #[serde(default)]
-    pub mdr_recompute: bool,
+    pub mdr_recompute: bool = Default::default() => with_mdr_recompute,
     /// Start from this checkpoint's weights (a run directory, a step directory or a `.bpk`/`.safetensors`
     /// model file); the optimizer and schedule start fresh. The BlendedMVS recipe fine-tunes from DTU this way.
-    #[serde(default)]
-    pub init_from: Option<PathBuf>,
+    pub init_from: Option<PathBuf> = Default::default() => with_init_from,
+}
 }
 
 fn default_out_dir() -> PathBuf {
@@ -114,46 +101,34 @@ pub enum ParallelMode {
     Ddp,
 }
 
+common::settings! {
 /// `[checkpoint]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct CheckpointConfig {
     /// Save every this many optimizer steps (0 = only at epoch ends and at the end of the run).
-    pub every_steps: u64,
+    pub every_steps: u64 = 1000 => with_every_steps,
     /// Step checkpoints kept (the oldest are deleted); the best-by-validation one is kept besides.
-    pub keep_last: usize,
+    pub keep_last: usize = 3 => with_keep_last,
     /// Consecutive batches with a NaN/inf loss or gradient that are skipped before the run aborts.
-    pub max_nonfinite: usize,
+    pub max_nonfinite: usize = 20 => with_max_nonfinite,
+}
 }
 
-impl Default for CheckpointConfig {
-    fn default() -> Self {
-        Self { every_steps: 1000, keep_last: 3, max_nonfinite: 20 }
-    }
-}
-
+common::settings! {
 /// `[validation]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct ValidationConfig {
     /// Validate every this many optimizer steps (0 = only at epoch ends).
-    pub every_steps: u64,
+    pub every_steps: u64 = 0 => with_every_steps,
     /// Held-out samples evaluated (0 = the whole validation split).
-    pub samples: usize,
+    pub samples: usize = 0 => with_samples,
     /// Evaluate once before the first step (the `initial_val` of `summary.json`).
-    pub at_start: bool,
+    pub at_start: bool = true => with_at_start,
     /// Metric that picks the best checkpoint: `absrel` (lower is better), `mae` (lower) or `inlier_1.03` (higher).
-    pub best_metric: BestMetric,
+    pub best_metric: BestMetric = BestMetric::Absrel => with_best_metric,
     /// Before each validation, recompute every BatchNorm's running statistics at the current weights as the mean
     /// over this many training samples ("precise BN", `trainer::validation::batch_norm`; 0 = keep training's running
     /// averages). The checkpoints saved after a validation carry the recomputed statistics.
-    pub batch_norm_samples: usize,
+    pub batch_norm_samples: usize = 0 => with_batch_norm_samples,
 }
-
-impl Default for ValidationConfig {
-    fn default() -> Self {
-        Self { every_steps: 0, samples: 0, at_start: true, best_metric: BestMetric::Absrel, batch_norm_samples: 0 }
-    }
 }
 
 /// The validation metric that ranks checkpoints.
@@ -171,25 +146,19 @@ pub enum BestMetric {
     Inlier,
 }
 
+common::settings! {
 /// `[logging]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
 pub struct LoggingConfig {
     /// Write TensorBoard event files to `<run dir>/tensorboard`.
-    pub tensorboard: bool,
+    pub tensorboard: bool = true => with_tensorboard,
     /// Log scalars every this many optimizer steps.
-    pub scalar_every: u64,
+    pub scalar_every: u64 = 10 => with_scalar_every,
     /// Log images (reference, GT, prediction, confidence, D_mono before/after MDR) every this many steps
     /// (0 = only at validations).
-    pub image_every: u64,
+    pub image_every: u64 = 500 => with_image_every,
     /// Console output: `auto` (progress bars on a terminal, log lines otherwise), `bar` or `plain`.
-    pub progress: ProgressMode,
+    pub progress: ProgressMode = ProgressMode::Auto => with_progress,
 }
-
-impl Default for LoggingConfig {
-    fn default() -> Self {
-        Self { tensorboard: true, scalar_every: 10, image_every: 500, progress: ProgressMode::Auto }
-    }
 }
 
 /// Console output style.

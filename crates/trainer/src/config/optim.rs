@@ -6,43 +6,34 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::FieldError;
 
+common::settings! {
 /// `[optim]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct OptimConfig {
     /// `adam` or `adamw`.
-    #[serde(default)]
-    pub optimizer: OptimizerKind,
+    pub optimizer: OptimizerKind = Default::default() => with_optimizer,
     /// Peak learning rate.
-    pub lr: f64,
+    pub lr: f64 => with_lr,
     /// Adam β₁.
-    #[serde(default = "default_beta1")]
-    pub beta1: f32,
+    pub beta1: f32 = default_beta1() => with_beta1,
     /// Adam β₂.
-    #[serde(default = "default_beta2")]
-    pub beta2: f32,
+    pub beta2: f32 = default_beta2() => with_beta2,
     /// Adam ε.
-    #[serde(default = "default_epsilon")]
-    pub epsilon: f32,
+    pub epsilon: f32 = default_epsilon() => with_epsilon,
     /// Weight decay (L2 for Adam, decoupled for AdamW).
-    #[serde(default)]
-    pub weight_decay: f32,
+    pub weight_decay: f32 = Default::default() => with_weight_decay,
     /// Epochs over the training set.
-    pub epochs: usize,
+    pub epochs: usize => with_epochs,
     /// Samples per optimizer step on each device, before accumulation.
-    pub batch_size: usize,
+    pub batch_size: usize => with_batch_size,
     /// Batches whose gradients are summed (and averaged) into one optimizer step.
-    #[serde(default = "one")]
-    pub grad_accumulation: usize,
+    pub grad_accumulation: usize = one() => with_grad_accumulation,
     /// Clip the global L2 norm of all gradients to this value (PyTorch's `clip_grad_norm_`); absent = off.
-    #[serde(default)]
-    pub grad_clip_norm: Option<f64>,
+    pub grad_clip_norm: Option<f64> = Default::default() => with_grad_clip_norm,
     /// Stop after this many optimizer steps even if epochs remain (short runs and tests); absent = no limit.
-    #[serde(default)]
-    pub max_steps: Option<u64>,
+    pub max_steps: Option<u64> = Default::default() => with_max_steps,
     /// Learning-rate schedule.
-    #[serde(default)]
-    pub schedule: ScheduleConfig,
+    pub schedule: ScheduleConfig = Default::default() => with_schedule,
+}
 }
 
 fn default_beta1() -> f32 {
@@ -69,29 +60,23 @@ pub enum OptimizerKind {
     Adamw,
 }
 
+common::settings! {
 /// `[optim.schedule]`: warm-up, then constant, multi-step decay at epoch milestones, or cosine.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ScheduleConfig {
     /// `constant`, `multistep` or `cosine`.
-    #[serde(default)]
-    pub kind: ScheduleKind,
+    pub kind: ScheduleKind = ScheduleKind::Constant => with_kind,
     /// Linear warm-up steps from `warmup_start_factor·lr` to `lr` (MonoMVSNet: 500); 0 = none.
-    #[serde(default)]
-    pub warmup_steps: u64,
+    pub warmup_steps: u64 = Default::default() => with_warmup_steps,
     /// The warm-up's starting fraction of `lr`.
-    #[serde(default = "default_warmup_start")]
-    pub warmup_start_factor: f64,
+    pub warmup_start_factor: f64 = default_warmup_start() => with_warmup_start_factor,
     /// `multistep`: epochs at whose start the lr is multiplied by `gamma` (DTU 4, 6, 8: a commented-out line of the
     /// paper's source).
-    #[serde(default)]
-    pub milestones: Vec<usize>,
+    pub milestones: Vec<usize> = Default::default() => with_milestones,
     /// `multistep`: the decay factor (0.5: a commented-out line of the paper's source).
-    #[serde(default = "default_gamma")]
-    pub gamma: f64,
+    pub gamma: f64 = default_gamma() => with_gamma,
     /// `cosine`: the final learning rate.
-    #[serde(default)]
-    pub min_lr: f64,
+    pub min_lr: f64 = Default::default() => with_min_lr,
+}
 }
 
 fn default_warmup_start() -> f64 {
@@ -99,19 +84,6 @@ fn default_warmup_start() -> f64 {
 }
 fn default_gamma() -> f64 {
     0.5
-}
-
-impl Default for ScheduleConfig {
-    fn default() -> Self {
-        Self {
-            kind: ScheduleKind::Constant,
-            warmup_steps: 0,
-            warmup_start_factor: default_warmup_start(),
-            milestones: Vec::new(),
-            gamma: default_gamma(),
-            min_lr: 0.0,
-        }
-    }
 }
 
 /// The schedule after warm-up.

@@ -3,7 +3,6 @@
 //! S = D·H1·W1 pixel features attend to M ≪ S bin tokens and back; every matrix is S × M, never S × S.
 //! The ordinal bias enters through augmented Q/K/V channels, so the attention itself stays a plain softmax.
 
-use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{log_softmax, softmax, softplus};
@@ -39,7 +38,7 @@ pub enum Broadcast {
     Literal,
 }
 
-crate::settings! {
+common::settings! {
 /// Configuration of [`BinAttention`].
 pub struct BinAttentionConfig {
     /// Form of the ordinal bias.
@@ -116,11 +115,12 @@ impl ProjectionsConfig {
     }
 }
 
+common::settings! {
 /// Configuration of [`Projections`].
-#[derive(Config, Debug)]
 pub struct ProjectionsConfig {
     /// C.
-    pub channels: usize,
+    pub channels: usize => with_channels,
+}
 }
 
 impl BinAttentionConfig {

@@ -1,12 +1,7 @@
 //! Element-wise exp, sigmoid, tanh and GELU written so the compiler vectorises them (no libm call per element):
-//! the host kernels' softmax (`ops::attention`), activations and ConvGRU gates. flex and libm evaluate these one
-//! scalar call at a time (`perf`: `expf`, `tanhf`, `erff` together 6–11 % of an inference).
-
-use burn::tensor::activation::{gelu, silu};
-use burn::tensor::{Tensor, TensorData};
-use rayon::prelude::*;
-
-use super::{host_values, runs_on_host};
+//! the host kernels' softmax ([`crate::attention`]), activations ([`crate::activation`]) and ConvGRU gates
+//! ([`crate::gru`]). flex and libm evaluate these one scalar call at a time (`perf`: `expf`, `tanhf`, `erff`
+//! together 6–11 % of an inference).
 
 /// Defines `fn name(args) -> ret { body }` that runs `body` compiled for AVX2 where the CPU has it (checked at run
 /// time, like gemm's kernels), so its loops vectorise 8 lanes wide instead of x86-64's baseline 4 (SSE2). Same
@@ -35,28 +30,6 @@ macro_rules! wide_simd {
     };
 }
 pub(crate) use wide_simd;
-
-/// `f` over the values of `x` on the host (in parallel chunks), or `fallback` (burn's op) where no host kernel
-/// applies (a tracked tensor, a GPU backend).
-fn on_host_or<const D: usize>(x: Tensor<D>, f: fn(&mut [f32]), fallback: fn(Tensor<D>) -> Tensor<D>) -> Tensor<D> {
-    if !runs_on_host(&x) {
-        return fallback(x);
-    }
-    let (shape, device) = (x.dims(), x.device());
-    let mut values = host_values(x);
-    values.par_chunks_mut(1 << 14).for_each(f);
-    Tensor::from_data(TensorData::new(values, shape), &device)
-}
-
-/// GELU (erf form) on any tensor: [`gelu_in_place`] where no gradient is kept on a CPU backend, burn's op elsewhere.
-pub fn gelu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    on_host_or(x, gelu_in_place, gelu)
-}
-
-/// SiLU on any tensor: [`silu_in_place`] where no gradient is kept on a CPU backend, burn's op elsewhere.
-pub fn silu_any<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    on_host_or(x, silu_in_place, silu)
-}
 
 wide_simd! {
 /// `e^x` in place, written so the compiler vectorises it: 2^n·e^r with n = round(x·log₂e) and a degree-6

@@ -3,7 +3,7 @@
 //!
 //! flex's fused attention runs its softmax one scalar `expf` at a time (`perf`, DAv2-S at 392×518: 43 % of the ViT
 //! encoder in attention, 11 % in GELU's scalar `erff`). Here each (batch, head, block of queries) is two GEMMs —
-//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows (`ops::fast_math`,
+//! `S = Q·Kᵀ`, then `P·V` — around a softmax whose exponentials run vectorised over whole rows ([`crate::fast_math`],
 //! which also has the vectorisable erf for GELU). The operands are read in place through
 //! their strides, so the ViT's fused `qkv` projection is used without splitting or permuting it into heads.
 //! Results agree with burn's ops to float rounding (tests below, and the DAv2 parity test against the official code).
@@ -13,8 +13,9 @@ use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::fast_math::{exp_approx, wide_simd};
-use super::{gemm_strided, host_values, runs_on_host};
+use crate::dispatch::{Kernel, all_untracked_host, host_values, ran};
+use crate::fast_math::{exp_approx, wide_simd};
+use crate::gemm::gemm_strided;
 
 /// Query rows per job: the score block `[QUERY_BLOCK, N_kv]` stays in the core's cache for both GEMMs.
 const QUERY_BLOCK: usize = 64;
@@ -167,10 +168,11 @@ fn row_sum(row: &[f32]) -> f32 {
 
 /// `softmax(q·kᵀ/√dim)·v` for `q [B, H, Nq, dim]`, `k`, `v [B, H, Nk, dim]` (burn's `attention` without mask or
 /// bias): the host kernel where no gradient is kept on a CPU backend, burn's op elsewhere.
-pub fn attention_any(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
-    if !(runs_on_host(&q) && runs_on_host(&k) && runs_on_host(&v)) {
+pub fn attention(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
+    if !all_untracked_host(&[&q, &k, &v]) {
         return burn_attention(q, k, v, None, None, AttentionModuleOptions::default());
     }
+    ran(Kernel::Attention);
     let ([batch, heads, queries, dim], [_, _, keys, _]) = (q.dims(), k.dims());
     let device = q.device();
     let data: Vec<f32> = [q, k, v].into_iter().flat_map(host_values).collect();
@@ -184,16 +186,23 @@ pub fn attention_any(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>) -> Tensor<4> {
 }
 
 /// Self-attention from a fused projection `qkv [B, N, 3D]` laid out (q | k | v), each split into `heads` heads of
-/// D/heads (the ViT's `attn.qkv`), to the merged heads `[B, N, D]`, read and written in place on the host; `None`
-/// where the host kernel does not apply (the caller takes burn's ops).
-pub fn fused_self_attention_host(qkv: &Tensor<3>, heads: usize) -> Option<Tensor<3>> {
-    if !runs_on_host(qkv) {
-        return None;
-    }
+/// D/heads (the ViT's `attn.qkv`, as the official reshape/permute splits it), to the merged heads `[B, N, D]`:
+/// `softmax(q·kᵀ/√(D/heads))·v` per head. The host kernel reads and writes in place where no gradient is kept on a
+/// CPU backend; elsewhere the split into heads and burn's op.
+pub fn fused_self_attention(qkv: Tensor<3>, heads: usize) -> Tensor<3> {
     let [batch, n, three_d] = qkv.dims();
     let (d, device) = (three_d / 3, qkv.device());
     let dim = d / heads;
-    let data = host_values(qkv.clone());
+    if !all_untracked_host(&[&qkv]) {
+        // [B, N, 3D] -> [B, N, 3, h, D/h] -> [3, B, h, N, D/h].
+        let qkv = qkv.reshape([batch, n, 3, heads, dim]).permute([2, 0, 3, 1, 4]);
+        let parts: Vec<Tensor<4>> = qkv.chunk(3, 0).into_iter().map(|t| t.squeeze_dim(0)).collect();
+        let [q, k, v]: [Tensor<4>; 3] = parts.try_into().expect("qkv splits into three");
+        let out = burn_attention(q, k, v, None, None, AttentionModuleOptions::default());
+        return out.swap_dims(1, 2).reshape([batch, n, d]);
+    }
+    ran(Kernel::Attention);
+    let data = host_values(qkv);
     let input =
         |part: usize| Layout { offset: part * d, batch_stride: n * three_d, head_stride: dim, row_stride: three_d };
     let out_layout = Layout { offset: 0, batch_stride: n * d, head_stride: dim, row_stride: d };
@@ -201,7 +210,7 @@ pub fn fused_self_attention_host(qkv: &Tensor<3>, heads: usize) -> Option<Tensor
     let scale = 1.0 / (dim as f32).sqrt();
     let problem = Problem { batch, heads, queries: n, keys: n, dim, scale };
     attention_host(&data, [input(0), input(1), input(2)], &mut out, out_layout, problem);
-    Some(Tensor::from_data(TensorData::new(out, [batch, n, d]), &device))
+    Tensor::from_data(TensorData::new(out, [batch, n, d]), &device)
 }
 
 #[cfg(test)]
@@ -235,7 +244,9 @@ mod tests {
         let q = rng.tensor([b, h, nq, dim], -2.0, 2.0, &device);
         let k = rng.tensor([b, h, nk, dim], -2.0, 2.0, &device);
         let v = rng.tensor([b, h, nk, dim], -1.0, 1.0, &device);
-        let got = crate::test_support::to_vec(&attention_any(q.clone(), k.clone(), v.clone()));
+        let before = crate::host_runs(Kernel::Attention);
+        let got = crate::test_support::to_vec(&attention(q.clone(), k.clone(), v.clone()));
+        assert_eq!(crate::host_runs(Kernel::Attention), before + 1, "the host kernel ran");
         let burn = crate::test_support::to_vec(&burn_attention(
             q.clone(),
             k.clone(),
@@ -270,9 +281,11 @@ mod tests {
         let (b, n, heads, dim) = (2, 67, 4, 8);
         let d = heads * dim;
         let qkv = rng.tensor([b, n, 3 * d], -2.0, 2.0, &device);
-        let got = crate::test_support::to_vec(&fused_self_attention_host(&qkv, heads).expect("flex f32: host"));
+        let before = crate::host_runs(Kernel::Attention);
+        let got = crate::test_support::to_vec(&fused_self_attention(qkv.clone(), heads));
+        assert_eq!(crate::host_runs(Kernel::Attention), before + 1, "the host kernel ran");
         // The same through an explicit split into heads and burn's op.
-        let split = qkv.reshape([b, n, 3, heads, dim]).permute([2, 0, 3, 1, 4]);
+        let split = qkv.clone().reshape([b, n, 3, heads, dim]).permute([2, 0, 3, 1, 4]);
         let parts: Vec<Tensor<4>> = split.chunk(3, 0).into_iter().map(|t| t.squeeze_dim(0)).collect();
         let [q, k, v]: [Tensor<4>; 3] = parts.try_into().unwrap();
         let want = burn_attention(q, k, v, None, None, AttentionModuleOptions::default());
@@ -280,10 +293,12 @@ mod tests {
         for (g, w) in got.iter().zip(&want) {
             assert!((g - w).abs() < 1e-5, "{g} vs {w}");
         }
-        assert!(fused_self_attention_host(&qkv_tracked(&device), heads).is_none(), "tracked: burn's ops");
-    }
-
-    fn qkv_tracked(device: &Device) -> Tensor<3> {
-        Tensor::<3>::zeros([1, 2, 6], &device.clone().autodiff()).require_grad()
+        // Tracked (a gradient kept): burn's ops, the same values.
+        let tracked = qkv.clone().autodiff().require_grad();
+        let burns = crate::test_support::to_vec(&fused_self_attention(tracked, heads));
+        assert_eq!(crate::host_runs(Kernel::Attention), before + 1, "tracked: burn's ops");
+        for (g, w) in burns.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-5, "{g} vs {w}");
+        }
     }
 }

@@ -1,5 +1,7 @@
-//! The trained convolutions on flex: the pixel-major lowering of [`super::conv`] as a burn op of our own, with its
-//! own backward pass (burn's `#[backend_extension]`, routed to `Autodiff<Flex>`).
+//! The ops of our own on flex, each with its own backward pass (burn's `#[backend_extension]`, routed to
+//! `Autodiff<Flex>`): the stride-1 convolution through the pixel-major lowering of [`crate::conv`], and the bilinear
+//! resize through [`crate::resize`]'s host pass and its adjoint. The only file that names a backend type (the
+//! extension is written against concrete backends).
 //!
 //! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
 //! `conv2d_weight_backward`, whose scatter loops are scalar: a ConvGRU step of MDR's finest stage spent ~70 % of
@@ -11,7 +13,7 @@
 //!
 //! Used for f32 tensors on the flex device that autodiff tracks, `groups = 1`, no dilation, stride 1 and padding
 //! below the kernel (the network's 3×3 / 7×7 / 3×3×3 layers); everything else — ndarray's and the GPU backends'
-//! training, strided layers — keeps burn's convolution. [`super::without_host_kernels`] turns it off too.
+//! training, strided layers — keeps burn's convolution. [`crate::without_host_kernels`] turns it off too.
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -23,8 +25,9 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 
-use super::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
-use super::resize::{resize_planes, resize_planes_adjoint};
+use crate::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
+use crate::dispatch::{Kernel, Placement, ran};
+use crate::resize::{resize_planes, resize_planes_adjoint};
 
 /// Zero padding `(before, after)` along D, H, W of a stride-1 convolution.
 pub type Padding3 = [(usize, usize); 3];
@@ -171,7 +174,7 @@ impl<C: CheckpointStrategy> HostConvBackend for Autodiff<Flex, C> {
 /// burn's form, two gathers per axis, pays a scatter-add into a zeroed full-size gradient per gather).
 #[backend_extension(Flex, Autodiff)]
 pub trait HostResizeBackend: Backend {
-    /// `x [B, C, H, W]` → `[B, C, size[0], size[1]]`, as [`super::resize::bilinear_resize`].
+    /// `x [B, C, H, W]` → `[B, C, size[0], size[1]]`, as [`crate::resize::bilinear_resize`].
     fn host_resize(x: FloatTensor<Self>, size: [usize; 2], align_corners: bool) -> FloatTensor<Self>;
 }
 
@@ -215,6 +218,7 @@ impl<C: CheckpointStrategy> HostResizeBackend for Autodiff<Flex, C> {
 
 /// The resize through [`HostResizeBackend`].
 pub(crate) fn host_resize(x: Tensor<4>, size: [usize; 2], align_corners: bool) -> Tensor<4> {
+    ran(Kernel::TrackedResize);
     Tensor::from_dispatch(<Dispatch as HostResizeBackend>::host_resize(x.into_dispatch(), size, align_corners))
 }
 
@@ -232,8 +236,8 @@ pub(crate) fn takes<const D: usize, const K: usize>(
 ) -> bool {
     let dims = weight.dims();
     let kernel = &dims[2..];
-    super::on_a_host_device(x, false)
-        && super::on_a_host_device(weight, false)
+    Placement::of(x).flex()
+        && Placement::of(weight).flex()
         && groups == 1
         && stride.iter().all(|&s| s == 1)
         && dilation.iter().all(|&d| d == 1)
@@ -255,6 +259,7 @@ pub(crate) fn host_conv<const D: usize, const K: usize>(
     };
     let padding3: Padding3 =
         if K == 2 { [(0, 0), padding[0], padding[1]] } else { std::array::from_fn(|i| padding[i]) };
+    ran(Kernel::Convolution);
     let bias = bias.unwrap_or_else(|| Tensor::zeros([wd[0]], &x.device()));
     let out = <Dispatch as HostConvBackend>::host_conv(
         x.reshape(as5(xd)).into_dispatch(),
@@ -272,8 +277,8 @@ pub(crate) fn host_conv<const D: usize, const K: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::without_host_kernels;
     use crate::test_support::{Rng, to_vec};
+    use crate::without_host_kernels;
     use burn::tensor::Device;
 
     /// (x dims, weight dims, padding per spatial axis).
@@ -405,13 +410,17 @@ mod tests {
                 let probe = rng.tensor([2, 3, size[0], size[1]], -1.0, 1.0, &device);
                 let run = || {
                     let x = x.clone().require_grad();
-                    let y = crate::ops::resize::bilinear_resize(x.clone(), size[0], size[1], align);
+                    let y = crate::resize::bilinear_resize(x.clone(), size[0], size[1], align);
                     let values = to_vec(&y);
                     let g = (y * probe.clone()).sum().backward();
                     (values, to_vec(&x.grad(&g).expect("tracked")))
                 };
-                assert!(crate::ops::tracked_on_flex(&x.clone().require_grad()));
-                let (ours, gathers) = (run(), without_host_kernels(run));
+                assert!(Placement::of(&x.clone().require_grad()).tracked_flex());
+                let before = crate::host_runs(Kernel::TrackedResize);
+                let ours = run();
+                assert_eq!(crate::host_runs(Kernel::TrackedResize), before + 1, "the op of our own ran");
+                let gathers = without_host_kernels(run);
+                assert_eq!(crate::host_runs(Kernel::TrackedResize), before + 1, "switched off: the gathers");
                 assert_close(&format!("y {size:?} {align}"), &ours.0, &gathers.0);
                 assert_close(&format!("dx {size:?} {align}"), &ours.1, &gathers.1);
             }
@@ -429,7 +438,7 @@ mod tests {
         let options = burn::tensor::ops::ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
         let grad = |host: bool| {
             let run = || {
-                let y = crate::ops::conv::conv2d(x.clone(), w.clone(), None, options.clone());
+                let y = crate::conv::conv2d(x.clone(), w.clone(), None, options.clone());
                 let g = (y * probe.clone()).sum().backward();
                 (x.grad(&g).is_none(), to_vec(&w.grad(&g).expect("tracked")))
             };

@@ -11,7 +11,7 @@
 //! into the NCHW output as `C_out` contiguous runs. 1×1 convolutions stay with flex's own single GEMM.
 //!
 //! Only where it pays: on the flex and ndarray devices, f32, `groups = 1`, no dilation, explicit or no padding.
-//! On flex, stride-1 convolutions go through [`super::host_conv`]'s op (this lowering with its own backward pass,
+//! On flex, stride-1 convolutions go through [`crate::flex_autodiff`]'s op (this lowering with its own backward pass,
 //! reading flex's buffers in place), tracked or not; the rest — strided layers, and on ndarray everything where no
 //! gradient is needed (inference, the frozen DFM during training) — through the tensor-to-host copy here.
 //! Everything else — the GPU backends, ndarray's trained layers — runs burn's own convolution, so results and
@@ -28,7 +28,8 @@ use rayon::prelude::*;
 
 use gemm::Parallelism;
 
-use super::{gemm_strided, runs_on_host};
+use crate::dispatch::{Kernel, Placement, ran};
+use crate::gemm::gemm_strided;
 
 /// Target size of one band's column matrix (1 MiB of f32, at least one output row): small enough to stay in cache
 /// between the gather and the GEMM, large enough for the GEMM's rows.
@@ -80,8 +81,8 @@ pub fn conv2d(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options:
 fn conv2d_uncounted(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, options: ConvOptions<2>) -> Tensor<4> {
     let [c_out, _, kh, kw] = weight.dims();
     let padding = options.padding;
-    if super::host_conv::takes(&x, &weight, options.groups, &options.stride, &options.dilation, &padding) {
-        return super::host_conv::host_conv(x, weight, bias, padding);
+    if crate::flex_autodiff::takes(&x, &weight, options.groups, &options.stride, &options.dilation, &padding) {
+        return crate::flex_autodiff::host_conv(x, weight, bias, padding);
     }
     if !lowering_pays(&x, &weight, bias.as_ref(), options.groups, &options.dilation)
         || is_pointwise(&[kh, kw], &options.stride)
@@ -108,8 +109,8 @@ fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
         PaddingConfig3d::Same => return conv.forward(x),
     };
     let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
-    if super::host_conv::takes(&x, &weight, conv.groups, &conv.stride, &conv.dilation, &padding) {
-        return super::host_conv::host_conv(x, weight, bias, padding);
+    if crate::flex_autodiff::takes(&x, &weight, conv.groups, &conv.stride, &conv.dilation, &padding) {
+        return crate::flex_autodiff::host_conv(x, weight, bias, padding);
     }
     if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
         || is_pointwise(&conv.kernel_size, &conv.stride)
@@ -130,7 +131,8 @@ fn count_macs<const D: usize>(y: &Tensor<D>, weight: &[usize; D]) {
     crate::profile::count_conv((y.shape().num_elements() * per_output) as u64);
 }
 
-/// Whether to lower: [`super::runs_on_host`] for the input, the weight and the bias, `groups = 1`, no dilation.
+/// Whether to lower: untracked f32 on a CPU backend ([`Placement::untracked_host`]) for the input, the weight and
+/// the bias, `groups = 1`, no dilation.
 fn lowering_pays<const D: usize, const K: usize>(
     x: &Tensor<D>,
     weight: &Tensor<D>,
@@ -140,9 +142,9 @@ fn lowering_pays<const D: usize, const K: usize>(
 ) -> bool {
     groups == 1
         && dilation.iter().all(|&d| d == 1)
-        && runs_on_host(x)
-        && runs_on_host(weight)
-        && bias.is_none_or(runs_on_host)
+        && Placement::of(x).untracked_host()
+        && Placement::of(weight).untracked_host()
+        && bias.is_none_or(|b| Placement::of(b).untracked_host())
 }
 
 /// 1×1 stride-1 convolutions: flex runs them as one GEMM already (measured faster than the lowering's bands).
@@ -158,6 +160,7 @@ fn run_lowered<const D: usize>(
     bias: Option<Tensor<1>>,
     geometry: &ConvGeometry,
 ) -> (Vec<f32>, [usize; 5]) {
+    ran(Kernel::LoweredConvolution);
     let (x, weight, bias) = (x.into_data(), weight.into_data(), bias.map(Tensor::into_data));
     fn slice(d: &TensorData) -> &[f32] {
         d.as_slice::<f32>().expect("f32, checked by lowering_pays")
@@ -420,6 +423,7 @@ mod tests {
     use burn::tensor::{Device, Distribution};
 
     use crate::test_support::{Rng, devices, to_vec};
+    use crate::{Kernel, host_runs};
 
     /// Direct float64 convolution, the definition written out: an independent reference.
     fn reference(x: &[f32], weight: &[f32], bias: Option<&[f32]>, g: &ConvGeometry) -> Vec<f64> {
@@ -565,13 +569,20 @@ mod tests {
                 .init(&device);
             let x = Tensor::<4>::random([2, 4, 9, 10], Distribution::Normal(0.0, 1.0), &device);
             let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
+            let lowered = host_runs(Kernel::LoweredConvolution);
             assert_close(&to_vec(&conv.convolve(x)), &want);
+            assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + 1, "a strided layer is lowered: {device:?}");
 
             let conv =
                 Conv3dConfig::new([3, 5], [3, 3, 3]).with_padding(PaddingConfig3d::Explicit(1, 1, 1)).init(&device);
             let x = Tensor::<5>::random([1, 3, 4, 6, 5], Distribution::Normal(0.0, 1.0), &device);
             let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
+            let (op, lowered) = (host_runs(Kernel::Convolution), host_runs(Kernel::LoweredConvolution));
             assert_close(&to_vec(&conv.convolve(x)), &want);
+            // Stride 1: flex's buffers read in place by the op of `flex_autodiff`; ndarray's copied and lowered.
+            let flex = device == Device::flex();
+            assert_eq!(host_runs(Kernel::Convolution), op + u64::from(flex), "{device:?}");
+            assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + u64::from(!flex), "{device:?}");
         }
     }
 
@@ -583,7 +594,9 @@ mod tests {
             let bias = Tensor::<1>::random([4], Distribution::Normal(0.0, 1.0), &device);
             let options = ConvOptions::new_with_padding([2, 1], [(2, 0), (1, 1)], [1, 1], 1);
             let want = burn::tensor::module::conv2d(x.clone(), weight.clone(), Some(bias.clone()), options.clone());
+            let lowered = host_runs(Kernel::LoweredConvolution);
             let got = conv2d(x, weight, Some(bias), options);
+            assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + 1, "the host kernel ran on {device:?}");
             assert_eq!(got.dims(), want.dims());
             assert_close(&to_vec(&got), &to_vec(&want).into_iter().map(f64::from).collect::<Vec<_>>());
         }
@@ -617,9 +630,13 @@ mod tests {
                 (to_vec(&x.grad(&g).expect("a gradient")), to_vec(&conv.weight.grad(&g).expect("a gradient")))
             };
             let ours = if host {
-                run(&|x| conv.convolve(x))
+                let before = host_runs(Kernel::Convolution);
+                let ours = run(&|x| conv.convolve(x));
+                let flex = device.clone().inner() == Device::flex();
+                assert_eq!(host_runs(Kernel::Convolution), before + u64::from(flex), "the op ran on flex only");
+                ours
             } else {
-                crate::ops::without_host_kernels(|| run(&|x| conv.convolve(x)))
+                crate::without_host_kernels(|| run(&|x| conv.convolve(x)))
             };
             (ours, run(&|x| conv.forward(x)))
         };

@@ -10,6 +10,8 @@
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use rayon::prelude::*;
 
+use crate::dispatch::{Kernel, Placement, ran};
+
 /// The 1-D interpolation matrix `[out, in]` of PyTorch's linear resize along one axis.
 ///
 /// `align_corners = true`: output i samples input i·(in−1)/(out−1). `false`: (i + 0.5)·in/out − 0.5, clamped
@@ -68,11 +70,12 @@ fn resize_axis(x: Tensor<4>, dim: usize, output: usize, align_corners: bool, dev
 /// Bilinear resize of `[B, C, H, W]` to `[B, C, out_h, out_w]`, equal to PyTorch's
 /// `F.interpolate(x, size=(out_h, out_w), mode="bilinear", align_corners=align_corners)`.
 pub fn bilinear_resize(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
-    if super::runs_on_host(&x) {
+    let placement = Placement::of(&x);
+    if placement.untracked_host() {
         return bilinear_resize_on_host(x, out_h, out_w, align_corners);
     }
-    if super::tracked_on_flex(&x) {
-        return super::host_conv::host_resize(x, [out_h, out_w], align_corners);
+    if placement.tracked_flex() {
+        return crate::flex_autodiff::host_resize(x, [out_h, out_w], align_corners);
     }
     bilinear_resize_with_gathers(x, out_h, out_w, align_corners)
 }
@@ -96,17 +99,18 @@ fn bilinear_resize_with_gathers(x: Tensor<4>, out_h: usize, out_w: usize, align_
 /// temporaries per axis cost ~10× more at the FPN decoder's full-resolution, 64-channel maps). The taps are summed in
 /// the order of [`bilinear_resize_with_gathers`] (W then H, or H then W when H shrinks), so the results are equal.
 fn bilinear_resize_on_host(x: Tensor<4>, out_h: usize, out_w: usize, align_corners: bool) -> Tensor<4> {
+    ran(Kernel::Resize);
     let [b, c, h, w] = x.dims();
     let device = x.device();
     let data = x.into_data();
-    let src = data.as_slice::<f32>().expect("f32, checked by runs_on_host");
+    let src = data.as_slice::<f32>().expect("f32, checked by Placement::of");
     let out = resize_planes(src, [h, w], [out_h, out_w], align_corners);
     Tensor::from_data(TensorData::new(out, [b, c, out_h, out_w]), &device)
 }
 
 /// [`bilinear_resize_on_host`] on host planes: `src` holds `[h, w]` planes one after the other → `[out_h, out_w]`
 /// planes.
-pub(crate) fn resize_planes(src: &[f32], [h, w]: [usize; 2], [out_h, out_w]: [usize; 2], align: bool) -> Vec<f32> {
+pub fn resize_planes(src: &[f32], [h, w]: [usize; 2], [out_h, out_w]: [usize; 2], align: bool) -> Vec<f32> {
     let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align);
     let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align);
     let mut out = vec![0.0f32; src.len() / (h * w) * out_h * out_w];
@@ -130,12 +134,7 @@ pub(crate) fn resize_planes(src: &[f32], [h, w]: [usize; 2], [out_h, out_w]: [us
 
 /// The adjoint of [`resize_planes`] (its backward pass): `dy` holds `[out_h, out_w]` planes → `[h, w]` planes,
 /// `dx = R_hᵀ · dy · R_w` with the same taps, each output's gradient scattered onto its four inputs.
-pub(crate) fn resize_planes_adjoint(
-    dy: &[f32],
-    [h, w]: [usize; 2],
-    [out_h, out_w]: [usize; 2],
-    align: bool,
-) -> Vec<f32> {
+pub fn resize_planes_adjoint(dy: &[f32], [h, w]: [usize; 2], [out_h, out_w]: [usize; 2], align: bool) -> Vec<f32> {
     let (r0, r1, rw0, rw1) = axis_taps(h, out_h, align);
     let (c0, c1, cw0, cw1) = axis_taps(w, out_w, align);
     let mut dx = vec![0.0f32; dy.len() / (out_h * out_w) * h * w];
@@ -202,9 +201,15 @@ mod tests {
                 );
             }
         }
-        // The public function takes the host pass here and the gathers for a tracked tensor.
+        // The public entry takes the host pass here (the probe counts it), the gathers with the host kernels off.
+        let before = crate::host_runs(Kernel::Resize);
+        let entry = crate::test_support::to_vec(&bilinear_resize(x.clone(), 14, 18, true));
+        assert_eq!(crate::host_runs(Kernel::Resize), before + 1, "the host pass ran");
+        let off = crate::without_host_kernels(|| bilinear_resize(x.clone(), 14, 18, true));
+        assert_eq!(crate::host_runs(Kernel::Resize), before + 1, "switched off: the gathers");
+        assert_eq!(entry, crate::test_support::to_vec(&off));
         let tracked = x.clone().autodiff().require_grad();
-        assert!(!crate::ops::runs_on_host(&tracked) && crate::ops::runs_on_host(&x));
+        assert!(!Placement::of(&tracked).untracked_host() && Placement::of(&x).untracked_host());
     }
 
     #[test]

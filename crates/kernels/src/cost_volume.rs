@@ -1,43 +1,51 @@
-//! CV_raw in one host pass, for inference on the CPU backends.
+//! The MVS cost volume CV_raw of one stage: warp every source view onto the reference's depth hypotheses, sample
+//! bilinearly, correlate group-wise with the reference, weight each source by its softmax visibility over D and
+//! average — in one host pass where no gradient is needed on the CPU backends.
 //!
-//! [`super::cost_volume`] builds CV_raw from burn ops: per source a grid (≈ 20 element-wise passes over
-//! `D·H·W` values), four row gathers, the product with the reference and the aggregation — each a full pass over
-//! a `[B, D, H, W, C]` volume, the V − 1 sources one after the other. At full resolution that is most of stage 4's
-//! cost volume time (`docs/BENCHMARKS.md`). Here every reference pixel is finished in registers: its C features,
-//! for each source the D bilinear samples, their group-wise correlations, the softmax over D and the running
-//! visibility-weighted sums; rows of pixels in parallel. Same formulas and order of operations per value as the
-//! burn path ([`super::correlation`]), so the results agree up to float rounding (tested).
+//! The network builds CV_raw from burn ops (the `burn_ops` it passes to [`cost_volume`]: per source a grid, ≈ 20
+//! element-wise passes over `D·H·W` values, four row gathers, the product with the reference and the aggregation —
+//! each a full pass over a `[B, D, H, W, C]` volume, the V − 1 sources one after the other; at full resolution most
+//! of stage 4's cost volume time, `docs/BENCHMARKS.md`). Here every reference pixel is finished in registers: its C
+//! features, for each source the D bilinear samples, their group-wise correlations, the softmax over D and the
+//! running visibility-weighted sums; rows of pixels in parallel. The same formulas and order of operations per value
+//! as the network's burn ops (zero padding outside the source, nothing behind its camera), so the results agree up
+//! to float rounding (the network's tests compare them).
 //!
-//! Only where no gradient is needed: tracked tensors (training) keep the burn path and its backward pass.
+//! Only where no gradient is needed: tracked tensors (training) keep the burn ops and their backward pass.
 
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::ops::runs_on_host;
+use crate::dispatch::{Kernel, all_untracked_host, ran};
 
-/// Depth below which a projected point counts as behind the source camera (as in [`super::warp`]).
+/// Depth below which a projected point counts as behind the source camera (as in the network's warp).
 const MIN_DEPTH: f32 = 1e-6;
 
-/// Whether [`cost_volume_host`] may replace the burn path for these inputs.
-pub fn applies(reference: &Tensor<4>, sources: &[Tensor<4>], hypotheses: &Tensor<4>) -> bool {
-    runs_on_host(reference) && runs_on_host(hypotheses) && sources.iter().all(runs_on_host)
-}
+/// The cost volume from burn ops, with [`cost_volume`]'s arguments: the network's own composition.
+pub type BurnOps = fn(Tensor<4>, &[Tensor<4>], &[Tensor<3>], Tensor<4>, usize, f64) -> Tensor<5>;
 
-/// CV_raw `[B, G, D, H, W]` from `reference [B, C, H, W]`, `sources` (V−1) × `[B, C, H, W]`, `matrices`
-/// (V−1) × `[B, 3, 4]` (M = P_src·P_ref⁻¹ at this stage), `hypotheses [B, D, H, W]`: the values of
-/// [`super::cost_volume`] with the same arguments.
-pub fn cost_volume_host(
+/// CV_raw `[B, G, D, H, W]` from `reference [B, C, H, W]`, `sources` (V−1) × `[B, C, H, W]`, `matrices` (V−1) ×
+/// `[B, 3, 4]` (M = P_src·P_ref⁻¹ at this stage, applied to `(u·d, v·d, d, 1)`), `hypotheses [B, D, H, W]`,
+/// `groups` G and the visibility softmax's `temperature`: the host pass for untracked f32 tensors on a CPU backend,
+/// `burn_ops` (called with the same arguments) everywhere else.
+pub fn cost_volume(
     reference: Tensor<4>,
     sources: &[Tensor<4>],
     matrices: &[Tensor<3>],
     hypotheses: Tensor<4>,
     groups: usize,
     temperature: f64,
+    burn_ops: BurnOps,
 ) -> Tensor<5> {
+    let inputs: Vec<&Tensor<4>> = [&reference, &hypotheses].into_iter().chain(sources).collect();
+    if !all_untracked_host(&inputs) {
+        return burn_ops(reference, sources, matrices, hypotheses, groups, temperature);
+    }
+    ran(Kernel::CostVolume);
     let [b, c, h, w] = reference.dims();
     let d = hypotheses.dims()[1];
     let device = reference.device();
-    let host = |t: TensorData| t.try_into_vec::<f32>().expect("f32, checked by runs_on_host");
+    let host = |t: TensorData| t.try_into_vec::<f32>().expect("f32, checked by Placement::of");
     let reference = channels_last(&host(reference.into_data()), [b, c, h, w]);
     let sources: Vec<Vec<f32>> =
         sources.iter().map(|s| channels_last(&host(s.clone().into_data()), [b, c, h, w])).collect();
@@ -205,70 +213,44 @@ fn channels_last(x: &[f32], [b, c, h, w]: [usize; 4]) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cost_volume::cost_volume;
-    use crate::ops::without_host_kernels;
-    use crate::test_support::{Rng, devices, to_vec};
+    use crate::test_support::Rng;
+    use crate::{Kernel, host_runs};
+    use burn::tensor::Device;
 
-    /// Random features, a rig of two sources with rotations and translations such that part of each source
-    /// projects outside the image and (for one) behind the camera, per-pixel hypotheses: the host pass gives the
-    /// burn path's values.
-    #[test]
-    fn the_host_pass_gives_the_burn_paths_values() {
-        for device in devices() {
-            let (b, c, h, w, d, groups) = (2, 8, 9, 11, 5, 4);
-            let mut rng = Rng::new(21);
-            let reference = rng.tensor([b, c, h, w], -1.0, 1.0, &device);
-            let sources =
-                vec![rng.tensor([b, c, h, w], -1.0, 1.0, &device), rng.tensor([b, c, h, w], -1.0, 1.0, &device)];
-            // Near-identity rotations, translations of a few pixels; the second item of source 2 looks backwards
-            // for part of the image (negative depth row).
-            let matrix = |rng: &mut Rng, backwards: bool| -> Vec<f32> {
-                let z = if backwards { -0.2 } else { 0.0 };
-                vec![
-                    1.0 + rng.uniform(-0.05, 0.05),
-                    rng.uniform(-0.05, 0.05),
-                    rng.uniform(-3.0, 3.0),
-                    rng.uniform(-20.0, 20.0),
-                    rng.uniform(-0.05, 0.05),
-                    1.0 + rng.uniform(-0.05, 0.05),
-                    rng.uniform(-3.0, 3.0),
-                    rng.uniform(-20.0, 20.0),
-                    z * 0.01,
-                    rng.uniform(-0.002, 0.002),
-                    1.0 + z,
-                    rng.uniform(-0.5, 0.5),
-                ]
-            };
-            let matrices: Vec<Tensor<3>> = (0..2)
-                .map(|i| {
-                    let data: Vec<f32> = (0..b).flat_map(|item| matrix(&mut rng, i == 1 && item == 1)).collect();
-                    Tensor::from_data(TensorData::new(data, [b, 3, 4]), &device)
-                })
-                .collect();
-            let hypotheses = rng.tensor([b, d, h, w], 2.0, 12.0, &device);
-            assert!(applies(&reference, &sources, &hypotheses));
-            let got =
-                to_vec(&cost_volume_host(reference.clone(), &sources, &matrices, hypotheses.clone(), groups, 2.0));
-            let want =
-                to_vec(&without_host_kernels(|| cost_volume(reference, &sources, &matrices, hypotheses, groups, 2.0)));
-            assert_eq!(got.len(), want.len());
-            let nonzero = want.iter().filter(|v| v.abs() > 1e-6).count();
-            assert!(nonzero > want.len() / 2, "the rig must sample mostly inside the sources ({nonzero})");
-            for (i, (a, r)) in got.iter().zip(&want).enumerate() {
-                assert!((a - r).abs() <= 2e-5 * (1.0 + r.abs()), "element {i}: host {a} vs burn {r}");
-            }
-        }
+    /// A stand-in for the network's burn ops: a volume of the right shape filled with 7.
+    fn sevens(
+        reference: Tensor<4>,
+        _: &[Tensor<4>],
+        _: &[Tensor<3>],
+        hypotheses: Tensor<4>,
+        g: usize,
+        _: f64,
+    ) -> Tensor<5> {
+        let ([b, _, h, w], d) = (reference.dims(), hypotheses.dims()[1]);
+        Tensor::<5>::ones([b, g, d, h, w], &reference.device()).mul_scalar(7.0)
     }
 
     #[test]
-    fn tracked_tensors_keep_the_burn_path() {
-        let device = burn::tensor::Device::flex().autodiff();
+    fn the_entry_takes_the_host_pass_for_untracked_tensors_and_the_burn_ops_otherwise() {
+        let device = Device::flex().autodiff();
         let mut rng = Rng::new(22);
-        let reference = rng.tensor([1, 4, 3, 3], -1.0, 1.0, &device).require_grad();
+        let reference = rng.tensor([1, 4, 3, 3], -1.0, 1.0, &device);
         let sources = vec![rng.tensor([1, 4, 3, 3], -1.0, 1.0, &device)];
+        let identity = vec![1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let matrices = vec![Tensor::<3>::from_data(TensorData::new(identity, [1, 3, 4]), &device)];
         let hypotheses = rng.tensor([1, 2, 3, 3], 2.0, 3.0, &device);
-        assert!(!applies(&reference, &sources, &hypotheses), "a tracked reference");
-        let untracked = rng.tensor([1, 4, 3, 3], -1.0, 1.0, &device);
-        assert!(applies(&untracked, &sources, &hypotheses), "untracked tensors on the autodiff device");
+        let run = |reference: Tensor<4>| {
+            let before = host_runs(Kernel::CostVolume);
+            let out = cost_volume(reference, &sources, &matrices, hypotheses.clone(), 2, 2.0, sevens);
+            (host_runs(Kernel::CostVolume) - before, out.into_data().try_into_vec::<f32>().unwrap())
+        };
+        let (runs, values) = run(reference.clone());
+        assert_eq!(runs, 1, "untracked tensors on the autodiff device: the host pass");
+        assert!(values.iter().all(|&v| v != 7.0), "not the burn ops' stand-in");
+        let (runs, values) = run(reference.clone().require_grad());
+        assert_eq!(runs, 0, "a tracked reference: the burn ops");
+        assert!(values.iter().all(|&v| v == 7.0));
+        let (runs, _) = crate::without_host_kernels(|| run(reference));
+        assert_eq!(runs, 0, "host kernels off: the burn ops");
     }
 }

@@ -3,7 +3,7 @@
 //!
 //! Off unless [`start`] was called on the thread; then each [`section`] records its wall time (the device synchronised at its
 //! end, so GPU work is counted where it is issued) and the convolution MACs counted inside it by
-//! [`crate::ops::conv::Convolve`] (from the shapes: `N·C_out·P·C_in·taps`). Sections nest; a record's time and
+//! [`crate::conv::Convolve`] (from the shapes: `N·C_out·P·C_in·taps`). Sections nest; a record's time and
 //! MACs include those of its children. Off, a section costs one thread-local read.
 
 use std::cell::RefCell;
@@ -93,7 +93,7 @@ mod tests {
     use burn::tensor::Tensor;
 
     use super::*;
-    use crate::ops::conv::Convolve;
+    use crate::conv::Convolve;
 
     #[test]
     fn sections_nest_and_count_the_macs_of_their_convolutions() {
