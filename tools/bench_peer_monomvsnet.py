@@ -27,6 +27,9 @@ rss_after_import_bytes (VmRSS once torch and the peer are imported: the library'
 rss_before_run_bytes (and the model and inputs built), torch_version, threads, weights, params, settings, output}.
 
 Patched at run time (monkeypatching, the checkout is left as it is):
+- where torch has no `torch.jit.script` (torch 2.16 removed it), the decorator is the identity: the peer scripts one
+  activation, `models/AF/Fsmish.py`'s smish, which then runs eagerly (same values; TorchScript on the CPU would
+  fuse its element-wise ops, so the peer may be a little slower than on an older torch);
 - `torch.load` of a missing `pre_trained_weights/*` file returns a marker that `load_state_dict` skips (the peer's
   constructor loads both weight files unconditionally), and `torch.load` maps to the CPU (TEED's load has no
   map_location);
@@ -114,6 +117,10 @@ def import_peer(peer, threads, seed):
     # The peer resolves its weights as pre_trained_weights/... relative to the working directory.
     os.chdir(peer)
     sys.path.insert(0, peer)
+    if not hasattr(torch.jit, "script"):
+        # torch 2.16 dropped TorchScript's `torch.jit.script`; the peer decorates one activation (smish) with it, an
+        # optimisation only: the plain function computes the same values (see the module's doc).
+        torch.jit.script = lambda fn: fn
     try:
         import models.monomvsnet as mm
         from models.depth_anything_v2.dpt import DepthAnythingV2
