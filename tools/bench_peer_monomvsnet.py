@@ -2,7 +2,7 @@
 """Times one configuration of the PyTorch peer, MonoMVSNet, on the CPU, in this process, and prints one JSON line.
 
     tools/.venv/bin/python tools/bench_peer_monomvsnet.py --peer DIR --mode infer|train \
-        [--size 512x640] [--views 5] [--iters 1] [--threads 2] [--seed 0] [--ckpt FILE]
+        [--size 512x640] [--views 5] [--iters 1] [--threads 2] [--seed 0] [--ckpt FILE] [--count-ops]
 
 DIR is a checkout of MonoMVSNet (its `models/` package is imported from there at run time; nothing of it is copied
 here). The network is built with the settings of its DTU scripts (scripts/test_dtu_dypcd.sh, scripts/train_dtu.sh and
@@ -60,7 +60,22 @@ def parse_args():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ckpt", default=None, help="optional MonoMVSNet checkpoint (dtu_best.ckpt), loaded if given")
+    p.add_argument("--count-ops", action="store_true",
+                   help="also run one more step under torch.profiler and count its aten operators (`ops`)")
     return p.parse_args()
+
+
+def count_ops(torch, mm, model, sample, mode):
+    """One more step under torch.profiler (CPU activities): `dispatched`, the aten operators the model's code and
+    autograd call directly (an aten event whose parent is not an aten event: each is at least one kernel launch on a
+    GPU), and `all`, every aten event (nested ones included)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step(torch, mm, model, sample, mode)
+    aten = [e for e in prof.events() if e.name.startswith("aten::")]
+    top = [e for e in aten if e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")]
+    return dict(dispatched=len(top), all=len(aten))
 
 
 def fail(msg):
@@ -280,6 +295,7 @@ def main():
     seconds = sum(times) / len(times) if times else first
     if value != value:  # NaN
         print("bench_peer_monomvsnet: warning: the output is NaN", file=sys.stderr)
+    ops = count_ops(torch, mm, model, sample, args.mode) if args.count_ops else None
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
     total = sum(p.numel() for p in model.parameters())
     dv = sample["depth_values"][0]
@@ -304,6 +320,7 @@ def main():
                 settings=dict(SETTINGS, depth_range=[round(float(dv[0]), 2), round(float(dv[-1]), 2)],
                               depth_hypotheses_in=int(dv.numel())),
                 output=value,
+                ops=ops,
             )
         ),
         flush=True,

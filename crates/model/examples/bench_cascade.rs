@@ -1,7 +1,7 @@
 //! Times one configuration of the cascade per process and reports its peak memory (VmHWM).
 //!
 //! ```text
-//! cargo run --release -p model --example bench_cascade -- <flex|ndarray> <H> <W> <V> \
+//! cargo run --release -p model --example bench_cascade -- <flex|ndarray|wgpu> <H> <W> <V> \
 //!     <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]
 //! ```
 //! `full` is the default `M2DepthConfig` (DAv2-Small DFM for the tokens and D_mono, FPN + FPE + side-view
@@ -24,12 +24,14 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 6 {
         eprintln!(
-            "usage: bench_cascade <flex|ndarray> <H> <W> <V> \
+            "usage: bench_cascade <flex|ndarray|wgpu> <H> <W> <V> \
              <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]"
         );
         std::process::exit(2);
     }
-    let Some(plain) = common::cpu_device(&args[1]) else {
+    // wgpu: burn's ops on the default adapter (lavapipe here), for launch counts with CUBECL_DEBUG_OPTION=profile.
+    let wgpu = (args[1] == "wgpu").then(|| burn::tensor::Device::wgpu(burn::tensor::DeviceKind::DefaultDevice));
+    let Some(plain) = wgpu.or_else(|| common::cpu_device(&args[1])) else {
         eprintln!("unknown backend {}", args[1]);
         std::process::exit(2);
     };
