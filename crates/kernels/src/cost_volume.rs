@@ -16,7 +16,7 @@
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::dispatch::{Kernel, all_untracked_host, ran};
+use crate::dispatch::{Kernel, all_untracked_host, host_values, ran};
 
 /// Depth below which a projected point counts as behind the source camera (as in the network's warp).
 const MIN_DEPTH: f32 = 1e-6;
@@ -45,12 +45,10 @@ pub fn cost_volume(
     let [b, c, h, w] = reference.dims();
     let d = hypotheses.dims()[1];
     let device = reference.device();
-    let host = |t: TensorData| t.try_into_vec::<f32>().expect("f32, checked by Placement::of");
-    let reference = channels_last(&host(reference.into_data()), [b, c, h, w]);
-    let sources: Vec<Vec<f32>> =
-        sources.iter().map(|s| channels_last(&host(s.clone().into_data()), [b, c, h, w])).collect();
-    let matrices: Vec<Vec<f32>> = matrices.iter().map(|m| host(m.clone().into_data())).collect();
-    let hypotheses = host(hypotheses.into_data());
+    let reference = channels_last(&host_values(reference), [b, c, h, w]);
+    let sources: Vec<Vec<f32>> = sources.iter().map(|s| channels_last(&host_values(s.clone()), [b, c, h, w])).collect();
+    let matrices: Vec<Vec<f32>> = matrices.iter().cloned().map(host_values).collect();
+    let hypotheses = host_values(hypotheses);
     let shape = Shape { c, h, w, d, groups, temperature: temperature as f32, scale: 1.0 / (c as f32).sqrt() };
 
     // Row-major by (item, row): each task owns one output row `[G, D, W]`.
