@@ -201,6 +201,7 @@ fn every_stage_output_has_its_shape_and_the_sources_enter_alike_for_any_view_cou
             if v >= 3 {
                 let order: Vec<usize> = (1..v).rev().collect();
                 let swapped = model.forward_with_tokens(reorder_sources(&s.input, &order), Some(&tok)).unwrap();
+                let mut last_stage_agrees = Vec::new();
                 for (l, (a, b)) in out.stages.iter().zip(&swapped.stages).enumerate() {
                     // From stage 2 on the hypotheses follow the previous stage's argmax, which may flip at a
                     // near-tie (rounding differs with the order of the sum over sources, and with how the threads
@@ -232,11 +233,18 @@ fn every_stage_output_has_its_shape_and_the_sources_enter_alike_for_any_view_cou
                         raw < 1e-4 && pv < 1e-4,
                         "V = {v}, stage {l}: the source order moves CV_raw by {raw}, PV by {pv}"
                     );
+                    last_stage_agrees = same;
                 }
-                // The final argmax may flip where two hypotheses of the untrained network tie to within rounding.
+                // The final argmax may flip where two hypotheses of the untrained network tie to within rounding;
+                // where stage 4's hypotheses already differ (an earlier flip), its depth differs with them.
                 let (a, b): (Vec<f32>, Vec<f32>) =
                     (out.depth.to_data().try_to_vec().unwrap(), swapped.depth.to_data().try_to_vec().unwrap());
-                let flips = a.iter().zip(&b).filter(|(x, y)| (*x - *y).abs() > 1e-4).count();
+                let flips = a
+                    .iter()
+                    .zip(&b)
+                    .zip(&last_stage_agrees)
+                    .filter(|((x, y), agrees)| **agrees && (*x - *y).abs() > 1e-4)
+                    .count();
                 assert!(flips * 100 < a.len(), "V = {v}: the source order moves the depth at {flips} pixels");
             }
             stage1_raw.push(out.stages[0].cost_volume_raw.clone());
