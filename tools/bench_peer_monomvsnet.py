@@ -62,6 +62,9 @@ def parse_args():
     p.add_argument("--ckpt", default=None, help="optional MonoMVSNet checkpoint (dtu_best.ckpt), loaded if given")
     p.add_argument("--count-ops", action="store_true",
                    help="also run one more step under torch.profiler and count its aten operators (`ops`)")
+    p.add_argument("--profile-top", type=int, default=0, metavar="N",
+                   help="also run one more step under torch.profiler and list its N aten operators of most self CPU "
+                        "time (`top_ops`: name, calls, self seconds), to name a step's cost op by op")
     return p.parse_args()
 
 
@@ -76,6 +79,16 @@ def count_ops(torch, mm, model, sample, mode):
     aten = [e for e in prof.events() if e.name.startswith("aten::")]
     top = [e for e in aten if e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")]
     return dict(dispatched=len(top), all=len(aten))
+
+
+def top_ops(torch, mm, model, sample, mode, n):
+    """One more step under torch.profiler: the `n` operators of most self CPU time, as [name, calls, self s]."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        step(torch, mm, model, sample, mode)
+    rows = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:n]
+    return [[e.key, e.count, round(e.self_cpu_time_total / 1e6, 4)] for e in rows]
 
 
 def fail(msg):
@@ -296,6 +309,7 @@ def main():
     if value != value:  # NaN
         print("bench_peer_monomvsnet: warning: the output is NaN", file=sys.stderr)
     ops = count_ops(torch, mm, model, sample, args.mode) if args.count_ops else None
+    top = top_ops(torch, mm, model, sample, args.mode, args.profile_top) if args.profile_top else None
     trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
     total = sum(p.numel() for p in model.parameters())
     dv = sample["depth_values"][0]
@@ -321,6 +335,7 @@ def main():
                               depth_hypotheses_in=int(dv.numel())),
                 output=value,
                 ops=ops,
+                top_ops=top,
             )
         ),
         flush=True,

@@ -18,7 +18,7 @@
 //! The general kernels (the convolution lowering and its weight gradient, the resize and its adjoint, the
 //! attention, the vectorised activations) take slices and shapes only, no M2Depth type. [`profile`] times the
 //! network's modules and counts the convolutions' multiply–accumulates; [`host_runs`] counts the host kernels that
-//! ran, for tests.
+//! ran, for tests; [`readback`] is the one way the network reads a tensor back to the host, counted per reason.
 //!
 //! ```
 //! use burn::tensor::{Device, Tensor};
@@ -42,6 +42,7 @@ pub mod flex_autodiff;
 mod gemm;
 pub mod gru;
 pub mod profile;
+pub mod readback;
 pub mod resize;
 #[doc(hidden)]
 pub mod test_support;

@@ -45,8 +45,8 @@ fn main() {
     let variant = args.get(6).map(String::as_str).unwrap_or("full");
     let iters = args.get(7).map(|s| s.parse::<usize>().expect("a number")).unwrap_or(3);
     let device = match (backward, checkpointed) {
-        (true, true) => plain.autodiff().gradient_checkpointing(),
-        (true, false) => plain.autodiff(),
+        (true, true) => plain.clone().autodiff().gradient_checkpointing(),
+        (true, false) => plain.clone().autodiff(),
         _ => plain.clone(),
     };
 
@@ -87,6 +87,16 @@ fn main() {
         args[5],
         common::peak_rss_mib()
     );
+    // What the device's allocator holds after the runs (wgpu; the CPU backends report none): the pool's reserved
+    // bytes are its high-water mark, since nothing was cleaned up in between.
+    if let Some(usage) = plain.memory_pool_usage() {
+        println!(
+            "device_reserved_mib={:.1} device_in_use_mib={:.1} device_allocations={}",
+            usage.bytes_reserved as f64 / 1048576.0,
+            usage.bytes_in_use as f64 / 1048576.0,
+            usage.number_allocs
+        );
+    }
     let counts = model.parameter_counts();
     let trainable: usize = counts.iter().filter(|(name, _)| !name.contains("frozen")).map(|(_, n)| n).sum();
     for (name, n) in &counts {

@@ -6,6 +6,7 @@
 //! (no gradient flows into cameras).
 
 use burn::tensor::{Device, Tensor, TensorData};
+use kernels::readback::{Readback, read_f32};
 
 use crate::error::ModelError;
 
@@ -41,8 +42,11 @@ impl BatchCameras {
                 expected: format!("[{b}, {v}, 4, 4]"),
             });
         }
-        let k: Vec<f32> = read(intrinsics);
-        let e: Vec<f32> = read(extrinsics);
+        // Both in one read (on a GPU each read waits for the device); cameras may arrive as f64 on some backends.
+        let both =
+            Tensor::cat(vec![intrinsics.clone().reshape([b * v * 9]), extrinsics.clone().reshape([b * v * 16])], 0);
+        let both = read_f32(both, Readback::Cameras);
+        let (k, e) = both.split_at(b * v * 9);
         let mut cams = Self { batch: b, views: v, intrinsics: Vec::new(), extrinsics: Vec::new() };
         for i in 0..b * v {
             let (bi, vi) = (i / v, i % v);
@@ -133,11 +137,6 @@ impl BatchCameras {
         }
         mul4(&k4, &self.extrinsics[b * self.views + v])
     }
-}
-
-fn read(t: &Tensor<4>) -> Vec<f32> {
-    // Cameras may arrive as f64 on some backends; convert before reading.
-    t.clone().to_data().convert::<f32>().try_to_vec().expect("float tensor data")
 }
 
 fn identity4() -> Mat4 {

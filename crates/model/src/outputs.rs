@@ -3,6 +3,7 @@
 //! stage-l resolution (l = 1..4 at 1/8, 1/4, 1/2, 1 of H × W).
 
 use burn::tensor::{Device, Tensor};
+use kernels::readback::{Readback, read_f32};
 
 use crate::error::ModelError;
 
@@ -78,9 +79,11 @@ impl CascadeInput {
                 });
             }
         }
-        let lo: Vec<f32> = self.depth_min.to_data().convert::<f32>().try_to_vec().expect("float data");
-        let hi: Vec<f32> = self.depth_max.to_data().convert::<f32>().try_to_vec().expect("float data");
-        for (i, (min, max)) in lo.into_iter().zip(hi).enumerate() {
+        // Both ranges in one read: on a GPU each read waits for the device.
+        let range =
+            read_f32(Tensor::cat(vec![self.depth_min.clone(), self.depth_max.clone()], 0), Readback::DepthRange);
+        let (lo, hi) = range.split_at(b);
+        for (i, (&min, &max)) in lo.iter().zip(hi).enumerate() {
             if !(min.is_finite() && max.is_finite() && min > 0.0 && min < max) {
                 return Err(ModelError::DepthRange { batch: i, min, max });
             }

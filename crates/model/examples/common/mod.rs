@@ -68,9 +68,10 @@ pub fn every_stage_loss(out: &CascadeOutput) -> Tensor<1> {
         .iter()
         .map(|s| {
             let ce = -log_softmax(s.logits.clone(), 1).narrow(1, 0, 1).mean();
-            let target = s.depth_readout.clone().detach().mean().into_scalar::<f32>();
+            // The target stays on the device: a read here would be the benchmark's, not the network's.
+            let target = s.depth_readout.clone().detach().mean().reshape([1, 1, 1]);
             let iterates = s.mdr.iter().flat_map(|trace| &trace.mvs);
-            iterates.fold(ce, |loss, d| loss + (d.clone() - target).abs().mean().mul_scalar(0.02))
+            iterates.fold(ce, |loss, d| loss + (d.clone() - target.clone()).abs().mean().mul_scalar(0.02))
         })
         .reduce(|a, b| a + b)
         .expect("four stages")

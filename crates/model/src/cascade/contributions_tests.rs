@@ -1000,3 +1000,75 @@ fn the_whole_network_gives_the_same_outputs_and_gradients_with_host_kernels_on_a
          burn's by {sensitivity}"
     );
 }
+
+/// The reads of `f` per reason of [`kernels::readback::Readback`] (ALL's order).
+fn reads_of<R>(f: impl FnOnce() -> R) -> (R, Vec<u64>) {
+    use kernels::readback::{Readback, readbacks};
+    let before = Readback::ALL.map(readbacks);
+    let r = f();
+    (r, Readback::ALL.map(readbacks).iter().zip(before).map(|(a, b)| a - b).collect())
+}
+
+#[test]
+fn a_pass_reads_the_device_only_for_its_listed_inputs() {
+    // On a GPU each read copies across the bus and waits for everything queued before it, so the network reads
+    // its inputs once each before the first kernel — the depth ranges, the cameras, the precomputed prior (to
+    // refuse a non-positive depth) — and inside the stages only MDR's least-squares initialisation, which ranks the
+    // confidence with burn's sort (a host sort on every backend), once per stage. Nothing in the backward pass.
+    // Order: depth range, cameras, prior check, prior from the DFM, confidence rank, depth median.
+    let config = row(Some(CostCrafterConfig::new()), Some(small_mdr()));
+    for device in crate::test_support::devices() {
+        let model = config.init(&device).unwrap();
+        let s = scene(3, 64, 64, &device);
+        let (out, reads) = reads_of(|| model.forward(s.input.clone()).unwrap());
+        assert_eq!(reads, vec![1, 1, 1, 0, 4, 0], "inference on {device:?}: the listed reads, once each");
+        drop(out);
+    }
+    let device = Device::flex().autodiff();
+    let model = config.init(&device).unwrap();
+    let s = scene(3, 64, 64, &device);
+    let (out, forward) = reads_of(|| model.forward(s.input.clone()).unwrap());
+    let (_, backward) = reads_of(|| loss(&out, &s.depth).backward());
+    assert_eq!(forward, vec![1, 1, 1, 0, 4, 0], "a training step's forward: the same reads");
+    assert_eq!(backward, vec![0; 6], "the backward pass reads nothing");
+}
+
+#[test]
+fn the_network_reads_tensors_back_only_through_the_readback_module() {
+    // The count above holds only if nothing reads around it: no `.into_data()`, `.to_data()`, `.into_scalar`,
+    // a tensor's `.sort(` (burn's sort reads to the host) or `.one_hot(` (its range check reads twice) in the
+    // network's code outside its tests (the host kernels' own copies are in `kernels`). Found by counting burn's
+    // reads on wgpu (docs/BENCHMARKS.md, issue 30).
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut offenders = Vec::new();
+    let mut stack = vec![root.clone()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_name().unwrap().to_string_lossy().into_owned();
+            if path.is_dir() {
+                stack.push(path);
+            } else if name.ends_with(".rs")
+                && !name.ends_with("tests.rs")
+                && !matches!(name.as_str(), "test_support.rs" | "reference.rs")
+            {
+                let text = std::fs::read_to_string(&path).unwrap();
+                // A file's own tests come after its `#[cfg(test)]` module.
+                let code = text.split("\n#[cfg(test)]\nmod tests").next().unwrap();
+                for (i, line) in code.lines().enumerate() {
+                    let line = line.trim_start();
+                    // A tensor's sort takes its dimension; `Vec::sort()` takes none.
+                    let tensor_sort = line.replace(".sort()", "").contains(".sort(")
+                        || [".argsort(", ".sort_with_indices(", ".sort_descending"].iter().any(|p| line.contains(p));
+                    // burn's `one_hot` checks its indices' range with two reads.
+                    let checked = line.contains(".one_hot(");
+                    let read = [".into_data()", ".to_data()", ".into_scalar"].iter().any(|p| line.contains(p));
+                    if !line.starts_with("//") && (read || tensor_sort || checked) {
+                        offenders.push(format!("{}:{}: {line}", path.strip_prefix(&root).unwrap().display(), i + 1));
+                    }
+                }
+            }
+        }
+    }
+    assert!(offenders.is_empty(), "tensor reads outside kernels::readback:\n{}", offenders.join("\n"));
+}

@@ -10,6 +10,7 @@
 use burn::tensor::{Tensor, TensorData};
 
 use super::error::DfmError;
+use kernels::readback::{Readback, read_f32};
 use kernels::resize::bilinear_resize;
 
 /// Where D_mono comes from (the paper's is the DFM, §III; precomputed maps are ours). The network uses a batch's
@@ -108,10 +109,6 @@ fn check_range(batch: usize, dmin: f32, dmax: f32) -> Result<(), DfmError> {
     }
 }
 
-fn host(t: Tensor<1>) -> Vec<f32> {
-    t.to_data().convert::<f32>().try_to_vec().expect("f32 data")
-}
-
 impl MonoPriorConfig {
     /// The prior's size for an H×W input.
     pub fn prior_size(&self, input_hw: (usize, usize)) -> (usize, usize) {
@@ -141,9 +138,12 @@ impl MonoPriorConfig {
     ) -> Result<Tensor<4>, DfmError> {
         let [b, _, _, _] = inv_depth.dims();
         let device = inv_depth.device();
-        let (dmin, dmax) = (host(depth_min), host(depth_max));
         let resized = bilinear_resize(inv_depth.detach(), ph, pw, self.align_corners);
-        let mut values: Vec<f32> = resized.to_data().convert::<f32>().try_to_vec().expect("f32 data");
+        // The map and both ranges in one read: on a GPU each read waits for the device.
+        let all = Tensor::cat(vec![resized.reshape([b * ph * pw]), depth_min, depth_max], 0);
+        let mut values = read_f32(all, Readback::PriorFromDfm);
+        let range = values.split_off(b * ph * pw);
+        let (dmin, dmax) = range.split_at(b);
         for (i, image) in values.chunks_exact_mut(ph * pw).enumerate() {
             check_range(i, dmin[i], dmax[i])?;
             if let Some(bad) = image.iter().position(|x| !x.is_finite()) {
@@ -178,7 +178,7 @@ impl MonoPriorConfig {
         } else {
             bilinear_resize(depth.detach(), ph, pw, self.align_corners)
         };
-        let values: Vec<f32> = resized.to_data().convert::<f32>().try_to_vec().expect("f32 data");
+        let values = read_f32(resized.clone(), Readback::PriorCheck);
         for (i, image) in values.chunks_exact(ph * pw).enumerate() {
             if let Some(bad) = image.iter().position(|x| !(x.is_finite() && *x > 0.0)) {
                 return Err(DfmError::Prior {

@@ -22,6 +22,7 @@ use crate::recompute::{AnyTensor, CutId, Cuts, Cuttable, Replay, Tape, surrogate
 use encoders::{TwoLayerCnn, head};
 use kernels::conv::Convolve;
 use kernels::profile::section;
+use kernels::readback::{Readback, sorted};
 use mono_guided_refinement::{MonoGuidedRefinement, MonoGuidedRefinementConfig};
 use mvs_guided_alignment::{MvsGuidedAlignment, MvsGuidedAlignmentConfig, geometry_volume};
 use scale_shift::align_inverse_scale_shift;
@@ -364,8 +365,8 @@ impl Mdr {
                 DepthCentre::ReadoutMedian => {
                     // The lower median over the image, as `torch.median`.
                     let [_, h, w] = input.depth.dims();
-                    let sorted = input.depth.clone().detach().reshape([b, h * w]).sort(1);
-                    sorted.narrow(1, (h * w - 1) / 2, 1).reshape([b, 1, 1, 1])
+                    let depth = input.depth.clone().detach().reshape([b, h * w]);
+                    sorted(depth, 1, Readback::DepthMedian).narrow(1, (h * w - 1) / 2, 1).reshape([b, 1, 1, 1])
                 }
             };
             DepthCodec { offset, range: hi - lo }

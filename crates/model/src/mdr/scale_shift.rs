@@ -2,6 +2,7 @@
 //! most confident pixels (our choice after MonoMVSNet, DESIGN.md "Choices") — MVS-GA's coarse initialisation.
 
 use burn::tensor::Tensor;
+use kernels::readback::{Readback, sorted};
 
 /// The aligned prior may leave the depth range by at most this factor (a guard against a fit that sends the
 /// inverse depth of some pixels to 0 or below).
@@ -26,7 +27,7 @@ pub fn fit_inverse_scale_shift(
     let conf = confidence.detach().reshape([b, n]);
     // The (1 − fraction) quantile of the confidence; pixels at or above it enter the fit.
     let rank = (((1.0 - fraction.clamp(0.0, 1.0)) * n as f64).floor() as usize).min(n - 1);
-    let threshold = conf.clone().sort(1).narrow(1, rank, 1);
+    let threshold = sorted(conf.clone(), 1, Readback::ConfidenceRank).narrow(1, rank, 1);
     let weight = conf.greater_equal(threshold).float();
     let count = weight.clone().sum_dim(1);
     let mean = |v: Tensor<2>| (v * weight.clone()).sum_dim(1).div(count.clone());

@@ -157,11 +157,15 @@ impl BinAttention {
 
     /// [`forward`](Self::forward), also returning the attention weights of both passes.
     pub fn forward_traced(&self, features: Tensor<3>, bins: Tensor<2, Int>, num_bins: usize) -> BinAttentionTrace {
-        let [b, _, _] = features.dims();
+        let [b, s, _] = features.dims();
         let device = features.device();
         let bins = bins.float();
-        // [B, S, M] one-hot, [B, M, S] its transpose, [B, M, 1] counts.
-        let one_hot: Tensor<3> = bins.clone().one_hot(num_bins);
+        // [B, S, M] one-hot, [B, M, S] its transpose, [B, M, 1] counts. By comparison with the bin ids rather
+        // than burn's `one_hot`, whose range check reads the ids back to the host twice (a device sync on a GPU);
+        // `bin_mask` already clamps them to 0..M.
+        let ids = Tensor::<1, Int>::arange(0..num_bins as i64, &device).float().reshape([1, 1, num_bins]);
+        let one_hot: Tensor<3> =
+            bins.clone().unsqueeze_dim::<3>(2).expand([b, s, num_bins]).equal(ids.expand([b, s, num_bins])).float();
         let one_hot_t = one_hot.swap_dims(1, 2);
         let counts = one_hot_t.clone().sum_dim(2);
         // [B, 1, M]: MASKED_SCORE at empty bins, 0 elsewhere (added to scores, broadcast over the queries).
