@@ -71,14 +71,18 @@ def parse_args():
 def count_ops(torch, mm, model, sample, mode):
     """One more step under torch.profiler (CPU activities): `dispatched`, the aten operators the model's code and
     autograd call directly (an aten event whose parent is not an aten event: each is at least one kernel launch on a
-    GPU), and `all`, every aten event (nested ones included)."""
+    GPU), `all`, every aten event (nested ones included), and `host_reads`, the operators that read a GPU tensor
+    back to the host (`.item()`, `nonzero`)."""
     from torch.profiler import ProfilerActivity, profile
 
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step(torch, mm, model, sample, mode)
     aten = [e for e in prof.events() if e.name.startswith("aten::")]
     top = [e for e in aten if e.cpu_parent is None or not e.cpu_parent.name.startswith("aten::")]
-    return dict(dispatched=len(top), all=len(aten))
+    # The operators that make the host wait for a GPU: `.item()` (`_local_scalar_dense`) and the data-dependent
+    # shapes of `nonzero` (and what calls it); each is a device->host read on a GPU.
+    syncs = [e for e in aten if e.name in ("aten::_local_scalar_dense", "aten::nonzero")]
+    return dict(dispatched=len(top), all=len(aten), host_reads=len(syncs))
 
 
 def top_ops(torch, mm, model, sample, mode, n):
