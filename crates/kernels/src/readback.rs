@@ -2,10 +2,11 @@
 //!
 //! On a GPU every read is a copy across the bus and a wait for all the work queued before it, so the forward and
 //! backward passes read only what they must, each for a reason of [`Readback`], and [`read_f32`] counts each read
-//! per reason on the thread ([`readbacks`]); so does [`sorted`], since burn's sort is a read on every backend. A test holds the count of a forward pass and of a training step to
-//! the listed reasons (`model`'s `a_pass_reads_the_device_only_for_its_listed_inputs`), and `model`'s source
-//! check refuses a tensor read outside this module in the network's code. The host kernels' copies
-//! ([`crate::dispatch`]) are not reads: they run only where the tensor already lives on the host.
+//! per reason on the thread ([`readbacks`]); so does [`sorted`], since burn's sort is a read on every backend. A
+//! test holds the count of a forward pass and of a training step to the listed reasons (`model`'s
+//! `a_pass_reads_the_device_only_for_its_listed_inputs`), and `model`'s source check refuses a tensor read outside
+//! this module in the network's code. The host kernels' copies ([`crate::dispatch`]) are not reads: they run only
+//! where the tensor already lives on the host.
 
 use std::cell::Cell;
 

@@ -1023,6 +1023,11 @@ fn a_pass_reads_the_device_only_for_its_listed_inputs() {
         let (out, reads) = reads_of(|| model.forward(s.input.clone()).unwrap());
         assert_eq!(reads, vec![1, 1, 1, 0, 4, 0], "inference on {device:?}: the listed reads, once each");
         drop(out);
+        // Without a precomputed prior the DFM's relative depth and both ranges are read once, together.
+        let mut input = s.input.clone();
+        input.mono_prior = None;
+        let (_, reads) = reads_of(|| model.forward(input).unwrap());
+        assert_eq!(reads, vec![1, 1, 0, 1, 4, 0], "inference from the DFM's prior on {device:?}");
     }
     let device = Device::flex().autodiff();
     let model = config.init(&device).unwrap();
