@@ -61,6 +61,19 @@ pub fn read_f32<const D: usize>(t: Tensor<D>, why: Readback) -> Vec<f32> {
     t.into_data().convert::<f32>().try_into_vec::<f32>().expect("float tensor data, converted to f32")
 }
 
+/// Several flat float tensors in one read (on a GPU each read waits for the device), as f32, each part's values
+/// in its own vector; counted once for `why`.
+pub fn read_f32_together<const N: usize>(parts: [Tensor<1>; N], why: Readback) -> [Vec<f32>; N] {
+    let lengths = parts.each_ref().map(|t| t.dims()[0]);
+    let mut rest = read_f32(Tensor::cat(parts.into(), 0), why);
+    // Split from the back, so each part is one `split_off` of what is left.
+    let mut out: [Vec<f32>; N] = std::array::from_fn(|_| Vec::new());
+    for (slot, len) in out.iter_mut().zip(lengths).rev() {
+        *slot = rest.split_off(rest.len() - len);
+    }
+    out
+}
+
 /// `t` sorted ascending along `dim`, counted as a read for `why`: burn's sort reads the tensor to the host and
 /// sorts it there on every backend (burn-backend's default `float_sort`; cubecl has no GPU sort), so on a GPU it is
 /// a read, a host sort and a write back.
@@ -97,5 +110,12 @@ mod tests {
         let sorted_rows = read_f32(sorted(rows, 1, Readback::ConfidenceRank), Readback::PriorCheck);
         assert_eq!(sorted_rows, vec![1.0, 2.0, 3.0, -1.0, 0.5, 4.0], "ascending along each row");
         assert_eq!(readbacks(Readback::ConfidenceRank), before + 1);
+        let a = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &device);
+        let b = Tensor::<1>::from_data(TensorData::new(vec![3.0f32], [1]), &device);
+        let c = Tensor::<1>::from_data(TensorData::new(vec![4.0f32, 5.0, 6.0], [3]), &device);
+        let before = readbacks(Readback::DepthRange);
+        let [a, b, c] = read_f32_together([a, b, c], Readback::DepthRange);
+        assert_eq!((a, b, c), (vec![1.0, 2.0], vec![3.0], vec![4.0, 5.0, 6.0]), "each part's own values");
+        assert_eq!(readbacks(Readback::DepthRange), before + 1, "one read for the three");
     }
 }

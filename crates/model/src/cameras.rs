@@ -6,7 +6,7 @@
 //! (no gradient flows into cameras).
 
 use burn::tensor::{Device, Tensor, TensorData};
-use kernels::readback::{Readback, read_f32};
+use kernels::readback::{Readback, read_f32_together};
 
 use crate::error::ModelError;
 
@@ -42,11 +42,11 @@ impl BatchCameras {
                 expected: format!("[{b}, {v}, 4, 4]"),
             });
         }
-        // Both in one read (on a GPU each read waits for the device); cameras may arrive as f64 on some backends.
-        let both =
-            Tensor::cat(vec![intrinsics.clone().reshape([b * v * 9]), extrinsics.clone().reshape([b * v * 16])], 0);
-        let both = read_f32(both, Readback::Cameras);
-        let (k, e) = both.split_at(b * v * 9);
+        // Cameras may arrive as f64 on some backends: read as f32.
+        let [k, e] = read_f32_together(
+            [intrinsics.clone().reshape([b * v * 9]), extrinsics.clone().reshape([b * v * 16])],
+            Readback::Cameras,
+        );
         let mut cams = Self { batch: b, views: v, intrinsics: Vec::new(), extrinsics: Vec::new() };
         for i in 0..b * v {
             let (bi, vi) = (i / v, i % v);

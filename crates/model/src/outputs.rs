@@ -3,7 +3,7 @@
 //! stage-l resolution (l = 1..4 at 1/8, 1/4, 1/2, 1 of H × W).
 
 use burn::tensor::{Device, Tensor};
-use kernels::readback::{Readback, read_f32};
+use kernels::readback::{Readback, read_f32_together};
 
 use crate::error::ModelError;
 
@@ -79,11 +79,8 @@ impl CascadeInput {
                 });
             }
         }
-        // Both ranges in one read: on a GPU each read waits for the device.
-        let range =
-            read_f32(Tensor::cat(vec![self.depth_min.clone(), self.depth_max.clone()], 0), Readback::DepthRange);
-        let (lo, hi) = range.split_at(b);
-        for (i, (&min, &max)) in lo.iter().zip(hi).enumerate() {
+        let [lo, hi] = read_f32_together([self.depth_min.clone(), self.depth_max.clone()], Readback::DepthRange);
+        for (i, (min, max)) in lo.into_iter().zip(hi).enumerate() {
             if !(min.is_finite() && max.is_finite() && min > 0.0 && min < max) {
                 return Err(ModelError::DepthRange { batch: i, min, max });
             }

@@ -10,7 +10,7 @@
 use burn::tensor::{Tensor, TensorData};
 
 use super::error::DfmError;
-use kernels::readback::{Readback, read_f32};
+use kernels::readback::{Readback, read_f32, read_f32_together};
 use kernels::resize::bilinear_resize;
 
 /// Where D_mono comes from (the paper's is the DFM, §III; precomputed maps are ours). The network uses a batch's
@@ -139,11 +139,8 @@ impl MonoPriorConfig {
         let [b, _, _, _] = inv_depth.dims();
         let device = inv_depth.device();
         let resized = bilinear_resize(inv_depth.detach(), ph, pw, self.align_corners);
-        // The map and both ranges in one read: on a GPU each read waits for the device.
-        let all = Tensor::cat(vec![resized.reshape([b * ph * pw]), depth_min, depth_max], 0);
-        let mut values = read_f32(all, Readback::PriorFromDfm);
-        let range = values.split_off(b * ph * pw);
-        let (dmin, dmax) = range.split_at(b);
+        let [mut values, dmin, dmax] =
+            read_f32_together([resized.reshape([b * ph * pw]), depth_min, depth_max], Readback::PriorFromDfm);
         for (i, image) in values.chunks_exact_mut(ph * pw).enumerate() {
             check_range(i, dmin[i], dmax[i])?;
             if let Some(bad) = image.iter().position(|x| !x.is_finite()) {
