@@ -265,6 +265,16 @@ fn mini_table_v_rows_are_the_quickstart_at_128_with_exactly_their_rows_switches(
 }
 
 #[test]
+fn mini_table_v_second_seeds_are_their_rows_but_for_the_seed_and_the_name() {
+    // Issue 28 §4: two seeds; the second trains on the same scenes (data.synthetic.seed unchanged).
+    for name in ["A", "D", "E", "H"] {
+        let mut expect = recipe(&format!("configs/experiments/mini-table5-{name}.toml"));
+        (expect.run.name, expect.run.seed) = (format!("mini-table5-{name}-seed1"), 1);
+        assert_eq!(recipe(&format!("configs/experiments/mini-table5-{name}-seed1.toml")), expect, "row {name}");
+    }
+}
+
+#[test]
 fn bare_config_names_resolve_into_configs() {
     let root = repo();
     assert_eq!(
