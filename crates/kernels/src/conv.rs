@@ -11,16 +11,16 @@
 //! into the NCHW output as `C_out` contiguous runs. 1×1 convolutions stay with flex's own single GEMM.
 //!
 //! Only where it pays: on the flex and ndarray devices, f32, `groups = 1`, no dilation, explicit or no padding.
-//! On flex, stride-1 convolutions go through [`crate::flex_autodiff`]'s op (this lowering with its own backward pass,
-//! reading flex's buffers in place), tracked or not; the rest — strided layers, and on ndarray everything where no
-//! gradient is needed (inference, the frozen DFM during training) — through the tensor-to-host copy here.
-//! Everything else — the GPU backends, ndarray's trained layers — runs burn's own convolution, so results and
-//! gradients there are unchanged.
+//! On flex, every such convolution, strided or not, and the transposed ones go through [`crate::flex_autodiff`]'s
+//! ops (this lowering and its adjoint, each with its own backward pass, reading flex's buffers in place), tracked or
+//! not; on ndarray, everything where no gradient is needed (inference, the frozen DFM during training) through the
+//! tensor-to-host copy here. Everything else — the GPU backends, ndarray's trained layers and transposed
+//! convolutions — runs burn's own convolution, so results and gradients there are unchanged.
 
 use std::cell::RefCell;
 
 use burn::module::Param;
-use burn::nn::conv::{Conv2d, Conv3d};
+use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Tensor, TensorData};
@@ -58,6 +58,32 @@ impl Convolve<5> for Conv3d {
     }
 }
 
+impl Convolve<5> for ConvTranspose3d {
+    /// On flex through [`crate::flex_autodiff`]'s op (where `groups = 1`, no dilation); burn's elsewhere.
+    fn convolve(&self, x: Tensor<5>) -> Tensor<5> {
+        let (weight, bias) = (self.weight.val(), self.bias.as_ref().map(Param::val));
+        let (stride, padding, padding_out) = (self.stride, self.padding, self.padding_out);
+        let takes = crate::flex_autodiff::takes_transpose(
+            &x,
+            &weight,
+            self.groups,
+            &stride,
+            &self.dilation,
+            &padding,
+            &padding_out,
+        );
+        let y = if takes {
+            crate::flex_autodiff::host_conv_transpose(x.clone(), weight, bias, stride, padding, padding_out)
+        } else {
+            self.forward(x.clone())
+        };
+        // Each input value meets every weight of its input channel: C_out/groups · taps MACs.
+        let [_, per_input @ ..] = self.weight.dims();
+        crate::profile::count_conv((x.shape().num_elements() * per_input.iter().product::<usize>()) as u64);
+        y
+    }
+}
+
 /// burn's kernel or the lowering, as `lowering_pays` decides.
 fn conv2d_module(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let padding = match conv.padding {
@@ -82,7 +108,7 @@ fn conv2d_uncounted(x: Tensor<4>, weight: Tensor<4>, bias: Option<Tensor<1>>, op
     let [c_out, _, kh, kw] = weight.dims();
     let padding = options.padding;
     if crate::flex_autodiff::takes(&x, &weight, options.groups, &options.stride, &options.dilation, &padding) {
-        return crate::flex_autodiff::host_conv(x, weight, bias, padding);
+        return crate::flex_autodiff::host_conv(x, weight, bias, options.stride, padding);
     }
     if !lowering_pays(&x, &weight, bias.as_ref(), options.groups, &options.dilation)
         || is_pointwise(&[kh, kw], &options.stride)
@@ -110,7 +136,7 @@ fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
     };
     let (weight, bias) = (conv.weight.val(), conv.bias.as_ref().map(Param::val));
     if crate::flex_autodiff::takes(&x, &weight, conv.groups, &conv.stride, &conv.dilation, &padding) {
-        return crate::flex_autodiff::host_conv(x, weight, bias, padding);
+        return crate::flex_autodiff::host_conv(x, weight, bias, conv.stride, padding);
     }
     if !lowering_pays(&x, &weight, bias.as_ref(), conv.groups, &conv.dilation)
         || is_pointwise(&conv.kernel_size, &conv.stride)
@@ -293,6 +319,88 @@ pub fn conv3d_weight_grad_pixel_major(x: &[f32], grad: &[f32], geometry: &ConvGe
             },
         )
         .reduce(|| vec![0.0f32; c_out * k], sum)
+}
+
+/// ∂L/∂x of the convolution whose output gradient is `grad` (`[N, C_out, D_out, H_out, W_out]`), for any stride:
+/// `[N, C_in, D, H, W]`, the adjoint of [`conv3d_pixel_major`] without its bias. Per band of output rows, the
+/// column matrix's gradient `Wᵀ · grad` (one GEMM) is scattered back onto the input (col2im, the adjoint of the
+/// forward pass's gather). The bands run one after the other (neighbouring bands share input rows); each band's
+/// scatter runs in parallel over the input channels (a channel's rows write that channel's plane alone). The same
+/// map read backwards is a transposed convolution's forward pass.
+///
+/// # Panics
+/// If the slices' lengths do not match `geometry`.
+pub fn conv3d_input_grad_pixel_major(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, d, h, w] = geometry.input;
+    let [c_out, kd, kh, kw] = geometry.kernel;
+    let [od, oh, ow] = geometry.output();
+    let taps = kd * kh * kw;
+    let k = c_in * taps;
+    let pixels = od * oh * ow;
+    assert_eq!(grad.len(), n * c_out * pixels, "output gradient length");
+    assert_eq!(weight.len(), c_out * k, "weight length");
+    let plane = d * h * w;
+    let mut dx = vec![0.0f32; n * c_in * plane];
+    let rows = od * oh;
+    let band_rows = (BAND_COLUMN_ELEMENTS / (k * ow).max(1)).clamp(1, rows);
+    for (b, dx_b) in dx.chunks_exact_mut(c_in * plane).enumerate() {
+        let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
+        for row0 in (0..rows).step_by(band_rows) {
+            let m = band_rows.min(rows - row0) * ow;
+            with_scratch([k * m, 0], |[columns, _]| {
+                let parallelism = if m * k * c_out >= 1 << 20 { Parallelism::Rayon(0) } else { Parallelism::None };
+                // columns[t, p] = Σ_co W[co, t] · grad[co, row0·W_out + p].
+                gemm_strided(
+                    columns,
+                    [k, m, c_out],
+                    (m, 1),
+                    (weight, 0, 1, k),
+                    (grad_b, row0 * ow, pixels, 1),
+                    false,
+                    parallelism,
+                );
+                let columns = &*columns;
+                dx_b.par_chunks_mut(plane).zip(columns.par_chunks(taps * m)).for_each(|(dx_c, cols_c)| {
+                    scatter_columns(dx_c, cols_c, geometry, row0, m / ow);
+                });
+            });
+        }
+    }
+    dx
+}
+
+/// Adds the column rows `cols_c` `[taps, band·W_out]` of one input channel back onto its plane `dx_c` `[D, H, W]`
+/// for output rows `row0 .. row0 + band`: the adjoint of [`gather_columns`] on that channel.
+fn scatter_columns(dx_c: &mut [f32], cols_c: &[f32], g: &ConvGeometry, row0: usize, band: usize) {
+    let [_, _, d, h, w] = g.input;
+    let [_, _, kh, kw] = g.kernel;
+    let [_, oh, ow] = g.output();
+    let [sd, sh, sw] = g.stride;
+    let [(pd, _), (ph, _), (pw, _)] = g.padding;
+    for (rest, column) in cols_c.chunks_exact(band * ow).enumerate() {
+        let (dz, dy, dx) = (rest / (kh * kw), (rest / kw) % kh, rest % kw);
+        let x_lo = pw.saturating_sub(dx).div_ceil(sw).min(ow);
+        let x_hi = if w + pw > dx { ((w + pw - dx - 1) / sw + 1).min(ow) } else { 0 };
+        if x_lo >= x_hi {
+            continue;
+        }
+        for (r, out_row) in column.chunks_exact(ow).enumerate() {
+            let (z, y) = ((row0 + r) / oh, (row0 + r) % oh);
+            let (iz, iy) = ((z * sd + dz) as isize - pd as isize, (y * sh + dy) as isize - ph as isize);
+            if iz < 0 || iy < 0 || iz as usize >= d || iy as usize >= h {
+                continue;
+            }
+            let dst = &mut dx_c[(iz as usize * h + iy as usize) * w..][..w];
+            let first = x_lo * sw + dx - pw;
+            if sw == 1 {
+                dst[first..first + (x_hi - x_lo)].iter_mut().zip(&out_row[x_lo..x_hi]).for_each(|(o, v)| *o += v);
+            } else {
+                for (i, v) in (first..).step_by(sw).zip(&out_row[x_lo..x_hi]) {
+                    dst[i] += v;
+                }
+            }
+        }
+    }
 }
 
 thread_local! {
@@ -497,6 +605,72 @@ mod tests {
         }
     }
 
+    /// ∂L/∂x of the convolution for the output gradient `grad`, in float64: the definition read backwards (each
+    /// output's gradient times each tap's weight, added onto the input value that tap read).
+    fn reference_input_grad(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f64> {
+        let [n, c, d, h, w] = g.input;
+        let [co, kd, kh, kw] = g.kernel;
+        let [od, oh, ow] = g.output();
+        let mut dx = vec![0.0f64; n * c * d * h * w];
+        for b in 0..n {
+            for o in 0..co {
+                for (z, y, xo) in (0..od).flat_map(|z| (0..oh).flat_map(move |y| (0..ow).map(move |x| (z, y, x)))) {
+                    let dy = f64::from(grad[(((b * co + o) * od + z) * oh + y) * ow + xo]);
+                    for (ci, dz, ty, tx) in (0..c).flat_map(|ci| {
+                        (0..kd).flat_map(move |dz| (0..kh).flat_map(move |dy| (0..kw).map(move |dx| (ci, dz, dy, dx))))
+                    }) {
+                        let iz = (z * g.stride[0] + dz) as isize - g.padding[0].0 as isize;
+                        let iy = (y * g.stride[1] + ty) as isize - g.padding[1].0 as isize;
+                        let ix = (xo * g.stride[2] + tx) as isize - g.padding[2].0 as isize;
+                        if iz < 0 || iy < 0 || ix < 0 || iz as usize >= d || iy as usize >= h || ix as usize >= w {
+                            continue;
+                        }
+                        let wv = f64::from(weight[(((o * c + ci) * kd + dz) * kh + ty) * kw + tx]);
+                        dx[(((b * c + ci) * d + iz as usize) * h + iy as usize) * w + ix as usize] += dy * wv;
+                    }
+                }
+            }
+        }
+        dx
+    }
+
+    #[test]
+    fn the_input_gradient_matches_the_definition_for_any_stride() {
+        // col2im against the definition: stride 2 on every axis with padding, the FPN's 5×5 stride 2 over several
+        // bands (2·25·160 column elements per row: 6 bands of 33 rows), a stride along one axis, stride 1.
+        let mut rng = Rng::new(9);
+        let cases = [
+            ConvGeometry { input: [2, 3, 5, 8, 7], kernel: [2, 3, 3, 3], stride: [2, 2, 2], padding: [(1, 1); 3] },
+            ConvGeometry {
+                input: [1, 2, 1, 400, 320],
+                kernel: [3, 1, 5, 5],
+                stride: [1, 2, 2],
+                padding: [(0, 0), (2, 2), (2, 2)],
+            },
+            ConvGeometry {
+                input: [1, 2, 1, 5, 9],
+                kernel: [4, 1, 3, 2],
+                stride: [1, 1, 3],
+                padding: [(0, 0), (2, 0), (0, 1)],
+            },
+            ConvGeometry {
+                input: [1, 3, 2, 6, 5],
+                kernel: [2, 1, 3, 3],
+                stride: [1; 3],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+        ];
+        for g in cases {
+            let [n, c, _, _, _] = g.input;
+            let [co, kd, kh, kw] = g.kernel;
+            let [od, oh, ow] = g.output();
+            let grad = rng.uniform_vec(n * co * od * oh * ow, -1.0, 1.0);
+            let weight = rng.uniform_vec(co * c * kd * kh * kw, -1.0, 1.0);
+            let got = conv3d_input_grad_pixel_major(&grad, &weight, &g);
+            assert_close(&got, &reference_input_grad(&grad, &weight, &g));
+        }
+    }
+
     #[test]
     fn bands_cover_every_output_row() {
         // K·W_out = 2·9·300 = 5400 column elements per row: a band holds 48 of the 1000 rows, so 21 bands, the
@@ -569,9 +743,16 @@ mod tests {
                 .init(&device);
             let x = Tensor::<4>::random([2, 4, 9, 10], Distribution::Normal(0.0, 1.0), &device);
             let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
-            let lowered = host_runs(Kernel::LoweredConvolution);
+            let (op, lowered) = (host_runs(Kernel::Convolution), host_runs(Kernel::LoweredConvolution));
             assert_close(&to_vec(&conv.convolve(x)), &want);
-            assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + 1, "a strided layer is lowered: {device:?}");
+            // Strided too: flex's buffers read in place by the op of `flex_autodiff`; ndarray's copied and lowered.
+            let flex = device == Device::flex();
+            assert_eq!(host_runs(Kernel::Convolution), op + u64::from(flex), "a strided layer: {device:?}");
+            assert_eq!(
+                host_runs(Kernel::LoweredConvolution),
+                lowered + u64::from(!flex),
+                "a strided layer: {device:?}"
+            );
 
             let conv =
                 Conv3dConfig::new([3, 5], [3, 3, 3]).with_padding(PaddingConfig3d::Explicit(1, 1, 1)).init(&device);
@@ -579,8 +760,6 @@ mod tests {
             let want: Vec<f64> = to_vec(&conv.forward(x.clone())).into_iter().map(f64::from).collect();
             let (op, lowered) = (host_runs(Kernel::Convolution), host_runs(Kernel::LoweredConvolution));
             assert_close(&to_vec(&conv.convolve(x)), &want);
-            // Stride 1: flex's buffers read in place by the op of `flex_autodiff`; ndarray's copied and lowered.
-            let flex = device == Device::flex();
             assert_eq!(host_runs(Kernel::Convolution), op + u64::from(flex), "{device:?}");
             assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + u64::from(!flex), "{device:?}");
         }
@@ -594,9 +773,10 @@ mod tests {
             let bias = Tensor::<1>::random([4], Distribution::Normal(0.0, 1.0), &device);
             let options = ConvOptions::new_with_padding([2, 1], [(2, 0), (1, 1)], [1, 1], 1);
             let want = burn::tensor::module::conv2d(x.clone(), weight.clone(), Some(bias.clone()), options.clone());
-            let lowered = host_runs(Kernel::LoweredConvolution);
+            let host = || host_runs(Kernel::Convolution) + host_runs(Kernel::LoweredConvolution);
+            let before = host();
             let got = conv2d(x, weight, Some(bias), options);
-            assert_eq!(host_runs(Kernel::LoweredConvolution), lowered + 1, "the host kernel ran on {device:?}");
+            assert_eq!(host(), before + 1, "a host kernel ran on {device:?}");
             assert_eq!(got.dims(), want.dims());
             assert_close(&to_vec(&got), &to_vec(&want).into_iter().map(f64::from).collect::<Vec<_>>());
         }

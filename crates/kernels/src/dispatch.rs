@@ -75,9 +75,11 @@ pub fn without_host_kernels<R>(f: impl FnOnce() -> R) -> R {
 /// The host kernels, as [`host_runs`] counts them: one count per call of an entry that took its host kernel.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kernel {
-    /// A stride-1 convolution through [`crate::flex_autodiff`]'s op on flex (tracked or not).
+    /// A convolution through [`crate::flex_autodiff`]'s op on flex (tracked or not, strided or not).
     Convolution,
-    /// A convolution through the pixel-major lowering of a host copy (strided layers; ndarray where untracked).
+    /// A transposed convolution through [`crate::flex_autodiff`]'s op on flex (tracked or not).
+    TransposedConvolution,
+    /// A convolution through the pixel-major lowering of a host copy (ndarray, where untracked).
     LoweredConvolution,
     /// The bilinear resize in one host pass (untracked).
     Resize,
@@ -94,7 +96,7 @@ pub enum Kernel {
 }
 
 impl Kernel {
-    const COUNT: usize = 8;
+    const COUNT: usize = 9;
 
     fn index(self) -> usize {
         self as usize

@@ -1,19 +1,25 @@
 //! The ops of our own on flex, each with its own backward pass (burn's `#[backend_extension]`, routed to
-//! `Autodiff<Flex>`): the stride-1 convolution through the pixel-major lowering of [`crate::conv`], and the bilinear
+//! `Autodiff<Flex>`): the convolution and the transposed convolution through the pixel-major lowering of
+//! [`crate::conv`] (each one's backward pass is the other's forward map, plus the weight gradient), and the bilinear
 //! resize through [`crate::resize`]'s host pass and its adjoint. The only file that names a backend type (the
 //! extension is written against concrete backends).
 //!
 //! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
 //! `conv2d_weight_backward`, whose scatter loops are scalar: a ConvGRU step of MDR's finest stage spent ~70 % of
-//! its forward + backward time there (docs/BENCHMARKS.md). Here, with `y = x ⋆ W + b` (stride 1):
-//! - ∂L/∂x is the convolution of ∂L/∂y with the flipped, transposed kernel (`W'[ci, co, t] = W[co, ci, k−1−t]`,
-//!   padding `k − 1 − p` on each side), through the same lowering as the forward pass;
+//! its forward + backward time there (docs/BENCHMARKS.md). Here, with `y = x ⋆ W + b`:
+//! - ∂L/∂x, at stride 1, is the convolution of ∂L/∂y with the flipped, transposed kernel (`W'[ci, co, t] =
+//!   W[co, ci, k−1−t]`, padding `k − 1 − p` on each side), through the same lowering as the forward pass; strided,
+//!   `Wᵀ · ∂L/∂y` scattered back onto the input (col2im, [`conv3d_input_grad_pixel_major`]);
 //! - ∂L/∂W is `Σ_p ∂L/∂y[co, p] · cols[ci·taps + t, p]`, one GEMM per band of the forward pass's column matrix;
 //! - ∂L/∂b is `Σ_p ∂L/∂y[co, p]`.
 //!
-//! Used for f32 tensors on the flex device that autodiff tracks, `groups = 1`, no dilation, stride 1 and padding
-//! below the kernel (the network's 3×3 / 7×7 / 3×3×3 layers); everything else — ndarray's and the GPU backends'
-//! training, strided layers — keeps burn's convolution. [`crate::without_host_kernels`] turns it off too.
+//! A transposed convolution is that col2im map as its forward pass; its ∂L/∂x is the strided convolution of ∂L/∂y
+//! and its ∂L/∂W the strided convolution's weight gradient with input and output gradient swapped.
+//!
+//! Used for f32 tensors on the flex device, tracked or not, `groups = 1`, no dilation and padding below the kernel
+//! (the network's 3×3 / 5×5 / 7×7 / 3×3×3 layers, strided or not, and the regulariser's transposed (1, 3, 3) ones);
+//! everything else — ndarray's and the GPU backends' training — keeps burn's convolution.
+//! [`crate::without_host_kernels`] turns it off too.
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -25,14 +31,17 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 
-use crate::conv::{ConvGeometry, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
+use crate::conv::{ConvGeometry, conv3d_input_grad_pixel_major, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
 use crate::dispatch::{Kernel, Placement, ran};
 use crate::resize::{resize_planes, resize_planes_adjoint};
 
-/// Zero padding `(before, after)` along D, H, W of a stride-1 convolution.
+/// Zero padding `(before, after)` along D, H, W of a convolution.
 pub type Padding3 = [(usize, usize); 3];
 
-/// A stride-1 convolution whose backward pass runs on the host as GEMMs.
+/// Stride along D, H, W of a convolution.
+pub type Stride3 = [usize; 3];
+
+/// A convolution whose backward pass runs on the host as GEMMs.
 #[backend_extension(Flex, Autodiff)]
 pub trait HostConvBackend: Backend {
     /// `x [N, C_in, D, H, W]`, `weight [C_out, C_in, kd, kh, kw]`, `bias [C_out]` → `[N, C_out, D_out, H_out, W_out]`.
@@ -40,17 +49,60 @@ pub trait HostConvBackend: Backend {
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
+        stride: Stride3,
         padding: Padding3,
     ) -> FloatTensor<Self>;
 }
 
-fn geometry(x: &[usize], weight: &[usize], padding: Padding3) -> ConvGeometry {
+/// A transposed convolution, the adjoint of [`HostConvBackend`]'s map, with its backward pass on the host.
+#[backend_extension(Flex, Autodiff)]
+pub trait HostConvTransposeBackend: Backend {
+    /// `x [N, C_in, D, H, W]`, `weight [C_in, C_out, kd, kh, kw]`, `bias [C_out]` → `[N, C_out, out…]`, where the
+    /// convolution of an `out`-sized input with `stride` and `padding` has `x`'s size.
+    fn host_conv_transpose(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: Stride3,
+        padding: Padding3,
+        out: [usize; 3],
+    ) -> FloatTensor<Self>;
+}
+
+fn geometry(x: &[usize], weight: &[usize], stride: Stride3, padding: Padding3) -> ConvGeometry {
     ConvGeometry {
         input: [x[0], x[1], x[2], x[3], x[4]],
         kernel: [weight[0], weight[2], weight[3], weight[4]],
-        stride: [1; 3],
+        stride,
         padding,
     }
+}
+
+/// The convolution a transposed convolution is the adjoint of: its input is the transposed one's output
+/// `[N, C_out, out…]`, its kernel the same weight read as `[C_in → C_out]` backwards (`[C_in, C_out, k…]`).
+fn transposed_geometry(
+    x: &[usize],
+    weight: &[usize],
+    stride: Stride3,
+    padding: Padding3,
+    out: [usize; 3],
+) -> ConvGeometry {
+    ConvGeometry {
+        input: [x[0], weight[1], out[0], out[1], out[2]],
+        kernel: [weight[0], weight[2], weight[3], weight[4]],
+        stride,
+        padding,
+    }
+}
+
+/// `Σ` over every plane of `grad` `[N, C, …]` (planes of `pixels` values) per channel: a bias's gradient.
+fn bias_grad(grad: &[f32], channels: usize, pixels: usize) -> Vec<f32> {
+    // grad's planes are (item, channel) in order: channel = plane index mod C.
+    let mut db = vec![0.0f32; channels];
+    for (i, plane) in grad.chunks_exact(pixels).enumerate() {
+        db[i % channels] += plane.iter().sum::<f32>();
+    }
+    db
 }
 
 /// A flex tensor whose f32 values are one contiguous slice ([`slice`]); no copy when they already are (the
@@ -73,36 +125,41 @@ impl HostConvBackend for Flex {
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
+        stride: Stride3,
         padding: Padding3,
     ) -> FloatTensor<Self> {
-        let g = geometry(&x.shape(), &weight.shape(), padding);
+        let g = geometry(&x.shape(), &weight.shape(), stride, padding);
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let (out, shape) = conv3d_pixel_major(slice(&x), slice(&weight), Some(slice(&bias)), &g);
         flex_tensor(out, shape)
     }
 }
 
-/// The backward step: parents x, weight, bias; state the checkpoints of x and the weight, and the padding.
+/// The backward step: parents x, weight, bias; state the checkpoints of x and the weight, the stride and the
+/// padding.
 #[derive(Debug)]
 struct HostConvBackward;
 
 impl Backward<Flex, 3> for HostConvBackward {
-    type State = (NodeId, NodeId, Padding3);
+    type State = (NodeId, NodeId, Stride3, Padding3);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_weight, node_bias] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, weight_state, padding) = ops.state;
+        let (x_state, weight_state, stride, padding) = ops.state;
         let x = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(x_state);
         let weight = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(weight_state);
         let (x_shape, w_shape) = (x.shape(), weight.shape());
-        let g = geometry(&x_shape, &w_shape, padding);
+        let g = geometry(&x_shape, &w_shape, stride, padding);
         let [od, oh, ow] = g.output();
         let [n, c_in, ..] = g.input;
         let [c_out, kd, kh, kw] = g.kernel;
         let grad = contiguous(grad);
         let grad = slice(&grad);
-        if let Some(node) = node_x {
+        if let Some(node) = node_x.as_ref().filter(|_| stride != [1; 3]) {
+            let dx = conv3d_input_grad_pixel_major(grad, slice(&contiguous(weight.clone())), &g);
+            grads.register::<Flex>(node.id, flex_tensor(dx, std::array::from_fn::<usize, 5, _>(|i| x_shape[i])));
+        } else if let Some(node) = node_x {
             let weight = contiguous(weight);
             let weight = slice(&weight);
             let taps = kd * kh * kw;
@@ -135,13 +192,7 @@ impl Backward<Flex, 3> for HostConvBackward {
             );
         }
         if let Some(node) = node_bias {
-            let pixels = od * oh * ow;
-            // grad's planes are (item, channel) in order: channel = plane index mod C_out.
-            let mut db = vec![0.0f32; c_out];
-            for (i, plane) in grad.chunks_exact(pixels).enumerate() {
-                db[i % c_out] += plane.iter().sum::<f32>();
-            }
-            grads.register::<Flex>(node.id, flex_tensor(db, [c_out]));
+            grads.register::<Flex>(node.id, flex_tensor(bias_grad(grad, c_out, od * oh * ow), [c_out]));
         }
     }
 }
@@ -151,20 +202,111 @@ impl<C: CheckpointStrategy> HostConvBackend for Autodiff<Flex, C> {
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
+        stride: Stride3,
         padding: Padding3,
     ) -> FloatTensor<Self> {
         match HostConvBackward.prepare::<C>([x.node(), weight.node(), bias.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let x_state = prep.checkpoint(&x);
                 let weight_state = prep.checkpoint(&weight);
-                let out = Flex::host_conv(x.into_primitive(), weight.into_primitive(), bias.into_primitive(), padding);
-                prep.finish((x_state, weight_state, padding), out)
+                let (x, weight, bias) = (x.into_primitive(), weight.into_primitive(), bias.into_primitive());
+                prep.finish((x_state, weight_state, stride, padding), Flex::host_conv(x, weight, bias, stride, padding))
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::host_conv(
                 x.into_primitive(),
                 weight.into_primitive(),
                 bias.into_primitive(),
+                stride,
                 padding,
+            )),
+        }
+    }
+}
+
+impl HostConvTransposeBackend for Flex {
+    fn host_conv_transpose(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: Stride3,
+        padding: Padding3,
+        out: [usize; 3],
+    ) -> FloatTensor<Self> {
+        let g = transposed_geometry(&x.shape(), &weight.shape(), stride, padding, out);
+        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+        let mut y = conv3d_input_grad_pixel_major(slice(&x), slice(&weight), &g);
+        let pixels = out.iter().product::<usize>();
+        let bias = slice(&bias);
+        for (i, plane) in y.chunks_exact_mut(pixels).enumerate() {
+            let b = bias[i % bias.len()];
+            plane.iter_mut().for_each(|v| *v += b);
+        }
+        flex_tensor(y, g.input)
+    }
+}
+
+/// The transposed convolution's backward step: parents x, weight, bias; state the checkpoints of x and the
+/// weight, the stride, the padding and the output size.
+#[derive(Debug)]
+struct HostConvTransposeBackward;
+
+impl Backward<Flex, 3> for HostConvTransposeBackward {
+    type State = (NodeId, NodeId, Stride3, Padding3, [usize; 3]);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (x_state, weight_state, stride, padding, out) = ops.state;
+        let x = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(x_state);
+        let weight = checkpointer.retrieve_node_output::<FloatTensor<Flex>>(weight_state);
+        let (x_shape, w_shape) = (x.shape(), weight.shape());
+        let g = transposed_geometry(&x_shape, &w_shape, stride, padding, out);
+        let grad = contiguous(grad);
+        let grad = slice(&grad);
+        if let Some(node) = node_x {
+            // The convolution of ∂L/∂y, the map this one is the adjoint of.
+            let (dx, shape) = conv3d_pixel_major(grad, slice(&contiguous(weight)), None, &g);
+            debug_assert_eq!(shape.as_slice(), x_shape.as_slice());
+            grads.register::<Flex>(node.id, flex_tensor(dx, shape));
+        }
+        if let Some(node) = node_weight {
+            // dW[ci, co, t] = Σ x[ci, p] · ∂L/∂y[co, p·s + t − pad]: the convolution's weight gradient with ∂L/∂y
+            // as its input and x as its output gradient.
+            let dw = conv3d_weight_grad_pixel_major(grad, slice(&contiguous(x)), &g);
+            grads.register::<Flex>(node.id, flex_tensor(dw, std::array::from_fn::<usize, 5, _>(|i| w_shape[i])));
+        }
+        if let Some(node) = node_bias {
+            let c_out = g.input[1];
+            grads.register::<Flex>(node.id, flex_tensor(bias_grad(grad, c_out, out.iter().product()), [c_out]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> HostConvTransposeBackend for Autodiff<Flex, C> {
+    fn host_conv_transpose(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: Stride3,
+        padding: Padding3,
+        out: [usize; 3],
+    ) -> FloatTensor<Self> {
+        let parents = [x.node(), weight.node(), bias.node()];
+        match HostConvTransposeBackward.prepare::<C>(parents).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let weight_state = prep.checkpoint(&weight);
+                let (x, weight, bias) = (x.into_primitive(), weight.into_primitive(), bias.into_primitive());
+                let y = Flex::host_conv_transpose(x, weight, bias, stride, padding, out);
+                prep.finish((x_state, weight_state, stride, padding, out), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::host_conv_transpose(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+                stride,
+                padding,
+                out,
             )),
         }
     }
@@ -223,8 +365,8 @@ pub(crate) fn host_resize(x: Tensor<4>, size: [usize; 2], align_corners: bool) -
 }
 
 /// Whether [`host_conv`] takes this convolution: f32 on the flex device, host kernels on, `groups = 1`, no
-/// dilation, stride 1, each side's padding below the kernel, and not 1×1 (flex runs those as one GEMM). Tracked
-/// or not: untracked, the op reads flex's buffers in place, where the plain lowering's `into_data` copied the
+/// dilation, each side's padding below the kernel, and not 1×1 (flex runs those as one GEMM). Strided or not,
+/// tracked or not: untracked, the op reads flex's buffers in place, where the plain lowering's `into_data` copied the
 /// input (twice: out of flex's storage, then into an aligned buffer; 2.8 % of an inference forward).
 pub(crate) fn takes<const D: usize, const K: usize>(
     x: &Tensor<D>,
@@ -239,18 +381,35 @@ pub(crate) fn takes<const D: usize, const K: usize>(
     Placement::of(x).flex()
         && Placement::of(weight).flex()
         && groups == 1
-        && stride.iter().all(|&s| s == 1)
+        && stride.iter().all(|&s| s >= 1)
         && dilation.iter().all(|&d| d == 1)
         && kernel.iter().zip(padding).all(|(&k, &(a, b))| a < k && b < k)
         && kernel.iter().any(|&k| k > 1)
 }
 
+/// Whether [`host_conv_transpose`] takes this transposed convolution: as [`takes`] for the convolution it is the
+/// adjoint of (padding on both sides below the kernel), and each output padding below its stride (burn's rule).
+pub(crate) fn takes_transpose<const K: usize>(
+    x: &Tensor<5>,
+    weight: &Tensor<5>,
+    groups: usize,
+    stride: &[usize; K],
+    dilation: &[usize; K],
+    padding: &[usize; K],
+    padding_out: &[usize; K],
+) -> bool {
+    let symmetric: [(usize, usize); K] = std::array::from_fn(|i| (padding[i], padding[i]));
+    takes(x, weight, groups, stride, dilation, &symmetric) && padding_out.iter().zip(stride).all(|(&o, &s)| o < s)
+}
+
 /// The convolution through [`HostConvBackend`]: `x [N, C_in, spatial…]` (2 or 3 spatial axes), `weight
-/// [C_out, C_in, k…]`, `bias [C_out]` (zeros, untracked, when the layer has none), `padding` per spatial axis.
+/// [C_out, C_in, k…]`, `bias [C_out]` (zeros, untracked, when the layer has none), `stride` and `padding` per
+/// spatial axis.
 pub(crate) fn host_conv<const D: usize, const K: usize>(
     x: Tensor<D>,
     weight: Tensor<D>,
     bias: Option<Tensor<1>>,
+    stride: [usize; K],
     padding: [(usize, usize); K],
 ) -> Tensor<D> {
     let (xd, wd) = (x.dims(), weight.dims());
@@ -259,12 +418,14 @@ pub(crate) fn host_conv<const D: usize, const K: usize>(
     };
     let padding3: Padding3 =
         if K == 2 { [(0, 0), padding[0], padding[1]] } else { std::array::from_fn(|i| padding[i]) };
+    let stride3: Stride3 = if K == 2 { [1, stride[0], stride[1]] } else { std::array::from_fn(|i| stride[i]) };
     ran(Kernel::Convolution);
     let bias = bias.unwrap_or_else(|| Tensor::zeros([wd[0]], &x.device()));
     let out = <Dispatch as HostConvBackend>::host_conv(
         x.reshape(as5(xd)).into_dispatch(),
         weight.reshape(as5(wd)).into_dispatch(),
         bias.into_dispatch(),
+        stride3,
         padding3,
     );
     let out = Tensor::<5>::from_dispatch(out);
@@ -272,6 +433,32 @@ pub(crate) fn host_conv<const D: usize, const K: usize>(
     let [n, c, _, oh, ow] = five;
     let dims: [usize; D] = std::array::from_fn(|i| if D == 4 { [n, c, oh, ow][i] } else { five[i] });
     out.reshape(dims)
+}
+
+/// The transposed convolution through [`HostConvTransposeBackend`]: `x [N, C_in, D, H, W]`, `weight [C_in, C_out,
+/// k…]`, `bias [C_out]` (zeros, untracked, when the layer has none) → `[N, C_out, out…]` with burn's output size
+/// `(in − 1)·s − 2p + k + p_out` per axis.
+pub(crate) fn host_conv_transpose(
+    x: Tensor<5>,
+    weight: Tensor<5>,
+    bias: Option<Tensor<1>>,
+    stride: [usize; 3],
+    padding: [usize; 3],
+    padding_out: [usize; 3],
+) -> Tensor<5> {
+    let (xd, wd) = (x.dims(), weight.dims());
+    let out: [usize; 3] =
+        std::array::from_fn(|i| (xd[i + 2] - 1) * stride[i] + wd[i + 2] + padding_out[i] - 2 * padding[i]);
+    ran(Kernel::TransposedConvolution);
+    let bias = bias.unwrap_or_else(|| Tensor::zeros([wd[1]], &x.device()));
+    Tensor::from_dispatch(<Dispatch as HostConvTransposeBackend>::host_conv_transpose(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        stride,
+        padding.map(|p| (p, p)),
+        out,
+    ))
 }
 
 #[cfg(test)]
@@ -284,14 +471,19 @@ mod tests {
     /// (x dims, weight dims, padding per spatial axis).
     type Case<const D: usize, const K: usize> = ([usize; D], [usize; D], [(usize, usize); K]);
 
+    /// (x dims, weight dims, stride, padding per spatial axis).
+    type StridedCase<const D: usize, const K: usize> = ([usize; D], [usize; D], [usize; K], [(usize, usize); K]);
+
     /// Gradients of ⟨conv(x, W, b), R⟩ with respect to x, W and b (each `None` when untracked).
     type Grads = (Option<Vec<f32>>, Vec<f32>, Option<Vec<f32>>, Vec<f32>);
 
+    #[allow(clippy::too_many_arguments)]
     fn conv_and_grads<const D: usize, const K: usize>(
         ours: bool,
         x: &Tensor<D>,
         weight: &Tensor<D>,
         bias: Option<&Tensor<1>>,
+        stride: [usize; K],
         padding: [(usize, usize); K],
         probe: &Tensor<D>,
     ) -> Grads {
@@ -299,10 +491,11 @@ mod tests {
         let bias = bias.map(|b| b.clone().require_grad());
         // burn's functional convolution of the same rank (its conv3d has no asymmetric padding).
         let y = if ours {
-            host_conv(x.clone(), weight.clone(), bias.clone(), padding)
+            host_conv(x.clone(), weight.clone(), bias.clone(), stride, padding)
         } else if K == 2 {
             let p: [(usize, usize); 2] = std::array::from_fn(|i| padding[i]);
-            let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1], p, [1, 1], 1);
+            let s: [usize; 2] = std::array::from_fn(|i| stride[i]);
+            let options = burn::tensor::ops::ConvOptions::new_with_padding(s, p, [1, 1], 1);
             let dims4 = |t: &Tensor<D>| -> [usize; 4] { std::array::from_fn(|i| t.dims()[i]) };
             as_rank(burn::tensor::module::conv2d(
                 x.clone().reshape(dims4(&x)),
@@ -312,7 +505,8 @@ mod tests {
             ))
         } else {
             let p: [(usize, usize); 3] = std::array::from_fn(|i| padding[i]);
-            let options = burn::tensor::ops::ConvOptions::new_with_padding([1, 1, 1], p, [1, 1, 1], 1);
+            let s: [usize; 3] = std::array::from_fn(|i| stride[i]);
+            let options = burn::tensor::ops::ConvOptions::new_with_padding(s, p, [1, 1, 1], 1);
             let dims5 = |t: &Tensor<D>| -> [usize; 5] { std::array::from_fn(|i| t.dims()[i]) };
             as_rank(burn::tensor::module::conv3d(
                 x.clone().reshape(dims5(&x)),
@@ -366,8 +560,8 @@ mod tests {
             let ow = xd[3] + padding[1].0 + padding[1].1 + 1 - wd[3];
             let probe = rng.tensor([xd[0], wd[0], oh, ow], -1.0, 1.0, &device);
             for bias in [Some(&b), None] {
-                let ours = conv_and_grads(true, &x, &w, bias, padding, &probe);
-                let burns = conv_and_grads(false, &x, &w, bias, padding, &probe);
+                let ours = conv_and_grads(true, &x, &w, bias, [1, 1], padding, &probe);
+                let burns = conv_and_grads(false, &x, &w, bias, [1, 1], padding, &probe);
                 let case = format!("{xd:?} {wd:?} {padding:?} bias {}", bias.is_some());
                 assert_close(&format!("y {case}"), &ours.3, &burns.3);
                 assert_close(&format!("dx {case}"), &ours.0.unwrap(), &burns.0.unwrap());
@@ -389,12 +583,110 @@ mod tests {
             let b = rng.tensor([wd[0]], -1.0, 1.0, &device);
             let out: [usize; 3] = std::array::from_fn(|i| xd[i + 2] + padding[i].0 + padding[i].1 + 1 - wd[i + 2]);
             let probe = rng.tensor([xd[0], wd[0], out[0], out[1], out[2]], -1.0, 1.0, &device);
-            let ours = conv_and_grads(true, &x, &w, Some(&b), padding, &probe);
-            let burns = conv_and_grads(false, &x, &w, Some(&b), padding, &probe);
+            let ours = conv_and_grads(true, &x, &w, Some(&b), [1; 3], padding, &probe);
+            let burns = conv_and_grads(false, &x, &w, Some(&b), [1; 3], padding, &probe);
             assert_close("y 3-D", &ours.3, &burns.3);
             assert_close("dx 3-D", &ours.0.unwrap(), &burns.0.unwrap());
             assert_close("dW 3-D", &ours.1, &burns.1);
             assert_close("db 3-D", &ours.2.unwrap(), &burns.2.unwrap());
+        }
+    }
+
+    /// The output size along one axis: `(len + before + after − k) / s + 1`.
+    fn out_len(len: usize, k: usize, s: usize, (a, b): (usize, usize)) -> usize {
+        (len + a + b - k) / s + 1
+    }
+
+    #[test]
+    fn strided_host_convolutions_give_burns_values_and_gradients() {
+        // The FPN's 5×5 and 3×3 stride-2 layers (odd and even sizes: the last row of taps reaches the padding or
+        // not), a stride along one axis only, and the regulariser's (1, 3, 3) stride-(1, 2, 2) layer; batch 2.
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(15);
+        let cases2: [StridedCase<4, 2>; 4] = [
+            ([2, 3, 9, 8], [4, 3, 5, 5], [2, 2], [(2, 2), (2, 2)]),
+            ([1, 4, 8, 7], [5, 4, 3, 3], [2, 2], [(1, 1), (1, 1)]),
+            ([1, 2, 7, 9], [3, 2, 3, 3], [1, 2], [(1, 1), (1, 1)]),
+            ([1, 2, 6, 6], [3, 2, 3, 3], [3, 3], [(0, 0), (1, 1)]),
+        ];
+        for (xd, wd, stride, padding) in cases2 {
+            let x = rng.tensor(xd, -1.0, 1.0, &device);
+            let w = rng.tensor(wd, -1.0, 1.0, &device);
+            let b = rng.tensor([wd[0]], -1.0, 1.0, &device);
+            assert!(takes(&x.clone().require_grad(), &w, 1, &stride, &[1, 1], &padding), "{xd:?} {wd:?}");
+            let (oh, ow) = (out_len(xd[2], wd[2], stride[0], padding[0]), out_len(xd[3], wd[3], stride[1], padding[1]));
+            let probe = rng.tensor([xd[0], wd[0], oh, ow], -1.0, 1.0, &device);
+            let before = crate::host_runs(Kernel::Convolution);
+            let ours = conv_and_grads(true, &x, &w, Some(&b), stride, padding, &probe);
+            assert_eq!(crate::host_runs(Kernel::Convolution), before + 1, "the op of our own ran");
+            let burns = conv_and_grads(false, &x, &w, Some(&b), stride, padding, &probe);
+            let case = format!("{xd:?} {wd:?} stride {stride:?} {padding:?}");
+            assert_close(&format!("y {case}"), &ours.3, &burns.3);
+            assert_close(&format!("dx {case}"), &ours.0.unwrap(), &burns.0.unwrap());
+            assert_close(&format!("dW {case}"), &ours.1, &burns.1);
+            assert_close(&format!("db {case}"), &ours.2.unwrap(), &burns.2.unwrap());
+        }
+        let (xd, wd, stride, padding) = ([2, 3, 3, 7, 6], [4, 3, 1, 3, 3], [1, 2, 2], [(0, 0), (1, 1), (1, 1)]);
+        let x = rng.tensor(xd, -1.0, 1.0, &device);
+        let w = rng.tensor(wd, -1.0, 1.0, &device);
+        let out: [usize; 3] = std::array::from_fn(|i| out_len(xd[i + 2], wd[i + 2], stride[i], padding[i]));
+        let probe = rng.tensor([xd[0], wd[0], out[0], out[1], out[2]], -1.0, 1.0, &device);
+        let ours = conv_and_grads(true, &x, &w, None, stride, padding, &probe);
+        let burns = conv_and_grads(false, &x, &w, None, stride, padding, &probe);
+        assert_close("y 3-D strided", &ours.3, &burns.3);
+        assert_close("dx 3-D strided", &ours.0.unwrap(), &burns.0.unwrap());
+        assert_close("dW 3-D strided", &ours.1, &burns.1);
+    }
+
+    #[test]
+    fn the_host_transposed_convolution_gives_burns_values_and_gradients() {
+        // The regulariser's (1, 3, 3) stride-(1, 2, 2) layer with padding (0, 1, 1) and output padding (0, 1, 1)
+        // (doubles H and W), without and with output padding, a 2×2 stride-2 kernel (DPT-like, no overlap),
+        // a stride-1 case with depth taps; with and without a bias; batch 2.
+        let device = Device::flex().autodiff();
+        let mut rng = Rng::new(16);
+        type TransposedCase = ([usize; 5], [usize; 5], [usize; 3], [usize; 3], [usize; 3]);
+        let cases: [TransposedCase; 4] = [
+            ([2, 4, 3, 5, 4], [4, 3, 1, 3, 3], [1, 2, 2], [0, 1, 1], [0, 1, 1]),
+            ([1, 3, 2, 4, 5], [3, 2, 1, 3, 3], [1, 2, 2], [0, 1, 1], [0, 0, 0]),
+            ([1, 2, 1, 3, 4], [2, 3, 1, 2, 2], [1, 2, 2], [0, 0, 0], [0, 0, 0]),
+            ([1, 2, 4, 3, 3], [2, 2, 3, 3, 3], [1, 1, 1], [1, 1, 1], [0, 0, 0]),
+        ];
+        for (i, (xd, wd, stride, padding, padding_out)) in cases.into_iter().enumerate() {
+            let x = rng.tensor(xd, -1.0, 1.0, &device);
+            let w = rng.tensor(wd, -1.0, 1.0, &device);
+            let b = (i % 2 == 0).then(|| rng.tensor([wd[1]], -1.0, 1.0, &device));
+            assert!(takes_transpose(&x, &w, 1, &stride, &[1; 3], &padding, &padding_out), "{xd:?} {wd:?}");
+            let out: [usize; 3] =
+                std::array::from_fn(|a| (xd[a + 2] - 1) * stride[a] + wd[a + 2] + padding_out[a] - 2 * padding[a]);
+            let probe = rng.tensor([xd[0], wd[1], out[0], out[1], out[2]], -1.0, 1.0, &device);
+            let run = |ours: bool| {
+                let (x, w) = (x.clone().require_grad(), w.clone().require_grad());
+                let b = b.clone().map(Tensor::require_grad);
+                let y = if ours {
+                    host_conv_transpose(x.clone(), w.clone(), b.clone(), stride, padding, padding_out)
+                } else {
+                    let options = burn::tensor::ops::ConvTransposeOptions::new(stride, padding, padding_out, [1; 3], 1);
+                    burn::tensor::module::conv_transpose3d(x.clone(), w.clone(), b.clone(), options)
+                };
+                assert_eq!(y.dims(), [xd[0], wd[1], out[0], out[1], out[2]]);
+                let values = to_vec(&y);
+                let g = (y * probe.clone()).sum().backward();
+                let grad = |t: &Tensor<5>| to_vec(&t.grad(&g).expect("tracked"));
+                (values, grad(&x), grad(&w), b.and_then(|b| b.grad(&g)).map(|g| to_vec(&g)))
+            };
+            let before = crate::host_runs(Kernel::TransposedConvolution);
+            let ours = run(true);
+            assert_eq!(crate::host_runs(Kernel::TransposedConvolution), before + 1, "the op of our own ran");
+            let burns = run(false);
+            let case = format!("{xd:?} {wd:?} stride {stride:?} padding {padding:?} out {padding_out:?}");
+            assert_close(&format!("y {case}"), &ours.0, &burns.0);
+            assert_close(&format!("dx {case}"), &ours.1, &burns.1);
+            assert_close(&format!("dW {case}"), &ours.2, &burns.2);
+            assert_eq!(ours.3.is_some(), b.is_some());
+            if let (Some(a), Some(c)) = (ours.3, burns.3) {
+                assert_close(&format!("db {case}"), &a, &c);
+            }
         }
     }
 
@@ -450,7 +742,7 @@ mod tests {
     }
 
     #[test]
-    fn only_stride_1_grouped_free_non_pointwise_flex_convolutions_are_taken() {
+    fn only_grouped_free_undilated_non_pointwise_flex_convolutions_are_taken() {
         let mut rng = Rng::new(13);
         let flex = Device::flex().autodiff();
         let x = rng.tensor([1, 2, 5, 6], -1.0, 1.0, &flex).require_grad();
@@ -462,7 +754,7 @@ mod tests {
         let plain = Device::flex();
         let (xp, wp) = (rng.tensor([1, 2, 5, 6], -1.0, 1.0, &plain), rng.tensor([3, 2, 3, 3], -1.0, 1.0, &plain));
         assert!(takes(&xp, &wp, 1, &[1, 1], &[1, 1], &same), "inference on plain flex");
-        assert!(!takes(&x, &w, 1, &[2, 1], &[1, 1], &same), "strided");
+        assert!(takes(&x, &w, 1, &[2, 1], &[1, 1], &same), "strided");
         assert!(!takes(&x, &w, 2, &[1, 1], &[1, 1], &same), "grouped");
         assert!(!takes(&x, &w, 1, &[1, 1], &[2, 1], &same), "dilated");
         assert!(!takes(&x, &w, 1, &[1, 1], &[1, 1], &[(3, 1), (1, 1)]), "padding beyond the kernel");

@@ -9,11 +9,14 @@
 //! the network at V = 5). The shapes are those of the network at the given input size: FPN convolutions on the
 //! five views, the regulariser's 3-D convolutions at stage 1 (D = 8, 1/8) and stage 4 (D = 4, full size), MDR's
 //! depth encoders, GRU gates and heads at stage 1 (hidden 64, 1/8) and stage 4 (hidden 16, full size).
+//! The regulariser's strided (1,3,3) convolutions and its transposed ones (stride (1,2,2)) are timed forward and,
+//! on the autodiff device, forward + backward: `burn:` with the host kernels off (burn_flex's kernels and
+//! backward), `host:` through `Convolve` (the ops of `kernels::flex_autodiff` on flex).
 
 use std::time::Instant;
 
 use burn::module::Param;
-use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig};
+use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::module::{conv2d, conv3d};
 use burn::tensor::ops::ConvOptions;
@@ -95,6 +98,64 @@ fn conv3(name: &str, device: &Device, [b, ci, co, d, h, w, kd]: [usize; 7]) {
     report(&format!("lowered:{name}"), shape, macs, s);
 }
 
+/// The regulariser's (1,3,3) stride-(1,2,2) convolution `ci → co` on `[b, ci, d, h, w]` (`transposed`: the
+/// transposed one from `[b, ci, d, h/2, w/2]` up to `h × w`), burn's kernels against `Convolve`, forward and
+/// forward + backward.
+fn strided3(name: &str, device: &Device, [b, ci, co, d, h, w]: [usize; 6], transposed: bool) {
+    enum Layer {
+        Down(Conv3d),
+        Up(ConvTranspose3d),
+    }
+    let init = |device: &Device| {
+        if transposed {
+            let conv = ConvTranspose3dConfig::new([ci, co], [1, 3, 3])
+                .with_stride([1, 2, 2])
+                .with_padding([0, 1, 1])
+                .with_padding_out([0, 1, 1])
+                .with_bias(false);
+            Layer::Up(conv.init(device))
+        } else {
+            let conv = Conv3dConfig::new([ci, co], [1, 3, 3])
+                .with_stride([1, 2, 2])
+                .with_padding(PaddingConfig3d::Explicit(0, 1, 1))
+                .with_bias(false);
+            Layer::Down(conv.init(device))
+        }
+    };
+    let input = if transposed { [b, ci, d, h / 2, w / 2] } else { [b, ci, d, h, w] };
+    let macs = (b * ci * co * d * 9 * (h / 2) * (w / 2)) as f64;
+    let shape = format!("{b}x{ci}->{co}x{d}x{h}x{w}");
+    let kind = if transposed { "deconv3d" } else { "conv3d_s2" };
+    for train in [false, true] {
+        let device = if train { device.clone().autodiff() } else { device.clone() };
+        let layer = init(&device);
+        let x = Tensor::<5>::random(input, Distribution::Normal(0.0, 1.0), &device);
+        let x = if train { x.require_grad() } else { x };
+        let run = |host: bool| {
+            let forward = |x: Tensor<5>| match (&layer, host) {
+                (Layer::Down(c), true) => c.convolve(x),
+                (Layer::Down(c), false) => c.forward(x),
+                (Layer::Up(c), true) => c.convolve(x),
+                (Layer::Up(c), false) => c.forward(x),
+            };
+            let step = || {
+                let y = forward(x.clone());
+                if train {
+                    let _ = y.sum().backward();
+                } else {
+                    let _ = y.slice([0..1, 0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+                }
+            };
+            if host { time(step) } else { kernels::without_host_kernels(|| time(step)) }
+        };
+        let pass = if train { "train" } else { "infer" };
+        for host in [false, true] {
+            let who = if host { "host" } else { "burn" };
+            report(&format!("{who}:{kind}:{name}:{pass}"), shape.clone(), macs, run(host));
+        }
+    }
+}
+
 fn matmul(device: &Device, [m, k, n]: [usize; 3]) {
     let a = Tensor::<2>::random([m, k], Distribution::Normal(0.0, 1.0), device);
     let bm = Tensor::<2>::random([k, n], Distribution::Normal(0.0, 1.0), device);
@@ -142,6 +203,13 @@ fn main() {
         conv2(&format!("mdr_{tag}_gru_input"), &device, [1, 3 * hd + c, 3 * hd, hh, ww, 3]);
         conv2(&format!("mdr_{tag}_gru_hidden"), &device, [1, hd, 2 * hd, hh, ww, 3]);
         conv2(&format!("mdr_{tag}_head_out"), &device, [1, hd, 1, hh, ww, 3]);
+    }
+    // The regulariser's strided and transposed layers at stage 4 (D = 4, full size) and stage 1 (D = 8, 1/8).
+    for (tag, d, hh, ww) in [("s4", 4, h, w), ("s1", 8, h8, w8)] {
+        strided3(&format!("reg_{tag}_down1"), &device, [1, 8, 16, d, hh, ww], false);
+        strided3(&format!("reg_{tag}_down2"), &device, [1, 16, 32, d, hh / 2, ww / 2], false);
+        strided3(&format!("reg_{tag}_up2"), &device, [1, 32, 16, d, hh / 2, ww / 2], true);
+        strided3(&format!("reg_{tag}_up1"), &device, [1, 16, 8, d, hh, ww], true);
     }
     println!("peak_rss_mib={:.0}", common::peak_rss_mib());
 }

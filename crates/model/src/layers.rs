@@ -234,7 +234,7 @@ impl DeconvBnAct3dConfig {
 impl DeconvBnAct3d {
     /// `[N, C_in, D, H, W] -> [N, C_out, D, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        self.activation.forward(normalise(&self.norm, self.statistics, self.conv.forward(x)))
+        self.activation.forward(normalise(&self.norm, self.statistics, self.conv.convolve(x)))
     }
 }
 

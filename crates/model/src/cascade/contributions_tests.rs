@@ -914,6 +914,7 @@ fn the_whole_network_gives_the_same_outputs_and_gradients_with_host_kernels_on_a
     let runs = || -> Vec<u64> {
         [
             Kernel::Convolution,
+            Kernel::TransposedConvolution,
             Kernel::LoweredConvolution,
             Kernel::Resize,
             Kernel::TrackedResize,
@@ -938,9 +939,20 @@ fn the_whole_network_gives_the_same_outputs_and_gradients_with_host_kernels_on_a
     let off = delta(&before, &runs());
     // Every untracked host kernel ran (the tracked ones are for training below); none with the switch off.
     for (i, name) in
-        ["convolution", "lowered convolution", "resize", "", "attention", "activation", "cost volume", "GRU gates"]
-            .iter()
-            .enumerate()
+        // On flex every convolution takes the op of `flex_autodiff` (the copying lowering is ndarray's).
+        [
+            "convolution",
+            "transposed convolution",
+            "",
+            "resize",
+            "",
+            "attention",
+            "activation",
+            "cost volume",
+            "GRU gates",
+        ]
+        .iter()
+        .enumerate()
     {
         if !name.is_empty() {
             assert!(on[i] > 0, "inference: the host {name} did not run ({on:?})");
@@ -966,7 +978,10 @@ fn the_whole_network_gives_the_same_outputs_and_gradients_with_host_kernels_on_a
     let before = runs();
     let (outputs_on, grads_on) = step(s.input.clone());
     let on = delta(&before, &runs());
-    assert!(on[0] > 0 && on[3] > 0, "training: the tracked convolution and resize ops ran ({on:?})");
+    assert!(
+        on[0] > 0 && on[1] > 0 && on[4] > 0,
+        "training: the tracked convolution, transposed convolution and resize ops ran ({on:?})"
+    );
     let (outputs_off, grads_off) = without_host_kernels(|| step(s.input.clone()));
     let mut perturbed = s.input.clone();
     perturbed.images = perturbed.images.mul_scalar(1.0 + 1e-6);
