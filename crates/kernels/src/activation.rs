@@ -1,5 +1,6 @@
 //! GELU and SiLU on any tensor: the vectorised loops of [`crate::fast_math`] where no gradient is kept on a CPU
-//! backend, burn's ops elsewhere.
+//! backend, burn's ops elsewhere. The leaky ReLU: one pass each way on flex, tracked or not
+//! ([`crate::flex_autodiff`]), burn's op elsewhere.
 
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
@@ -30,6 +31,16 @@ pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     on_host_or(x, silu_in_place, burn::tensor::activation::silu)
 }
 
+/// Leaky ReLU (`x < 0 ? slope · x : x`) on any tensor: one pass forward and one backward on flex, tracked or not;
+/// burn's op (a comparison, a product and a select; two selects backward) elsewhere.
+pub fn leaky_relu<const D: usize>(x: Tensor<D>, slope: f64) -> Tensor<D> {
+    if Placement::of(&x).flex() {
+        crate::flex_autodiff::host_leaky_relu(x, slope)
+    } else {
+        burn::tensor::activation::leaky_relu(x, slope)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use burn::tensor::{Device, Tensor};
@@ -54,6 +65,37 @@ mod tests {
                     assert!((g - w).abs() < 2e-6 * (1.0 + w.abs()), "{name}: {g} vs {w}");
                 }
             }
+        }
+        // The leaky ReLU, on flex tracked or not, elsewhere burn's: the same values (two products of the same
+        // floats) and, tracked, the same gradient (slope below 0, 1 from 0 up: burn's select keeps x at 0).
+        let cases = [
+            (Device::flex(), false, true),
+            (Device::flex().autodiff(), true, true),
+            (crate::test_support::ndarray().autodiff(), true, false),
+        ];
+        for (device, tracked, flex) in cases {
+            let mut values = Rng::new(6).uniform_vec(3 * 5 * 70, -2.0, 2.0);
+            values[..4].copy_from_slice(&[0.0, -0.0, 1e-30, -1e-30]);
+            let x = Tensor::<3>::from_data(burn::tensor::TensorData::new(values, [3, 5, 70]), &device);
+            let probe = Rng::new(7).tensor([3, 5, 70], -1.0, 1.0, &device);
+            let run = |ours: bool| {
+                let x = if tracked { x.clone().require_grad() } else { x.clone() };
+                let y = if ours {
+                    super::leaky_relu(x.clone(), 0.1)
+                } else {
+                    burn::tensor::activation::leaky_relu(x.clone(), 0.1)
+                };
+                let values = to_vec(&y);
+                let grad = tracked.then(|| {
+                    let g = (y * probe.clone()).sum().backward();
+                    to_vec(&x.grad(&g).expect("tracked"))
+                });
+                (values, grad)
+            };
+            let before = host_runs(Kernel::LeakyRelu);
+            let ours = run(true);
+            assert_eq!(host_runs(Kernel::LeakyRelu), before + u64::from(flex), "the op ran on flex only: {device:?}");
+            assert_eq!(ours, run(false), "leaky ReLU on {device:?}");
         }
         // Tracked: burn's op, no host run.
         let tracked = Rng::new(4).tensor([4], -1.0, 1.0, &Device::flex().autodiff()).require_grad();

@@ -93,10 +93,12 @@ pub enum Kernel {
     CostVolume,
     /// The ConvGRU gate arithmetic (untracked).
     GruGates,
+    /// The leaky ReLU in one pass each way (flex, tracked or not).
+    LeakyRelu,
 }
 
 impl Kernel {
-    const COUNT: usize = 9;
+    const COUNT: usize = 10;
 
     fn index(self) -> usize {
         self as usize

@@ -1,7 +1,8 @@
 //! The ops of our own on flex, each with its own backward pass (burn's `#[backend_extension]`, routed to
 //! `Autodiff<Flex>`): the convolution and the transposed convolution through the pixel-major lowering of
 //! [`crate::conv`] (each one's backward pass is the other's forward map, plus the weight gradient), and the bilinear
-//! resize through [`crate::resize`]'s host pass and its adjoint. The only file that names a backend type (the
+//! resize through [`crate::resize`]'s host pass and its adjoint, and the leaky ReLU in one pass each way (burn's is a
+//! comparison, a product and a select forward and two selects backward, over every full-size FPN map). The only file that names a backend type (the
 //! extension is written against concrete backends).
 //!
 //! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
@@ -32,6 +33,8 @@ use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_e
 use burn::tensor::{Tensor, TensorData};
 
 use crate::conv::{ConvGeometry, conv3d_input_grad_pixel_major, conv3d_pixel_major, conv3d_weight_grad_pixel_major};
+use rayon::prelude::*;
+
 use crate::dispatch::{Kernel, Placement, ran};
 use crate::resize::{resize_planes, resize_planes_adjoint};
 
@@ -310,6 +313,86 @@ impl<C: CheckpointStrategy> HostConvTransposeBackend for Autodiff<Flex, C> {
             )),
         }
     }
+}
+
+/// The leaky ReLU in place with its own backward pass, which keeps one bit per value (where the input was below 0).
+#[backend_extension(Flex, Autodiff)]
+pub trait HostLeakyReluBackend: Backend {
+    /// `x < 0 ? slope · x : x`, any shape (burn's `leaky_relu`).
+    fn host_leaky_relu(x: FloatTensor<Self>, slope: f32) -> FloatTensor<Self>;
+}
+
+/// Values per parallel chunk of the element-wise passes: a multiple of 64, so that a chunk covers whole words of
+/// the sign mask.
+const CHUNK: usize = 1 << 14;
+
+/// `f` over the values of `t`, in place where flex holds them alone (a copy otherwise), in parallel chunks of
+/// [`CHUNK`] with the chunk's index.
+fn map_in_place(t: FloatTensor<Flex>, f: impl Fn(usize, &mut [f32]) + Sync) -> FloatTensor<Flex> {
+    let mut t = contiguous(t);
+    let (start, end) = t.layout().contiguous_offsets().expect("contiguous");
+    t.storage_mut::<f32>()[start..end].par_chunks_mut(CHUNK).enumerate().for_each(|(i, c)| f(i, c));
+    t
+}
+
+fn leaky_in_place(values: &mut [f32], slope: f32) {
+    values.iter_mut().for_each(|v| *v = if *v < 0.0 { *v * slope } else { *v });
+}
+
+impl HostLeakyReluBackend for Flex {
+    fn host_leaky_relu(x: FloatTensor<Self>, slope: f32) -> FloatTensor<Self> {
+        map_in_place(x, |_, c| leaky_in_place(c, slope))
+    }
+}
+
+/// The leaky ReLU's backward step: bit `i` of the mask is set where input value `i` was below 0; the slope.
+#[derive(Debug)]
+struct HostLeakyReluBackward;
+
+impl Backward<Flex, 1> for HostLeakyReluBackward {
+    type State = (Vec<u64>, f32);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (negative, slope) = ops.state;
+        if let Some(node) = node_x {
+            let dx = map_in_place(grad, |chunk, c| {
+                let words = &negative[chunk * CHUNK / 64..];
+                for (i, g) in c.iter_mut().enumerate() {
+                    if words[i / 64] >> (i % 64) & 1 == 1 {
+                        *g *= slope;
+                    }
+                }
+            });
+            grads.register::<Flex>(node.id, dx);
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> HostLeakyReluBackend for Autodiff<Flex, C> {
+    fn host_leaky_relu(x: FloatTensor<Self>, slope: f32) -> FloatTensor<Self> {
+        match HostLeakyReluBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let x = contiguous(x.into_primitive());
+                let values = slice(&x);
+                let mut negative = vec![0u64; values.len().div_ceil(64)];
+                negative.par_chunks_mut(CHUNK / 64).zip(values.par_chunks(CHUNK)).for_each(|(words, c)| {
+                    for (i, v) in c.iter().enumerate() {
+                        words[i / 64] |= u64::from(*v < 0.0) << (i % 64);
+                    }
+                });
+                prep.finish((negative, slope), Flex::host_leaky_relu(x, slope))
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::host_leaky_relu(x.into_primitive(), slope)),
+        }
+    }
+}
+
+/// The leaky ReLU through [`HostLeakyReluBackend`] (flex tensors, tracked or not).
+pub(crate) fn host_leaky_relu<const D: usize>(x: Tensor<D>, slope: f64) -> Tensor<D> {
+    ran(Kernel::LeakyRelu);
+    Tensor::from_dispatch(<Dispatch as HostLeakyReluBackend>::host_leaky_relu(x.into_dispatch(), slope as f32))
 }
 
 /// Bilinear resizing of `[B, C, H, W]` maps with its own backward pass (the adjoint of the same host pass;
@@ -626,16 +709,19 @@ mod tests {
             assert_close(&format!("dW {case}"), &ours.1, &burns.1);
             assert_close(&format!("db {case}"), &ours.2.unwrap(), &burns.2.unwrap());
         }
-        let (xd, wd, stride, padding) = ([2, 3, 3, 7, 6], [4, 3, 1, 3, 3], [1, 2, 2], [(0, 0), (1, 1), (1, 1)]);
-        let x = rng.tensor(xd, -1.0, 1.0, &device);
-        let w = rng.tensor(wd, -1.0, 1.0, &device);
-        let out: [usize; 3] = std::array::from_fn(|i| out_len(xd[i + 2], wd[i + 2], stride[i], padding[i]));
-        let probe = rng.tensor([xd[0], wd[0], out[0], out[1], out[2]], -1.0, 1.0, &device);
-        let ours = conv_and_grads(true, &x, &w, None, stride, padding, &probe);
-        let burns = conv_and_grads(false, &x, &w, None, stride, padding, &probe);
-        assert_close("y 3-D strided", &ours.3, &burns.3);
-        assert_close("dx 3-D strided", &ours.0.unwrap(), &burns.0.unwrap());
-        assert_close("dW 3-D strided", &ours.1, &burns.1);
+        // The regulariser's layer on a map of 7×6, and on the coarsest maps of a 64×64 input (4×4 → 2×2, 2×2 → 1×1).
+        for xd in [[2, 3, 3, 7, 6], [1, 3, 2, 4, 4], [1, 3, 2, 2, 2]] {
+            let (wd, stride, padding) = ([4, 3, 1, 3, 3], [1, 2, 2], [(0, 0), (1, 1), (1, 1)]);
+            let x = rng.tensor(xd, -1.0, 1.0, &device);
+            let w = rng.tensor(wd, -1.0, 1.0, &device);
+            let out: [usize; 3] = std::array::from_fn(|i| out_len(xd[i + 2], wd[i + 2], stride[i], padding[i]));
+            let probe = rng.tensor([xd[0], wd[0], out[0], out[1], out[2]], -1.0, 1.0, &device);
+            let ours = conv_and_grads(true, &x, &w, None, stride, padding, &probe);
+            let burns = conv_and_grads(false, &x, &w, None, stride, padding, &probe);
+            assert_close(&format!("y 3-D strided {xd:?}"), &ours.3, &burns.3);
+            assert_close(&format!("dx 3-D strided {xd:?}"), &ours.0.unwrap(), &burns.0.unwrap());
+            assert_close(&format!("dW 3-D strided {xd:?}"), &ours.1, &burns.1);
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d, PaddingConfig3d};
-use burn::tensor::activation::{leaky_relu, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use kernels::conv::Convolve;
 
@@ -67,7 +67,7 @@ impl Activation {
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         match self {
             Activation::Relu => relu(x),
-            Activation::LeakyRelu(slope) => leaky_relu(x, *slope),
+            Activation::LeakyRelu(slope) => kernels::activation::leaky_relu(x, *slope),
             Activation::Silu => kernels::activation::silu(x),
             Activation::Identity => x,
         }
