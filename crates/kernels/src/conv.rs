@@ -72,14 +72,15 @@ impl Convolve<5> for ConvTranspose3d {
             &padding,
             &padding_out,
         );
-        let y = if takes {
-            crate::flex_autodiff::host_conv_transpose(x.clone(), weight, bias, stride, padding, padding_out)
-        } else {
-            self.forward(x.clone())
-        };
         // Each input value meets every weight of its input channel: C_out/groups · taps MACs.
         let [_, per_input @ ..] = self.weight.dims();
-        crate::profile::count_conv((x.shape().num_elements() * per_input.iter().product::<usize>()) as u64);
+        let macs = x.shape().num_elements() * per_input.iter().product::<usize>();
+        let y = if takes {
+            crate::flex_autodiff::host_conv_transpose(x, weight, bias, stride, padding, padding_out)
+        } else {
+            self.forward(x)
+        };
+        crate::profile::count_conv(macs as u64);
         y
     }
 }
