@@ -534,32 +534,44 @@ mod tests {
     use crate::test_support::{Rng, devices, to_vec};
     use crate::{Kernel, host_runs};
 
-    /// Direct float64 convolution, the definition written out: an independent reference.
-    fn reference(x: &[f32], weight: &[f32], bias: Option<&[f32]>, g: &ConvGeometry) -> Vec<f64> {
+    /// Every term of the convolution's definition: `(output index, input index, weight index)` for each output
+    /// value and each tap that reads inside the input (the padding reads zeros), indices into the flat NCDHW
+    /// output, input and weight.
+    fn terms(g: &ConvGeometry) -> Vec<(usize, usize, usize)> {
         let [n, c, d, h, w] = g.input;
         let [co, kd, kh, kw] = g.kernel;
         let [od, oh, ow] = g.output();
-        let mut out = vec![0.0f64; n * co * od * oh * ow];
-        for b in 0..n {
-            for o in 0..co {
-                for (z, y, xo) in (0..od).flat_map(|z| (0..oh).flat_map(move |y| (0..ow).map(move |x| (z, y, x)))) {
-                    let mut acc = bias.map_or(0.0, |bv| f64::from(bv[o]));
-                    for (ci, dz, dy, dx) in (0..c).flat_map(|ci| {
-                        (0..kd).flat_map(move |dz| (0..kh).flat_map(move |dy| (0..kw).map(move |dx| (ci, dz, dy, dx))))
-                    }) {
-                        let iz = (z * g.stride[0] + dz) as isize - g.padding[0].0 as isize;
-                        let iy = (y * g.stride[1] + dy) as isize - g.padding[1].0 as isize;
-                        let ix = (xo * g.stride[2] + dx) as isize - g.padding[2].0 as isize;
-                        if iz < 0 || iy < 0 || ix < 0 || iz as usize >= d || iy as usize >= h || ix as usize >= w {
-                            continue;
-                        }
-                        let xv = x[(((b * c + ci) * d + iz as usize) * h + iy as usize) * w + ix as usize];
-                        let wv = weight[(((o * c + ci) * kd + dz) * kh + dy) * kw + dx];
-                        acc += f64::from(xv) * f64::from(wv);
-                    }
-                    out[(((b * co + o) * od + z) * oh + y) * ow + xo] = acc;
+        let mut terms = Vec::new();
+        for (b, o, z, y, xo) in (0..n).flat_map(|b| {
+            (0..co).flat_map(move |o| {
+                (0..od).flat_map(move |z| (0..oh).flat_map(move |y| (0..ow).map(move |x| (b, o, z, y, x))))
+            })
+        }) {
+            let out = (((b * co + o) * od + z) * oh + y) * ow + xo;
+            for (ci, dz, dy, dx) in (0..c).flat_map(|ci| {
+                (0..kd).flat_map(move |dz| (0..kh).flat_map(move |dy| (0..kw).map(move |dx| (ci, dz, dy, dx))))
+            }) {
+                let iz = (z * g.stride[0] + dz) as isize - g.padding[0].0 as isize;
+                let iy = (y * g.stride[1] + dy) as isize - g.padding[1].0 as isize;
+                let ix = (xo * g.stride[2] + dx) as isize - g.padding[2].0 as isize;
+                if iz < 0 || iy < 0 || ix < 0 || iz as usize >= d || iy as usize >= h || ix as usize >= w {
+                    continue;
                 }
+                let input = (((b * c + ci) * d + iz as usize) * h + iy as usize) * w + ix as usize;
+                terms.push((out, input, (((o * c + ci) * kd + dz) * kh + dy) * kw + dx));
             }
+        }
+        terms
+    }
+
+    /// Direct float64 convolution, the definition written out: an independent reference.
+    fn reference(x: &[f32], weight: &[f32], bias: Option<&[f32]>, g: &ConvGeometry) -> Vec<f64> {
+        let [co, ..] = g.kernel;
+        let plane: usize = g.output().iter().product();
+        let mut out: Vec<f64> =
+            (0..g.input[0] * co * plane).map(|i| bias.map_or(0.0, |bv| f64::from(bv[(i / plane) % co]))).collect();
+        for (o, i, k) in terms(g) {
+            out[o] += f64::from(x[i]) * f64::from(weight[k]);
         }
         out
     }
@@ -609,28 +621,9 @@ mod tests {
     /// ∂L/∂x of the convolution for the output gradient `grad`, in float64: the definition read backwards (each
     /// output's gradient times each tap's weight, added onto the input value that tap read).
     fn reference_input_grad(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f64> {
-        let [n, c, d, h, w] = g.input;
-        let [co, kd, kh, kw] = g.kernel;
-        let [od, oh, ow] = g.output();
-        let mut dx = vec![0.0f64; n * c * d * h * w];
-        for b in 0..n {
-            for o in 0..co {
-                for (z, y, xo) in (0..od).flat_map(|z| (0..oh).flat_map(move |y| (0..ow).map(move |x| (z, y, x)))) {
-                    let dy = f64::from(grad[(((b * co + o) * od + z) * oh + y) * ow + xo]);
-                    for (ci, dz, ty, tx) in (0..c).flat_map(|ci| {
-                        (0..kd).flat_map(move |dz| (0..kh).flat_map(move |dy| (0..kw).map(move |dx| (ci, dz, dy, dx))))
-                    }) {
-                        let iz = (z * g.stride[0] + dz) as isize - g.padding[0].0 as isize;
-                        let iy = (y * g.stride[1] + ty) as isize - g.padding[1].0 as isize;
-                        let ix = (xo * g.stride[2] + tx) as isize - g.padding[2].0 as isize;
-                        if iz < 0 || iy < 0 || ix < 0 || iz as usize >= d || iy as usize >= h || ix as usize >= w {
-                            continue;
-                        }
-                        let wv = f64::from(weight[(((o * c + ci) * kd + dz) * kh + ty) * kw + tx]);
-                        dx[(((b * c + ci) * d + iz as usize) * h + iy as usize) * w + ix as usize] += dy * wv;
-                    }
-                }
-            }
+        let mut dx = vec![0.0f64; g.input.iter().product()];
+        for (o, i, k) in terms(g) {
+            dx[i] += f64::from(grad[o]) * f64::from(weight[k]);
         }
         dx
     }

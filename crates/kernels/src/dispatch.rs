@@ -113,10 +113,15 @@ pub fn host_runs(kernel: Kernel) -> u64 {
 
 /// Counts one run of `kernel` on this thread.
 pub(crate) fn ran(kernel: Kernel) {
-    RUNS.with(|runs| {
-        let mut counts = runs.get();
-        counts[kernel.index()] += 1;
-        runs.set(counts);
+    bump(&RUNS, kernel.index());
+}
+
+/// Adds one to entry `i` of a thread's counters (the host kernels' runs here, the reads of [`crate::readback`]).
+pub(crate) fn bump<const N: usize>(counters: &'static std::thread::LocalKey<Cell<[u64; N]>>, i: usize) {
+    counters.with(|cell| {
+        let mut counts = cell.get();
+        counts[i] += 1;
+        cell.set(counts);
     });
 }
 

@@ -159,33 +159,33 @@ impl Backward<Flex, 3> for HostConvBackward {
         let [c_out, kd, kh, kw] = g.kernel;
         let grad = contiguous(grad);
         let grad = slice(&grad);
-        if let Some(node) = node_x.as_ref().filter(|_| stride != [1; 3]) {
-            let dx = conv3d_input_grad_pixel_major(grad, slice(&contiguous(weight.clone())), &g);
-            grads.register::<Flex>(node.id, flex_tensor(dx, std::array::from_fn::<usize, 5, _>(|i| x_shape[i])));
-        } else if let Some(node) = node_x {
+        if let Some(node) = node_x {
             let weight = contiguous(weight);
             let weight = slice(&weight);
-            let taps = kd * kh * kw;
-            // W'[ci, co, t] = W[co, ci, taps − 1 − t]: the flipped kernel with input and output swapped.
-            let mut flipped = vec![0.0f32; weight.len()];
-            for co in 0..c_out {
-                for ci in 0..c_in {
-                    let src = &weight[(co * c_in + ci) * taps..][..taps];
-                    let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
-                    dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+            let dx = if stride == [1; 3] {
+                let taps = kd * kh * kw;
+                // W'[ci, co, t] = W[co, ci, taps − 1 − t]: the flipped kernel with input and output swapped.
+                let mut flipped = vec![0.0f32; weight.len()];
+                for co in 0..c_out {
+                    for ci in 0..c_in {
+                        let src = &weight[(co * c_in + ci) * taps..][..taps];
+                        let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
+                        dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+                    }
                 }
-            }
-            let k = [kd, kh, kw];
-            let back = std::array::from_fn(|i| (k[i] - 1 - padding[i].0, k[i] - 1 - padding[i].1));
-            let gx = ConvGeometry {
-                input: [n, c_out, od, oh, ow],
-                kernel: [c_in, kd, kh, kw],
-                stride: [1; 3],
-                padding: back,
+                let k = [kd, kh, kw];
+                let back = std::array::from_fn(|i| (k[i] - 1 - padding[i].0, k[i] - 1 - padding[i].1));
+                let gx = ConvGeometry {
+                    input: [n, c_out, od, oh, ow],
+                    kernel: [c_in, kd, kh, kw],
+                    stride: [1; 3],
+                    padding: back,
+                };
+                conv3d_pixel_major(grad, &flipped, None, &gx).0
+            } else {
+                conv3d_input_grad_pixel_major(grad, weight, &g)
             };
-            let (dx, shape) = conv3d_pixel_major(grad, &flipped, None, &gx);
-            debug_assert_eq!(shape.as_slice(), x_shape.as_slice());
-            grads.register::<Flex>(node.id, flex_tensor(dx, shape));
+            grads.register::<Flex>(node.id, flex_tensor(dx, std::array::from_fn::<usize, 5, _>(|i| x_shape[i])));
         }
         if let Some(node) = node_weight {
             let dw = conv3d_weight_grad_pixel_major(slice(&contiguous(x)), grad, &g);
@@ -326,22 +326,41 @@ pub trait HostLeakyReluBackend: Backend {
 /// the sign mask.
 const CHUNK: usize = 1 << 14;
 
-/// `f` over the values of `t`, in place where flex holds them alone (a copy otherwise), in parallel chunks of
-/// [`CHUNK`] with the chunk's index.
-fn map_in_place(t: FloatTensor<Flex>, f: impl Fn(usize, &mut [f32]) + Sync) -> FloatTensor<Flex> {
+/// `f` over the values of `t`, in place where flex holds them alone (a copy otherwise).
+fn map_in_place(t: FloatTensor<Flex>, f: impl FnOnce(&mut [f32])) -> FloatTensor<Flex> {
     let mut t = contiguous(t);
     let (start, end) = t.layout().contiguous_offsets().expect("contiguous");
-    t.storage_mut::<f32>()[start..end].par_chunks_mut(CHUNK).enumerate().for_each(|(i, c)| f(i, c));
+    f(&mut t.storage_mut::<f32>()[start..end]);
     t
 }
 
-fn leaky_in_place(values: &mut [f32], slope: f32) {
-    values.iter_mut().for_each(|v| *v = if *v < 0.0 { *v * slope } else { *v });
+/// The leaky ReLU of `values` in place, in parallel chunks of [`CHUNK`]; where `negative` is given (one bit per
+/// value, zeroed), the same pass sets the bits of the values below 0.
+fn leaky_in_place(values: &mut [f32], slope: f32, negative: Option<&mut [u64]>) {
+    let scale = |v: &mut f32| {
+        let below = *v < 0.0;
+        if below {
+            *v *= slope;
+        }
+        below
+    };
+    match negative {
+        None => values.par_chunks_mut(CHUNK).for_each(|c| {
+            for v in c {
+                scale(v);
+            }
+        }),
+        Some(words) => values.par_chunks_mut(CHUNK).zip(words.par_chunks_mut(CHUNK / 64)).for_each(|(c, words)| {
+            for (i, v) in c.iter_mut().enumerate() {
+                words[i / 64] |= u64::from(scale(v)) << (i % 64);
+            }
+        }),
+    }
 }
 
 impl HostLeakyReluBackend for Flex {
     fn host_leaky_relu(x: FloatTensor<Self>, slope: f32) -> FloatTensor<Self> {
-        map_in_place(x, |_, c| leaky_in_place(c, slope))
+        map_in_place(x, |values| leaky_in_place(values, slope, None))
     }
 }
 
@@ -357,13 +376,14 @@ impl Backward<Flex, 1> for HostLeakyReluBackward {
         let grad = grads.consume::<Flex>(&ops.node);
         let (negative, slope) = ops.state;
         if let Some(node) = node_x {
-            let dx = map_in_place(grad, |chunk, c| {
-                let words = &negative[chunk * CHUNK / 64..];
-                for (i, g) in c.iter_mut().enumerate() {
-                    if words[i / 64] >> (i % 64) & 1 == 1 {
-                        *g *= slope;
+            let dx = map_in_place(grad, |values| {
+                values.par_chunks_mut(CHUNK).zip(negative.par_chunks(CHUNK / 64)).for_each(|(c, words)| {
+                    for (i, g) in c.iter_mut().enumerate() {
+                        if words[i / 64] >> (i % 64) & 1 == 1 {
+                            *g *= slope;
+                        }
                     }
-                }
+                });
             });
             grads.register::<Flex>(node.id, dx);
         }
@@ -374,15 +394,12 @@ impl<C: CheckpointStrategy> HostLeakyReluBackend for Autodiff<Flex, C> {
     fn host_leaky_relu(x: FloatTensor<Self>, slope: f32) -> FloatTensor<Self> {
         match HostLeakyReluBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let x = contiguous(x.into_primitive());
-                let values = slice(&x);
-                let mut negative = vec![0u64; values.len().div_ceil(64)];
-                negative.par_chunks_mut(CHUNK / 64).zip(values.par_chunks(CHUNK)).for_each(|(words, c)| {
-                    for (i, v) in c.iter().enumerate() {
-                        words[i / 64] |= u64::from(*v < 0.0) << (i % 64);
-                    }
+                let mut negative = Vec::new();
+                let y = map_in_place(x.into_primitive(), |values| {
+                    negative = vec![0u64; values.len().div_ceil(64)];
+                    leaky_in_place(values, slope, Some(&mut negative));
                 });
-                prep.finish((negative, slope), Flex::host_leaky_relu(x, slope))
+                prep.finish((negative, slope), y)
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::host_leaky_relu(x.into_primitive(), slope)),
         }

@@ -83,11 +83,7 @@ pub fn sorted<const D: usize>(t: Tensor<D>, dim: usize, why: Readback) -> Tensor
 }
 
 fn count(why: Readback) {
-    READS.with(|reads| {
-        let mut counts = reads.get();
-        counts[why as usize] += 1;
-        reads.set(counts);
-    });
+    crate::dispatch::bump(&READS, why as usize);
 }
 
 #[cfg(test)]
