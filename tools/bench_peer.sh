@@ -3,7 +3,8 @@
 # process (so its peak RSS, VmHWM, is its own), and one table of the ratios (ours / peer).
 #
 #   tools/bench_peer.sh --peer DIR [--threads 2] [--sizes 512x640[,HxW...]] [--quick] [--large] [--views 5]
-#                       [--iters N] [--modes infer,train] [--json FILE] [--ours BIN] [--build] [--peer-only]
+#                       [--iters N] [--rounds N] [--modes infer,train] [--json FILE] [--ours BIN] [--build]
+#                       [--peer-only]
 #
 #   --peer DIR     a checkout of JianfeiJ/MonoMVSNet (or env MONOMVSNET_DIR); imported at run time, never copied.
 #                  Its weights (DIR/pre_trained_weights/depth_anything_v2_vits.pth, TEED_model.pth) are loaded only
@@ -13,6 +14,10 @@
 #   --quick        --sizes 128x192 (a check in a few minutes, 3 timed runs unless --iters).
 #   --large        also inference at 832x1152 (DTU's test size; slow).
 #   --iters N      timed runs after one warm-up (default 1 at 512x640 and above, 3 below).
+#   --rounds N     runs the whole set of configurations N times over, in order (default 1): each figure of the
+#                  table is then the median over the rounds (a time ratio: the median of the rounds' own ratios, each
+#                  taken between runs minutes apart), and every round's ratio is listed. On a shared machine whose
+#                  speed drifts by tens of percent within minutes, one round is one draw.
 #   --modes LIST   infer, train or both (default infer,train).
 #   --json FILE    also writes every figure, the commands and the machine as JSON.
 #   --ours BIN     our bench_cascade (default $CARGO_TARGET_DIR/release/examples/bench_cascade,
@@ -32,7 +37,7 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 
 PEER="${MONOMVSNET_DIR:-}" THREADS=2 SIZES=512x640 LARGE=0 VIEWS=5 ITERS="" MODES=infer,train JSON="" BUILD=0
-PEER_ONLY=0
+PEER_ONLY=0 ROUNDS=1
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$HOME/.cache/m2depth-target}"
 OURS="$CARGO_TARGET_DIR/release/examples/bench_cascade"
 PY="$ROOT/tools/.venv/bin/python"
@@ -46,6 +51,7 @@ while [ $# -gt 0 ]; do
         --large) LARGE=1; shift ;;
         --views) VIEWS="$2"; shift 2 ;;
         --iters) ITERS="$2"; shift 2 ;;
+        --rounds) ROUNDS="$2"; shift 2 ;;
         --modes) MODES="$2"; shift 2 ;;
         --json) JSON="$2"; shift 2 ;;
         --ours) OURS="$2"; shift 2 ;;
@@ -68,11 +74,12 @@ if [ "$PEER_ONLY" = 0 ]; then
     [ -x "$OURS" ] || die "no $OURS: build it (cargo build --release -p model --example bench_cascade, or --build), pass --ours BIN, or use --peer-only"
 fi
 case "$THREADS" in ''|*[!0-9]*) die "--threads takes a number" ;; esac
+case "$ROUNDS" in ''|*[!0-9]*|0) die "--rounds takes a number ≥ 1" ;; esac
 
 export OMP_NUM_THREADS=$THREADS MKL_NUM_THREADS=$THREADS OPENBLAS_NUM_THREADS=$THREADS RAYON_NUM_THREADS=$THREADS
 TMP=$(mktemp -d)
 trap 'rm -rf "$TMP"' EXIT
-RUNS="$TMP/runs.tsv"   # config  side  variant  rc  load  output-file  command
+RUNS="$TMP/runs.tsv"   # config  side  variant  rc  load  output-file  round  command
 : > "$RUNS"
 n=0
 FAILED=0
@@ -91,7 +98,7 @@ run() {
         tail -n 5 "$TMP/$n.err" >&2
     fi
     grep -v '^params ' "$out" >&2 || true
-    printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$config" "$side" "$variant" "$rc" "$load" "$out" "$*" >> "$RUNS"
+    printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$config" "$side" "$variant" "$rc" "$load" "$out" "$round" "$*" >> "$RUNS"
 }
 
 configs=()
@@ -103,6 +110,8 @@ done
 [ "$LARGE" = 1 ] && configs+=("infer 832x1152")
 [ ${#configs[@]} -gt 0 ] || die "nothing to run (--sizes/--modes)"
 
+for round in $(seq "$ROUNDS"); do
+[ "$ROUNDS" = 1 ] || echo "# round $round of $ROUNDS" >&2
 for c in "${configs[@]}"; do
     read -r mode size <<< "$c"
     h=${size%x*} w=${size#*x}
@@ -122,6 +131,7 @@ for c in "${configs[@]}"; do
         fi
     fi
 done
+done
 
 PEER_COMMIT=$(git -C "$PEER" rev-parse --short HEAD 2>/dev/null || echo "(commit unknown: not a git checkout)")
 COMMIT=$(git rev-parse --short HEAD)
@@ -134,9 +144,9 @@ runs_file, json_file, nproc, cpu, threads, commit, date, peer_commit = sys.argv[
 GIB = 1024 ** 3
 rows, configs = [], []
 for line in open(runs_file):
-    config, side, variant, rc, load, out, cmd = line.rstrip("\n").split("\t")
+    config, side, variant, rc, load, out, rnd, cmd = line.rstrip("\n").split("\t")
     text = open(out).read()
-    r = dict(config=config, side=side, variant=variant, rc=int(rc), load_before=load, command=cmd)
+    r = dict(config=config, side=side, variant=variant, rc=int(rc), load_before=load, round=int(rnd), command=cmd)
     if side == "peer":
         lines = [l for l in text.splitlines() if l.startswith("{")]
         if lines:
@@ -151,17 +161,41 @@ for line in open(runs_file):
     if config not in configs:
         configs.append(config)
 
-def get(config, side, variant):
+rounds = sorted({r["round"] for r in rows})
+
+def median(xs):
+    xs = sorted(xs)
+    return (xs[(len(xs) - 1) // 2] + xs[len(xs) // 2]) / 2 if xs else None
+
+def one(config, side, variant, rnd):
     for r in rows:
-        if r["config"] == config and r["side"] == side and r["variant"] == variant and "seconds" in r:
+        if (r["config"], r["side"], r["variant"], r["round"]) == (config, side, variant, rnd) and "seconds" in r:
             return r
     return None
+
+def get(config, side, variant):
+    """The median run over the rounds: its seconds and peak the medians of the rounds' figures."""
+    found = [r for r in (one(config, side, variant, k) for k in rounds) if r]
+    if not found:
+        return None
+    return dict(seconds=median([r["seconds"] for r in found]), peak_rss_bytes=median([r["peak_rss_bytes"] for r in found]),
+                rounds=len(found))
+
+def round_ratios(a, b, key, config):
+    """(a / b) of each round where both ran: the ratios between runs minutes apart."""
+    out = []
+    for k in rounds:
+        x, y = one(config, *a, k), one(config, *b, k)
+        if x and y and y[key]:
+            out.append(x[key] / y[key])
+    return out
 
 def cell(r):
     return f"{r['seconds']:.2f} s, {r['peak_rss_bytes'] / GIB:.2f} GiB" if r else "—"
 
-def ratio(a, b, key):
-    return f"{a[key] / b[key]:.2f}×" if a and b and b[key] else "—"
+def ratio(a, b, key, config):
+    rs = round_ratios(a, b, key, config)
+    return f"{median(rs):.2f}×" if rs else "—"
 
 def label(config):
     mode, size, views = config.split()
@@ -173,34 +207,49 @@ loads = [float(r["load_before"].split()[0]) for r in rows]
 print(f"Machine: {nproc} cores, {cpu}; {threads} threads (torch, OMP, RAYON); commit {commit}; peer "
       f"MonoMVSNet {peer_commit}, torch {torch_version}; {date}; 1-min load average before the runs "
       f"{min(loads):.2f}–{max(loads):.2f}.\n")
+PEER_RUN, FULL, ROW_A, RECOMPUTED = ("peer", "full"), ("ours", "full"), ("ours", "baseline"), ("ours", "full_recompute")
 print("| config | peer s, GiB | ours s, GiB | time ratio (ours/peer) | memory ratio (ours/peer) |")
 print("|---|---|---|---|---|")
 summary = []
 for c in configs:
-    p, full, base = get(c, "peer", "full"), get(c, "ours", "full"), get(c, "ours", "baseline")
-    recomputed = get(c, "ours", "full_recompute")
+    p, full, base, recomputed = (get(c, *k) for k in (PEER_RUN, FULL, ROW_A, RECOMPUTED))
     has_ours = any(r["config"] == c and r["side"] == "ours" for r in rows)
-    print(f"| {label(c)} | {cell(p)} | {cell(full)} | {ratio(full, p, 'seconds')} | {ratio(full, p, 'peak_rss_bytes')} |")
+    lines = [("", full, FULL)]
     if recomputed:
-        print(f"| {label(c)}, ours with run.mdr_recompute | {cell(p)} | {cell(recomputed)} | "
-              f"{ratio(recomputed, p, 'seconds')} | {ratio(recomputed, p, 'peak_rss_bytes')} |")
+        lines.append((", ours with run.mdr_recompute", recomputed, RECOMPUTED))
     if has_ours:
-        print(f"| {label(c)}, ours row A | {cell(p)} | {cell(base)} | {ratio(base, p, 'seconds')} | "
-              f"{ratio(base, p, 'peak_rss_bytes')} |")
-    summary.append(dict(config=c, peer=p and {k: p[k] for k in ("seconds", "peak_rss_bytes")},
+        lines.append((", ours row A", base, ROW_A))
+    for suffix, r, key in lines:
+        print(f"| {label(c)}{suffix} | {cell(p)} | {cell(r)} | {ratio(key, PEER_RUN, 'seconds', c)} | "
+              f"{ratio(key, PEER_RUN, 'peak_rss_bytes', c)} |")
+    med = lambda a, b, key: median(round_ratios(a, b, key, c))
+    summary.append(dict(config=c, rounds=len(rounds),
+                        peer=p and {k: p[k] for k in ("seconds", "peak_rss_bytes")},
                         ours_full=full and {k: full[k] for k in ("seconds", "peak_rss_bytes")},
                         ours_row_a=base and {k: base[k] for k in ("seconds", "peak_rss_bytes")},
                         ours_full_mdr_recompute=recomputed and {k: recomputed[k] for k in ("seconds", "peak_rss_bytes")},
-                        time_ratio=full and p and full["seconds"] / p["seconds"],
-                        memory_ratio=full and p and full["peak_rss_bytes"] / p["peak_rss_bytes"],
-                        full_over_row_a_time=full and base and full["seconds"] / base["seconds"],
-                        full_over_row_a_memory=full and base and full["peak_rss_bytes"] / base["peak_rss_bytes"]))
+                        time_ratio=med(FULL, PEER_RUN, "seconds"),
+                        memory_ratio=med(FULL, PEER_RUN, "peak_rss_bytes"),
+                        time_ratio_mdr_recompute=med(RECOMPUTED, PEER_RUN, "seconds"),
+                        time_ratio_row_a=med(ROW_A, PEER_RUN, "seconds"),
+                        time_ratio_by_round=dict(full=round_ratios(FULL, PEER_RUN, "seconds", c),
+                                                 full_mdr_recompute=round_ratios(RECOMPUTED, PEER_RUN, "seconds", c),
+                                                 row_a=round_ratios(ROW_A, PEER_RUN, "seconds", c)),
+                        full_over_row_a_time=med(FULL, ROW_A, "seconds"),
+                        full_over_row_a_memory=med(FULL, ROW_A, "peak_rss_bytes")))
 if any(s["ours_row_a"] for s in summary):
     print("\n| config | ours full / row A, time | memory |")
     print("|---|---|---|")
     for s in summary:
-        full, base = get(s["config"], "ours", "full"), get(s["config"], "ours", "baseline")
-        print(f"| {label(s['config'])} | {ratio(full, base, 'seconds')} | {ratio(full, base, 'peak_rss_bytes')} |")
+        c = s["config"]
+        print(f"| {label(c)} | {ratio(FULL, ROW_A, 'seconds', c)} | {ratio(FULL, ROW_A, 'peak_rss_bytes', c)} |")
+if len(rounds) > 1:
+    print(f"\n{len(rounds)} rounds: each figure above is the median over them; the time ratios of each round:\n")
+    for s in summary:
+        for name, rs in s["time_ratio_by_round"].items():
+            if rs:
+                name = dict(full="ours full", full_mdr_recompute="ours with run.mdr_recompute", row_a="ours row A")[name]
+                print(f"- {label(s['config'])}, {name}: " + ", ".join(f"{x:.2f}×" for x in rs))
 base = [r["peer"].get("rss_after_import_bytes") for r in rows if "peer" in r]
 base = [b for b in base if b]
 if base:
