@@ -40,6 +40,7 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
 }
 
 fn main() -> Result<()> {
+    ::common::allocator::keep_freed_memory();
     let args = Args::parse();
     if args.iters == 0 {
         bail!("--iters must be at least 1");

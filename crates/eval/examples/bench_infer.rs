@@ -51,6 +51,7 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    ::common::allocator::keep_freed_memory();
     let args = Args::parse();
     let size = data::raster::parse_hw(&args.size)?;
     let device = args.backend.device(0).map_err(|e| anyhow!(e))?;

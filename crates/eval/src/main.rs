@@ -35,6 +35,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    common::allocator::keep_freed_memory();
     let cli = Cli::parse();
     model::names::set_verbose(cli.verbose);
     match cli.command {

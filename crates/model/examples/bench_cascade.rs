@@ -21,6 +21,8 @@ use model::M2DepthConfig;
 mod common;
 
 fn main() {
+    // As the trainer and `m2depth` run (common::allocator).
+    ::common::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 6 {
         eprintln!(

@@ -108,6 +108,7 @@ fn part(line: &str, name: &str) -> f64 {
 }
 
 fn main() {
+    ::common::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.first().map(String::as_str) == Some("child") {
         let n = |i: usize| args[i].parse::<usize>().expect("a number");

@@ -32,6 +32,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    common::allocator::keep_freed_memory();
     let cli = Cli::parse();
     model::names::set_verbose(cli.verbose);
     match cli.command {
