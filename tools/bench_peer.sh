@@ -111,26 +111,26 @@ done
 [ ${#configs[@]} -gt 0 ] || die "nothing to run (--sizes/--modes)"
 
 for round in $(seq "$ROUNDS"); do
-[ "$ROUNDS" = 1 ] || echo "# round $round of $ROUNDS" >&2
-for c in "${configs[@]}"; do
-    read -r mode size <<< "$c"
-    h=${size%x*} w=${size#*x}
-    [[ "$h" =~ ^[0-9]+$ && "$w" =~ ^[0-9]+$ ]] || die "bad size $size (HxW)"
-    iters=$ITERS
-    [ -n "$iters" ] || { if [ $((h * w)) -ge $((512 * 640)) ]; then iters=1; else iters=3; fi; }
-    config="$mode ${h}x$w V=$VIEWS"
-    run "$config" peer full "$PY" "$ROOT/tools/bench_peer_monomvsnet.py" --peer "$PEER" --mode "$mode" \
-        --size "${h}x$w" --views "$VIEWS" --iters "$iters" --threads "$THREADS"
-    if [ "$PEER_ONLY" = 0 ]; then
-        ours_mode=forward; [ "$mode" = train ] && ours_mode=backward
-        for variant in full baseline; do
-            run "$config" ours "$variant" "$OURS" flex "$h" "$w" "$VIEWS" "$ours_mode" "$variant" "$iters"
-        done
-        if [ "$mode" = train ]; then
-            run "$config" ours full_recompute "$OURS" flex "$h" "$w" "$VIEWS" backward-recomputed full "$iters"
+    [ "$ROUNDS" = 1 ] || echo "# round $round of $ROUNDS" >&2
+    for c in "${configs[@]}"; do
+        read -r mode size <<< "$c"
+        h=${size%x*} w=${size#*x}
+        [[ "$h" =~ ^[0-9]+$ && "$w" =~ ^[0-9]+$ ]] || die "bad size $size (HxW)"
+        iters=$ITERS
+        [ -n "$iters" ] || { if [ $((h * w)) -ge $((512 * 640)) ]; then iters=1; else iters=3; fi; }
+        config="$mode ${h}x$w V=$VIEWS"
+        run "$config" peer full "$PY" "$ROOT/tools/bench_peer_monomvsnet.py" --peer "$PEER" --mode "$mode" \
+            --size "${h}x$w" --views "$VIEWS" --iters "$iters" --threads "$THREADS"
+        if [ "$PEER_ONLY" = 0 ]; then
+            ours_mode=forward; [ "$mode" = train ] && ours_mode=backward
+            for variant in full baseline; do
+                run "$config" ours "$variant" "$OURS" flex "$h" "$w" "$VIEWS" "$ours_mode" "$variant" "$iters"
+            done
+            if [ "$mode" = train ]; then
+                run "$config" ours full_recompute "$OURS" flex "$h" "$w" "$VIEWS" backward-recomputed full "$iters"
+            fi
         fi
-    fi
-done
+    done
 done
 
 PEER_COMMIT=$(git -C "$PEER" rev-parse --short HEAD 2>/dev/null || echo "(commit unknown: not a git checkout)")
