@@ -571,17 +571,18 @@ fn assert_gradient_is_the_derivative(
         .flat_map(|g| g.iter().map(|v| (*v as f64).powi(2)))
         .sum();
     assert!(squared > 0.0, "{what}: no gradient under {prefixes:?}");
-    // A step of norm 0.02 in parameter space.
-    let step = (0.02 / squared.sqrt()) as f32;
+    // A step of norm 0.0025 in parameter space. The central difference's error is O(t²): at norm 0.02 it was
+    // 1–25 % depending on the init, which the seed does not fix (burn's RNG is one per process, and the tests
+    // running beside this one draw from it between the seed and the init). At 0.0025 it is 64 times smaller
+    // (≤ 1.2 % measured in every row), and the loss's rounding is still ≤ 10⁻³ of the difference.
+    let step = (0.0025 / squared.sqrt()) as f32;
     let value = |m: &M2Depth| loss(m).into_scalar::<f32>() as f64;
     let (up, down) =
         (value(&moved_along(model, &grads, prefixes, step)), value(&moved_along(model, &grads, prefixes, -step)));
     let slope = (up - down) / (2.0 * step as f64);
-    // 20 %: the step's second-order term and rounding that varies with how the threads split reductions moved
-    // one row's slope by 12 % in a loaded CI run; a detached read-out (the break this test was checked with) is
-    // 27 % off.
+    // 5 %: a detached path or a missing term (the breaks this test was checked with) is ≥ 20 % off.
     assert!(
-        (slope - squared).abs() < 0.2 * squared,
+        (slope - squared).abs() < 0.05 * squared,
         "{what}: along the gradient of {prefixes:?} the loss changes at {slope}, the gradient says {squared}"
     );
 }
@@ -626,8 +627,8 @@ fn every_parameter_learns_under_every_ablation_row() {
         let mut smooth = table_v_config(mv, bm, mdr);
         smooth.cascade.readout = crate::cost_volume::DepthReadout::Expectation;
         smooth.mdr = smooth.mdr.map(|m| m.with_detach_iterates(false).with_mono_init(MonoInit::Identity));
-        // Seeded: an unseeded init gave gradients from 2.5 to 276 between runs, and with them slopes from the
-        // finite differences that crossed the bound in random rows.
+        // Seeded, so that a run alone checks the same init each time; beside other tests the shared RNG can still
+        // move it (gradients from 2.5 to 276 were seen unseeded), which the check's small step allows for.
         flex.seed(17);
         let smooth = smooth.init(&flex).unwrap();
         let run = |m: &M2Depth| m.forward_with_tokens(s.input.clone(), Some(&tok)).unwrap();
