@@ -1,27 +1,38 @@
-//! `keep_freed_memory` against glibc's own account of its memory (`mallinfo2`): blocks below the raised mmap
-//! threshold come from the heap, and freeing them hands nothing back to the kernel. Without the test harness, so
-//! that it runs on the main thread and its blocks come from glibc's main heap (a spawned thread's arena gives back
-//! whole empty heaps whatever the trim threshold).
+//! `keep_freed_memory` against glibc's own account of its memory (`mallinfo2`): blocks above glibc's largest mmap
+//! threshold come from the heap, and freeing more than its largest settable trim threshold (2 GiB) hands nothing
+//! back to the kernel. Without the test harness, so that it runs on the main thread and its blocks come from
+//! glibc's main heap (a spawned thread's arena gives back whole empty heaps whatever the trim threshold).
 
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 #[allow(unsafe_code)] // glibc's statistics
 fn main() {
-    use std::hint::black_box;
+    use std::alloc::{Layout, alloc, dealloc};
     // SAFETY: mallinfo2 only reads malloc's statistics.
     let info = || unsafe { libc::mallinfo2() };
-    // 20 blocks of 30 MiB: each above glibc's default mmap threshold (128 KiB, raised to at most 32 MiB as it
-    // goes) and below ours; 600 MiB in all, more than the heap keeps at its top with ours (256 MiB).
-    let (block, count) = (30 << 20, 20);
+    // 24 blocks of 100 MiB: each above glibc's largest mmap threshold (32 MiB); 2.4 GiB in all, more than a
+    // positive trim threshold can keep (an int). Allocated and never written, so the test's resident memory stays
+    // small; aligned as malloc aligns, so Rust calls malloc itself (not memalign).
+    let (block, count) = (100 << 20, 24);
+    let layout = Layout::from_size_align(block, 8).unwrap();
+    // SAFETY: the layout's size is non-zero; a null pointer (out of memory) is refused. black_box: an allocation
+    // nothing reads may be optimised away.
+    let allocate = || {
+        let p = std::hint::black_box(unsafe { alloc(layout) });
+        assert!(!p.is_null(), "out of memory");
+        p
+    };
+    // SAFETY: every pointer freed came from `allocate` with this layout and is freed once.
+    let free = |p: *mut u8| unsafe { dealloc(p, layout) };
 
     // glibc's defaults: a block is mapped on its own. Kept until the end: freeing it would raise glibc's own
     // threshold to its size.
     let before = info().hblkhd;
-    let first = black_box(vec![1u8; block]);
-    assert!(info().hblkhd >= before + block, "with glibc's defaults a 30 MiB block is mmapped");
+    let first = allocate();
+    assert!(info().hblkhd >= before + block, "with glibc's defaults a 100 MiB block is mmapped");
 
     assert!(common::allocator::keep_freed_memory());
     let mapped = info().hblkhd;
-    let blocks: Vec<Vec<u8>> = (0..count).map(|i| black_box(vec![i as u8; block])).collect();
+    let blocks: Vec<*mut u8> = (0..count).map(|_| allocate()).collect();
     let during = info();
     assert!(
         during.hblkhd < mapped + block,
@@ -29,11 +40,11 @@ fn main() {
         during.hblkhd
     );
     assert!(during.arena >= count * block, "the heap holds the blocks: {} bytes", during.arena);
-    drop(blocks);
+    blocks.into_iter().for_each(free);
     let after = info();
     assert!(after.arena >= count * block, "freeing them gave the heap back: {} → {} bytes", during.arena, after.arena);
     assert!(after.fordblks >= count * block, "the freed blocks are kept as free heap memory: {} bytes", after.fordblks);
-    drop(first);
+    free(first);
     println!("test freed_blocks_stay_in_the_heap_after_keep_freed_memory ... ok");
 }
 

@@ -2,14 +2,16 @@
 //!
 //! ```text
 //! cargo run --release -p model --example bench_cascade -- <flex|ndarray|wgpu> <H> <W> <V> \
-//!     <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]
+//!     <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline|cost_crafter|mdr] [iters]
 //! ```
 //! `full` is the default `M2DepthConfig` (DAv2-Small DFM for the tokens and D_mono, FPN + FPE + side-view
 //! attention, Cost-Crafter, MDR with the training K); `baseline` is ablation row A (the same without Cost-Crafter
-//! and MDR). Both run `M2Depth::forward` (the DFM included; random weights: timing does not depend on them).
+//! and MDR); `cost_crafter` and `mdr` are row A with that contribution alone. All run `M2Depth::forward` (the DFM
+//! included; random weights: timing does not depend on them).
 //! `forward` runs on the plain device (inference, `valid()` module, MDR at its test K); `backward` runs forward +
 //! backward on the autodiff device with `common::every_stage_loss` (cross-entropy-like on every stage's logits
-//! and an L1 on every MDR iterate, so the backward pass runs through MDR as the trainer's does); `backward-checkpointed` the same
+//! and an L1 on every MDR iterate, so the backward pass runs through MDR as the trainer's does; `forward_s` is the
+//! share of a step until the loss is computed, flex and ndarray being eager); `backward-checkpointed` the same
 //! with burn's balanced gradient checkpointing; `backward-recomputed` the same with MDR recomputed in the backward
 //! pass (`M2Depth::forward_recomputing`, the trainer's `run.mdr_recompute`). Prints one line of
 //! `key=value` pairs and the trainable parameter count of each module. Run each configuration in its own process
@@ -27,7 +29,7 @@ fn main() {
     if args.len() < 6 {
         eprintln!(
             "usage: bench_cascade <flex|ndarray|wgpu> <H> <W> <V> \
-             <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline] [iters]"
+             <forward|backward|backward-checkpointed|backward-recomputed> [full|baseline|cost_crafter|mdr] [iters]"
         );
         std::process::exit(2);
     }
@@ -55,6 +57,9 @@ fn main() {
     let config = match variant {
         "full" => M2DepthConfig::new(),
         "baseline" => M2DepthConfig::new().with_cost_crafter(None).with_mdr(None),
+        // Each contribution alone on row A, to split the full network's extra cost between them.
+        "cost_crafter" => M2DepthConfig::new().with_mdr(None),
+        "mdr" => M2DepthConfig::new().with_cost_crafter(None),
         other => {
             eprintln!("unknown variant {other}");
             std::process::exit(2);
@@ -64,29 +69,39 @@ fn main() {
     let model = if backward { model } else { model.valid() };
     let batch = common::ring_rig(v, h, w, &device);
 
+    // Each step's forward share, until its loss is computed.
+    let forward_seconds = std::cell::RefCell::new(Vec::new());
     let run = || {
+        let start = std::time::Instant::now();
         if recomputed {
             let (out, tape) = model.forward_recomputing(batch.clone()).expect("valid input");
             let loss = common::every_stage_loss(&out);
+            forward_seconds.borrow_mut().push(start.elapsed().as_secs_f64());
             drop(out);
             tape.backward(loss, &mut drop);
             return;
         }
         let out = model.forward(batch.clone()).expect("valid input");
         if backward {
-            let grads = common::every_stage_loss(&out).backward();
-            drop(grads);
+            let loss = common::every_stage_loss(&out);
+            forward_seconds.borrow_mut().push(start.elapsed().as_secs_f64());
+            drop(loss.backward());
         } else {
             // Reading the result forces the lazy backends to finish.
             let _ = out.depth.sum().into_scalar::<f32>();
         }
     };
     let (warm, mean) = common::time_runs(iters, run);
+    // The timed steps' forward share (the warm-up's left out, as in `mean_s`).
+    let timed = forward_seconds.borrow().iter().skip(1).copied().collect::<Vec<_>>();
+    let forward =
+        (!timed.is_empty()).then(|| format!(" forward_s={:.3}", timed.iter().sum::<f64>() / timed.len() as f64));
     println!(
-        "backend={} size={h}x{w} views={v} mode={} variant={variant} first_s={warm:.3} mean_s={mean:.3} iters={iters} \
+        "backend={} size={h}x{w} views={v} mode={} variant={variant} first_s={warm:.3} mean_s={mean:.3}{} iters={iters} \
          peak_rss_mib={:.0}",
         args[1],
         args[5],
+        forward.unwrap_or_default(),
         common::peak_rss_mib()
     );
     // What the device's allocator holds after the runs (wgpu; the CPU backends report none): the pool's reserved
