@@ -153,7 +153,7 @@ fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
 
 /// MACs of a convolution for [`crate::profile`], from its output `y` and its weight `[C_out, C_in/groups, k…]`:
 /// every output value is `C_in/groups · taps` multiply–accumulates.
-fn count_macs<const D: usize>(y: &Tensor<D>, weight: &[usize; D]) {
+pub(crate) fn count_macs<const D: usize>(y: &Tensor<D>, weight: &[usize; D]) {
     let per_output: usize = weight[1..].iter().product();
     crate::profile::count_conv((y.shape().num_elements() * per_output) as u64);
 }

@@ -93,12 +93,14 @@ pub enum Kernel {
     CostVolume,
     /// The ConvGRU gate arithmetic (untracked).
     GruGates,
+    /// The ConvGRU gates and candidate convolution as one op with its own backward pass (tracked, flex).
+    TrackedGru,
     /// The leaky ReLU in one pass each way (flex, tracked or not).
     LeakyRelu,
 }
 
 impl Kernel {
-    const COUNT: usize = 10;
+    const COUNT: usize = 11;
 
     fn index(self) -> usize {
         self as usize

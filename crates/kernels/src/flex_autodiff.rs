@@ -1,8 +1,9 @@
 //! The ops of our own on flex, each with its own backward pass (burn's `#[backend_extension]`, routed to
 //! `Autodiff<Flex>`): the convolution and the transposed convolution through the pixel-major lowering of
 //! [`crate::conv`] (each one's backward pass is the other's forward map, plus the weight gradient), and the bilinear
-//! resize through [`crate::resize`]'s host pass and its adjoint, and the leaky ReLU in one pass each way (burn's is a
-//! comparison, a product and a select forward and two selects backward, over every full-size FPN map). The only file that names a backend type (the
+//! resize through [`crate::resize`]'s host pass and its adjoint, the leaky ReLU in one pass each way (burn's is a
+//! comparison, a product and a select forward and two selects backward, over every full-size FPN map), and the
+//! ConvGRU cell around its candidate convolution (`host_gru`, [`crate::gru`]'s passes). The only file that names a backend type (the
 //! extension is written against concrete backends).
 //!
 //! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
@@ -108,6 +109,31 @@ fn bias_grad(grad: &[f32], channels: usize, pixels: usize) -> Vec<f32> {
     db
 }
 
+/// ∂L/∂x of the convolution `g` from ∂L/∂y `grad`: at stride 1 the convolution of `grad` with the flipped,
+/// transposed kernel (`W'[ci, co, t] = W[co, ci, taps − 1 − t]`, padding `k − 1 − p`), through the forward pass's
+/// lowering; strided, `Wᵀ · ∂L/∂y` scattered back onto the input.
+fn conv_input_grad(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    if g.stride != [1; 3] {
+        return conv3d_input_grad_pixel_major(grad, weight, g);
+    }
+    let [n, c_in, ..] = g.input;
+    let [c_out, kd, kh, kw] = g.kernel;
+    let [od, oh, ow] = g.output();
+    let taps = kd * kh * kw;
+    let mut flipped = vec![0.0f32; weight.len()];
+    for co in 0..c_out {
+        for ci in 0..c_in {
+            let src = &weight[(co * c_in + ci) * taps..][..taps];
+            let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
+            dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+        }
+    }
+    let k = [kd, kh, kw];
+    let back = std::array::from_fn(|i| (k[i] - 1 - g.padding[i].0, k[i] - 1 - g.padding[i].1));
+    let gx = ConvGeometry { input: [n, c_out, od, oh, ow], kernel: [c_in, kd, kh, kw], stride: [1; 3], padding: back };
+    conv3d_pixel_major(grad, &flipped, None, &gx).0
+}
+
 /// A flex tensor whose f32 values are one contiguous slice ([`slice`]); no copy when they already are (the
 /// checkpointed inputs are shared with autodiff's graph: `into_data` would copy them).
 fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
@@ -155,36 +181,11 @@ impl Backward<Flex, 3> for HostConvBackward {
         let (x_shape, w_shape) = (x.shape(), weight.shape());
         let g = geometry(&x_shape, &w_shape, stride, padding);
         let [od, oh, ow] = g.output();
-        let [n, c_in, ..] = g.input;
-        let [c_out, kd, kh, kw] = g.kernel;
+        let c_out = g.kernel[0];
         let grad = contiguous(grad);
         let grad = slice(&grad);
         if let Some(node) = node_x {
-            let weight = contiguous(weight);
-            let weight = slice(&weight);
-            let dx = if stride == [1; 3] {
-                let taps = kd * kh * kw;
-                // W'[ci, co, t] = W[co, ci, taps − 1 − t]: the flipped kernel with input and output swapped.
-                let mut flipped = vec![0.0f32; weight.len()];
-                for co in 0..c_out {
-                    for ci in 0..c_in {
-                        let src = &weight[(co * c_in + ci) * taps..][..taps];
-                        let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
-                        dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
-                    }
-                }
-                let k = [kd, kh, kw];
-                let back = std::array::from_fn(|i| (k[i] - 1 - padding[i].0, k[i] - 1 - padding[i].1));
-                let gx = ConvGeometry {
-                    input: [n, c_out, od, oh, ow],
-                    kernel: [c_in, kd, kh, kw],
-                    stride: [1; 3],
-                    padding: back,
-                };
-                conv3d_pixel_major(grad, &flipped, None, &gx).0
-            } else {
-                conv3d_input_grad_pixel_major(grad, weight, &g)
-            };
+            let dx = conv_input_grad(grad, slice(&contiguous(weight)), &g);
             grads.register::<Flex>(node.id, flex_tensor(dx, std::array::from_fn::<usize, 5, _>(|i| x_shape[i])));
         }
         if let Some(node) = node_weight {
@@ -869,4 +870,220 @@ mod tests {
         assert!(!takes(&xn, &wn, 1, &[1, 1], &[1, 1], &same), "ndarray keeps burn's convolution");
         assert!(!without_host_kernels(|| takes(&x, &w, 1, &[1, 1], &[1, 1], &same)), "host kernels off");
     }
+}
+
+/// The ConvGRU cell around its candidate convolution as one op with its own backward pass ([`crate::gru`]):
+/// burn's autodiff runs the cell as a dozen ops, each keeping and reading back full-size maps (narrows, sums,
+/// sigmoids, products) and each narrow's backward pass a zeroed full-size gradient; here the forward pass keeps z,
+/// r and c = tanh(·) and the backward pass is two element-wise passes around the candidate's input gradient.
+#[backend_extension(Flex, Autodiff)]
+pub trait HostGruBackend: Backend {
+    /// `h [B, n, H, W]`, `from_x [B, 3n, H, W]`, `from_h [B, 2n, H, W]`, the candidate's kernel `[n, n, k, k]`
+    /// (odd k, padding k/2, no bias) → h' `[B, n, H, W]` ([`crate::gru::gru_update`]).
+    fn host_gru(
+        h: FloatTensor<Self>,
+        from_x: FloatTensor<Self>,
+        from_h: FloatTensor<Self>,
+        candidate: FloatTensor<Self>,
+        padding: usize,
+    ) -> FloatTensor<Self>;
+}
+
+/// What the cell's forward pass keeps for its backward pass, `[B, n, H, W]` each, and the candidate's padding.
+#[derive(Clone, Debug)]
+struct GruKept {
+    z: Vec<f32>,
+    r: Vec<f32>,
+    c: Vec<f32>,
+    padding: usize,
+}
+
+/// The candidate convolution of a cell with hidden state `[B, n, H, W]` and kernel `[n, n, k, k]` (k = 2·padding + 1).
+fn candidate_geometry(h: [usize; 4], kernel: usize, padding: usize) -> ConvGeometry {
+    let [b, n, height, width] = h;
+    ConvGeometry {
+        input: [b, n, 1, height, width],
+        kernel: [n, 1, kernel, kernel],
+        stride: [1; 3],
+        padding: [(0, 0), (padding, padding), (padding, padding)],
+    }
+}
+
+/// Plane `(item, channel)` of a `[B, channels·n, plane]` buffer: gate `gate` (0, 1, 2 for z, r, h̃) of hidden
+/// channel `c` of item `i`.
+fn gate_plane(values: &[f32], plane: usize, gates: usize, n: usize, bc: usize, gate: usize) -> &[f32] {
+    let (i, c) = (bc / n, bc % n);
+    &values[((i * gates + gate) * n + c) * plane..][..plane]
+}
+
+/// The cell's forward pass: h' and what its backward pass keeps.
+fn gru_forward(
+    h: &[f32],
+    fx: &[f32],
+    fh: &[f32],
+    kernel: &[f32],
+    shape: [usize; 4],
+    padding: usize,
+) -> (Vec<f32>, GruKept) {
+    use crate::gru::{blend_keeping, update_and_reset_keeping};
+    let [b, n, height, width] = shape;
+    let plane = height * width;
+    let len = b * n * plane;
+    let (mut z, mut r, mut rh) = (vec![0.0f32; len], vec![0.0f32; len], vec![0.0f32; len]);
+    z.par_chunks_mut(plane).zip(r.par_chunks_mut(plane)).zip(rh.par_chunks_mut(plane)).enumerate().for_each(
+        |(bc, ((z, r), rh))| {
+            let hp = &h[bc * plane..][..plane];
+            let (hz, hr) = (gate_plane(fh, plane, 2, n, bc, 0), gate_plane(fh, plane, 2, n, bc, 1));
+            let (xz, xr) = (gate_plane(fx, plane, 3, n, bc, 0), gate_plane(fx, plane, 3, n, bc, 1));
+            update_and_reset_keeping([z, r, rh], [hz, xz, hr, xr, hp]);
+        },
+    );
+    let (candidate, _) = conv3d_pixel_major(&rh, kernel, None, &candidate_geometry(shape, 2 * padding + 1, padding));
+    drop(rh);
+    let (mut out, mut c) = (vec![0.0f32; len], vec![0.0f32; len]);
+    out.par_chunks_mut(plane).zip(c.par_chunks_mut(plane)).enumerate().for_each(|(bc, (o, c))| {
+        let off = bc * plane;
+        let xh = gate_plane(fx, plane, 3, n, bc, 2);
+        blend_keeping(o, c, [&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane], xh]);
+    });
+    (out, GruKept { z, r, c, padding })
+}
+
+impl HostGruBackend for Flex {
+    fn host_gru(
+        h: FloatTensor<Self>,
+        from_x: FloatTensor<Self>,
+        from_h: FloatTensor<Self>,
+        candidate: FloatTensor<Self>,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        let shape = h.shape().dims::<4>();
+        let (h, fx, fh, w) = (contiguous(h), contiguous(from_x), contiguous(from_h), contiguous(candidate));
+        let (out, _) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
+        flex_tensor(out, shape)
+    }
+}
+
+/// The cell's backward step: parents h, from_x, from_h and the candidate's kernel; state the checkpoints of h
+/// and of the kernel and what the forward pass kept.
+#[derive(Debug)]
+struct HostGruBackward;
+
+impl Backward<Flex, 4> for HostGruBackward {
+    type State = (NodeId, NodeId, GruKept);
+
+    fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        use crate::gru::{add_reset_path, blend_backward, reset_gate_backward, update_gate_backward};
+        let [node_h, node_fx, node_fh, node_w] = ops.parents;
+        let grad = contiguous(grads.consume::<Flex>(&ops.node));
+        let (h_state, w_state, GruKept { z, r, c, padding }) = ops.state;
+        let h = contiguous(checkpointer.retrieve_node_output::<FloatTensor<Flex>>(h_state));
+        let w = contiguous(checkpointer.retrieve_node_output::<FloatTensor<Flex>>(w_state));
+        let (shape, w_shape) = (h.shape().dims::<4>(), w.shape().dims::<4>());
+        let [b, n, height, width] = shape;
+        let plane = height * width;
+        let len = b * n * plane;
+        let (g, h, w) = (slice(&grad), slice(&h), slice(&w));
+        // Through the blend: ∂h (its direct terms), ∂z and ∂pre, the candidate's pre-activation gradient.
+        let (mut dh, mut dz, mut dpre) = (vec![0.0f32; len], vec![0.0f32; len], vec![0.0f32; len]);
+        dh.par_chunks_mut(plane).zip(dz.par_chunks_mut(plane)).zip(dpre.par_chunks_mut(plane)).enumerate().for_each(
+            |(bc, ((dh, dz), dpre))| {
+                let off = bc * plane;
+                blend_backward(
+                    [dh, dz, dpre],
+                    [&g[off..][..plane], &h[off..][..plane], &z[off..][..plane], &c[off..][..plane]],
+                );
+            },
+        );
+        drop(c);
+        // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h.
+        let geometry = candidate_geometry(shape, 2 * padding + 1, padding);
+        let drh = conv_input_grad(&dpre, w, &geometry);
+        if let Some(node) = node_w {
+            let rh: Vec<f32> = r.par_iter().zip(h.par_iter()).map(|(r, h)| r * h).collect();
+            let dw = conv3d_weight_grad_pixel_major(&rh, &dpre, &geometry);
+            grads.register::<Flex>(node.id, flex_tensor(dw, w_shape));
+        }
+        // Through the gates: ∂(from_x) = [∂a_z, ∂a_r, ∂pre] per item, ∂(from_h) = [∂a_z, ∂a_r].
+        let mut dfx = vec![0.0f32; 3 * len];
+        dfx.par_chunks_mut(plane).enumerate().for_each(|(j, out)| {
+            let (i, gate, ch) = (j / (3 * n), j / n % 3, j % n);
+            let off = (i * n + ch) * plane;
+            match gate {
+                0 => update_gate_backward(out, [&dz[off..][..plane], &z[off..][..plane]]),
+                1 => reset_gate_backward(out, [&drh[off..][..plane], &h[off..][..plane], &r[off..][..plane]]),
+                _ => out.copy_from_slice(&dpre[off..][..plane]),
+            }
+        });
+        if let Some(node) = node_h {
+            dh.par_chunks_mut(plane).enumerate().for_each(|(bc, dh)| {
+                let off = bc * plane;
+                add_reset_path(dh, [&drh[off..][..plane], &r[off..][..plane]]);
+            });
+            grads.register::<Flex>(node.id, flex_tensor(dh, shape));
+        }
+        if let Some(node) = node_fh {
+            let mut dfh = vec![0.0f32; 2 * len];
+            dfh.par_chunks_mut(2 * n * plane).zip(dfx.par_chunks(3 * n * plane)).for_each(|(dfh, dfx)| {
+                dfh.copy_from_slice(&dfx[..2 * n * plane]);
+            });
+            grads.register::<Flex>(node.id, flex_tensor(dfh, [b, 2 * n, height, width]));
+        }
+        if let Some(node) = node_fx {
+            grads.register::<Flex>(node.id, flex_tensor(dfx, [b, 3 * n, height, width]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> HostGruBackend for Autodiff<Flex, C> {
+    fn host_gru(
+        h: FloatTensor<Self>,
+        from_x: FloatTensor<Self>,
+        from_h: FloatTensor<Self>,
+        candidate: FloatTensor<Self>,
+        padding: usize,
+    ) -> FloatTensor<Self> {
+        let parents = [h.node(), from_x.node(), from_h.node(), candidate.node()];
+        match HostGruBackward.prepare::<C>(parents).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let h_state = prep.checkpoint(&h);
+                let w_state = prep.checkpoint(&candidate);
+                let shape = h.primitive().shape().dims::<4>();
+                let (h, fx, fh, w) = (
+                    contiguous(h.into_primitive()),
+                    contiguous(from_x.into_primitive()),
+                    contiguous(from_h.into_primitive()),
+                    contiguous(candidate.into_primitive()),
+                );
+                let (out, kept) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
+                prep.finish((h_state, w_state, kept), flex_tensor(out, shape))
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::host_gru(
+                h.into_primitive(),
+                from_x.into_primitive(),
+                from_h.into_primitive(),
+                candidate.into_primitive(),
+                padding,
+            )),
+        }
+    }
+}
+
+/// The ConvGRU cell through [`HostGruBackend`] (f32 on flex, chosen by [`crate::gru::gru_update`]).
+pub(crate) fn host_gru(
+    h: Tensor<4>,
+    from_x: Tensor<4>,
+    from_h: Tensor<4>,
+    candidate: Tensor<4>,
+    padding: usize,
+) -> Tensor<4> {
+    let y = Tensor::<4>::from_dispatch(<Dispatch as HostGruBackend>::host_gru(
+        h.into_dispatch(),
+        from_x.into_dispatch(),
+        from_h.into_dispatch(),
+        candidate.clone().into_dispatch(),
+        padding,
+    ));
+    crate::conv::count_macs(&y, &candidate.dims());
+    y
 }

@@ -1,35 +1,52 @@
 //! The gate arithmetic of a convolutional GRU, around its candidate convolution: on the CPU backends where no
 //! gradient is kept, two passes over the host data (z and r ⊙ h; then h') instead of a dozen burn ops over
-//! full-size maps; burn's ops elsewhere. Same formulas in the same order, so the same values up to the rounding of
-//! `exp`/`tanh` ([`crate::fast_math`]).
+//! full-size maps; tracked on flex, the same passes and the candidate convolution as one op with its own backward
+//! pass ([`crate::flex_autodiff`]'s `host_gru`: two passes back around the convolution's input gradient, where
+//! burn's autodiff runs each of the dozen ops' backward over full-size maps); burn's ops elsewhere. Same formulas
+//! in the same order, so the same values up to the rounding of `exp`/`tanh` ([`crate::fast_math`]); the tracked
+//! op's forward pass gives the untracked passes' values exactly.
 
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
 use burn::tensor::activation::{sigmoid, tanh};
 use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
-use crate::dispatch::{Kernel, all_untracked_host, host_values, ran};
+use crate::conv::Convolve;
+use crate::dispatch::{Kernel, Placement, all_untracked_host, host_values, ran};
 use crate::fast_math::{sigmoid_approx, tanh_approx, wide_simd};
 
 /// h' of a ConvGRU with `n` hidden channels from its gates' pre-activations: `h [B, n, H, W]`, `from_x [B, 3n, H,
 /// W]` (the input's part of z, r and h̃, biases included), `from_h [B, 2n, H, W]` (the hidden state's part of z and
-/// r), and `candidate`, the hidden state's convolution for h̃ (`[B, n, H, W]` → `[B, n, H, W]`, applied to r ⊙ h):
+/// r), and `candidate`, the hidden state's convolution for h̃ (`n` → `n` channels, same size, applied to r ⊙ h):
 ///
 /// z = σ(from_h_z + from_x_z), r = σ(from_h_r + from_x_r), h' = h − z ⊙ h + z ⊙ tanh(candidate(r ⊙ h) + from_x_h).
-pub fn gru_update(
-    h: Tensor<4>,
-    from_x: Tensor<4>,
-    from_h: Tensor<4>,
-    candidate: impl FnOnce(Tensor<4>) -> Tensor<4>,
-) -> Tensor<4> {
+pub fn gru_update(h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>, candidate: &Conv2d) -> Tensor<4> {
     let n = h.dims()[1];
     if all_untracked_host(&[&h, &from_x, &from_h]) {
         ran(Kernel::GruGates);
-        return gates_on_host(h, from_x, from_h, candidate);
+        return gates_on_host(h, from_x, from_h, |reset_hidden| candidate.convolve(reset_hidden));
+    }
+    if let Some(padding) = fused_padding(&[&h, &from_x, &from_h], candidate) {
+        ran(Kernel::TrackedGru);
+        return crate::flex_autodiff::host_gru(h, from_x, from_h, candidate.weight.val(), padding);
     }
     let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
     let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
-    let candidate = tanh(candidate(r * h.clone()) + from_x.narrow(1, 2 * n, n));
+    let candidate = tanh(candidate.convolve(r * h.clone()) + from_x.narrow(1, 2 * n, n));
     h.clone() - z.clone() * h + z * candidate
+}
+
+/// The candidate convolution's padding where the tracked op on flex takes the cell: every tensor f32 on flex (the
+/// inputs and the kernel), a square odd kernel with "same" padding, stride 1, no dilation, no groups, no bias.
+fn fused_padding(inputs: &[&Tensor<4>], candidate: &Conv2d) -> Option<usize> {
+    let weight = candidate.weight.val();
+    let [_, _, kh, kw] = weight.dims();
+    let p = kh / 2;
+    let same = matches!(candidate.padding, PaddingConfig2d::Explicit(a, b, c, d) if [a, b, c, d] == [p; 4]);
+    let plain = candidate.stride == [1, 1] && candidate.dilation == [1, 1] && candidate.groups == 1;
+    let on_flex = inputs.iter().all(|x| Placement::of(x).flex()) && Placement::of(&weight).flex();
+    (on_flex && same && plain && kh == kw && kh % 2 == 1 && candidate.bias.is_none()).then_some(p)
 }
 
 /// [`gru_update`] on the host.
@@ -93,6 +110,86 @@ fn blend(out: &mut [f32], inputs: [&[f32]; 4]) {
     let (h, z, candidate, x) = (&h[..n], &z[..n], &candidate[..n], &x[..n]);
     for p in 0..n {
         out[p] = h[p] - z[p] * h[p] + z[p] * tanh_approx(candidate[p] + x[p]);
+    }
+}
+}
+
+wide_simd! {
+/// [`update_and_reset`] keeping r as well, for the backward pass: `out = [z, r, r ⊙ h]`.
+pub(crate) fn update_and_reset_keeping(out: [&mut [f32]; 3], inputs: [&[f32]; 5]) {
+    let [z, r, rh] = out;
+    let [hz, xz, hr, xr, h] = inputs;
+    let n = z.len();
+    let (r, rh, hz, xz, hr, xr, h) = (&mut r[..n], &mut rh[..n], &hz[..n], &xz[..n], &hr[..n], &xr[..n], &h[..n]);
+    for p in 0..n {
+        z[p] = sigmoid_approx(hz[p] + xz[p]);
+        r[p] = sigmoid_approx(hr[p] + xr[p]);
+        rh[p] = r[p] * h[p];
+    }
+}
+}
+
+wide_simd! {
+/// [`blend`] keeping the candidate c = tanh(·) for the backward pass.
+pub(crate) fn blend_keeping(out: &mut [f32], c: &mut [f32], inputs: [&[f32]; 4]) {
+    let [h, z, candidate, x] = inputs;
+    let n = out.len();
+    let (c, h, z, candidate, x) = (&mut c[..n], &h[..n], &z[..n], &candidate[..n], &x[..n]);
+    for p in 0..n {
+        c[p] = tanh_approx(candidate[p] + x[p]);
+        out[p] = h[p] - z[p] * h[p] + z[p] * c[p];
+    }
+}
+}
+
+wide_simd! {
+/// The blend's backward pass for ∂L/∂h' = g: `out = [∂h (this term), ∂z, ∂pre]` with pre the candidate's
+/// pre-activation: ∂h = g − g·z, ∂z = g·c − g·h, ∂pre = g·z·(1 − c²) (burn's sub, mul and tanh backward).
+pub(crate) fn blend_backward(out: [&mut [f32]; 3], inputs: [&[f32]; 4]) {
+    let [dh, dz, dpre] = out;
+    let [g, h, z, c] = inputs;
+    let n = dh.len();
+    let (dz, dpre, g, h, z, c) = (&mut dz[..n], &mut dpre[..n], &g[..n], &h[..n], &z[..n], &c[..n]);
+    for p in 0..n {
+        dh[p] = g[p] - g[p] * z[p];
+        dz[p] = g[p] * c[p] - g[p] * h[p];
+        dpre[p] = g[p] * z[p] * (1.0 - c[p] * c[p]);
+    }
+}
+}
+
+wide_simd! {
+/// ∂L/∂(from_x_z) = ∂z·z·(1 − z), the sigmoid's backward pass (flex's order).
+pub(crate) fn update_gate_backward(out: &mut [f32], inputs: [&[f32]; 2]) {
+    let [dz, z] = inputs;
+    let n = out.len();
+    let (dz, z) = (&dz[..n], &z[..n]);
+    for p in 0..n {
+        out[p] = dz[p] * z[p] * (1.0 - z[p]);
+    }
+}
+}
+
+wide_simd! {
+/// ∂L/∂(from_x_r) = (∂(r ⊙ h)·h)·r·(1 − r).
+pub(crate) fn reset_gate_backward(out: &mut [f32], inputs: [&[f32]; 3]) {
+    let [drh, h, r] = inputs;
+    let n = out.len();
+    let (drh, h, r) = (&drh[..n], &h[..n], &r[..n]);
+    for p in 0..n {
+        out[p] = drh[p] * h[p] * r[p] * (1.0 - r[p]);
+    }
+}
+}
+
+wide_simd! {
+/// ∂L/∂h += ∂(r ⊙ h)·r.
+pub(crate) fn add_reset_path(dh: &mut [f32], inputs: [&[f32]; 2]) {
+    let [drh, r] = inputs;
+    let n = dh.len();
+    let (drh, r) = (&drh[..n], &r[..n]);
+    for p in 0..n {
+        dh[p] += drh[p] * r[p];
     }
 }
 }

@@ -13,7 +13,7 @@
 //! | attention | [`attention::attention`], [`attention::fused_self_attention`] | [`attention::attention_host`] (two GEMMs around a vectorised softmax) |
 //! | GELU, SiLU | [`activation::gelu`], [`activation::silu`] | [`fast_math`]'s vectorised loops |
 //! | the MVS cost volume | [`cost_volume::cost_volume`] | one pass per reference pixel (warp, sample, group correlation, visibility weights) |
-//! | the ConvGRU gates | [`gru::gru_update`] | two passes over the gate maps around the candidate convolution |
+//! | the ConvGRU gates | [`gru::gru_update`] | two passes over the gate maps around the candidate convolution; tracked on flex, the cell as one op with its own backward pass |
 //!
 //! The general kernels (the convolution lowering and its weight gradient, the resize and its adjoint, the
 //! attention, the vectorised activations) take slices and shapes only, no M2Depth type. [`profile`] times the

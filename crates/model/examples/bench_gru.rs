@@ -14,10 +14,20 @@ fn main() {
     let plain = common::cpu_device(args.get(1).map_or("flex", String::as_str)).expect("flex or ndarray");
     let h: usize = args.get(2).map_or(512, |v| v.parse().expect("H"));
     let w: usize = args.get(3).map_or(640, |v| v.parse().expect("W"));
-    let device = plain.autodiff();
+    let device = plain.clone().autodiff();
     let gru = ConvGruConfig::new(16, 49).init(&device);
     let hidden = Tensor::<4>::random([1, 16, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
     let x = Tensor::<4>::random([1, 49, h, w], Distribution::Normal(0.0, 1.0), &device).require_grad();
+    {
+        let gru = ConvGruConfig::new(16, 49).init(&plain);
+        let hidden = Tensor::<4>::random([1, 16, h, w], Distribution::Normal(0.0, 1.0), &plain);
+        let x = Tensor::<4>::random([1, 49, h, w], Distribution::Normal(0.0, 1.0), &plain);
+        let (_, s) = common::time_runs(3, || {
+            let y = gru.forward(hidden.clone(), x.clone());
+            let _ = y.slice([0..1, 0..1, 0..1, 0..1]).into_scalar::<f32>();
+        });
+        println!("size={h}x{w} plain s={s:.3}");
+    }
     for backward in [false, true] {
         let c0 = common::cpu_seconds();
         let (_, s) = common::time_runs(3, || {

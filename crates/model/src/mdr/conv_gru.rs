@@ -116,7 +116,7 @@ impl ConvGru {
     /// The GRU update from the input gates' pre-activation `from_x [B, 3·hidden, H, W]`.
     fn forward_gates(&self, h: Tensor<4>, from_x: Tensor<4>) -> Tensor<4> {
         let from_h = self.hidden_gates.convolve(h.clone());
-        gru_update(h, from_x, from_h, |reset_hidden| self.hidden_candidate.convolve(reset_hidden))
+        gru_update(h, from_x, from_h, &self.hidden_candidate)
     }
 }
 
@@ -168,6 +168,54 @@ mod tests {
             let worst = host.iter().zip(&burn).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
             assert!(worst < 1e-5, "{worst}");
             assert!(burn.iter().any(|v| v.abs() > 0.1), "a non-trivial step");
+        }
+    }
+
+    /// The tracked cell on flex (one op with its own backward pass) against burn's ops on the same device: h', and
+    /// the gradients of h, x and every kernel and bias under a loss that weights each output differently.
+    #[test]
+    fn the_tracked_cell_gives_burns_values_and_gradients() {
+        let device = Device::flex().autodiff();
+        // Two items, three hidden channels, 6×5, 3×3 kernels: every plane and gate offset of both passes.
+        let gru = ConvGruConfig::new(3, 4).init(&device);
+        let mut rng = Rng::new(23);
+        let x = rng.tensor([2, 4, 6, 5], -2.0, 2.0, &device).require_grad();
+        let weights = rng.tensor([2, 3, 6, 5], -1.0, 1.0, &device);
+        for h_tracked in [true, false] {
+            let h = rng.tensor([2, 3, 6, 5], -2.0, 2.0, &device);
+            let h = if h_tracked { h.require_grad() } else { h };
+            let run = || {
+                let y = gru.forward(h.clone(), x.clone());
+                let grads = (y.clone() * weights.clone()).sum().backward();
+                let kernels =
+                    [gru.input_gates.weight.val(), gru.hidden_gates.weight.val(), gru.hidden_candidate.weight.val()]
+                        .map(|w| to_vec(&w.grad(&grads).expect("every kernel is trained")));
+                let bias = to_vec(&gru.input_gates.bias.as_ref().unwrap().val().grad(&grads).unwrap());
+                let dh = h.grad(&grads).map(|g| to_vec(&g));
+                (to_vec(&y), [to_vec(&x.grad(&grads).unwrap()), bias], kernels, dh)
+            };
+            let before = kernels::host_runs(kernels::Kernel::TrackedGru);
+            let fused = run();
+            assert_eq!(kernels::host_runs(kernels::Kernel::TrackedGru), before + 1, "the tracked op ran");
+            let burn = kernels::without_host_kernels(run);
+            assert_eq!(kernels::host_runs(kernels::Kernel::TrackedGru), before + 1, "switched off: burn's ops");
+            let close = |a: &[f32], b: &[f32], what: &str| {
+                let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+                let worst = a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+                assert!(scale > 1e-3, "{what}: a non-trivial value");
+                assert!(worst <= 1e-5 * scale.max(1.0), "{what}: {worst} off (largest {scale})");
+            };
+            close(&fused.0, &burn.0, "h'");
+            for (i, (a, b)) in fused.1.iter().zip(&burn.1).enumerate() {
+                close(a, b, ["∂x", "∂bias"][i]);
+            }
+            for (i, (a, b)) in fused.2.iter().zip(&burn.2).enumerate() {
+                close(a, b, ["∂W_x", "∂W_zr,h", "∂W_hh"][i]);
+            }
+            assert_eq!(fused.3.is_some(), h_tracked, "∂h exactly where h is tracked");
+            if let (Some(a), Some(b)) = (&fused.3, &burn.3) {
+                close(a, b, "∂h");
+            }
         }
     }
 
