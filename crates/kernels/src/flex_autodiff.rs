@@ -909,6 +909,11 @@ fn candidate_geometry(h: [usize; 4], kernel: usize, padding: usize) -> ConvGeome
     }
 }
 
+/// Plane `bc` (item · channels + channel) of a `[B, channels, plane]` buffer.
+fn plane_of(values: &[f32], plane: usize, bc: usize) -> &[f32] {
+    &values[bc * plane..][..plane]
+}
+
 /// Plane `(item, channel)` of a `[B, channels·n, plane]` buffer: gate `gate` (0, 1, 2 for z, r, h̃) of hidden
 /// channel `c` of item `i`.
 fn gate_plane(values: &[f32], plane: usize, gates: usize, n: usize, bc: usize, gate: usize) -> &[f32] {
@@ -973,7 +978,7 @@ impl Backward<Flex, 4> for HostGruBackward {
     type State = (NodeId, NodeId, GruKept);
 
     fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        use crate::gru::{add_reset_path, blend_backward, reset_gate_backward, update_gate_backward};
+        use crate::gru::{blend_backward, hidden_backward, reset_gate_backward, update_gate_backward};
         let [node_h, node_fx, node_fh, node_w] = ops.parents;
         let grad = contiguous(grads.consume::<Flex>(&ops.node));
         let (h_state, w_state, GruKept { z, r, c, padding }) = ops.state;
@@ -984,17 +989,12 @@ impl Backward<Flex, 4> for HostGruBackward {
         let plane = height * width;
         let len = b * n * plane;
         let (g, h, w) = (slice(&grad), slice(&h), slice(&w));
-        // Through the blend: ∂h (its direct terms), ∂z and ∂pre, the candidate's pre-activation gradient.
-        let (mut dh, mut dz, mut dpre) = (vec![0.0f32; len], vec![0.0f32; len], vec![0.0f32; len]);
-        dh.par_chunks_mut(plane).zip(dz.par_chunks_mut(plane)).zip(dpre.par_chunks_mut(plane)).enumerate().for_each(
-            |(bc, ((dh, dz), dpre))| {
-                let off = bc * plane;
-                blend_backward(
-                    [dh, dz, dpre],
-                    [&g[off..][..plane], &h[off..][..plane], &z[off..][..plane], &c[off..][..plane]],
-                );
-            },
-        );
+        // Through the blend: ∂z and ∂pre, the candidate's pre-activation gradient.
+        let (mut dz, mut dpre) = (vec![0.0f32; len], vec![0.0f32; len]);
+        dz.par_chunks_mut(plane).zip(dpre.par_chunks_mut(plane)).enumerate().for_each(|(bc, (dz, dpre))| {
+            let at = |v| plane_of(v, plane, bc);
+            blend_backward([dz, dpre], [at(g), at(h), at(&z), at(&c)]);
+        });
         drop(c);
         // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h.
         let geometry = candidate_geometry(shape, 2 * padding + 1, padding);
@@ -1016,9 +1016,10 @@ impl Backward<Flex, 4> for HostGruBackward {
             }
         });
         if let Some(node) = node_h {
+            let mut dh = vec![0.0f32; len];
             dh.par_chunks_mut(plane).enumerate().for_each(|(bc, dh)| {
-                let off = bc * plane;
-                add_reset_path(dh, [&drh[off..][..plane], &r[off..][..plane]]);
+                let at = |v| plane_of(v, plane, bc);
+                hidden_backward(dh, [at(g), at(&drh), at(&r), at(&z)]);
             });
             grads.register::<Flex>(node.id, flex_tensor(dh, shape));
         }

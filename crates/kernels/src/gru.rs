@@ -1,10 +1,10 @@
 //! The gate arithmetic of a convolutional GRU, around its candidate convolution: on the CPU backends where no
 //! gradient is kept, two passes over the host data (z and r ⊙ h; then h') instead of a dozen burn ops over
-//! full-size maps; tracked on flex, the same passes and the candidate convolution as one op with its own backward
-//! pass ([`crate::flex_autodiff`]'s `host_gru`: two passes back around the convolution's input gradient, where
-//! burn's autodiff runs each of the dozen ops' backward over full-size maps); burn's ops elsewhere. Same formulas
-//! in the same order, so the same values up to the rounding of `exp`/`tanh` ([`crate::fast_math`]); the tracked
-//! op's forward pass gives the untracked passes' values exactly.
+//! full-size maps, the same formulas in the same order, so the same values up to the rounding of `exp`/`tanh`
+//! ([`crate::fast_math`]); tracked on flex, the same passes with burn's own σ and tanh and the candidate
+//! convolution as one op with its own backward pass ([`crate::flex_autodiff`]'s `host_gru`: two passes back
+//! around the convolution's input gradient, where burn's autodiff runs each of the dozen ops' backward over
+//! full-size maps), which gives burn's values and gradients bit for bit; burn's ops elsewhere.
 
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
@@ -114,44 +114,53 @@ fn blend(out: &mut [f32], inputs: [&[f32]; 4]) {
 }
 }
 
-wide_simd! {
-/// [`update_and_reset`] keeping r as well, for the backward pass: `out = [z, r, r ⊙ h]`.
+/// σ(x) as burn's flex computes it (the C library's `expf`, split at 0), so that the tracked cell gives the values
+/// of burn's ops in training bit for bit: training runs are reproducible across this kernel.
+#[inline(always)]
+fn sigmoid_as_burn(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+/// One plane of z = σ(h_z + x_z), r = σ(h_r + x_r) and r ⊙ h, kept for the backward pass: `out = [z, r, r ⊙ h]`
+/// (burn's σ: [`sigmoid_as_burn`]).
 pub(crate) fn update_and_reset_keeping(out: [&mut [f32]; 3], inputs: [&[f32]; 5]) {
     let [z, r, rh] = out;
     let [hz, xz, hr, xr, h] = inputs;
     let n = z.len();
     let (r, rh, hz, xz, hr, xr, h) = (&mut r[..n], &mut rh[..n], &hz[..n], &xz[..n], &hr[..n], &xr[..n], &h[..n]);
     for p in 0..n {
-        z[p] = sigmoid_approx(hz[p] + xz[p]);
-        r[p] = sigmoid_approx(hr[p] + xr[p]);
+        z[p] = sigmoid_as_burn(hz[p] + xz[p]);
+        r[p] = sigmoid_as_burn(hr[p] + xr[p]);
         rh[p] = r[p] * h[p];
     }
 }
-}
 
-wide_simd! {
-/// [`blend`] keeping the candidate c = tanh(·) for the backward pass.
+/// One plane of `h' = h − z ⊙ h + z ⊙ c` with c = tanh(candidate + x's candidate part) kept for the backward
+/// pass (the C library's `tanhf`, as burn's flex).
 pub(crate) fn blend_keeping(out: &mut [f32], c: &mut [f32], inputs: [&[f32]; 4]) {
     let [h, z, candidate, x] = inputs;
     let n = out.len();
     let (c, h, z, candidate, x) = (&mut c[..n], &h[..n], &z[..n], &candidate[..n], &x[..n]);
     for p in 0..n {
-        c[p] = tanh_approx(candidate[p] + x[p]);
+        c[p] = (candidate[p] + x[p]).tanh();
         out[p] = h[p] - z[p] * h[p] + z[p] * c[p];
     }
 }
-}
 
 wide_simd! {
-/// The blend's backward pass for ∂L/∂h' = g: `out = [∂h (this term), ∂z, ∂pre]` with pre the candidate's
-/// pre-activation: ∂h = g − g·z, ∂z = g·c − g·h, ∂pre = g·z·(1 − c²) (burn's sub, mul and tanh backward).
-pub(crate) fn blend_backward(out: [&mut [f32]; 3], inputs: [&[f32]; 4]) {
-    let [dh, dz, dpre] = out;
+/// The blend's backward pass for ∂L/∂h' = g: `out = [∂z, ∂pre]` with pre the candidate's pre-activation:
+/// ∂z = g·c − g·h, ∂pre = g·z·(1 − c²) (burn's mul and tanh backward).
+pub(crate) fn blend_backward(out: [&mut [f32]; 2], inputs: [&[f32]; 4]) {
+    let [dz, dpre] = out;
     let [g, h, z, c] = inputs;
-    let n = dh.len();
-    let (dz, dpre, g, h, z, c) = (&mut dz[..n], &mut dpre[..n], &g[..n], &h[..n], &z[..n], &c[..n]);
+    let n = dz.len();
+    let (dpre, g, h, z, c) = (&mut dpre[..n], &g[..n], &h[..n], &z[..n], &c[..n]);
     for p in 0..n {
-        dh[p] = g[p] - g[p] * z[p];
         dz[p] = g[p] * c[p] - g[p] * h[p];
         dpre[p] = g[p] * z[p] * (1.0 - c[p] * c[p]);
     }
@@ -183,13 +192,14 @@ pub(crate) fn reset_gate_backward(out: &mut [f32], inputs: [&[f32]; 3]) {
 }
 
 wide_simd! {
-/// ∂L/∂h += ∂(r ⊙ h)·r.
-pub(crate) fn add_reset_path(dh: &mut [f32], inputs: [&[f32]; 2]) {
-    let [drh, r] = inputs;
+/// ∂L/∂h = g + ∂(r ⊙ h)·r − g·z: the sub's, the reset product's and the update product's terms, summed in the order
+/// burn's autodiff registers them.
+pub(crate) fn hidden_backward(dh: &mut [f32], inputs: [&[f32]; 4]) {
+    let [g, drh, r, z] = inputs;
     let n = dh.len();
-    let (drh, r) = (&drh[..n], &r[..n]);
+    let (g, drh, r, z) = (&g[..n], &drh[..n], &r[..n], &z[..n]);
     for p in 0..n {
-        dh[p] += drh[p] * r[p];
+        dh[p] = g[p] + drh[p] * r[p] - g[p] * z[p];
     }
 }
 }

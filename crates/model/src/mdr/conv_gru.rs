@@ -171,21 +171,31 @@ mod tests {
         }
     }
 
-    /// The tracked cell on flex (one op with its own backward pass) against burn's ops on the same device: h', and
-    /// the gradients of h, x and every kernel and bias under a loss that weights each output differently.
+    /// The tracked cell on flex (one op with its own backward pass) against the cell written in burn's ops (the
+    /// convolutions as in training, burn's σ and tanh): h', and the gradients of h, x and every kernel and bias
+    /// under a loss that weights each output differently, bit for bit.
     #[test]
-    fn the_tracked_cell_gives_burns_values_and_gradients() {
+    fn the_tracked_cell_gives_burns_values_and_gradients_bit_for_bit() {
+        use burn::tensor::activation::tanh;
         let device = Device::flex().autodiff();
         // Two items, three hidden channels, 6×5, 3×3 kernels: every plane and gate offset of both passes.
         let gru = ConvGruConfig::new(3, 4).init(&device);
+        let n = gru.hidden();
         let mut rng = Rng::new(23);
         let x = rng.tensor([2, 4, 6, 5], -2.0, 2.0, &device).require_grad();
         let weights = rng.tensor([2, 3, 6, 5], -1.0, 1.0, &device);
+        let in_burn_ops = |h: Tensor<4>, x: Tensor<4>| {
+            let (from_x, from_h) = (gru.input_gates.convolve(x), gru.hidden_gates.convolve(h.clone()));
+            let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
+            let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
+            let c = tanh(gru.hidden_candidate.convolve(r * h.clone()) + from_x.narrow(1, 2 * n, n));
+            h.clone() - z.clone() * h + z * c
+        };
         for h_tracked in [true, false] {
             let h = rng.tensor([2, 3, 6, 5], -2.0, 2.0, &device);
             let h = if h_tracked { h.require_grad() } else { h };
-            let run = || {
-                let y = gru.forward(h.clone(), x.clone());
+            let run = |cell: &dyn Fn(Tensor<4>, Tensor<4>) -> Tensor<4>| {
+                let y = cell(h.clone(), x.clone());
                 let grads = (y.clone() * weights.clone()).sum().backward();
                 let kernels =
                     [gru.input_gates.weight.val(), gru.hidden_gates.weight.val(), gru.hidden_candidate.weight.val()]
@@ -195,26 +205,26 @@ mod tests {
                 (to_vec(&y), [to_vec(&x.grad(&grads).unwrap()), bias], kernels, dh)
             };
             let before = kernels::host_runs(kernels::Kernel::TrackedGru);
-            let fused = run();
+            let fused = run(&|h, x| gru.forward(h, x));
             assert_eq!(kernels::host_runs(kernels::Kernel::TrackedGru), before + 1, "the tracked op ran");
-            let burn = kernels::without_host_kernels(run);
+            let burn = run(&in_burn_ops);
+            kernels::without_host_kernels(|| gru.forward(h.clone(), x.clone()));
             assert_eq!(kernels::host_runs(kernels::Kernel::TrackedGru), before + 1, "switched off: burn's ops");
-            let close = |a: &[f32], b: &[f32], what: &str| {
-                let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let same = |a: &[f32], b: &[f32], what: &str| {
                 let worst = a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
-                assert!(scale > 1e-3, "{what}: a non-trivial value");
-                assert!(worst <= 1e-5 * scale.max(1.0), "{what}: {worst} off (largest {scale})");
+                assert!(b.iter().any(|v| v.abs() > 1e-3), "{what}: a non-trivial value");
+                assert!(worst == 0.0, "{what}: {worst} off");
             };
-            close(&fused.0, &burn.0, "h'");
+            same(&fused.0, &burn.0, "h'");
             for (i, (a, b)) in fused.1.iter().zip(&burn.1).enumerate() {
-                close(a, b, ["∂x", "∂bias"][i]);
+                same(a, b, ["∂x", "∂bias"][i]);
             }
             for (i, (a, b)) in fused.2.iter().zip(&burn.2).enumerate() {
-                close(a, b, ["∂W_x", "∂W_zr,h", "∂W_hh"][i]);
+                same(a, b, ["∂W_x", "∂W_zr,h", "∂W_hh"][i]);
             }
             assert_eq!(fused.3.is_some(), h_tracked, "∂h exactly where h is tracked");
             if let (Some(a), Some(b)) = (&fused.3, &burn.3) {
-                close(a, b, "∂h");
+                same(a, b, "∂h");
             }
         }
     }
