@@ -962,11 +962,16 @@ impl HostGruBackend for Flex {
         candidate: FloatTensor<Self>,
         padding: usize,
     ) -> FloatTensor<Self> {
-        let shape = h.shape().dims::<4>();
-        let (h, fx, fh, w) = (contiguous(h), contiguous(from_x), contiguous(from_h), contiguous(candidate));
-        let (out, _) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
-        flex_tensor(out, shape)
+        gru_on_flex([h, from_x, from_h, candidate], padding).0
     }
+}
+
+/// [`gru_forward`] on flex tensors `[h, from_x, from_h, candidate]`: h' and what the backward pass keeps.
+fn gru_on_flex(inputs: [FloatTensor<Flex>; 4], padding: usize) -> (FloatTensor<Flex>, GruKept) {
+    let shape = inputs[0].shape().dims::<4>();
+    let [h, fx, fh, w] = inputs.map(contiguous);
+    let (out, kept) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
+    (flex_tensor(out, shape), kept)
 }
 
 /// The cell's backward step: parents h, from_x, from_h and the candidate's kernel; state the checkpoints of h
@@ -1049,15 +1054,10 @@ impl<C: CheckpointStrategy> HostGruBackend for Autodiff<Flex, C> {
             OpsKind::Tracked(mut prep) => {
                 let h_state = prep.checkpoint(&h);
                 let w_state = prep.checkpoint(&candidate);
-                let shape = h.primitive().shape().dims::<4>();
-                let (h, fx, fh, w) = (
-                    contiguous(h.into_primitive()),
-                    contiguous(from_x.into_primitive()),
-                    contiguous(from_h.into_primitive()),
-                    contiguous(candidate.into_primitive()),
-                );
-                let (out, kept) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
-                prep.finish((h_state, w_state, kept), flex_tensor(out, shape))
+                let inputs =
+                    [h.into_primitive(), from_x.into_primitive(), from_h.into_primitive(), candidate.into_primitive()];
+                let (out, kept) = gru_on_flex(inputs, padding);
+                prep.finish((h_state, w_state, kept), out)
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::host_gru(
                 h.into_primitive(),
