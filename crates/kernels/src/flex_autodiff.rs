@@ -898,9 +898,10 @@ struct GruKept {
     padding: usize,
 }
 
-/// The candidate convolution of a cell with hidden state `[B, n, H, W]` and kernel `[n, n, k, k]` (k = 2·padding + 1).
-fn candidate_geometry(h: [usize; 4], kernel: usize, padding: usize) -> ConvGeometry {
+/// The candidate convolution of a cell with hidden state `[B, n, H, W]` and kernel `[n, n, k, k]`, k = 2·padding + 1.
+fn candidate_geometry(h: [usize; 4], padding: usize) -> ConvGeometry {
     let [b, n, height, width] = h;
+    let kernel = 2 * padding + 1;
     ConvGeometry {
         input: [b, n, 1, height, width],
         kernel: [n, 1, kernel, kernel],
@@ -918,7 +919,7 @@ fn plane_of(values: &[f32], plane: usize, bc: usize) -> &[f32] {
 /// channel `c` of item `i`.
 fn gate_plane(values: &[f32], plane: usize, gates: usize, n: usize, bc: usize, gate: usize) -> &[f32] {
     let (i, c) = (bc / n, bc % n);
-    &values[((i * gates + gate) * n + c) * plane..][..plane]
+    plane_of(values, plane, (i * gates + gate) * n + c)
 }
 
 /// The cell's forward pass: h' and what its backward pass keeps.
@@ -937,19 +938,18 @@ fn gru_forward(
     let (mut z, mut r, mut rh) = (vec![0.0f32; len], vec![0.0f32; len], vec![0.0f32; len]);
     z.par_chunks_mut(plane).zip(r.par_chunks_mut(plane)).zip(rh.par_chunks_mut(plane)).enumerate().for_each(
         |(bc, ((z, r), rh))| {
-            let hp = &h[bc * plane..][..plane];
+            let hp = plane_of(h, plane, bc);
             let (hz, hr) = (gate_plane(fh, plane, 2, n, bc, 0), gate_plane(fh, plane, 2, n, bc, 1));
             let (xz, xr) = (gate_plane(fx, plane, 3, n, bc, 0), gate_plane(fx, plane, 3, n, bc, 1));
             update_and_reset_keeping([z, r, rh], [hz, xz, hr, xr, hp]);
         },
     );
-    let (candidate, _) = conv3d_pixel_major(&rh, kernel, None, &candidate_geometry(shape, 2 * padding + 1, padding));
+    let (candidate, _) = conv3d_pixel_major(&rh, kernel, None, &candidate_geometry(shape, padding));
     drop(rh);
     let (mut out, mut c) = (vec![0.0f32; len], vec![0.0f32; len]);
     out.par_chunks_mut(plane).zip(c.par_chunks_mut(plane)).enumerate().for_each(|(bc, (o, c))| {
-        let off = bc * plane;
-        let xh = gate_plane(fx, plane, 3, n, bc, 2);
-        blend_keeping(o, c, [&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane], xh]);
+        let at = |v| plane_of(v, plane, bc);
+        blend_keeping(o, c, [at(h), at(&z), at(&candidate), gate_plane(fx, plane, 3, n, bc, 2)]);
     });
     (out, GruKept { z, r, c, padding })
 }
@@ -1002,7 +1002,7 @@ impl Backward<Flex, 4> for HostGruBackward {
         });
         drop(c);
         // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h.
-        let geometry = candidate_geometry(shape, 2 * padding + 1, padding);
+        let geometry = candidate_geometry(shape, padding);
         let drh = conv_input_grad(&dpre, w, &geometry);
         if let Some(node) = node_w {
             let rh: Vec<f32> = r.par_iter().zip(h.par_iter()).map(|(r, h)| r * h).collect();
@@ -1012,12 +1012,12 @@ impl Backward<Flex, 4> for HostGruBackward {
         // Through the gates: ∂(from_x) = [∂a_z, ∂a_r, ∂pre] per item, ∂(from_h) = [∂a_z, ∂a_r].
         let mut dfx = vec![0.0f32; 3 * len];
         dfx.par_chunks_mut(plane).enumerate().for_each(|(j, out)| {
-            let (i, gate, ch) = (j / (3 * n), j / n % 3, j % n);
-            let off = (i * n + ch) * plane;
-            match gate {
-                0 => update_gate_backward(out, [&dz[off..][..plane], &z[off..][..plane]]),
-                1 => reset_gate_backward(out, [&drh[off..][..plane], &h[off..][..plane], &r[off..][..plane]]),
-                _ => out.copy_from_slice(&dpre[off..][..plane]),
+            // Plane j of [B, 3n, plane] is gate j / n % 3 of hidden channel (item j / 3n, channel j % n).
+            let at = |v| plane_of(v, plane, j / (3 * n) * n + j % n);
+            match j / n % 3 {
+                0 => update_gate_backward(out, [at(&dz), at(&z)]),
+                1 => reset_gate_backward(out, [at(&drh), at(h), at(&r)]),
+                _ => out.copy_from_slice(at(&dpre)),
             }
         });
         if let Some(node) = node_h {
