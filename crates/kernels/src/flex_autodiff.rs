@@ -879,29 +879,28 @@ mod tests {
 #[backend_extension(Flex, Autodiff)]
 pub trait HostGruBackend: Backend {
     /// `h [B, n, H, W]`, `from_x [B, 3n, H, W]`, `from_h [B, 2n, H, W]`, the candidate's kernel `[n, n, k, k]`
-    /// (odd k, padding k/2, no bias) → h' `[B, n, H, W]` ([`crate::gru::gru_update`]).
+    /// (odd k, applied with padding k/2, no bias) → h' `[B, n, H, W]` ([`crate::gru::gru_update`]).
     fn host_gru(
         h: FloatTensor<Self>,
         from_x: FloatTensor<Self>,
         from_h: FloatTensor<Self>,
         candidate: FloatTensor<Self>,
-        padding: usize,
     ) -> FloatTensor<Self>;
 }
 
-/// What the cell's forward pass keeps for its backward pass, `[B, n, H, W]` each, and the candidate's padding.
+/// What the cell's forward pass keeps for its backward pass, `[B, n, H, W]` each.
 #[derive(Clone, Debug)]
 struct GruKept {
     z: Vec<f32>,
     r: Vec<f32>,
     c: Vec<f32>,
-    padding: usize,
 }
 
-/// The candidate convolution of a cell with hidden state `[B, n, H, W]` and kernel `[n, n, k, k]`, k = 2·padding + 1.
-fn candidate_geometry(h: [usize; 4], padding: usize) -> ConvGeometry {
+/// The candidate convolution of a cell with hidden state `[B, n, H, W]` and kernel `[n, n, k, k]` (odd k, "same"
+/// padding k/2).
+fn candidate_geometry(h: [usize; 4], kernel: usize) -> ConvGeometry {
     let [b, n, height, width] = h;
-    let kernel = 2 * padding + 1;
+    let padding = kernel / 2;
     ConvGeometry {
         input: [b, n, 1, height, width],
         kernel: [n, 1, kernel, kernel],
@@ -929,7 +928,7 @@ fn gru_forward(
     fh: &[f32],
     kernel: &[f32],
     shape: [usize; 4],
-    padding: usize,
+    kernel_size: usize,
 ) -> (Vec<f32>, GruKept) {
     use crate::gru::{blend_keeping, update_and_reset_keeping};
     let [b, n, height, width] = shape;
@@ -944,14 +943,14 @@ fn gru_forward(
             update_and_reset_keeping([z, r, rh], [hz, xz, hr, xr, hp]);
         },
     );
-    let (candidate, _) = conv3d_pixel_major(&rh, kernel, None, &candidate_geometry(shape, padding));
+    let (candidate, _) = conv3d_pixel_major(&rh, kernel, None, &candidate_geometry(shape, kernel_size));
     drop(rh);
     let (mut out, mut c) = (vec![0.0f32; len], vec![0.0f32; len]);
     out.par_chunks_mut(plane).zip(c.par_chunks_mut(plane)).enumerate().for_each(|(bc, (o, c))| {
         let at = |v| plane_of(v, plane, bc);
         blend_keeping(o, c, [at(h), at(&z), at(&candidate), gate_plane(fx, plane, 3, n, bc, 2)]);
     });
-    (out, GruKept { z, r, c, padding })
+    (out, GruKept { z, r, c })
 }
 
 impl HostGruBackend for Flex {
@@ -960,17 +959,16 @@ impl HostGruBackend for Flex {
         from_x: FloatTensor<Self>,
         from_h: FloatTensor<Self>,
         candidate: FloatTensor<Self>,
-        padding: usize,
     ) -> FloatTensor<Self> {
-        gru_on_flex([h, from_x, from_h, candidate], padding).0
+        gru_on_flex([h, from_x, from_h, candidate]).0
     }
 }
 
 /// [`gru_forward`] on flex tensors `[h, from_x, from_h, candidate]`: h' and what the backward pass keeps.
-fn gru_on_flex(inputs: [FloatTensor<Flex>; 4], padding: usize) -> (FloatTensor<Flex>, GruKept) {
-    let shape = inputs[0].shape().dims::<4>();
+fn gru_on_flex(inputs: [FloatTensor<Flex>; 4]) -> (FloatTensor<Flex>, GruKept) {
+    let (shape, kernel_size) = (inputs[0].shape().dims::<4>(), inputs[3].shape()[2]);
     let [h, fx, fh, w] = inputs.map(contiguous);
-    let (out, kept) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, padding);
+    let (out, kept) = gru_forward(slice(&h), slice(&fx), slice(&fh), slice(&w), shape, kernel_size);
     (flex_tensor(out, shape), kept)
 }
 
@@ -986,7 +984,7 @@ impl Backward<Flex, 4> for HostGruBackward {
         use crate::gru::{blend_backward, hidden_backward, reset_gate_backward, update_gate_backward};
         let [node_h, node_fx, node_fh, node_w] = ops.parents;
         let grad = contiguous(grads.consume::<Flex>(&ops.node));
-        let (h_state, w_state, GruKept { z, r, c, padding }) = ops.state;
+        let (h_state, w_state, GruKept { z, r, c }) = ops.state;
         let h = contiguous(checkpointer.retrieve_node_output::<FloatTensor<Flex>>(h_state));
         let w = contiguous(checkpointer.retrieve_node_output::<FloatTensor<Flex>>(w_state));
         let (shape, w_shape) = (h.shape().dims::<4>(), w.shape().dims::<4>());
@@ -1002,7 +1000,7 @@ impl Backward<Flex, 4> for HostGruBackward {
         });
         drop(c);
         // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h.
-        let geometry = candidate_geometry(shape, padding);
+        let geometry = candidate_geometry(shape, w_shape[2]);
         let drh = conv_input_grad(&dpre, w, &geometry);
         if let Some(node) = node_w {
             let rh: Vec<f32> = r.par_iter().zip(h.par_iter()).map(|(r, h)| r * h).collect();
@@ -1047,7 +1045,6 @@ impl<C: CheckpointStrategy> HostGruBackend for Autodiff<Flex, C> {
         from_x: FloatTensor<Self>,
         from_h: FloatTensor<Self>,
         candidate: FloatTensor<Self>,
-        padding: usize,
     ) -> FloatTensor<Self> {
         let parents = [h.node(), from_x.node(), from_h.node(), candidate.node()];
         match HostGruBackward.prepare::<C>(parents).compute_bound().stateful() {
@@ -1056,7 +1053,7 @@ impl<C: CheckpointStrategy> HostGruBackend for Autodiff<Flex, C> {
                 let w_state = prep.checkpoint(&candidate);
                 let inputs =
                     [h.into_primitive(), from_x.into_primitive(), from_h.into_primitive(), candidate.into_primitive()];
-                let (out, kept) = gru_on_flex(inputs, padding);
+                let (out, kept) = gru_on_flex(inputs);
                 prep.finish((h_state, w_state, kept), out)
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::host_gru(
@@ -1064,26 +1061,18 @@ impl<C: CheckpointStrategy> HostGruBackend for Autodiff<Flex, C> {
                 from_x.into_primitive(),
                 from_h.into_primitive(),
                 candidate.into_primitive(),
-                padding,
             )),
         }
     }
 }
 
 /// The ConvGRU cell through [`HostGruBackend`] (f32 on flex, chosen by [`crate::gru::gru_update`]).
-pub(crate) fn host_gru(
-    h: Tensor<4>,
-    from_x: Tensor<4>,
-    from_h: Tensor<4>,
-    candidate: Tensor<4>,
-    padding: usize,
-) -> Tensor<4> {
+pub(crate) fn host_gru(h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>, candidate: Tensor<4>) -> Tensor<4> {
     let y = Tensor::<4>::from_dispatch(<Dispatch as HostGruBackend>::host_gru(
         h.into_dispatch(),
         from_x.into_dispatch(),
         from_h.into_dispatch(),
         candidate.clone().into_dispatch(),
-        padding,
     ));
     crate::conv::count_macs(&y, &candidate.dims());
     y

@@ -27,9 +27,9 @@ pub fn gru_update(h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>, candidate:
         ran(Kernel::GruGates);
         return gates_on_host(h, from_x, from_h, |reset_hidden| candidate.convolve(reset_hidden));
     }
-    if let Some((weight, padding)) = fused_candidate(&[&h, &from_x, &from_h], candidate) {
+    if let Some(weight) = fused_candidate(&[&h, &from_x, &from_h], candidate) {
         ran(Kernel::TrackedGru);
-        return crate::flex_autodiff::host_gru(h, from_x, from_h, weight, padding);
+        return crate::flex_autodiff::host_gru(h, from_x, from_h, weight);
     }
     let z = sigmoid(from_h.clone().narrow(1, 0, n) + from_x.clone().narrow(1, 0, n));
     let r = sigmoid(from_h.narrow(1, n, n) + from_x.clone().narrow(1, n, n));
@@ -37,17 +37,16 @@ pub fn gru_update(h: Tensor<4>, from_x: Tensor<4>, from_h: Tensor<4>, candidate:
     h.clone() - z.clone() * h + z * candidate
 }
 
-/// The candidate convolution's kernel and padding where the tracked op on flex takes the cell: every tensor f32 on
-/// flex (the inputs and the kernel), a square odd kernel with "same" padding, stride 1, no dilation, no groups, no
-/// bias.
-fn fused_candidate(inputs: &[&Tensor<4>], candidate: &Conv2d) -> Option<(Tensor<4>, usize)> {
+/// The candidate convolution's kernel where the tracked op on flex takes the cell: every tensor f32 on flex (the
+/// inputs and the kernel), a square odd kernel with "same" padding, stride 1, no dilation, no groups, no bias.
+fn fused_candidate(inputs: &[&Tensor<4>], candidate: &Conv2d) -> Option<Tensor<4>> {
     let weight = candidate.weight.val();
     let [_, _, kh, kw] = weight.dims();
     let p = kh / 2;
     let same = matches!(candidate.padding, PaddingConfig2d::Explicit(a, b, c, d) if [a, b, c, d] == [p; 4]);
     let plain = candidate.stride == [1, 1] && candidate.dilation == [1, 1] && candidate.groups == 1;
     let on_flex = inputs.iter().all(|x| Placement::of(x).flex()) && Placement::of(&weight).flex();
-    (on_flex && same && plain && kh == kw && kh % 2 == 1 && candidate.bias.is_none()).then_some((weight, p))
+    (on_flex && same && plain && kh == kw && kh % 2 == 1 && candidate.bias.is_none()).then_some(weight)
 }
 
 /// [`gru_update`] on the host.
