@@ -153,8 +153,10 @@ fn row_max(row: &[f32]) -> f32 {
     tail.iter().fold(acc.iter().copied().fold(f32::NEG_INFINITY, f32::max), |m, x| m.max(*x))
 }
 
+/// The sum of `row` in `LANES` running sums (a strict left-to-right sum runs one add at a time): vectorised, and the
+/// same from run to run.
 #[inline(always)]
-fn row_sum(row: &[f32]) -> f32 {
+pub(crate) fn row_sum(row: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let chunks = row.chunks_exact(LANES);
     let tail = chunks.remainder();

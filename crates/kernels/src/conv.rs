@@ -280,46 +280,176 @@ pub fn conv3d_pixel_major(
     (out, [n, c_out, od, oh, ow])
 }
 
+/// Most partial sums of a weight gradient. Their number and shares of the output rows follow from the shapes alone,
+/// not the thread count; each sums its share in order and they are added up in order at the end, so the gradient is
+/// the same from run to run (a rayon `fold` splits where threads steal work, and each split starts its own sum).
+const WEIGHT_GRAD_LANES: usize = 16;
+
 /// ∂L/∂W of the convolution of `x` (`[N, C_in, D, H, W]`) whose output gradient is `grad`
-/// (`[N, C_out, D_out, H_out, W_out]`): `[C_out, C_in·taps]`, the weight's own layout. Per band of output rows,
-/// the same column matrix as the forward pass, `Σ_p grad[co, p] · cols[k, p]` as one GEMM, summed over the bands
-/// (each worker keeps its own sum) and the batch.
+/// (`[N, C_out, D_out, H_out, W_out]`): `[C_out, C_in·taps]`, the weight's own layout. Stride 1 through
+/// [`weight_grad_shifted`] (no column matrix), other strides through [`weight_grad_banded`]; both sum in a fixed
+/// order ([`WEIGHT_GRAD_LANES`]).
 ///
 /// # Panics
 /// If the slices' lengths do not match `geometry`.
 pub fn conv3d_weight_grad_pixel_major(x: &[f32], grad: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
     let [n, c_in, d, h, w] = geometry.input;
+    let c_out = geometry.kernel[0];
+    assert_eq!(x.len(), n * c_in * d * h * w, "input length");
+    assert_eq!(grad.len(), n * c_out * geometry.output().iter().product::<usize>(), "output gradient length");
+    if geometry.stride == [1; 3] {
+        weight_grad_shifted(x, grad, geometry)
+    } else {
+        weight_grad_banded(x, grad, geometry)
+    }
+}
+
+/// Fewest pixels (of the padded width) per lane of [`weight_grad_shifted`] where the image has them.
+const LANE_PIXELS: usize = 2048;
+
+/// Values of one run's pixel-major copies in [`weight_grad_shifted`] (1 MiB of f32, at least one output row): they
+/// stay in cache between the copy and the GEMMs.
+const RUN_ELEMENTS: usize = 256 << 10;
+
+/// The stride-1 weight gradient without a column matrix. Copied pixel-major, with the input zero-padded
+/// (`[H_p, W_p, C_in]` per depth slice) and the output gradient on rows of the padded width (`[H_out, W_p, C_out]`,
+/// zeros past `W_out`), a run of output rows is one run `q` of that layout, and the input that a tap row
+/// `(dz, dy)` reads for it is the same run shifted by a constant, its `kw` taps side by side:
+/// `dW[co, (dz, dy, dx, ci)] += Σ_q grad[q, co] · x[q + shift(dz, dy) + dx, ci]`, one GEMM per tap row whose
+/// operands are packed without a transpose (the second one's rows overlap). The column matrix it replaces was
+/// `taps` times the input, gathered and then transposed by the GEMM's packing. Runs of rows are copied and
+/// multiplied one at a time, in cache.
+fn weight_grad_shifted(x: &[f32], grad: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, d, h, w] = g.input;
+    let [c_out, kd, kh, kw] = g.kernel;
+    let [od, oh, ow] = g.output();
+    let taps = kd * kh * kw;
+    let [(pd, _), (ph, _), (pw, _)] = g.padding;
+    let wp = ow + kw - 1;
+    if od * oh * ow == 0 {
+        return vec![0.0; c_out * c_in * taps];
+    }
+    let rows = od * oh;
+    // Lanes of at least LANE_PIXELS pixels: each GEMM adds its product into the lane's sum, which costs as much as
+    // the product itself when the run is short (measured 2× slower at 64×80, 192 channels, with 16 lanes).
+    let lane_rows = rows.div_ceil((rows * wp).div_ceil(LANE_PIXELS).clamp(1, WEIGHT_GRAD_LANES));
+    // Output rows per run: its input rows (run + kh − 1 per tap depth) and gradient rows within RUN_ELEMENTS.
+    let per_row = (kd * c_in + c_out) * wp;
+    let run_rows = (RUN_ELEMENTS.saturating_sub(kd * (kh - 1) * c_in * wp) / per_row).max(1);
+    // Each lane's sum in the tap-row-major layout [C_out, (dz, dy, dx, ci)].
+    let mut lanes = vec![vec![0.0f32; c_out * taps * c_in]; rows.div_ceil(lane_rows)];
+    for b in 0..n {
+        let x_b = &x[b * c_in * d * h * w..][..c_in * d * h * w];
+        let grad_b = &grad[b * c_out * od * oh * ow..][..c_out * od * oh * ow];
+        lanes.par_iter_mut().enumerate().for_each(|(lane, acc)| {
+            let (mut row, last) = (lane * lane_rows, ((lane + 1) * lane_rows).min(rows));
+            while row < last {
+                // A run of rows within one output depth slice z (the shift is constant only there).
+                let (z, y0) = (row / oh, row % oh);
+                let run = (last - row).min(oh - y0).min(run_rows);
+                let in_rows = run + kh - 1;
+                with_scratch([kd * in_rows * wp * c_in, run * wp * c_out], |[xs, gs]| {
+                    for (dz, slab) in xs.chunks_exact_mut(in_rows * wp * c_in).enumerate() {
+                        for (r, out) in slab.chunks_exact_mut(wp * c_in).enumerate() {
+                            let (iz, iy) = ((z + dz).checked_sub(pd), (y0 + r).checked_sub(ph));
+                            pixel_major_row(out, x_b, [c_in, d, h, w], iz.zip(iy), pw);
+                        }
+                    }
+                    for (r, out) in gs.chunks_exact_mut(wp * c_out).enumerate() {
+                        pixel_major_row(out, grad_b, [c_out, od, oh, ow], Some((z, y0 + r)), 0);
+                    }
+                    let len = (run - 1) * wp + ow;
+                    // The sum is row-major, so `gemm` runs the transposed product, kw·C_in rows by C_out: its
+                    // 48-row micro-kernels at C_in = 16 (with the operands the other way round, 16-row ones: 1.7×
+                    // slower measured).
+                    for (dz, dy) in (0..kd).flat_map(|dz| (0..kh).map(move |dy| (dz, dy))) {
+                        gemm_strided(
+                            &mut acc[(dz * kh + dy) * kw * c_in..],
+                            [c_out, kw * c_in, len],
+                            (taps * c_in, 1),
+                            (gs, 0, 1, c_out),
+                            (xs, (dz * in_rows + dy) * wp * c_in, c_in, 1),
+                            true,
+                            Parallelism::None,
+                        );
+                    }
+                });
+                row += run;
+            }
+        });
+    }
+    // [C_out, taps, C_in] → [C_out, C_in, taps].
+    let sum = sum_lanes(lanes);
+    let mut dw = vec![0.0f32; c_out * c_in * taps];
+    for (dst, src) in dw.chunks_exact_mut(c_in * taps).zip(sum.chunks_exact(taps * c_in)) {
+        for (t, values) in src.chunks_exact(c_in).enumerate() {
+            values.iter().enumerate().for_each(|(ci, &v)| dst[ci * taps + t] = v);
+        }
+    }
+    dw
+}
+
+/// Writes row `(z, y)` of the channel-major `src` `[C, D, H, W]` pixel-major into `out` `[W_p, C]` at pixel
+/// `before`, zeros elsewhere (every value of `out` is written); all zeros where the row is `None` or outside
+/// `src` (the padding).
+fn pixel_major_row(out: &mut [f32], src: &[f32], [c, d, h, w]: [usize; 4], row: Option<(usize, usize)>, before: usize) {
+    let Some((z, y)) = row.filter(|&(z, y)| z < d && y < h) else {
+        out.fill(0.0);
+        return;
+    };
+    out[..before * c].fill(0.0);
+    out[(before + w) * c..].fill(0.0);
+    let inner = &mut out[before * c..(before + w) * c];
+    let (plane, offset) = (d * h * w, (z * h + y) * w);
+    for ci in 0..c {
+        let src_row = &src[ci * plane + offset..][..w];
+        for (x, &v) in src_row.iter().enumerate() {
+            inner[x * c + ci] = v;
+        }
+    }
+}
+
+/// The weight gradient of any stride: per band of output rows, the same column matrix as the forward pass,
+/// `Σ_p grad[co, p] · cols[k, p]` as one GEMM, summed over the bands (a fixed share of them per lane) and the batch.
+fn weight_grad_banded(x: &[f32], grad: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, d, h, w] = geometry.input;
     let [c_out, kd, kh, kw] = geometry.kernel;
     let [od, oh, ow] = geometry.output();
     let k = c_in * kd * kh * kw;
     let pixels = od * oh * ow;
-    assert_eq!(x.len(), n * c_in * d * h * w, "input length");
-    assert_eq!(grad.len(), n * c_out * pixels, "output gradient length");
     let rows = od * oh;
+    if pixels == 0 {
+        return vec![0.0; c_out * k];
+    }
     let band_rows = (BAND_COLUMN_ELEMENTS / (k * ow).max(1)).clamp(1, rows);
     let bands = rows.div_ceil(band_rows);
-    let sum = |mut a: Vec<f32>, b: Vec<f32>| {
-        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-        a
-    };
-    (0..n * bands)
-        .into_par_iter()
-        .fold(
-            || vec![0.0f32; c_out * k],
-            |mut acc, job| {
-                let (b, band) = (job / bands, job % bands);
+    let lane_bands = bands.div_ceil(WEIGHT_GRAD_LANES);
+    let mut lanes = vec![vec![0.0f32; c_out * k]; bands.div_ceil(lane_bands)];
+    for b in 0..n {
+        let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
+        let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
+        lanes.par_iter_mut().enumerate().for_each(|(lane, acc)| {
+            for band in lane * lane_bands..((lane + 1) * lane_bands).min(bands) {
                 let row0 = band * band_rows;
                 let m = band_rows.min(rows - row0) * ow;
                 with_scratch([k * m, 0], |[columns, _]| {
-                    let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
                     gather_columns(columns, x_b, geometry, row0, m / ow);
-                    let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
-                    gemm_accumulate_weight_grad(&mut acc, grad_b, pixels, row0 * ow, m, columns, k, c_out);
+                    gemm_accumulate_weight_grad(acc, grad_b, pixels, row0 * ow, m, columns, k, c_out);
                 });
-                acc
-            },
-        )
-        .reduce(|| vec![0.0f32; c_out * k], sum)
+            }
+        });
+    }
+    sum_lanes(lanes)
+}
+
+/// The lanes' partial sums added up in order.
+fn sum_lanes(lanes: Vec<Vec<f32>>) -> Vec<f32> {
+    let mut lanes = lanes.into_iter();
+    let first = lanes.next().expect("at least one lane");
+    lanes.fold(first, |mut a, b| {
+        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+        a
+    })
 }
 
 /// ∂L/∂x of the convolution whose output gradient is `grad` (`[N, C_out, D_out, H_out, W_out]`), for any stride:
@@ -685,8 +815,10 @@ mod tests {
 
     #[test]
     fn the_weight_gradient_matches_the_definition_over_several_bands_and_a_batch() {
-        // dW[co, ci, t] = Σ_{n, p} dy[n, co, p] · x[n, ci, p + t − pad], in float64. 2·9·300 column elements per
-        // row: several bands, the last one shorter; 2 batch elements; a 3-D case with depth padding.
+        // dW[co, ci, t] = Σ_{n, p} dy[n, co, p] · x[n, ci, p + t − pad], in float64. Stride 1 (the shifted GEMMs):
+        // 120 rows over the 16 lanes, 2 batch elements; a 3-D case with depth padding; asymmetric padding; a 7×7
+        // whose padding exceeds a tap's reach; 1×1 without padding. Strided (the bands): 2·9·150 column elements
+        // per row over several bands; stride along one axis with asymmetric padding.
         let mut rng = Rng::new(10);
         let cases = [
             ConvGeometry {
@@ -696,6 +828,31 @@ mod tests {
                 padding: [(0, 0), (1, 1), (1, 1)],
             },
             ConvGeometry { input: [1, 3, 4, 6, 5], kernel: [2, 3, 3, 3], stride: [1; 3], padding: [(1, 1); 3] },
+            ConvGeometry {
+                input: [2, 2, 3, 5, 9],
+                kernel: [4, 2, 3, 2],
+                stride: [1; 3],
+                padding: [(1, 0), (2, 0), (0, 1)],
+            },
+            ConvGeometry {
+                input: [1, 2, 1, 6, 5],
+                kernel: [3, 1, 7, 7],
+                stride: [1, 1, 1],
+                padding: [(0, 0), (3, 3), (3, 3)],
+            },
+            ConvGeometry { input: [2, 6, 1, 5, 4], kernel: [3, 1, 1, 1], stride: [1; 3], padding: [(0, 0); 3] },
+            ConvGeometry {
+                input: [2, 2, 1, 240, 300],
+                kernel: [3, 1, 3, 3],
+                stride: [1, 2, 2],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+            ConvGeometry {
+                input: [1, 2, 3, 5, 9],
+                kernel: [4, 1, 3, 2],
+                stride: [1, 1, 3],
+                padding: [(0, 0), (2, 0), (0, 1)],
+            },
         ];
         for g in cases {
             let [n, c, d, h, w] = g.input;
@@ -725,6 +882,37 @@ mod tests {
             for (i, (&g, &r)) in got.iter().zip(&want).enumerate() {
                 assert!((f64::from(g) - r).abs() <= 1e-5 * scale, "element {i}: {g} vs {r}");
             }
+        }
+    }
+
+    #[test]
+    fn the_weight_gradient_is_the_same_on_any_number_of_threads() {
+        // Its partial sums are fixed lanes of rows, not rayon's splits: one, two and five threads give the same bits.
+        let mut rng = Rng::new(11);
+        for g in [
+            ConvGeometry {
+                input: [2, 3, 1, 70, 50],
+                kernel: [4, 1, 3, 3],
+                stride: [1; 3],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+            ConvGeometry {
+                input: [1, 3, 1, 300, 200],
+                kernel: [4, 1, 3, 3],
+                stride: [1, 2, 2],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+        ] {
+            let [n, c, d, h, w] = g.input;
+            let x = rng.uniform_vec(n * c * d * h * w, -1.0, 1.0);
+            let dy = rng.uniform_vec(n * g.kernel[0] * g.output().iter().product::<usize>(), -1.0, 1.0);
+            let on = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a thread pool");
+                pool.install(|| conv3d_weight_grad_pixel_major(&x, &dy, &g))
+            };
+            let one = on(1);
+            assert_eq!(one, on(2), "{g:?}");
+            assert_eq!(one, on(5), "{g:?}");
         }
     }
 

@@ -101,10 +101,12 @@ fn transposed_geometry(
 
 /// `Σ` over every plane of `grad` `[N, C, …]` (planes of `pixels` values) per channel: a bias's gradient.
 fn bias_grad(grad: &[f32], channels: usize, pixels: usize) -> Vec<f32> {
-    // grad's planes are (item, channel) in order: channel = plane index mod C.
+    // grad's planes are (item, channel) in order: channel = plane index mod C. Each plane's sum vectorised, the
+    // planes in parallel, added up per channel in order.
+    let sums: Vec<f32> = grad.par_chunks_exact(pixels.max(1)).map(crate::attention::row_sum).collect();
     let mut db = vec![0.0f32; channels];
-    for (i, plane) in grad.chunks_exact(pixels).enumerate() {
-        db[i % channels] += plane.iter().sum::<f32>();
+    for (i, sum) in sums.into_iter().enumerate() {
+        db[i % channels] += sum;
     }
     db
 }
