@@ -28,7 +28,9 @@
 # training step = peer forward + its DTU loss + backward (model.train(), no optimizer step) vs ours `bench_cascade
 # flex H W V backward full` (forward + backward, a loss on every stage) and `backward-recomputed full` (the same with
 # run.mdr_recompute: MDR rebuilt per iteration in the backward pass); both also against our row A (`baseline`, the
-# MVS baseline without Cost-Crafter and MDR), and full / row A. The peer's settings: tools/bench_peer_monomvsnet.py.
+# MVS baseline without Cost-Crafter and MDR), and full / row A, and Cost-Crafter's and MDR's share (what full adds to
+# row A in a step against what it adds to inference, each round's own; `contributions_share` in the JSON). The peer's
+# settings: tools/bench_peer_monomvsnet.py.
 # Nothing else should run meanwhile (2 cores): the load average before each run is printed and kept in the JSON. On a
 # busy machine the peer's OpenMP threads wait at every op for a descheduled thread: its small-size figures then swing
 # by 10x or more (64x128 inference: 0.3 s to 12 s), the large sizes less.
@@ -137,6 +139,10 @@ PEER_COMMIT=$(git -C "$PEER" rev-parse --short HEAD 2>/dev/null || echo "(commit
 COMMIT=$(git rev-parse --short HEAD)
 CPU=$(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//')
 CPU=${CPU:-$(uname -m)}
+# The CPU's family and model too: two CPUs of one name sum in other orders (gemm sizes its blocks from the caches).
+FAMILY=$(grep -m1 '^cpu family' /proc/cpuinfo | cut -d: -f2 | tr -d ' ')
+MODEL=$(grep -m1 '^model[[:space:]]*:' /proc/cpuinfo | cut -d: -f2 | tr -d ' ')
+[ -n "$FAMILY" ] && CPU="$CPU (family $FAMILY, model $MODEL)"
 python3 - "$RUNS" "$JSON" "$(nproc)" "$CPU" "$THREADS" "$COMMIT" "$(date -u '+%F %T UTC')" "$PEER_COMMIT" <<'EOF'
 import json, re, sys
 
@@ -243,6 +249,33 @@ if any(s["ours_row_a"] for s in summary):
     for s in summary:
         c = s["config"]
         print(f"| {label(c)} | {ratio(FULL, ROW_A, 'seconds', c)} | {ratio(FULL, ROW_A, 'peak_rss_bytes', c)} |")
+# Cost-Crafter's and MDR's share: what the full network adds to row A in a training step, against what it adds to an
+# inference forward of the same size (issue 30's goal: ≤ 3×), each round's own, then the median.
+shares = []
+for c in configs:
+    if not c.startswith("train "):
+        continue
+    infer = "infer " + c[len("train "):]
+    for variant, name in (("full", "one backward"), ("full_recompute", "run.mdr_recompute")):
+        by_round = []
+        for k in rounds:
+            runs = [one(cfg, "ours", v, k) for cfg, v in ((c, variant), (c, "baseline"), (infer, "full"), (infer, "baseline"))]
+            if all(runs) and runs[2]["seconds"] > runs[3]["seconds"]:
+                step, inference = runs[0]["seconds"] - runs[1]["seconds"], runs[2]["seconds"] - runs[3]["seconds"]
+                by_round.append(dict(round=k, step_s=step, inference_s=inference, ratio=step / inference))
+        if by_round:
+            shares.append(dict(config=c, variant=variant, name=name, by_round=by_round,
+                               step_s=median([r["step_s"] for r in by_round]),
+                               inference_s=median([r["inference_s"] for r in by_round]),
+                               ratio=median([r["ratio"] for r in by_round])))
+if shares:
+    print("\n| Cost-Crafter + MDR (ours full − row A) | in an inference forward | in a training step | step / inference "
+          "(rounds) |")
+    print("|---|---|---|---|")
+    for sh in shares:
+        rs = ", ".join(f"{r['ratio']:.2f}" for r in sh["by_round"])
+        print(f"| {label(sh['config'])}, {sh['name']} | {sh['inference_s']:.2f} s | {sh['step_s']:.2f} s | "
+              f"{sh['ratio']:.2f}× ({rs}) |")
 if len(rounds) > 1:
     print(f"\n{len(rounds)} rounds: each figure above is the median over them; the time ratios of each round:\n")
     for s in summary:
@@ -262,6 +295,6 @@ if json_file:
     with open(json_file, "w") as f:
         json.dump(dict(machine=dict(nproc=int(nproc), cpu=cpu), threads=int(threads), commit=commit, date=date,
                        peer=dict(name="MonoMVSNet", commit=peer_commit, torch_version=torch_version),
-                       results=summary, runs=rows), f, indent=1)
+                       results=summary, contributions_share=shares, runs=rows), f, indent=1)
 EOF
 exit $FAILED
