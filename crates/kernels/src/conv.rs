@@ -336,50 +336,46 @@ fn weight_grad_shifted(x: &[f32], grad: &[f32], g: &ConvGeometry) -> Vec<f32> {
     // Output rows per run: its input rows (run + kh − 1 per tap depth) and gradient rows within RUN_ELEMENTS.
     let per_row = (kd * c_in + c_out) * wp;
     let run_rows = (RUN_ELEMENTS.saturating_sub(kd * (kh - 1) * c_in * wp) / per_row).max(1);
-    // Each lane's sum in the tap-row-major layout [C_out, (dz, dy, dx, ci)].
-    let mut lanes = vec![vec![0.0f32; c_out * taps * c_in]; rows.div_ceil(lane_rows)];
-    for b in 0..n {
+    // The sum in the tap-row-major layout [C_out, (dz, dy, dx, ci)].
+    let sum = sum_in_lanes(n, rows, lane_rows, c_out * taps * c_in, |b, lane, acc| {
         let x_b = &x[b * c_in * d * h * w..][..c_in * d * h * w];
         let grad_b = &grad[b * c_out * od * oh * ow..][..c_out * od * oh * ow];
-        lanes.par_iter_mut().enumerate().for_each(|(lane, acc)| {
-            let (mut row, last) = (lane * lane_rows, ((lane + 1) * lane_rows).min(rows));
-            while row < last {
-                // A run of rows within one output depth slice z (the shift is constant only there).
-                let (z, y0) = (row / oh, row % oh);
-                let run = (last - row).min(oh - y0).min(run_rows);
-                let in_rows = run + kh - 1;
-                with_scratch([kd * in_rows * wp * c_in, run * wp * c_out], |[xs, gs]| {
-                    for (dz, slab) in xs.chunks_exact_mut(in_rows * wp * c_in).enumerate() {
-                        for (r, out) in slab.chunks_exact_mut(wp * c_in).enumerate() {
-                            let (iz, iy) = ((z + dz).checked_sub(pd), (y0 + r).checked_sub(ph));
-                            pixel_major_row(out, x_b, [c_in, d, h, w], iz.zip(iy), pw);
-                        }
+        let (mut row, last) = (lane.start, lane.end);
+        while row < last {
+            // A run of rows within one output depth slice z (the shift is constant only there).
+            let (z, y0) = (row / oh, row % oh);
+            let run = (last - row).min(oh - y0).min(run_rows);
+            let in_rows = run + kh - 1;
+            with_scratch([kd * in_rows * wp * c_in, run * wp * c_out], |[xs, gs]| {
+                for (dz, slab) in xs.chunks_exact_mut(in_rows * wp * c_in).enumerate() {
+                    for (r, out) in slab.chunks_exact_mut(wp * c_in).enumerate() {
+                        let (iz, iy) = ((z + dz).checked_sub(pd), (y0 + r).checked_sub(ph));
+                        pixel_major_row(out, x_b, [c_in, d, h, w], iz.zip(iy), pw);
                     }
-                    for (r, out) in gs.chunks_exact_mut(wp * c_out).enumerate() {
-                        pixel_major_row(out, grad_b, [c_out, od, oh, ow], Some((z, y0 + r)), 0);
-                    }
-                    let len = (run - 1) * wp + ow;
-                    // The sum is row-major, so `gemm` runs the transposed product, kw·C_in rows by C_out: its
-                    // 48-row micro-kernels at C_in = 16 (with the operands the other way round, 16-row ones: 1.7×
-                    // slower measured).
-                    for (dz, dy) in (0..kd).flat_map(|dz| (0..kh).map(move |dy| (dz, dy))) {
-                        gemm_strided(
-                            &mut acc[(dz * kh + dy) * kw * c_in..],
-                            [c_out, kw * c_in, len],
-                            (taps * c_in, 1),
-                            (gs, 0, 1, c_out),
-                            (xs, (dz * in_rows + dy) * wp * c_in, c_in, 1),
-                            true,
-                            Parallelism::None,
-                        );
-                    }
-                });
-                row += run;
-            }
-        });
-    }
+                }
+                for (r, out) in gs.chunks_exact_mut(wp * c_out).enumerate() {
+                    pixel_major_row(out, grad_b, [c_out, od, oh, ow], Some((z, y0 + r)), 0);
+                }
+                let len = (run - 1) * wp + ow;
+                // The sum is row-major, so `gemm` runs the transposed product, kw·C_in rows by C_out: its
+                // 48-row micro-kernels at C_in = 16 (with the operands the other way round, 16-row ones: 1.7×
+                // slower measured).
+                for (dz, dy) in (0..kd).flat_map(|dz| (0..kh).map(move |dy| (dz, dy))) {
+                    gemm_strided(
+                        &mut acc[(dz * kh + dy) * kw * c_in..],
+                        [c_out, kw * c_in, len],
+                        (taps * c_in, 1),
+                        (gs, 0, 1, c_out),
+                        (xs, (dz * in_rows + dy) * wp * c_in, c_in, 1),
+                        true,
+                        Parallelism::None,
+                    );
+                }
+            });
+            row += run;
+        }
+    });
     // [C_out, taps, C_in] → [C_out, C_in, taps].
-    let sum = sum_lanes(lanes);
     let mut dw = vec![0.0f32; c_out * c_in * taps];
     for (dst, src) in dw.chunks_exact_mut(c_in * taps).zip(sum.chunks_exact(taps * c_in)) {
         for (t, values) in src.chunks_exact(c_in).enumerate() {
@@ -423,27 +419,36 @@ fn weight_grad_banded(x: &[f32], grad: &[f32], geometry: &ConvGeometry) -> Vec<f
     }
     let band_rows = (BAND_COLUMN_ELEMENTS / (k * ow).max(1)).clamp(1, rows);
     let bands = rows.div_ceil(band_rows);
-    let lane_bands = bands.div_ceil(WEIGHT_GRAD_LANES);
-    let mut lanes = vec![vec![0.0f32; c_out * k]; bands.div_ceil(lane_bands)];
-    for b in 0..n {
-        let x_b = &x[b * c_in * d * h * w..(b + 1) * c_in * d * h * w];
-        let grad_b = &grad[b * c_out * pixels..(b + 1) * c_out * pixels];
-        lanes.par_iter_mut().enumerate().for_each(|(lane, acc)| {
-            for band in lane * lane_bands..((lane + 1) * lane_bands).min(bands) {
-                let row0 = band * band_rows;
-                let m = band_rows.min(rows - row0) * ow;
-                with_scratch([k * m, 0], |[columns, _]| {
-                    gather_columns(columns, x_b, geometry, row0, m / ow);
-                    gemm_accumulate_weight_grad(acc, grad_b, pixels, row0 * ow, m, columns, k, c_out);
-                });
-            }
-        });
-    }
-    sum_lanes(lanes)
+    sum_in_lanes(n, bands, bands.div_ceil(WEIGHT_GRAD_LANES), c_out * k, |b, lane, acc| {
+        let x_b = &x[b * c_in * d * h * w..][..c_in * d * h * w];
+        let grad_b = &grad[b * c_out * pixels..][..c_out * pixels];
+        for band in lane {
+            let row0 = band * band_rows;
+            let m = band_rows.min(rows - row0) * ow;
+            with_scratch([k * m, 0], |[columns, _]| {
+                gather_columns(columns, x_b, geometry, row0, m / ow);
+                gemm_accumulate_weight_grad(acc, grad_b, pixels, row0 * ow, m, columns, k, c_out);
+            });
+        }
+    })
 }
 
-/// The lanes' partial sums added up in order.
-fn sum_lanes(lanes: Vec<Vec<f32>>) -> Vec<f32> {
+/// A weight gradient's sum in fixed lanes ([`WEIGHT_GRAD_LANES`]): `jobs` (rows or bands) cut into lanes of
+/// `per_lane`, each lane's `len` values summed by `add(item, lane's jobs, sum)` for every batch item in order, the
+/// lanes in parallel, then added up in order.
+fn sum_in_lanes(
+    items: usize,
+    jobs: usize,
+    per_lane: usize,
+    len: usize,
+    add: impl Fn(usize, std::ops::Range<usize>, &mut [f32]) + Sync,
+) -> Vec<f32> {
+    let mut lanes = vec![vec![0.0f32; len]; jobs.div_ceil(per_lane)];
+    for item in 0..items {
+        lanes.par_iter_mut().enumerate().for_each(|(lane, acc)| {
+            add(item, lane * per_lane..((lane + 1) * per_lane).min(jobs), acc);
+        });
+    }
     let mut lanes = lanes.into_iter();
     let first = lanes.next().expect("at least one lane");
     lanes.fold(first, |mut a, b| {

@@ -911,18 +911,6 @@ fn candidate_geometry(h: [usize; 4], kernel: usize) -> ConvGeometry {
     }
 }
 
-/// Plane `bc` (item · channels + channel) of a `[B, channels, plane]` buffer.
-fn plane_of(values: &[f32], plane: usize, bc: usize) -> &[f32] {
-    &values[bc * plane..][..plane]
-}
-
-/// Plane `(item, channel)` of a `[B, channels·n, plane]` buffer: gate `gate` (0, 1, 2 for z, r, h̃) of hidden
-/// channel `c` of item `i`.
-fn gate_plane(values: &[f32], plane: usize, gates: usize, n: usize, bc: usize, gate: usize) -> &[f32] {
-    let (i, c) = (bc / n, bc % n);
-    plane_of(values, plane, (i * gates + gate) * n + c)
-}
-
 /// The cell's forward pass: h' and what its backward pass keeps.
 fn gru_forward(
     h: &[f32],
@@ -932,7 +920,7 @@ fn gru_forward(
     shape: [usize; 4],
     kernel_size: usize,
 ) -> (Vec<f32>, GruKept) {
-    use crate::gru::{blend_keeping, update_and_reset_keeping};
+    use crate::gru::{blend_keeping, gate_plane, plane_of, update_and_reset_keeping};
     let [b, n, height, width] = shape;
     let plane = height * width;
     let len = b * n * plane;
@@ -983,7 +971,7 @@ impl Backward<Flex, 4> for HostGruBackward {
     type State = (NodeId, NodeId, GruKept);
 
     fn backward(self, ops: Ops<Self::State, 4>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        use crate::gru::{blend_backward, hidden_backward, reset_gate_backward, update_gate_backward};
+        use crate::gru::{blend_backward, hidden_backward, plane_of, reset_gate_backward, update_gate_backward};
         let [node_h, node_fx, node_fh, node_w] = ops.parents;
         let grad = contiguous(grads.consume::<Flex>(&ops.node));
         let (h_state, w_state, GruKept { z, r, c }) = ops.state;
@@ -1001,7 +989,8 @@ impl Backward<Flex, 4> for HostGruBackward {
             blend_backward([dz, dpre], [at(g), at(h), at(&z), at(&c)]);
         });
         drop(c);
-        // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h.
+        // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h (recomputed in one pass
+        // rather than kept: one full-size map less held from the forward pass to the backward).
         let geometry = candidate_geometry(shape, w_shape[2]);
         let drh = conv_input_grad(&dpre, w, &geometry);
         if let Some(node) = node_w {

@@ -64,28 +64,31 @@ fn gates_on_host(
     // Per item: z and r ⊙ h from [W_zh; W_rh]·h and the x gates' z and r parts.
     let mut z = vec![0.0f32; b * n * plane];
     let mut rh = vec![0.0f32; b * n * plane];
-    let item = |i: usize, k: usize, len: usize| i * k * plane..i * k * plane + len;
     z.par_chunks_mut(plane).zip(rh.par_chunks_mut(plane)).enumerate().for_each(|(bc, (z, rh))| {
-        let (i, c) = (bc / n, bc % n);
-        let fx = &from_x[item(i, 3 * n, 3 * n * plane)];
-        let fh = &from_h[item(i, 2 * n, 2 * n * plane)];
-        let hp = &h[(i * n + c) * plane..][..plane];
-        let (xz, xr) = (&fx[c * plane..][..plane], &fx[(n + c) * plane..][..plane]);
-        let (hz, hr) = (&fh[c * plane..][..plane], &fh[(n + c) * plane..][..plane]);
-        update_and_reset(z, rh, [hz, xz, hr, xr, hp]);
+        let (hz, hr) = (gate_plane(&from_h, plane, 2, n, bc, 0), gate_plane(&from_h, plane, 2, n, bc, 1));
+        let (xz, xr) = (gate_plane(&from_x, plane, 3, n, bc, 0), gate_plane(&from_x, plane, 3, n, bc, 1));
+        update_and_reset(z, rh, [hz, xz, hr, xr, plane_of(&h, plane, bc)]);
     });
     let rh = Tensor::<4>::from_data(TensorData::new(rh, [b, n, height, width]), &device);
     let candidate = host(candidate(rh));
     // h' = h − z ⊙ h + z ⊙ tanh(W_hh·(r ⊙ h) + x's candidate part), in the burn path's order.
     let mut out = vec![0.0f32; b * n * plane];
     out.par_chunks_mut(plane).enumerate().for_each(|(bc, o)| {
-        let (i, c) = (bc / n, bc % n);
-        let xh = &from_x[item(i, 3 * n, 3 * n * plane)][(2 * n + c) * plane..][..plane];
-        let off = (i * n + c) * plane;
-        let (hp, zp, cp) = (&h[off..][..plane], &z[off..][..plane], &candidate[off..][..plane]);
-        blend(o, [hp, zp, cp, xh]);
+        let at = |v| plane_of(v, plane, bc);
+        blend(o, [at(&h), at(&z), at(&candidate), gate_plane(&from_x, plane, 3, n, bc, 2)]);
     });
     Tensor::from_data(TensorData::new(out, [b, n, height, width]), &device)
+}
+
+/// Plane `bc` (item · channels + channel) of a `[B, channels, plane]` buffer.
+pub(crate) fn plane_of(values: &[f32], plane: usize, bc: usize) -> &[f32] {
+    &values[bc * plane..][..plane]
+}
+
+/// Gate `gate` (0, 1, 2 for z, r, h̃) of hidden channel `bc % n` of item `bc / n` in a `[B, gates·n, plane]` buffer.
+pub(crate) fn gate_plane(values: &[f32], plane: usize, gates: usize, n: usize, bc: usize, gate: usize) -> &[f32] {
+    let (i, c) = (bc / n, bc % n);
+    plane_of(values, plane, (i * gates + gate) * n + c)
 }
 
 wide_simd! {
