@@ -30,6 +30,7 @@ use gemm::Parallelism;
 
 use crate::dispatch::{Kernel, Placement, ran};
 use crate::gemm::gemm_strided;
+use crate::transpose::interleave_channels;
 
 /// Target size of one band's column matrix (1 MiB of f32, at least one output row): small enough to stay in cache
 /// between the gather and the GEMM, large enough for the GEMM's rows.
@@ -336,7 +337,13 @@ fn weight_grad_shifted(x: &[f32], grad: &[f32], g: &ConvGeometry) -> Vec<f32> {
     // Output rows per run: its input rows (run + kh − 1 per tap depth) and gradient rows within RUN_ELEMENTS.
     let per_row = (kd * c_in + c_out) * wp;
     let run_rows = (RUN_ELEMENTS.saturating_sub(kd * (kh - 1) * c_in * wp) / per_row).max(1);
-    // The sum in the tap-row-major layout [C_out, (dz, dy, dx, ci)].
+    // The sum in the tap-row-major layout, [C_out, (dz, dy, dx, ci)] or its transpose [(dz, dy, dx, ci), C_out]:
+    // gemm's micro-kernels run down its destination's columns in multiples of 16 values, so the layout that puts the
+    // longer side there, unless both are long. Measured (temporary harness, 2 threads, this machine's AVX-512):
+    // 1 → 16 channels 7×7 at 512×640 9.8 → 4.8 ms and 48 → 48 at 128×160 2.9 → 2.7 ms with the transpose, 16 → 16 3×3
+    // at 512×640 5.8 against 9.5 ms and 64 → 8 16.0 against 40.7 ms without.
+    let by_column = c_out >= 48 || c_out >= kw * c_in;
+    let (row_step, dst_strides) = if by_column { (c_out, (1, c_out)) } else { (1, (taps * c_in, 1)) };
     let sum = sum_in_lanes(n, rows, lane_rows, c_out * taps * c_in, |b, lane, acc| {
         let x_b = &x[b * c_in * d * h * w..][..c_in * d * h * w];
         let grad_b = &grad[b * c_out * od * oh * ow..][..c_out * od * oh * ow];
@@ -362,9 +369,9 @@ fn weight_grad_shifted(x: &[f32], grad: &[f32], g: &ConvGeometry) -> Vec<f32> {
                 // slower measured).
                 for (dz, dy) in (0..kd).flat_map(|dz| (0..kh).map(move |dy| (dz, dy))) {
                     gemm_strided(
-                        &mut acc[(dz * kh + dy) * kw * c_in..],
+                        &mut acc[(dz * kh + dy) * kw * c_in * row_step..],
                         [c_out, kw * c_in, len],
-                        (taps * c_in, 1),
+                        dst_strides,
                         (gs, 0, 1, c_out),
                         (xs, (dz * in_rows + dy) * wp * c_in, c_in, 1),
                         true,
@@ -375,12 +382,15 @@ fn weight_grad_shifted(x: &[f32], grad: &[f32], g: &ConvGeometry) -> Vec<f32> {
             row += run;
         }
     });
-    // [C_out, taps, C_in] → [C_out, C_in, taps].
+    // [C_out, taps, C_in] (or [taps, C_in, C_out]) → [C_out, C_in, taps].
     let mut dw = vec![0.0f32; c_out * c_in * taps];
-    for (dst, src) in dw.chunks_exact_mut(c_in * taps).zip(sum.chunks_exact(taps * c_in)) {
-        for (t, values) in src.chunks_exact(c_in).enumerate() {
-            values.iter().enumerate().for_each(|(ci, &v)| dst[ci * taps + t] = v);
-        }
+    for (i, &v) in sum.iter().enumerate() {
+        let (co, t, ci) = if by_column {
+            (i % c_out, i / (c_in * c_out), i / c_out % c_in)
+        } else {
+            (i / (taps * c_in), i / c_in % taps, i % c_in)
+        };
+        dw[(co * c_in + ci) * taps + t] = v;
     }
     dw
 }
@@ -395,14 +405,7 @@ fn pixel_major_row(out: &mut [f32], src: &[f32], [c, d, h, w]: [usize; 4], row: 
     };
     out[..before * c].fill(0.0);
     out[(before + w) * c..].fill(0.0);
-    let inner = &mut out[before * c..(before + w) * c];
-    let (plane, offset) = (d * h * w, (z * h + y) * w);
-    for ci in 0..c {
-        let src_row = &src[ci * plane + offset..][..w];
-        for (x, &v) in src_row.iter().enumerate() {
-            inner[x * c + ci] = v;
-        }
-    }
+    interleave_channels(&mut out[before * c..(before + w) * c], src, c, w, d * h * w, (z * h + y) * w);
 }
 
 /// The weight gradient of any stride: per band of output rows, the same column matrix as the forward pass,
@@ -458,7 +461,143 @@ fn sum_in_lanes(
 }
 
 /// ∂L/∂x of the convolution whose output gradient is `grad` (`[N, C_out, D_out, H_out, W_out]`), for any stride:
-/// `[N, C_in, D, H, W]`, the adjoint of [`conv3d_pixel_major`] without its bias. Per band of output rows, the
+/// `[N, C_in, D, H, W]`, the adjoint of [`conv3d_pixel_major`] without its bias. At stride 1 through
+/// [`input_grad_shifted`] (no column matrix) from [`SHIFTED_INPUT_GRAD_CHANNELS`] output channels, below that as
+/// the forward lowering of ∂L/∂y with the flipped, transposed kernel ([`input_grad_lowered`]); other strides through
+/// [`input_grad_scattered`].
+///
+/// # Panics
+/// If the slices' lengths do not match `geometry`.
+pub fn conv3d_input_grad_pixel_major(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, ..] = geometry.input;
+    let [c_out, kd, kh, kw] = geometry.kernel;
+    assert_eq!(grad.len(), n * c_out * geometry.output().iter().product::<usize>(), "output gradient length");
+    assert_eq!(weight.len(), c_out * c_in * kd * kh * kw, "weight length");
+    match (geometry.stride == [1; 3], c_out >= SHIFTED_INPUT_GRAD_CHANNELS) {
+        (true, true) => input_grad_shifted(grad, weight, geometry),
+        (true, false) => input_grad_lowered(grad, weight, geometry),
+        (false, _) => input_grad_scattered(grad, weight, geometry),
+    }
+}
+
+/// The stride-1 input gradient as a forward convolution: `grad` with the flipped, transposed kernel
+/// (`W'[ci, co, t] = W[co, ci, taps − 1 − t]`) and padding `k − 1 − p`, through [`conv3d_pixel_major`].
+fn input_grad_lowered(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, ..] = g.input;
+    let [c_out, kd, kh, kw] = g.kernel;
+    let [od, oh, ow] = g.output();
+    let taps = kd * kh * kw;
+    let mut flipped = vec![0.0f32; weight.len()];
+    for co in 0..c_out {
+        for ci in 0..c_in {
+            let src = &weight[(co * c_in + ci) * taps..][..taps];
+            let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
+            dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
+        }
+    }
+    let k = [kd, kh, kw];
+    let back = std::array::from_fn(|i| (k[i] - 1 - g.padding[i].0, k[i] - 1 - g.padding[i].1));
+    let gx = ConvGeometry { input: [n, c_out, od, oh, ow], kernel: [c_in, kd, kh, kw], stride: [1; 3], padding: back };
+    conv3d_pixel_major(grad, &flipped, None, &gx).0
+}
+
+/// Fewest output-gradient channels for [`input_grad_shifted`]: its GEMMs sum over `C_out` alone, and below 16
+/// channels the forward lowering's longer sums (`C_out·taps`) ran faster (measured with a temporary harness: 64 → 8
+/// channels at 512×640 43 ms lowered against 49 ms shifted, 16 → 16 15.6 against 13.5 ms).
+const SHIFTED_INPUT_GRAD_CHANNELS: usize = 16;
+
+/// The stride-1 input gradient without a column matrix: the correlation of the output gradient, zero-padded by
+/// `k − 1 − p` before, with the flipped kernel. A run of input rows is copied channel-major on rows of the padded
+/// width (`[C_out, kd, run + kh − 1, W_p]`, `W_p = W + kw − 1`, plain row copies); in that layout the gradient a tap
+/// `(dz, dy, dx)` reads for the whole run is one run shifted by a constant, so each tap is one GEMM,
+/// `dx[ci, q] += Σ_co grad[co, q + shift(dz, dy, dx)] · W[co, ci, k − 1 − (dz, dy, dx)]`, into the run's
+/// channel-major planes, whose first `W` values per row are then copied out. The runs write disjoint rows of `dx`,
+/// so they run in parallel and each value is summed in the same order on any thread count. The forward lowering it
+/// replaces gathered `taps` copies of the gradient: the 7×7 encoders' input gradients ran at 10–40 GMAC/s there and
+/// 2× faster here (temporary harness, 1, 2, 4 → 16 channels at 512×640).
+fn input_grad_shifted(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
+    let [n, c_in, d, h, w] = g.input;
+    let [c_out, kd, kh, kw] = g.kernel;
+    let [od, oh, ow] = g.output();
+    let taps = kd * kh * kw;
+    let [(pd, _), (ph, _), (pw, _)] = g.padding;
+    assert!(pd < kd && ph < kh && pw < kw, "padding below the kernel");
+    let (qd, qh, qw) = (kd - 1 - pd, kh - 1 - ph, kw - 1 - pw);
+    let wp = w + kw - 1;
+    let mut dx = vec![0.0f32; n * c_in * d * h * w];
+    if dx.is_empty() {
+        return dx;
+    }
+    // The flipped kernel per tap, [taps, C_out, C_in]: the GEMMs' right operands.
+    let mut flipped = vec![0.0f32; taps * c_out * c_in];
+    for co in 0..c_out {
+        for ci in 0..c_in {
+            for t in 0..taps {
+                flipped[((taps - 1 - t) * c_out + co) * c_in + ci] = weight[(co * c_in + ci) * taps + t];
+            }
+        }
+    }
+    // Input rows per run: its gradient rows (run + kh − 1 per tap depth) and its output planes within RUN_ELEMENTS,
+    // and at least 8 runs per item where the image has the rows, so that the threads share the work.
+    let per_row = (kd * c_out + c_in) * wp;
+    let budget = (RUN_ELEMENTS.saturating_sub(kd * (kh - 1) * c_out * wp) / per_row).max(1);
+    let run_rows = budget.min(h.div_ceil(8usize.div_ceil(d))).max(1);
+    let runs_per_slice = h.div_ceil(run_rows);
+    // targets[run]: the run's rows of each of dx's C_in planes (item b, depth slice z, rows y0..), disjoint.
+    let mut targets: Vec<Vec<&mut [f32]>> = (0..n * d * runs_per_slice).map(|_| Vec::with_capacity(c_in)).collect();
+    for (i, slice_plane) in dx.chunks_exact_mut(h * w).enumerate() {
+        // i = (b·C_in + ci)·D + z.
+        let (b, z) = (i / (c_in * d), i % d);
+        for (r, rows) in slice_plane.chunks_mut(run_rows * w).enumerate() {
+            targets[(b * d + z) * runs_per_slice + r].push(rows);
+        }
+    }
+    targets.into_par_iter().enumerate().for_each(|(run_index, mut planes)| {
+        let (b, z, y0) =
+            (run_index / (d * runs_per_slice), run_index / runs_per_slice % d, run_index % runs_per_slice * run_rows);
+        let run = run_rows.min(h - y0);
+        let in_rows = run + kh - 1;
+        let (slab, channel) = (in_rows * wp, kd * in_rows * wp);
+        let grad_b = &grad[b * c_out * od * oh * ow..][..c_out * od * oh * ow];
+        let (len, out_len) = ((run - 1) * wp + w, run * wp);
+        with_scratch([c_out * channel, c_in * out_len], |[gs, out]| {
+            for (co, rows) in gs.chunks_exact_mut(wp).enumerate() {
+                // rows = gs[co][dz][r]: gradient row (z + dz − qd, y0 + r − qh) at pixel qw, zeros around it.
+                let (co, dz, r) = (co / (kd * in_rows), co / in_rows % kd, co % in_rows);
+                let source =
+                    ((z + dz).checked_sub(qd).zip((y0 + r).checked_sub(qh))).filter(|&(iz, iy)| iz < od && iy < oh);
+                match source {
+                    Some((iz, iy)) => {
+                        rows[..qw].fill(0.0);
+                        rows[qw + ow..].fill(0.0);
+                        rows[qw..qw + ow].copy_from_slice(&grad_b[((co * od + iz) * oh + iy) * ow..][..ow]);
+                    }
+                    None => rows.fill(0.0),
+                }
+            }
+            for t in 0..taps {
+                let (dz, dy, dxx) = (t / (kh * kw), t / kw % kh, t % kw);
+                gemm_strided(
+                    out,
+                    [len, c_in, c_out],
+                    (1, out_len),
+                    (gs, dz * slab + dy * wp + dxx, 1, channel),
+                    (&flipped, t * c_out * c_in, c_in, 1),
+                    t > 0,
+                    Parallelism::None,
+                );
+            }
+            for (dst, src) in planes.iter_mut().zip(out.chunks_exact(out_len)) {
+                for (dst_row, src_row) in dst.chunks_exact_mut(w).zip(src.chunks_exact(wp)) {
+                    dst_row.copy_from_slice(&src_row[..w]);
+                }
+            }
+        });
+    });
+    dx
+}
+
+/// The input gradient of any stride. Per band of output rows, the
 /// column matrix's gradient `Wᵀ · grad` (one GEMM) is scattered back onto the input (col2im, the adjoint of the
 /// forward pass's gather). The bands run one after the other (neighbouring bands share input rows); each band's
 /// scatter runs in parallel over the input channels (a channel's rows write that channel's plane alone). The same
@@ -466,7 +605,7 @@ fn sum_in_lanes(
 ///
 /// # Panics
 /// If the slices' lengths do not match `geometry`.
-pub fn conv3d_input_grad_pixel_major(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
+fn input_grad_scattered(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
     let [n, c_in, d, h, w] = geometry.input;
     let [c_out, kd, kh, kw] = geometry.kernel;
     let [od, oh, ow] = geometry.output();
@@ -766,7 +905,8 @@ mod tests {
     #[test]
     fn the_input_gradient_matches_the_definition_for_any_stride() {
         // col2im against the definition: stride 2 on every axis with padding, the FPN's 5×5 stride 2 over several
-        // bands (2·25·160 column elements per row: 6 bands of 33 rows), a stride along one axis, stride 1.
+        // bands (2·25·160 column elements per row: 6 bands of 33 rows), a stride along one axis; stride 1 below 16
+        // output channels (the flipped kernel's lowering) and from 16 (the shifted GEMMs).
         let mut rng = Rng::new(9);
         let cases = [
             ConvGeometry { input: [2, 3, 5, 8, 7], kernel: [2, 3, 3, 3], stride: [2, 2, 2], padding: [(1, 1); 3] },
@@ -788,6 +928,28 @@ mod tests {
                 stride: [1; 3],
                 padding: [(0, 0), (1, 1), (1, 1)],
             },
+            // Stride 1 from 16 output channels (the shifted GEMMs): two items over several runs; a 3-D kernel with
+            // depth padding; asymmetric padding; a 7×7 whose padding exceeds the image; 1×1.
+            ConvGeometry {
+                input: [2, 3, 1, 70, 33],
+                kernel: [16, 1, 3, 3],
+                stride: [1; 3],
+                padding: [(0, 0), (1, 1), (1, 1)],
+            },
+            ConvGeometry { input: [1, 2, 4, 6, 5], kernel: [16, 3, 3, 3], stride: [1; 3], padding: [(1, 1); 3] },
+            ConvGeometry {
+                input: [2, 1, 3, 5, 9],
+                kernel: [17, 2, 3, 2],
+                stride: [1; 3],
+                padding: [(1, 0), (2, 0), (0, 1)],
+            },
+            ConvGeometry {
+                input: [1, 4, 1, 6, 5],
+                kernel: [16, 1, 7, 7],
+                stride: [1; 3],
+                padding: [(0, 0), (3, 3), (3, 3)],
+            },
+            ConvGeometry { input: [1, 5, 1, 4, 6], kernel: [16, 1, 1, 1], stride: [1; 3], padding: [(0, 0); 3] },
         ];
         for g in cases {
             let [n, c, _, _, _] = g.input;
@@ -822,7 +984,7 @@ mod tests {
     fn the_weight_gradient_matches_the_definition_over_several_bands_and_a_batch() {
         // dW[co, ci, t] = Σ_{n, p} dy[n, co, p] · x[n, ci, p + t − pad], in float64. Stride 1 (the shifted GEMMs):
         // 120 rows over the 16 lanes, 2 batch elements; a 3-D case with depth padding; asymmetric padding; a 7×7
-        // whose padding exceeds a tap's reach; 1×1 without padding. Strided (the bands): 2·9·150 column elements
+        // whose padding exceeds a tap's reach; 1×1 without padding; two with the sum transposed. Strided (the bands): 2·9·150 column elements
         // per row over several bands; stride along one axis with asymmetric padding.
         let mut rng = Rng::new(10);
         let cases = [
@@ -846,6 +1008,14 @@ mod tests {
                 padding: [(0, 0), (3, 3), (3, 3)],
             },
             ConvGeometry { input: [2, 6, 1, 5, 4], kernel: [3, 1, 1, 1], stride: [1; 3], padding: [(0, 0); 3] },
+            // The sum transposed (C_out ≥ kw·C_in, C_out ≥ 48): an encoder's 7×7 first layer, a wide 3-D layer.
+            ConvGeometry {
+                input: [2, 1, 1, 40, 30],
+                kernel: [16, 1, 7, 7],
+                stride: [1; 3],
+                padding: [(0, 0), (3, 3), (3, 3)],
+            },
+            ConvGeometry { input: [1, 2, 2, 5, 6], kernel: [48, 3, 3, 3], stride: [1; 3], padding: [(1, 1); 3] },
             ConvGeometry {
                 input: [2, 2, 1, 240, 300],
                 kernel: [3, 1, 3, 3],
@@ -891,8 +1061,9 @@ mod tests {
     }
 
     #[test]
-    fn the_weight_gradient_is_the_same_on_any_number_of_threads() {
-        // Its partial sums are fixed lanes of rows, not rayon's splits: one, two and five threads give the same bits.
+    fn both_gradients_are_the_same_on_any_number_of_threads() {
+        // The weight gradient's partial sums are fixed lanes of rows, not rayon's splits, and the input gradient's
+        // runs write rows of their own: one, two and five threads give the same bits.
         let mut rng = Rng::new(11);
         for g in [
             ConvGeometry {
@@ -907,13 +1078,22 @@ mod tests {
                 stride: [1, 2, 2],
                 padding: [(0, 0), (1, 1), (1, 1)],
             },
+            ConvGeometry {
+                input: [2, 1, 1, 70, 50],
+                kernel: [16, 1, 7, 7],
+                stride: [1; 3],
+                padding: [(0, 0), (3, 3), (3, 3)],
+            },
         ] {
             let [n, c, d, h, w] = g.input;
             let x = rng.uniform_vec(n * c * d * h * w, -1.0, 1.0);
             let dy = rng.uniform_vec(n * g.kernel[0] * g.output().iter().product::<usize>(), -1.0, 1.0);
+            let weight = rng.uniform_vec(g.kernel.iter().product::<usize>() * c, -1.0, 1.0);
             let on = |threads: usize| {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a thread pool");
-                pool.install(|| conv3d_weight_grad_pixel_major(&x, &dy, &g))
+                pool.install(|| {
+                    (conv3d_weight_grad_pixel_major(&x, &dy, &g), conv3d_input_grad_pixel_major(&dy, &weight, &g))
+                })
             };
             let one = on(1);
             assert_eq!(one, on(2), "{g:?}");

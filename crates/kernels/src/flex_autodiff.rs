@@ -9,10 +9,12 @@
 //! burn's autodiff convolution on flex runs its backward pass through flex's `conv2d_x_backward` /
 //! `conv2d_weight_backward`, whose scatter loops are scalar: a ConvGRU step of MDR's finest stage spent ~70 % of
 //! its forward + backward time there (docs/BENCHMARKS.md). Here, with `y = x ⋆ W + b`:
-//! - ∂L/∂x, at stride 1, is the convolution of ∂L/∂y with the flipped, transposed kernel (`W'[ci, co, t] =
-//!   W[co, ci, k−1−t]`, padding `k − 1 − p` on each side), through the same lowering as the forward pass; strided,
-//!   `Wᵀ · ∂L/∂y` scattered back onto the input (col2im, [`conv3d_input_grad_pixel_major`]);
-//! - ∂L/∂W is `Σ_p ∂L/∂y[co, p] · cols[ci·taps + t, p]`, one GEMM per band of the forward pass's column matrix;
+//! - ∂L/∂x ([`conv3d_input_grad_pixel_major`]), at stride 1, is the correlation of ∂L/∂y, zero-padded by
+//!   `k − 1 − p`, with the flipped, transposed kernel (`W'[ci, co, t] = W[co, ci, k−1−t]`), one GEMM per tap row on
+//!   a pixel-major copy of ∂L/∂y; strided, `Wᵀ · ∂L/∂y` scattered back onto the input (col2im);
+//! - ∂L/∂W ([`conv3d_weight_grad_pixel_major`]) is `Σ_p ∂L/∂y[co, p] · x[ci, p + t − pad]`, at stride 1 one GEMM
+//!   per tap row on pixel-major copies of x and ∂L/∂y, strided one GEMM per band of the forward pass's column
+//!   matrix;
 //! - ∂L/∂b is `Σ_p ∂L/∂y[co, p]`.
 //!
 //! A transposed convolution is that col2im map as its forward pass; its ∂L/∂x is the strided convolution of ∂L/∂y
@@ -111,31 +113,6 @@ fn bias_grad(grad: &[f32], channels: usize, pixels: usize) -> Vec<f32> {
     db
 }
 
-/// ∂L/∂x of the convolution `g` from ∂L/∂y `grad`: at stride 1 the convolution of `grad` with the flipped,
-/// transposed kernel (`W'[ci, co, t] = W[co, ci, taps − 1 − t]`, padding `k − 1 − p`), through the forward pass's
-/// lowering; strided, `Wᵀ · ∂L/∂y` scattered back onto the input.
-fn conv_input_grad(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32> {
-    if g.stride != [1; 3] {
-        return conv3d_input_grad_pixel_major(grad, weight, g);
-    }
-    let [n, c_in, ..] = g.input;
-    let [c_out, kd, kh, kw] = g.kernel;
-    let [od, oh, ow] = g.output();
-    let taps = kd * kh * kw;
-    let mut flipped = vec![0.0f32; weight.len()];
-    for co in 0..c_out {
-        for ci in 0..c_in {
-            let src = &weight[(co * c_in + ci) * taps..][..taps];
-            let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
-            dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
-        }
-    }
-    let k = [kd, kh, kw];
-    let back = std::array::from_fn(|i| (k[i] - 1 - g.padding[i].0, k[i] - 1 - g.padding[i].1));
-    let gx = ConvGeometry { input: [n, c_out, od, oh, ow], kernel: [c_in, kd, kh, kw], stride: [1; 3], padding: back };
-    conv3d_pixel_major(grad, &flipped, None, &gx).0
-}
-
 /// A flex tensor whose f32 values are one contiguous slice ([`slice`]); no copy when they already are (the
 /// checkpointed inputs are shared with autodiff's graph: `into_data` would copy them).
 fn contiguous(t: FloatTensor<Flex>) -> FloatTensor<Flex> {
@@ -187,7 +164,7 @@ impl Backward<Flex, 3> for HostConvBackward {
         let grad = contiguous(grad);
         let grad = slice(&grad);
         if let Some(node) = node_x {
-            let dx = conv_input_grad(grad, slice(&contiguous(weight)), &g);
+            let dx = conv3d_input_grad_pixel_major(grad, slice(&contiguous(weight)), &g);
             grads.register::<Flex>(node.id, flex_tensor(dx, std::array::from_fn::<usize, 5, _>(|i| x_shape[i])));
         }
         if let Some(node) = node_weight {
@@ -992,7 +969,7 @@ impl Backward<Flex, 4> for HostGruBackward {
         // Through the candidate convolution: ∂(r ⊙ h), and its kernel's gradient from r ⊙ h (recomputed in one pass
         // rather than kept: one full-size map less held from the forward pass to the backward).
         let geometry = candidate_geometry(shape, w_shape[2]);
-        let drh = conv_input_grad(&dpre, w, &geometry);
+        let drh = conv3d_input_grad_pixel_major(&dpre, w, &geometry);
         if let Some(node) = node_w {
             let rh: Vec<f32> = r.par_iter().zip(h.par_iter()).map(|(r, h)| r * h).collect();
             let dw = conv3d_weight_grad_pixel_major(&rh, &dpre, &geometry);

@@ -46,5 +46,6 @@ pub mod readback;
 pub mod resize;
 #[doc(hidden)]
 pub mod test_support;
+pub mod transpose;
 
 pub use dispatch::{HostKernels, Kernel, host_runs, without_host_kernels};
