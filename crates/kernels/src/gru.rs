@@ -1,10 +1,10 @@
 //! The gate arithmetic of a convolutional GRU, around its candidate convolution: on the CPU backends where no
 //! gradient is kept, two passes over the host data (z and r ⊙ h; then h') instead of a dozen burn ops over
 //! full-size maps, the same formulas in the same order, so the same values up to the rounding of `exp`/`tanh`
-//! ([`crate::fast_math`]); tracked on flex, the same passes with burn's own σ and tanh and the candidate
+//! ([`crate::fast_math`]); tracked on flex, the same passes (the same values bit for bit) and the candidate
 //! convolution as one op with its own backward pass ([`crate::flex_autodiff`]'s `host_gru`: two passes back
 //! around the convolution's input gradient, where burn's autodiff runs each of the dozen ops' backward over
-//! full-size maps), which gives burn's values and gradients bit for bit; burn's ops elsewhere.
+//! full-size maps), which gives burn's values and gradients up to that rounding; burn's ops elsewhere.
 
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
@@ -117,42 +117,36 @@ fn blend(out: &mut [f32], inputs: [&[f32]; 4]) {
 }
 }
 
-/// σ(x) as burn's flex computes it (the C library's `expf`, split at 0), so that the tracked cell gives the values
-/// of burn's ops in training bit for bit: training runs are reproducible across this kernel.
-#[inline(always)]
-fn sigmoid_as_burn(x: f32) -> f32 {
-    if x >= 0.0 {
-        1.0 / (1.0 + (-x).exp())
-    } else {
-        let e = x.exp();
-        e / (1.0 + e)
-    }
-}
-
-/// One plane of z = σ(h_z + x_z), r = σ(h_r + x_r) and r ⊙ h, kept for the backward pass: `out = [z, r, r ⊙ h]`
-/// (burn's σ: [`sigmoid_as_burn`]).
+wide_simd! {
+/// One plane of z = σ(h_z + x_z), r = σ(h_r + x_r) and r ⊙ h, kept for the backward pass: `out = [z, r, r ⊙ h]`,
+/// the values of [`update_and_reset`] bit for bit (the same vectorised σ): the network trains on the function it
+/// runs at test time. (burn's σ, the C library's `expf` one value at a time, cost ≈ 2.5 % of a training step of
+/// the `mdr` variant at 512×640 in `perf`.)
 pub(crate) fn update_and_reset_keeping(out: [&mut [f32]; 3], inputs: [&[f32]; 5]) {
     let [z, r, rh] = out;
     let [hz, xz, hr, xr, h] = inputs;
     let n = z.len();
     let (r, rh, hz, xz, hr, xr, h) = (&mut r[..n], &mut rh[..n], &hz[..n], &xz[..n], &hr[..n], &xr[..n], &h[..n]);
     for p in 0..n {
-        z[p] = sigmoid_as_burn(hz[p] + xz[p]);
-        r[p] = sigmoid_as_burn(hr[p] + xr[p]);
+        z[p] = sigmoid_approx(hz[p] + xz[p]);
+        r[p] = sigmoid_approx(hr[p] + xr[p]);
         rh[p] = r[p] * h[p];
     }
 }
+}
 
+wide_simd! {
 /// One plane of `h' = h − z ⊙ h + z ⊙ c` with c = tanh(candidate + x's candidate part) kept for the backward
-/// pass (the C library's `tanhf`, as burn's flex).
+/// pass: the values of [`blend`] bit for bit (the same vectorised tanh).
 pub(crate) fn blend_keeping(out: &mut [f32], c: &mut [f32], inputs: [&[f32]; 4]) {
     let [h, z, candidate, x] = inputs;
     let n = out.len();
     let (c, h, z, candidate, x) = (&mut c[..n], &h[..n], &z[..n], &candidate[..n], &x[..n]);
     for p in 0..n {
-        c[p] = (candidate[p] + x[p]).tanh();
+        c[p] = tanh_approx(candidate[p] + x[p]);
         out[p] = h[p] - z[p] * h[p] + z[p] * c[p];
     }
+}
 }
 
 wide_simd! {

@@ -173,9 +173,10 @@ mod tests {
 
     /// The tracked cell on flex (one op with its own backward pass) against the cell written in burn's ops (the
     /// convolutions as in training, burn's σ and tanh): h', and the gradients of h, x and every kernel and bias
-    /// under a loss that weights each output differently, bit for bit.
+    /// under a loss that weights each output differently, up to the rounding of the vectorised σ and tanh; and its
+    /// h' against the untracked cell's (inference), bit for bit: training runs the function the test time runs.
     #[test]
-    fn the_tracked_cell_gives_burns_values_and_gradients_bit_for_bit() {
+    fn the_tracked_cell_gives_burns_values_and_gradients_and_the_inference_values() {
         use burn::tensor::activation::tanh;
         let device = Device::flex().autodiff();
         // Two items, three hidden channels, 6×5, 3×3 kernels: every plane and gate offset of both passes.
@@ -210,10 +211,15 @@ mod tests {
             let burn = run(&in_burn_ops);
             kernels::without_host_kernels(|| gru.forward(h.clone(), x.clone()));
             assert_eq!(kernels::host_runs(kernels::Kernel::TrackedGru), before + 1, "switched off: burn's ops");
+            let inference = to_vec(&gru.valid().forward(h.clone().without_autodiff(), x.clone().without_autodiff()));
+            assert!(inference == fused.0, "the tracked cell's h' is the untracked cell's");
+            // σ and tanh are the vectorised ones (≈ 1e-7 from the C library's): every value within 1e-5 of the
+            // largest.
             let same = |a: &[f32], b: &[f32], what: &str| {
                 let worst = a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
-                assert!(b.iter().any(|v| v.abs() > 1e-3), "{what}: a non-trivial value");
-                assert!(worst == 0.0, "{what}: {worst} off");
+                let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+                assert!(scale > 1e-3, "{what}: a non-trivial value");
+                assert!(worst <= 1e-5 * scale, "{what}: {worst} off at scale {scale}");
             };
             same(&fused.0, &burn.0, "h'");
             for (i, (a, b)) in fused.1.iter().zip(&burn.1).enumerate() {
