@@ -467,7 +467,7 @@ fn sum_in_lanes(
 /// [`input_grad_scattered`].
 ///
 /// # Panics
-/// If the slices' lengths do not match `geometry`.
+/// If the slices' lengths do not match `geometry`, or, at stride 1, a padding is not below its kernel.
 pub fn conv3d_input_grad_pixel_major(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -> Vec<f32> {
     let [n, c_in, ..] = geometry.input;
     let [c_out, kd, kh, kw] = geometry.kernel;
@@ -521,7 +521,8 @@ fn input_grad_shifted(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32
     let [od, oh, ow] = g.output();
     let taps = kd * kh * kw;
     let [(pd, _), (ph, _), (pw, _)] = g.padding;
-    assert!(pd < kd && ph < kh && pw < kw, "padding below the kernel");
+    let k = [kd, kh, kw];
+    assert!(g.padding.iter().zip(k).all(|(&(a, b), k)| a < k && b < k), "padding below the kernel");
     let (qd, qh, qw) = (kd - 1 - pd, kh - 1 - ph, kw - 1 - pw);
     let wp = w + kw - 1;
     let mut dx = vec![0.0f32; n * c_in * d * h * w];
