@@ -487,18 +487,22 @@ fn input_grad_lowered(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32
     let [c_out, kd, kh, kw] = g.kernel;
     let [od, oh, ow] = g.output();
     let taps = kd * kh * kw;
-    let mut flipped = vec![0.0f32; weight.len()];
-    for co in 0..c_out {
-        for ci in 0..c_in {
-            let src = &weight[(co * c_in + ci) * taps..][..taps];
-            let dst = &mut flipped[(ci * c_out + co) * taps..][..taps];
-            dst.iter_mut().zip(src.iter().rev()).for_each(|(d, s)| *d = *s);
-        }
-    }
+    let flipped = flipped_kernel(weight, [c_in, taps], |co, ci, t| (ci * c_out + co) * taps + t);
     let k = [kd, kh, kw];
     let back = std::array::from_fn(|i| (k[i] - 1 - g.padding[i].0, k[i] - 1 - g.padding[i].1));
     let gx = ConvGeometry { input: [n, c_out, od, oh, ow], kernel: [c_in, kd, kh, kw], stride: [1; 3], padding: back };
     conv3d_pixel_major(grad, &flipped, None, &gx).0
+}
+
+/// The kernel `weight` `[C_out, C_in, taps]` (given C_in and taps) with its taps reversed, value `(co, ci, t')` (`t' = taps − 1 − t`) at
+/// `at(co, ci, t')`: the input gradient's kernel, in the layout its caller multiplies with.
+fn flipped_kernel(weight: &[f32], [c_in, taps]: [usize; 2], at: impl Fn(usize, usize, usize) -> usize) -> Vec<f32> {
+    let mut flipped = vec![0.0f32; weight.len()];
+    for (i, &v) in weight.iter().enumerate() {
+        let (co, ci, t) = (i / (c_in * taps), i / taps % c_in, i % taps);
+        flipped[at(co, ci, taps - 1 - t)] = v;
+    }
+    flipped
 }
 
 /// Fewest output-gradient channels for [`input_grad_shifted`]: its GEMMs sum over `C_out` alone, and below 16
@@ -530,14 +534,7 @@ fn input_grad_shifted(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32
         return dx;
     }
     // The flipped kernel per tap, [taps, C_out, C_in]: the GEMMs' right operands.
-    let mut flipped = vec![0.0f32; taps * c_out * c_in];
-    for co in 0..c_out {
-        for ci in 0..c_in {
-            for t in 0..taps {
-                flipped[((taps - 1 - t) * c_out + co) * c_in + ci] = weight[(co * c_in + ci) * taps + t];
-            }
-        }
-    }
+    let flipped = flipped_kernel(weight, [c_in, taps], |co, ci, t| (t * c_out + co) * c_in + ci);
     // Input rows per run: its gradient rows (run + kh − 1 per tap depth) and its output planes within RUN_ELEMENTS,
     // and at least 8 runs per item where the image has the rows, so that the threads share the work.
     let per_row = (kd * c_out + c_in) * wp;
@@ -562,19 +559,13 @@ fn input_grad_shifted(grad: &[f32], weight: &[f32], g: &ConvGeometry) -> Vec<f32
         let grad_b = &grad[b * c_out * od * oh * ow..][..c_out * od * oh * ow];
         let (len, out_len) = ((run - 1) * wp + w, run * wp);
         with_scratch([c_out * channel, c_in * out_len], |[gs, out]| {
-            for (co, rows) in gs.chunks_exact_mut(wp).enumerate() {
-                // rows = gs[co][dz][r]: gradient row (z + dz − qd, y0 + r − qh) at pixel qw, zeros around it.
-                let (co, dz, r) = (co / (kd * in_rows), co / in_rows % kd, co % in_rows);
-                let source =
-                    ((z + dz).checked_sub(qd).zip((y0 + r).checked_sub(qh))).filter(|&(iz, iy)| iz < od && iy < oh);
-                match source {
-                    Some((iz, iy)) => {
-                        rows[..qw].fill(0.0);
-                        rows[qw + ow..].fill(0.0);
-                        rows[qw..qw + ow].copy_from_slice(&grad_b[((co * od + iz) * oh + iy) * ow..][..ow]);
-                    }
-                    None => rows.fill(0.0),
-                }
+            for (i, row) in gs.chunks_exact_mut(wp).enumerate() {
+                // row = gs[co][dz][r]: gradient row (z + dz − qd, y0 + r − qh) of channel co at pixel qw, zeros
+                // around it (one channel: `pixel_major_row` is a plain copy).
+                let (co, dz, r) = (i / (kd * in_rows), i / in_rows % kd, i % in_rows);
+                let (iz, iy) = ((z + dz).checked_sub(qd), (y0 + r).checked_sub(qh));
+                let channel_plane = &grad_b[co * od * oh * ow..][..od * oh * ow];
+                pixel_major_row(row, channel_plane, [1, od, oh, ow], iz.zip(iy), qw);
             }
             for t in 0..taps {
                 let (dz, dy, dxx) = (t / (kh * kw), t / kw % kh, t % kw);
@@ -613,8 +604,6 @@ fn input_grad_scattered(grad: &[f32], weight: &[f32], geometry: &ConvGeometry) -
     let taps = kd * kh * kw;
     let k = c_in * taps;
     let pixels = od * oh * ow;
-    assert_eq!(grad.len(), n * c_out * pixels, "output gradient length");
-    assert_eq!(weight.len(), c_out * k, "weight length");
     let plane = d * h * w;
     let mut dx = vec![0.0f32; n * c_in * plane];
     let rows = od * oh;

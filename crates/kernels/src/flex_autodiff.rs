@@ -10,8 +10,9 @@
 //! `conv2d_weight_backward`, whose scatter loops are scalar: a ConvGRU step of MDR's finest stage spent ~70 % of
 //! its forward + backward time there (docs/BENCHMARKS.md). Here, with `y = x ⋆ W + b`:
 //! - ∂L/∂x ([`conv3d_input_grad_pixel_major`]), at stride 1, is the correlation of ∂L/∂y, zero-padded by
-//!   `k − 1 − p`, with the flipped, transposed kernel (`W'[ci, co, t] = W[co, ci, k−1−t]`), one GEMM per tap row on
-//!   a pixel-major copy of ∂L/∂y; strided, `Wᵀ · ∂L/∂y` scattered back onto the input (col2im);
+//!   `k − 1 − p`, with the flipped, transposed kernel (`W'[ci, co, t] = W[co, ci, k−1−t]`): from 16 output channels
+//!   one GEMM per tap on a channel-major copy of ∂L/∂y, below that the forward lowering; strided, `Wᵀ · ∂L/∂y`
+//!   scattered back onto the input (col2im);
 //! - ∂L/∂W ([`conv3d_weight_grad_pixel_major`]) is `Σ_p ∂L/∂y[co, p] · x[ci, p + t − pad]`, at stride 1 one GEMM
 //!   per tap row on pixel-major copies of x and ∂L/∂y, strided one GEMM per band of the forward pass's column
 //!   matrix;

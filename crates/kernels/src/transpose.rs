@@ -13,6 +13,10 @@ pub fn interleave_channels(out: &mut [f32], src: &[f32], c: usize, w: usize, pla
         return;
     }
     assert!((c - 1) * plane + offset + w <= src.len(), "source rows");
+    if c == 1 {
+        out[..w].copy_from_slice(&src[offset..offset + w]);
+        return;
+    }
     let mut c0 = 0;
     #[cfg(target_arch = "x86_64")]
     if c >= 8 && w >= 8 && std::arch::is_x86_feature_detected!("avx") {
